@@ -29,7 +29,10 @@ acceptance) is timed on
 
 Columns: median / p90 / p99 / max of the step time, the share of steps within 1 ms,
 p99 relative to the default configuration (``--default``: the shipped solver and jit
-setting; same N and scenario), the share of steps that sent the MPC command, the mean
+setting; same N and scenario), median and p99 of the best of ``--repeats`` runs of each
+step from the same state (the step's own cost: a host stall hits one run, rarely all;
+the spin probe printed first says how often the host stalls this machine), the share
+of steps that sent the MPC command, the mean
 objective improvement over the u = 0 rollout (over all steps, a fallback counting 0),
 solver iterations (median), and the fallback reasons.
 
@@ -98,8 +101,53 @@ def pace(ctrl, t_step):
         time.sleep(max(0.0, t_step + SAMPLE_PERIOD - time.perf_counter()))
 
 
-def run_loops(ctrl, kite, rng, loops, steps, budget):
-    """Return the step results of closed loops from random initial states."""
+def stall_probe(seconds=2.0, gap=1e-4):
+    """
+    Spin on the clock for ``seconds``; return the host's stalls of this thread.
+
+    On a virtual machine the host can take the CPU away from the guest without the guest
+    seeing it (no steal time reported); a spinning thread sees it as a jump of the clock.
+    Returns (stalls per s, mean stall [ms], max stall [ms], share of the time stalled).
+    """
+    gaps = []
+    last = start = time.perf_counter()
+    while last - start < seconds:
+        now = time.perf_counter()
+        if now - last > gap:
+            gaps.append(now - last)
+        last = now
+    if not gaps:
+        return 0.0, 0.0, 0.0, 0.0
+    return (len(gaps) / seconds, 1e3 * float(np.mean(gaps)), 1e3 * max(gaps),
+            sum(gaps) / seconds)
+
+
+def timed_step(ctrl, repeats, *args):
+    """
+    Return (result, best step time): the step run ``repeats`` times from the same state.
+
+    The step is deterministic (same state, warm start and input: same answer), so the
+    replays do the same work and their shortest time is the step's cost without the
+    host's stalls; the first run's result (and its time) is what the loop uses.  A
+    replay is skipped when the first run left a solve running (it would answer LATE).
+    """
+    saved = (ctrl._warm, ctrl._step_index)     # the controller's warm-start state
+    first = ctrl.step(*args)
+    best = first.step_time
+    for _ in range(repeats - 1):
+        if ctrl.busy:
+            break
+        after = (ctrl._warm, ctrl._step_index)
+        ctrl._warm, ctrl._step_index = saved
+        again = ctrl.step(*args)
+        ctrl._warm, ctrl._step_index = after
+        if again.law == first.law and again.iterations == first.iterations:
+            best = min(best, again.step_time)
+    return first, best
+
+
+def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1):
+    """Return the (result, best time) of every step of closed loops from random states."""
     out = []
     kick_every = int(round(KICK_PERIOD / SAMPLE_PERIOD))
     for d, eta2, v in zip(*random_states(rng, loops, ctrl.lookahead)):
@@ -109,27 +157,29 @@ def run_loops(ctrl, kite, rng, loops, steps, budget):
             if k > 0 and k % kick_every == 0:
                 eta2 = float(lm.wrap_angle(eta2 + rng.normal(0.0, KICK_STD)))
             t = time.perf_counter()
-            r = ctrl.step(d, eta2, v, lift, budget)
-            out.append(r)
+            r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
+            out.append((r, best))
             pace(ctrl, t)
             d, eta2 = plant_step(d, eta2, v, r.accel, SAMPLE_PERIOD)
     return out
 
 
-def run_random(ctrl, kite, rng, n, budget):
-    """Return the step results of independent cold steps at random states."""
+def run_random(ctrl, kite, rng, n, budget, repeats=1):
+    """Return the (result, best time) of independent cold steps at random states."""
     out = []
     for d, eta2, v in zip(*random_states(rng, n, ctrl.lookahead)):
         ctrl.reset()
         t = time.perf_counter()
-        out.append(ctrl.step(d, eta2, v, kite.lift_force(v), budget))
+        out.append(timed_step(ctrl, repeats, d, eta2, v, kite.lift_force(v), budget))
         pace(ctrl, t)
     return out
 
 
-def summarize(results):
-    """Return the statistics of a list of MpcResult."""
+def summarize(timed):
+    """Return the statistics of a list of (MpcResult, best step time)."""
+    results = [r for r, _ in timed]
     t = np.array([r.step_time for r in results]) * 1e3
+    best = np.array([b for _, b in timed]) * 1e3
     sent = np.array([r.law == 'mpc' for r in results])
     impr = np.array([(1.0 - r.objective / r.baseline_objective)
                      if r.law == 'mpc' and r.baseline_objective > 0 else 0.0 for r in results])
@@ -137,6 +187,7 @@ def summarize(results):
     reasons = Counter(r.reason.value for r in results if r.reason is not None)
     return {'n': len(results), 'median': float(np.median(t)),
             'p90': float(np.percentile(t, 90)), 'p99': float(np.percentile(t, 99)),
+            'p99_best': float(np.percentile(best, 99)), 'med_best': float(np.median(best)),
             'max': float(t.max()), 'within': float(np.mean(t <= 1.0)),
             'accept': float(sent.mean()), 'impr': float(impr.mean()),
             'iters': float(np.median(its)) if its else math.nan, 'reasons': reasons}
@@ -168,6 +219,9 @@ def main(argv=None):
     ap.add_argument('--cost', default=None, help='lyapunov | quadratic (default: file)')
     ap.add_argument('--cache-dir', default=None, help="compiled-code cache (default: file)")
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--repeats', type=int, default=3,
+                    help='runs of every step from the same state; "best" columns: the '
+                         'shortest of them (the step without host stalls)')
     ap.add_argument('--default', default=None,
                     help='configuration the p99/def column refers to (default: the file\'s '
                          'mpc.solver, +jit if mpc.jit)')
@@ -204,6 +258,10 @@ def main(argv=None):
     print(f'# parameters from {args.params_file}: {kite}')
     print('# MpcParams: ' + ', '.join(f'{f.name}={getattr(defaults, f.name)!r}'
                                       for f in fields(defaults)))
+    rate, mean_stall, max_stall, share = stall_probe()
+    print(f'# host stalls seen by a spinning thread over 2 s: {rate:.0f}/s, mean '
+          f'{mean_stall:.2f} ms, max {max_stall:.1f} ms, {100 * share:.1f} % of the time '
+          '(0 on a quiet machine; a step that meets one takes that much longer)')
     rows = []
     for n_int in [int(s) for s in args.intervals.split(',')]:
         for label, prm in configurations(names, replace(defaults, intervals=n_int)):
@@ -216,9 +274,10 @@ def main(argv=None):
                 run_random(ctrl, kite, rng, 10, args.budget)          # warm-up
                 rng = np.random.default_rng(args.seed + 1)
                 loop = summarize(run_loops(ctrl, kite, rng, args.loops, args.loop_steps,
-                                           args.budget))
+                                           args.budget, args.repeats))
                 rng = np.random.default_rng(args.seed + 2)
-                rand = summarize(run_random(ctrl, kite, rng, args.states, args.budget))
+                rand = summarize(run_random(ctrl, kite, rng, args.states, args.budget,
+                                            args.repeats))
             finally:
                 ctrl.close()
             rows.append((n_int, label, 'loop', loop, build, compiled))
@@ -227,15 +286,17 @@ def main(argv=None):
                   f'{", compiled" if compiled else ""})', flush=True)
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
     head = (f'{"solver":<15}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
-            f'{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}{"mpc %":>7}{"impr %":>7}'
-            f'{"iters":>6}  fallbacks')
+            f'{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}{"med bst":>8}'
+            f'{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
     print(head)
     print('-' * len(head))
     for n_int, label, sc, s, build, compiled in rows:
         reasons = ' '.join(f'{k}={v}' for k, v in sorted(s['reasons'].items())) or '-'
         ratio = s['p99'] / ref[(n_int, sc)] if (n_int, sc) in ref else math.nan
         print(f'{label:<15}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
-              f'{s["p99"]:>8.3f}{s["max"]:>8.2f}{100 * s["within"]:>8.1f}{ratio:>8.2f}{100 * s["accept"]:>7.1f}{100 * s["impr"]:>7.1f}'
+              f'{s["p99"]:>8.3f}{s["max"]:>8.2f}{100 * s["within"]:>8.1f}{ratio:>8.2f}'
+              f'{s["med_best"]:>8.3f}{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}'
+              f'{100 * s["impr"]:>7.1f}'
               f'{s["iters"]:>6.0f}  {reasons}')
     late = sum(s['reasons'].get(FallbackReason.LATE.value, 0) for *_, s, _, _ in rows)
     print(f'# late steps in total: {late}')

@@ -32,8 +32,10 @@ about itself: the u = 0 baseline goes through the very same function, so (d) com
 like with like, and a solver returning garbage cannot talk its way past the check.
 
 Threading.  The solve runs in one worker thread (CasADi releases the GIL while it
-solves); the caller does all its own work first and then waits on a lock with the
-remaining budget.  A step that finds the
+solves) that runs nothing but the solver's C code: the caller writes the request into
+the solver's buffers, hands it over, computes the u = 0 rollout meanwhile, polls for the
+answer for up to ``MpcParams.spin_wait`` (then blocks, up to the budget) and reads the
+answer out itself.  A step that finds the
 worker still busy (a hung or slow solve from an earlier step) does not queue another
 solve: it falls back at once with ``LATE``.  A late result is never used for control;
 when it finishes, a successful one becomes the warm start of the next solve (shifted by
@@ -45,6 +47,7 @@ the steps that passed).  ``__init__`` lowers ``sys.setswitchinterval`` (process-
 from dataclasses import dataclass
 import enum
 import math
+import os
 import queue
 import sys
 import threading
@@ -55,6 +58,10 @@ import numpy as np
 from kite_mpc import local_model as lm
 from kite_mpc.ocp import (chord_terms, COSTS, KiteOcp, model_guidance_accel,
                           OcpRequest, SOLVERS)
+
+
+#: gives the CPU (and the GIL) away for a moment
+_yield = getattr(os, 'sched_yield', lambda: time.sleep(0.0))
 
 
 def roll_from_accel(accel, lift, mass, psi_max):
@@ -115,6 +122,7 @@ class MpcParams:
     solver_wall_time: float = 0.05     # [s] Ipopt max_wall_time (others: max_iterations)
     acceptance_reserve: float = 2e-4   # [s] budget kept back for the acceptance check
     switch_interval: float = 1e-4      # [s] sys.setswitchinterval set by the controller
+    spin_wait: float = 2e-3            # [s] poll for the solver's answer this long, then block
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
@@ -136,8 +144,8 @@ class MpcParams:
             (self.terminal_tolerance >= 0.0 and self.bound_tolerance >= 0.0,
              'terminal_tolerance and bound_tolerance must be >= 0'),
             (self.solver_wall_time > 0.0, 'solver_wall_time must be > 0'),
-            (self.acceptance_reserve >= 0.0 and self.switch_interval >= 0.0,
-             'acceptance_reserve and switch_interval must be >= 0'),
+            (min(self.acceptance_reserve, self.switch_interval, self.spin_wait) >= 0.0,
+             'acceptance_reserve, switch_interval and spin_wait must be >= 0'),
             (min(self.weight_distance, self.weight_heading, self.weight_control,
                  self.terminal_weight_distance, self.terminal_weight_heading) >= 0.0,
              'quadratic cost weights must be >= 0'),
@@ -169,19 +177,25 @@ class _Job:
     """
     One solve handed to the worker thread.
 
-    ``_signal`` is a plain lock held from creation until the worker is done: waiting on
-    it with a timeout is the cheapest hand-off CPython has (no Condition, no Python-level
-    waiter list), which matters at the 0.1 ms scale of a step.
+    The worker calls ``run()`` only; the caller turns its return value into the
+    OcpSolution with ``collect(raw)`` once the job is finished (:meth:`MpcController._harvest`),
+    so that the worker does no Python work the caller would wait for.  ``_signal`` is a
+    plain lock held from creation until the worker is done: the caller first polls
+    ``finished`` (yielding the CPU, not holding the GIL) for up to ``spin`` seconds, then
+    blocks on the lock; a blocked thread on an idle virtual CPU can take 0.1-1 ms to wake.
     """
 
-    __slots__ = ('request', 'step_index', 'epoch', 'finished', 'solution', 'error',
-                 'solve_time', '_signal')
+    __slots__ = ('request', 'step_index', 'epoch', 'run', 'collect', 'finished', 'raw',
+                 'solution', 'error', 'solve_time', '_signal')
 
-    def __init__(self, request, step_index, epoch):
+    def __init__(self, request, step_index, epoch, run, collect):
         self.request = request
         self.step_index = step_index
         self.epoch = epoch
+        self.run = run
+        self.collect = collect
         self.finished = False
+        self.raw = None
         self.solution = None
         self.error = None
         self.solve_time = math.nan
@@ -193,19 +207,26 @@ class _Job:
         self.finished = True
         self._signal.release()
 
-    def wait(self, timeout):
+    def wait(self, timeout, spin=0.0):
         """Return True if the job is done within ``timeout`` [s] (caller thread)."""
-        if timeout > 0.0:
-            return self._signal.acquire(timeout=timeout) or self.finished
+        start = now = time.perf_counter()
+        end = start + min(spin, timeout)
+        while not self.finished and now < end:
+            _yield()                 # releases the GIL: the worker's last lines need it
+            now = time.perf_counter()
+        if self.finished:
+            return True
+        remaining = start + timeout - now
+        if remaining > 0.0:
+            return self._signal.acquire(timeout=remaining) or self.finished
         return self._signal.acquire(blocking=False) or self.finished
 
 
 class _Worker(threading.Thread):
     """The solver thread: takes jobs one at a time, never more than one in flight."""
 
-    def __init__(self, solve_fn):
+    def __init__(self):
         super().__init__(name='kite_mpc_solver', daemon=True)
-        self._solve_fn = solve_fn
         self._jobs = queue.SimpleQueue()
 
     def submit(self, job):
@@ -221,7 +242,7 @@ class _Worker(threading.Thread):
                 return
             t = time.perf_counter()
             try:
-                job.solution = self._solve_fn(job.request)
+                job.raw = job.run()
             except BaseException as exc:   # noqa: B902 - reported to the caller as EXCEPTION
                 job.error = exc
             job.solve_time = time.perf_counter() - t
@@ -248,7 +269,8 @@ class MpcController:
         self.sample_period = float(sample_period)
         self.ocp = KiteOcp(params)
         self.intervals = self.ocp.intervals
-        self._worker = _Worker(solve_fn if solve_fn is not None else self.ocp.solve)
+        self._solve_fn = solve_fn
+        self._worker = _Worker()
         self._worker.start()
         self._zeros = np.zeros(self.intervals)
         self._lock = threading.Lock()
@@ -368,27 +390,42 @@ class MpcController:
             return fallback(FallbackReason.LATE)        # worker busy: never queue a 2nd solve
         if job is not None:
             self._harvest(job)
-        baseline = evaluate(x0, self._zeros, par)
-        if not math.isfinite(baseline.objective):
-            return fallback(FallbackReason.NON_FINITE)
-        guess = (baseline.states, self._zeros)           # the u = 0 rollout (paper, §3.2)
-        if self._warm is not None:                       # or the shifted previous solution
+        guess = None
+        if self._warm is not None:                       # the shifted previous solution
             shifted = self._shift(*self._warm, k)
             trial = evaluate(x0, shifted, par)
             if trial.terminal_in_s1(self.params.terminal_tolerance):
                 guess = (trial.states, shifted)
+        if guess is None:                                # or the u = 0 rollout (paper, §3.2)
+            baseline = evaluate(x0, self._zeros, par)
+            if not math.isfinite(baseline.objective):
+                return fallback(FallbackReason.NON_FINITE)
+            guess = (baseline.states, self._zeros)
         deadline = t0 + budget - self.params.acceptance_reserve
         if time.perf_counter() >= deadline:
             return fallback(FallbackReason.LATE)
-        # All Python work of this thread is done before the hand-off, so that the worker
-        # runs uncontended for the GIL while this thread blocks.
-        job = _Job(OcpRequest(x0, par, *guess), k, epoch)
-        self._job = job
-        self._worker.submit(job)
-        if not job.wait(deadline - time.perf_counter()):
+        job = self._submit(OcpRequest(x0, par, *guess), k, epoch)
+        if baseline is None:    # the u = 0 rollout, computed while the worker solves
+            baseline = evaluate(x0, self._zeros, par)
+        if not job.wait(deadline - time.perf_counter(), self.params.spin_wait):
             return fallback(FallbackReason.LATE)
         self._harvest(job)
+        if not math.isfinite(baseline.objective):
+            return fallback(FallbackReason.NON_FINITE)
         return self._accept(job, x0, par, baseline, roll_g, fallback, t0)
+
+    def _submit(self, request, step_index, epoch):
+        """Hand one solve to the worker; the worker only runs C code (see _Job)."""
+        if self._solve_fn is None:
+            ocp = self.ocp
+            ocp.load(request)       # the buffers are free: the last job was harvested
+            job = _Job(request, step_index, epoch, ocp.run, lambda raw: ocp.unload())
+        else:
+            fn = self._solve_fn
+            job = _Job(request, step_index, epoch, lambda: fn(request), lambda raw: raw)
+        self._job = job
+        self._worker.submit(job)
+        return job
 
     def _accept(self, job, x0, par, baseline, roll_g, fallback, t0):
         prm = self.params
@@ -428,8 +465,18 @@ class MpcController:
     # -- warm start --------------------------------------------------------------------
 
     def _harvest(self, job):
-        """Keep a finished job's successful, finite answer within 2 abar as the next warm start."""
+        """
+        Collect a finished job's answer; keep it as the next warm start if it is good.
+
+        Sets ``job.solution`` (or ``job.error``); the warm start is kept if the answer is
+        successful, finite and within 2 abar.
+        """
         self._job = None
+        if job.error is None:
+            try:
+                job.solution = job.collect(job.raw)
+            except Exception as exc:   # reported as EXCEPTION by _accept
+                job.error = exc
         if job.epoch != self._epoch or job.error is not None or job.solution is None:
             return
         try:

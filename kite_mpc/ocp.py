@@ -740,6 +740,18 @@ class KiteOcp:
 
     def solve(self, request):
         """Solve the NLP from the request's guess; return the raw solution (unchecked)."""
+        self.load(request)
+        self.run()
+        return self.unload()
+
+    def load(self, request):
+        """
+        Write the request into the solver's input buffers (first third of :meth:`solve`).
+
+        ``load``, ``run``, ``unload`` split :meth:`solve` so that a worker thread can
+        do only ``run`` (C code, GIL released) while the caller does the Python work;
+        ``unload`` must come before the next ``load``.
+        """
         N = self.intervals
         par = np.asarray(request.parameters, dtype=float)
         v, L0, lift, mass, psi_max = (float(x) for x in par[:OFFSET_INDEX])
@@ -758,12 +770,21 @@ class KiteOcp:
         w0[self._ix] = xs.ravel()
         w0[self._iu] = request.guess_controls
         w0[self._iu] /= abar
-        self._in_p[:] = request.parameters
+        self._in_p[:] = par
         lbx, ubx = self._in_lbx, self._in_ubx
         lbx[:] = self._lbx
         ubx[:] = self._ubx
         lbx[:_NX] = ubx[:_NX] = xs[0]
+        self._loaded = (v, L0, abar, shift)
+
+    def run(self):
+        """Run the solver on the loaded buffers (the GIL is released meanwhile)."""
         self._solve_buf()
+
+    def unload(self):
+        """Return the solution of the last :meth:`run` as an OcpSolution."""
+        N = self.intervals
+        v, L0, abar, shift = self._loaded
         stats = self._solve_buf.stats()
         w = self._out_w
         states = w[self._ix].reshape(N + 1, _NX)

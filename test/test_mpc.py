@@ -293,6 +293,54 @@ def test_hung_solver_is_late_and_the_next_steps_still_answer_in_time():
         ctrl.close()
 
 
+def test_late_answer_of_the_real_solver_is_read_out_by_the_next_step_as_its_warm_start():
+    # the worker runs only ocp.run; the caller loads and unloads the solver's buffers
+    ctrl = MpcController(PARAMS, KITE, L0, DELTA)
+    ocp, loaded = ctrl.ocp, []
+    real_run, real_load = ocp.run, ocp.load
+    ocp.run = lambda: (time.sleep(0.1), real_run())
+    ocp.load = lambda request: (loaded.append(request), real_load(request))
+    lift = KITE.lift_force(25.0)
+    try:
+        r1 = ctrl.step(10.0, 0.2, 25.0, lift, 0.02)
+        assert r1.reason is FallbackReason.LATE and ctrl.busy and len(loaded) == 1
+        t_end = time.monotonic() + 10.0
+        while ctrl.busy and time.monotonic() < t_end:
+            time.sleep(0.001)
+        ocp.run = real_run
+        r2 = ctrl.step(10.0, 0.2, 25.0, lift, BUDGET)
+        assert r2.law == 'mpc', r2.reason
+        assert len(loaded) == 2 and not np.array_equal(loaded[1].guess_controls,
+                                                       np.zeros(ctrl.intervals))
+        cold = MpcController(PARAMS, KITE, L0, DELTA)
+        try:
+            fresh = cold.step(10.0, 0.2, 25.0, lift, BUDGET)   # same state, no warm start
+        finally:
+            cold.close()
+        assert fresh.law == 'mpc'
+        assert r2.objective == pytest.approx(fresh.objective, rel=1e-2, abs=1e-6)
+    finally:
+        ctrl.close()
+
+
+@pytest.mark.parametrize('spin', [0.0, 0.005, 1.0])
+def test_waiting_for_the_worker_spins_then_blocks_and_never_overruns_the_timeout(spin):
+    from kite_mpc.mpc import _Job
+    job = _Job(None, 1, 1, None, None)
+    t = time.perf_counter()
+    assert not job.wait(0.03, spin)                          # nobody finishes it
+    assert 0.03 <= time.perf_counter() - t < 0.03 + 0.02
+    for delay in (0.002, 0.015):                             # during and after the spin
+        job = _Job(None, 1, 1, None, None)
+        timer = threading.Timer(delay, job.finish)
+        timer.start()
+        t = time.perf_counter()
+        assert job.wait(1.0, spin)
+        assert time.perf_counter() - t < delay + 0.05
+        timer.join()
+    assert _Job(None, 1, 1, None, None).wait(0.0, spin) is False
+
+
 @pytest.mark.parametrize('state', [(math.nan, 0.1, 25.0), (10.0, math.inf, 25.0),
                                    (10.0, 0.1, 0.0), (10.0, 0.1, -3.0)])
 def test_non_finite_or_non_physical_state_falls_back_non_finite(controller, state):

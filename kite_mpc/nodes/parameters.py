@@ -175,6 +175,9 @@ SPECS: Tuple[Spec, ...] = (
          'mpc.max_iterations)', 1e-4, 60.0),
     Spec('mpc.acceptance_reserve', float, 's', 'part of the budget kept for the acceptance '
          'check', 0.0, 1.0),
+    Spec('mpc.spin_wait', float, 's', "poll for the solver's answer this long (yielding the "
+         'CPU), then block until the budget ends: a blocked thread can take 0.1-1 ms to wake',
+         0.0, 1.0),
     Spec('mpc.weight_distance', float, '1/s', 'quadratic cost weight of (d / L0)^2', 0.0, 1e6),
     Spec('mpc.weight_heading', float, '1/s', 'quadratic cost weight of (2 sin(eta2 / 2))^2',
          0.0, 1e6),
