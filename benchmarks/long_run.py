@@ -185,12 +185,16 @@ CORE_HEAD = (f"{'min':>11s} {'ticks':>7s} {'missed':>6s} {'MPC %':>6s} {'d RMS':
              f"{'d meas':>8s} {'RSS MB':>8s} {'wall s':>7s}  fallbacks")
 
 
-def _helpers():
-    spec = importlib.util.spec_from_file_location('ros_processes',
-                                                  ROOT / 'test' / 'ros_processes.py')
+def _load(name, relative):
+    """Import the module ``name`` from the file ROOT / ``relative``."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / relative)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _helpers():
+    return _load('ros_processes', 'test/ros_processes.py')
 
 
 def run_ros(duration, window, folder, namespace='/long_run', extra=None, progress=True):
@@ -213,6 +217,8 @@ def run_ros(duration, window, folder, namespace='/long_run', extra=None, progres
         while not stop.wait(min(window, 10.0)):
             samples.append((time.monotonic() - t0, rss_mb(process.proc.pid)))
     thread = threading.Thread(target=monitor, daemon=True)
+    host_stalls = _load('host_stalls', 'benchmarks/host_stalls.py')
+    watcher = host_stalls.Watcher(duration + 90.0)
     try:
         end = time.monotonic() + 60.0   # first ticks in the record (start-up)
         while time.monotonic() < end and (not record.exists() or
@@ -223,6 +229,7 @@ def run_ros(duration, window, folder, namespace='/long_run', extra=None, progres
     finally:
         stop.set()
         process.stop()
+        watcher.stop()
     thread.join(timeout=2.0)
     with open(record, newline='') as handle:
         rows_in = list(csv.DictReader(handle))
@@ -256,7 +263,10 @@ def run_ros(duration, window, folder, namespace='/long_run', extra=None, progres
         rows.append(w.row((i + 1) * window))
         if progress:
             print(_ros_line(rows[-1]), flush=True)
+    stalls = host_stalls.attribute([float(r['tick_time']) for r in rows_in], delta,
+                                   watcher.stalls(), 0.5 * delta, 0.015)
     finite_rss = [m for _, m in samples if math.isfinite(m)]
+    half = [m for t, m in samples if t >= 0.5 * duration and math.isfinite(m)]
     intervals = np.diff(publish)
     summary = {'exit_code': code, 'duration': float(publish[-1] - t_start),
                'ticks': len(rows_in), 'expected': last + 1,
@@ -267,7 +277,9 @@ def run_ros(duration, window, folder, namespace='/long_run', extra=None, progres
                'fallbacks': dict(sum((Counter(r['fallbacks']) for r in rows), Counter())),
                'rss_start_mb': rss_start,
                'rss_end_mb': finite_rss[-1] if finite_rss else math.nan,
-               'rss_max_mb': max(finite_rss) if finite_rss else math.nan}
+               'rss_max_mb': max(finite_rss) if finite_rss else math.nan,
+               'rss_second_half_growth_mb': half[-1] - half[0] if half else math.nan,
+               'long_intervals': stalls}
     return rows, summary
 
 
@@ -325,7 +337,10 @@ def main(argv=None):
               f"{summary['expected']} expected, {summary['missed']} missed, longest interval "
               f"{summary['max_interval'] * 1e3:.0f} ms, max |roll| {summary['max_abs_roll']:.4f} "
               f"rad, RSS {summary['rss_start_mb']:.1f} -> {summary['rss_end_mb']:.1f} MB "
-              f"(max {summary['rss_max_mb']:.1f}), fallbacks {_reasons(summary['fallbacks'])}")
+              f"(max {summary['rss_max_mb']:.1f}; second half {summary['rss_second_half_growth_mb']:+.1f}), "
+              f"fallbacks {_reasons(summary['fallbacks'])}")
+        print('ros: ' + _load('host_stalls', 'benchmarks/host_stalls.py').describe_attribution(
+            summary['long_intervals'], 'tick intervals'))
         out['ros'] = {'windows': rows, 'summary': summary}
     print(f'load average after: {os.getloadavg()[0]:.2f}')
     if args.json:

@@ -34,7 +34,9 @@ run ``--warmup`` s, then measures for ``--duration`` s (default 60):
 * the share of MPC commands and the fallback reasons.
 
 A bare ``time.sleep`` loop of period delta in this process is measured first as the
-machine's own baseline: the loop cannot be more regular than that. Target: jitter p99
+machine's own baseline: the loop cannot be more regular than that; then a bare rclpy
+timer (one node, a SingleThreadedExecutor, nothing else): a ROS node's floor; the host's stalls of
+a spinning thread (``host_stalls.py``) are probed for 5 s before and after. Target: jitter p99
 <= 1 ms at delta = 50 ms. ``--realtime PRIO`` starts the executables with ``chrt -f
 PRIO`` (SCHED_FIFO; needs root or an rtprio limit), as a real deployment would.
 Not a test: numbers depend on the machine and on what else runs on it.
@@ -56,13 +58,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load_helpers():
-    """Import test/ros_processes.py (the process and probe helpers of the tests)."""
-    spec = importlib.util.spec_from_file_location('ros_processes',
-                                                  ROOT / 'test' / 'ros_processes.py')
+def _load(name, relative):
+    """Import the module ``name`` from the file ROOT / ``relative``."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / relative)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _load_helpers():
+    """Import test/ros_processes.py (the process and probe helpers of the tests)."""
+    return _load('ros_processes', 'test/ros_processes.py')
 
 
 def claim_domain_id():
@@ -99,11 +105,42 @@ def baseline(delta, duration):
             'expected': int(round(duration / delta))}
 
 
-def measure(helpers, kind, duration, warmup, delta, folder, extra=None):
-    """Run one topology (``extra``: more -p parameters) and return its timing figures."""
+def rclpy_baseline(delta, duration):
+    """Measure a bare rclpy timer of period ``delta``: one node, nothing else to do."""
+    from rclpy.executors import SingleThreadedExecutor
+    node = rclpy_module().create_node('bench_bare_timer')
+    fired = []
+    node.create_timer(delta, lambda: fired.append(time.monotonic()))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    end = time.monotonic() + duration
+    try:
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    return {'timer_jitter': jitter(fired, delta), 'count': len(fired),
+            'expected': int(round(duration / delta))}
+
+
+def rclpy_module():
+    """Return rclpy (imported late: ROS_DOMAIN_ID is set first)."""
+    import rclpy
+    return rclpy
+
+
+def measure(helpers, kind, duration, warmup, delta, folder, extra=None, stalls=None):
+    """
+    Run one topology (``extra``: more -p parameters) and return its timing figures.
+
+    ``stalls``: the host_stalls module; its idle watcher runs alongside and the timer's
+    long intervals are set against the stalls it saw.
+    """
     namespace = f'/bench_{kind}'
     record = folder / f'{kind}.csv'
     probe = helpers.Probe(namespace, name=f'bench_probe_{kind}')
+    watcher = stalls.Watcher(duration + warmup + 120.0) if stalls else None
     topology = helpers.Topology(kind, namespace, dict(extra or {}, record_file=str(record)),
                                 log_dir=folder)
     try:
@@ -117,6 +154,8 @@ def measure(helpers, kind, duration, warmup, delta, folder, extra=None):
     finally:
         codes = topology.stop(signal.SIGINT)
         probe.close()
+        if watcher:
+            watcher.stop()
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle)
                 if t0_wall <= float(r['publish_time']) < t0_wall + duration]
@@ -132,12 +171,28 @@ def measure(helpers, kind, duration, warmup, delta, folder, extra=None):
         'publish_jitter': jitter(published, delta), 'timer_jitter': jitter(fired, delta),
         'latency': stats(latency), 'step_time': stats(step),
         'mpc_share': laws['mpc'] / max(1, len(rows)), 'fallbacks': dict(reasons),
+        'timer_stalls': _stall_lines(stalls, fired, delta, watcher),
     }
+
+
+def _stall_lines(stalls, fired, delta, watcher):
+    """Return the timer's jitter > 1 ms and its long intervals set against the stalls."""
+    if watcher is None:
+        return None
+    seen = watcher.stalls()
+    return [stalls.attribute(fired, delta, seen, 1e-3, 1e-3),
+            stalls.attribute(fired, delta, seen, 0.5 * delta, 0.015)]
 
 
 def _ms(d):
     return (f"{d['p50'] * 1e3:6.2f} {d['p90'] * 1e3:6.2f} {d['p99'] * 1e3:6.1f} "
             f"{d['max'] * 1e3:6.1f} {100 * d['le_1ms']:4.0f}%")
+
+
+def describe_stalls(attribution, what):
+    """Return host_stalls.describe_attribution's line (the module is loaded by main)."""
+    return _load('host_stalls', 'benchmarks/host_stalls.py').describe_attribution(
+        attribution, what)
 
 
 def report(results, delta):
@@ -160,6 +215,8 @@ def report(results, delta):
     for r in results:
         if r.get('fallbacks'):
             print(f"fallbacks {r['topology']}: {r['fallbacks']}")
+        for attribution in r.get('timer_stalls') or []:
+            print(f"{r['topology']}: {describe_stalls(attribution, 'timer intervals')}")
 
 
 def main(argv=None):
@@ -197,21 +254,32 @@ def main(argv=None):
     folder = Path(tempfile.mkdtemp(prefix='kite_mpc_bench_'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]}, load average '
           f'{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores, records in {folder}')
+    host_stalls = _load('host_stalls', 'benchmarks/host_stalls.py')
+    stalls_before = host_stalls.probe(5.0)
+    print(host_stalls.describe(stalls_before), flush=True)
     results = [dict(baseline(delta, min(args.duration, 20.0)), topology='sleep baseline')]
     rclpy.init()
     try:
+        print(f'measuring a bare rclpy timer for {min(args.duration, 20.0):g} s ...', flush=True)
+        results.append(dict(rclpy_baseline(delta, min(args.duration, 20.0)),
+                            topology='bare rclpy timer'))
         for kind in args.topology:
             print(f'measuring {kind} for {args.duration:g} s ...', flush=True)
             results.append(measure(helpers, kind, args.duration, args.warmup, delta, folder,
-                                   extra))
+                                   extra, host_stalls))
     finally:
         helpers.kill_leftovers()
         rclpy.try_shutdown()
+    stalls_after = host_stalls.probe(5.0)
     report(results, delta)
+    print(f'before: {host_stalls.describe(stalls_before)}')
+    print(f'after:  {host_stalls.describe(stalls_after)}')
     print(f'load average after: {os.getloadavg()[0]:.2f}')
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        Path(args.json).write_text(json.dumps(
+            {'host_stalls': {'before': stalls_before, 'after': stalls_after},
+             'results': results}, indent=2))
     return 0
 
 

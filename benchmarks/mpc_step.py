@@ -55,6 +55,7 @@ from pathlib import Path
 import sys
 import time
 
+import host_stalls
 import numpy as np
 
 from kite_mpc import local_model as lm
@@ -99,27 +100,6 @@ def pace(ctrl, t_step):
     """Emulate the node's timer when a solve is still running: the next tick is delta later."""
     if ctrl.busy:
         time.sleep(max(0.0, t_step + SAMPLE_PERIOD - time.perf_counter()))
-
-
-def stall_probe(seconds=2.0, gap=1e-4):
-    """
-    Spin on the clock for ``seconds``; return the host's stalls of this thread.
-
-    On a virtual machine the host can take the CPU away from the guest without the guest
-    seeing it (no steal time reported); a spinning thread sees it as a jump of the clock.
-    Returns (stalls per s, mean stall [ms], max stall [ms], share of the time stalled).
-    """
-    gaps = []
-    last = start = time.perf_counter()
-    while last - start < seconds:
-        now = time.perf_counter()
-        if now - last > gap:
-            gaps.append(now - last)
-        last = now
-    if not gaps:
-        return 0.0, 0.0, 0.0, 0.0
-    return (len(gaps) / seconds, 1e3 * float(np.mean(gaps)), 1e3 * max(gaps),
-            sum(gaps) / seconds)
 
 
 def timed_step(ctrl, repeats, *args):
@@ -258,10 +238,7 @@ def main(argv=None):
     print(f'# parameters from {args.params_file}: {kite}')
     print('# MpcParams: ' + ', '.join(f'{f.name}={getattr(defaults, f.name)!r}'
                                       for f in fields(defaults)))
-    rate, mean_stall, max_stall, share = stall_probe()
-    print(f'# host stalls seen by a spinning thread over 2 s: {rate:.0f}/s, mean '
-          f'{mean_stall:.2f} ms, max {max_stall:.1f} ms, {100 * share:.1f} % of the time '
-          '(0 on a quiet machine; a step that meets one takes that much longer)')
+    print(f'# {host_stalls.describe(host_stalls.probe())}')
     rows = []
     for n_int in [int(s) for s in args.intervals.split(',')]:
         for label, prm in configurations(names, replace(defaults, intervals=n_int)):

@@ -22,15 +22,18 @@ Child processes started by the tests inherit both variables.
 """
 
 import os
+import sys
 import tempfile
 
 import pytest
 
 _held_lock = None   # the claimed domain's lock file, open for the whole session
+_config = None      # the session's pytest config (pytest_configure)
 
 
 def pytest_configure(config):
-    global _held_lock
+    global _held_lock, _config
+    _config = config
     if 'KITE_MPC_TEST_DOMAIN_ID' not in os.environ:
         from ros_processes import claim_domain_id
         domain_id, _held_lock = claim_domain_id()
@@ -55,6 +58,21 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker('integration') and not item.get_closest_marker('flaky'):
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
+
+
+def pytest_runtest_logreport(report):
+    """Print why an integration test is tried again (the rerun summary has no traceback)."""
+    if report.outcome == 'rerun' and report.longrepr is not None:
+        crash = getattr(report.longrepr, 'reprcrash', None)
+        why = crash.message if crash is not None else str(report.longrepr)
+        lines = why.strip().splitlines() or ['?']
+        where = f' ({crash.path}:{crash.lineno})' if crash is not None else ''
+        line = f'RERUN {report.nodeid} [{report.when}]: {lines[0][:300]}{where}'
+        reporter = _config.pluginmanager.get_plugin('terminalreporter') if _config else None
+        if reporter is not None:
+            reporter.write_line(line)
+        else:
+            print(line, file=sys.stderr, flush=True)
 
 
 def pytest_collection_finish(session):
