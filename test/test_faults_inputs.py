@@ -16,15 +16,19 @@
 Fault table, input rows: bad kite_state and guidance messages, the kite outside the domain.
 
 One ``controller`` process with ``external_kite`` (no plant): the test is the kite. A
-feeder thread publishes a VALID kite state every FEED_PERIOD and, half a period later,
+feeder thread publishes a VALID kite state every FEED_PERIOD and, FAULT_OFFSET later,
 at most one faulty message (kite_state or guidance), so the node under test always has
-a valid input and each faulty one is taken before the next valid one overwrites it
-(the subscriptions keep the newest message only). Each test then checks the invariant
+a valid input and each faulty one is normally taken before the next valid one
+overwrites it (the subscriptions keep the newest message only). A stall of the node
+longer than the remaining FEED_PERIOD - FAULT_OFFSET does let the next valid message
+overwrite a faulty one, legitimately: the kinds of fault not counted are then sent
+again, up to SEND_ROUNDS times in all (a kind never counted fails the test). Each test then checks the invariant
 of the fault table over its window: roll_cmd once per delta (count vs elapsed time,
 loop_checks.check_regular), every |roll_cmd| <= psi_max, the process alive; and the
 diagnostic counter that names the fault.
 """
 
+from collections import Counter
 from dataclasses import asdict
 import math
 import queue
@@ -46,10 +50,13 @@ PSI_MAX = SHIPPED['kite.psi_max']           # [rad]
 RADIUS = SHIPPED['kite.tether_length']      # [m]
 FEED_PERIOD = 0.1    # [s] valid kite states at 10 Hz (fresh: < mpc.state_timeout 0.25 s)
 DIAG_PERIOD = 0.25   # [s] diagnostics.period of the process under test
+FAULT_OFFSET = 0.02  # [s] a faulty message goes out this long after a valid one
 #: share of the faulty messages that may go uncounted: a stall of the node's thread
-#: longer than FEED_PERIOD / 2 lets the next valid message overwrite a faulty one in
-#: the depth-1 subscription (seen for 1 message in 40 on the loaded 2-core VM).
-UNCOUNTED = 0.1
+#: longer than FEED_PERIOD - FAULT_OFFSET lets the next valid message overwrite a faulty
+#: one in the depth-1 subscription (seen for up to 5 messages in 43 on the 2-vCPU VM
+#: while its host stalled it for up to 160 ms: benchmarks/host_stalls.py).
+UNCOUNTED = 0.2
+SEND_ROUNDS = 3      # sends of a kind of fault before it must have been counted
 #: the valid kite: 5 deg above the crossing of the eight, flying east at 25 m/s.
 VALID = dict(phi=0.0, beta=math.radians(31.0), phi_dot=25.0 / (RADIUS * math.cos(0.54)),
              beta_dot=0.0)
@@ -83,7 +90,7 @@ class Feeder:
                 self.state_pub.publish(msgs.kite_state_message(
                     stamp, s['phi'], s['beta'], s['phi_dot'], s['beta_dot']))
                 self.last_ns = stamp
-            self._sleep_until(next_t + 0.5 * FEED_PERIOD)
+            self._sleep_until(next_t + FAULT_OFFSET)
             try:
                 topic, make = self.faults.get_nowait()
             except queue.Empty:
@@ -161,16 +168,29 @@ def wait_until_fresh(loop):
     assert ok, 'the mpc node did not recover from stale guidance'
 
 
-def check_counted(faults, before, after, prefix):
-    """Check that every kind of fault was counted under its reason code, and nearly all."""
-    report = {}
-    for code in sorted({c for c, _ in faults}):
-        sent = sum(c == code for c, _ in faults)
-        got = after.get(prefix + code, 0) - before.get(prefix + code, 0)
-        report[code] = (got, sent)
-    counted = sum(got for got, _ in report.values())
-    ok = (all(1 <= got <= sent for got, sent in report.values())
-          and counted >= (1.0 - UNCOUNTED) * len(faults))
+def send_until_counted(loop, topic, faults, node, prefix):
+    """
+    Send ``faults`` [(reason code, make)] on ``topic``; check the counters of ``node``.
+
+    Every kind of fault must be counted under its reason code, and nearly all of the
+    messages sent: kinds not counted yet are sent again (see the module doc).
+    """
+    before = counters(loop, node, prefix)
+    sent, pending = Counter(), list(faults)
+    for _ in range(SEND_ROUNDS):
+        loop.feeder.send(topic, [make for _, make in pending])
+        sent.update(code for code, _ in pending)
+        time.sleep(2 * DIAG_PERIOD)
+        after = counters(loop, node, prefix)
+        got = {code: after.get(prefix + code, 0) - before.get(prefix + code, 0)
+               for code in sent}
+        missing = {code for code, n in got.items() if n == 0}
+        if not missing:
+            break
+        pending = [(code, make) for code, make in faults if code in missing]
+    report = {code: (got[code], sent[code]) for code in sorted(sent)}
+    ok = (all(1 <= n <= sent[code] for code, n in got.items())
+          and sum(got.values()) >= (1.0 - UNCOUNTED) * sum(sent.values()))
     assert ok, f'(counted, sent) per reason: {report}'
 
 
@@ -214,13 +234,9 @@ def kite_state_faults():
 
 
 def test_malformed_kite_states_are_rejected_and_counted_while_roll_cmd_goes_on(loop):
-    faults = kite_state_faults()
-    before = counters(loop, 'guidance', 'kite_state_rejected_')
     t0 = time.monotonic()
-    loop.feeder.send('kite_state', [make for _, make in faults])
-    time.sleep(2 * DIAG_PERIOD)
-    after = counters(loop, 'guidance', 'kite_state_rejected_')
-    check_counted(faults, before, after, 'kite_state_rejected_')
+    send_until_counted(loop, 'kite_state', kite_state_faults(), 'guidance',
+                       'kite_state_rejected_')
     check_loop_survives(loop, t0)
 
 
@@ -258,12 +274,8 @@ def test_malformed_guidance_is_rejected_by_the_mpc_node_while_roll_cmd_goes_on(l
                ('out_of_range', lambda now, last: _guidance(now, sample, K_GL=-1.5)),
                ('bad_value', lambda now, last: _guidance(now, sample, region=4.0)),
                ('bad_value', lambda now, last: _guidance(now, sample, speed=0.0))]
-    before = counters(loop, 'mpc', 'guidance_rejected_')
     t0 = time.monotonic()
-    loop.feeder.send('guidance', [make for _, make in faults])
-    time.sleep(2 * DIAG_PERIOD)
-    after = counters(loop, 'mpc', 'guidance_rejected_')
-    check_counted(faults, before, after, 'guidance_rejected_')
+    send_until_counted(loop, 'guidance', faults, 'mpc', 'guidance_rejected_')
     check_loop_survives(loop, t0)
     assert '(out_of_range)' in loop.process.output()
 
