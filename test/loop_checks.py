@@ -16,8 +16,9 @@
 Checks of the running closed loop, shared by the one- and three-process test modules.
 
 So ``controller`` and plant + guidance + mpc are held to the very same behaviour.
-Tolerances are stated here once; times are taken at the receiving test process on a
-2-core machine shared with other work, so they include DDS delivery and scheduling. On
+Tolerances are stated here once; roll_cmd times are the middleware's reception times in
+the test process (ros_processes.Probe) on a 2-core machine shared with other work, so
+they include DDS delivery but not the test process's own Python scheduling. On
 this (virtual) machine even a bare ``time.sleep`` loop shows stalls of ~50 ms now and
 then (and more while other jobs run), so the checks bound the count and the median
 tightly and the single worst interval loosely; benchmarks/loop_timing.py measures the

@@ -154,6 +154,10 @@ class Probe:
         self.node = rclpy.create_node(name, namespace=namespace)
         self.lock = threading.Lock()
         self.roll = deque(maxlen=20000)      # (receive time [s, monotonic], value [rad])
+        #: roll_cmd receive times are the middleware's (MessageInfo received_timestamp,
+        #: taken by the DDS thread as the sample arrives), not the Python callback's:
+        #: this process's own scheduling (GIL, executor) is not the node's jitter
+        self._wall_to_monotonic = time.monotonic() - time.time()
         self.guidance = deque(maxlen=20000)  # (receive time, GuidanceSample)
         self.states = deque(maxlen=20000)    # (receive time, KiteStateSample)
         self.diagnostics = defaultdict(lambda: deque(maxlen=200))  # name -> (t, status)
@@ -174,9 +178,12 @@ class Probe:
         while not self._stop.is_set():
             self._executor.spin_once(timeout_sec=0.05)
 
-    def _on_roll(self, msg):
+    def _on_roll(self, msg, info):
+        received = info.get('received_timestamp', 0) if isinstance(info, dict) else 0
+        now = time.monotonic()
+        t = received * 1e-9 + self._wall_to_monotonic if received > 0 else now
         with self.lock:
-            self.roll.append((time.monotonic(), msg.data))
+            self.roll.append((min(t, now), msg.data))
 
     def _on_guidance(self, msg):
         try:
