@@ -23,9 +23,9 @@ overwrites it (the subscriptions keep the newest message only). A stall of the n
 longer than the remaining FEED_PERIOD - FAULT_OFFSET does let the next valid message
 overwrite a faulty one, legitimately: the kinds of fault not counted are then sent
 again, up to SEND_ROUNDS times in all (a kind never counted fails the test). Each test
-then checks the invariant of the fault table over its window: roll_cmd once per delta (count vs elapsed time,
-loop_checks.check_regular), every |roll_cmd| <= psi_max, the process alive; and the
-diagnostic counter that names the fault.
+then checks the invariant of the fault table over its window: roll_cmd once per delta
+(count vs elapsed time, loop_checks.check_regular), every |roll_cmd| <= psi_max, the
+process alive; and the diagnostic counter that names the fault.
 """
 
 from collections import Counter

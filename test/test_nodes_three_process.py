@@ -96,22 +96,33 @@ def test_guidance_node_rejects_malformed_kite_states_and_keeps_going(loop):
     from kite_mpc.nodes import messages as msgs
     probe = loop.probe
     publisher = probe.node.create_publisher(msgs.JointState, 'kite_state', msgs.CONTROL_QOS)
+
+    def rejected(since):
+        s = probe.last_status('guidance', since=since)
+        return int(diag_values(s).get('kite_state_rejected_misnamed', 0)) if s else None
+    # The plant publishes kite_state at 50 Hz too: a malformed message not taken within
+    # 20 ms is overwritten in the depth-1 subscription (a stall), so up to 10 are sent
+    # until 3 are counted; every count must be one of the messages sent.
+    sent = 0
     try:
         time.sleep(1.0)   # discovery of the new publisher
-        for _ in range(3):
+        t0 = time.monotonic()
+        before = probe.wait_for(lambda: rejected(t0), 5.0)
+        assert before is not None, 'no /diagnostics from the guidance node'
+        while sent < 10:
             m = msgs.kite_state_message(probe.node.get_clock().now().nanoseconds, 0.0, 0.5,
                                         0.1, 0.0)
             m.name = ['phi', 'beta']
             publisher.publish(m)
+            sent += 1
             time.sleep(0.1)
+            if sent >= 3 and (rejected(t0) or 0) - before >= 3:
+                break
     finally:
         probe.node.destroy_publisher(publisher)
-    t0 = time.monotonic()
-
-    def counted():
-        s = probe.last_status('guidance', since=t0)
-        return s is not None and int(diag_values(s).get('kite_state_rejected_misnamed', 0)) >= 3
-    assert probe.wait_for(counted, 5.0)
+    t1 = time.monotonic()
+    assert probe.wait_for(lambda: (rejected(t1) or 0) - before >= 3, 5.0), (sent, before)
+    assert rejected(t1) - before <= sent
     assert loop.process('guidance').alive()
     assert '(misnamed)' in loop.process('guidance').output()
     checks.check_roll_cmd_rate(probe)
