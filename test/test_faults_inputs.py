@@ -323,7 +323,7 @@ def test_valid_but_extreme_kite_states_get_a_bounded_command_every_tick(loop, na
     t0 = time.monotonic()
     loop.feeder.state = dict(VALID, **state)
     try:
-        time.sleep(2.0)
+        time.sleep(checks.RATE_WINDOW)   # the window the count tolerance is stated for
         level, values, message = status(loop, 'mpc', time.monotonic())
     finally:
         loop.feeder.state = dict(VALID)
