@@ -29,7 +29,6 @@ many of a loop's irregular intervals overlap one, and how many would by chance.
 """
 
 import argparse
-import json
 from pathlib import Path
 import signal
 import subprocess
@@ -72,26 +71,25 @@ def describe(stalls):
 
 
 def watch(seconds, path):
-    """Sleep in SLEEP steps for ``seconds``; write the late wake-ups to ``path`` (JSON)."""
-    stalls = []
+    """Sleep in SLEEP steps for ``seconds``; append each late wake-up to ``path``."""
     end = time.time() + seconds
-    try:
-        while time.time() < end:
-            t = time.time()
-            time.sleep(SLEEP)
-            t_back = time.time()
-            if t_back - t > SLEEP + LATE:
-                stalls.append((t, t_back))
-    except KeyboardInterrupt:   # Watcher.stop
-        pass
-    Path(path).write_text(json.dumps(stalls))
+    with open(path, 'a', buffering=1) as out:    # a line per stall, kept if killed
+        try:
+            while time.time() < end:
+                t = time.time()
+                time.sleep(SLEEP)
+                t_back = time.time()
+                if t_back - t > SLEEP + LATE:
+                    out.write(f'{t:.6f} {t_back:.6f}\n')
+        except KeyboardInterrupt:   # Watcher.stop
+            pass
 
 
 class Watcher:
     """An idle process that records the machine's stalls while a benchmark runs."""
 
     def __init__(self, seconds):
-        self._path = Path(tempfile.mkdtemp(prefix='kite_mpc_stalls_')) / 'stalls.json'
+        self._path = Path(tempfile.mkdtemp(prefix='kite_mpc_stalls_')) / 'stalls.txt'
         self._proc = subprocess.Popen([sys.executable, __file__, '--watch', str(self._path),
                                        '--seconds', str(seconds)])
 
@@ -108,9 +106,11 @@ class Watcher:
             self._proc.kill()
             self._proc.wait()
         try:
-            return [tuple(x) for x in json.loads(self._path.read_text())]
-        except (OSError, ValueError):
+            lines = self._path.read_text().splitlines()
+        except OSError:
             return []
+        return [tuple(float(x) for x in line.split()) for line in lines
+                if len(line.split()) == 2]
 
 
 def attribute(times, delta, stalls, tolerance, min_stall, seed=0):
@@ -160,7 +160,7 @@ def describe_attribution(a, what='intervals'):
 if __name__ == '__main__':
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     ap.add_argument('--seconds', type=float, default=5.0)
-    ap.add_argument('--watch', default='', help='run as the idle watcher, write JSON here')
+    ap.add_argument('--watch', default='', help='run as the idle watcher, write to this file')
     args = ap.parse_args()
     if args.watch:
         watch(args.seconds, args.watch)
