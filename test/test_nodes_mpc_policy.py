@@ -217,18 +217,21 @@ def test_running_node_describes_its_parameters_with_unit_range_and_policy(node):
 
 def test_failed_solver_rebuild_is_reverted_while_the_ticks_go_on(node):
     probe = node.probe
+    _feed(probe, _Output(d=4.0, eta2=0.0), 0.5)
+    status = probe.wait_for(lambda: probe.last_status('mpc'), 3.0)
+    failures = int(diag_values(status).get('solver_rebuild_failures', 0))   # a rerun: > 0
     t0 = time.monotonic()
     (ok, reason), = probe.set_parameters(
         'mpc', {'mpc.jit': True, 'mpc.jit_compiler': 'no_such_compiler'}, atomically=True)
     assert ok, reason   # accepted: the build runs on its own thread
-    _feed(probe, _Output(d=4.0, eta2=0.0), 2.5)
+    _feed(probe, _Output(d=4.0, eta2=0.0), checks.RATE_WINDOW + 0.5)
 
     def reverted():
         values = probe.get_parameters('mpc', ['mpc.jit', 'mpc.jit_compiler'])
         return values == {k: _SHIPPED[k] for k in ('mpc.jit', 'mpc.jit_compiler')}
     assert probe.wait_for(reverted, 10.0, period=0.5), node.output()[-2000:]
     status = probe.wait_for(lambda: probe.last_status('mpc', since=time.monotonic() - 1.0), 3.0)
-    assert int(diag_values(status)['solver_rebuild_failures']) == 1
+    assert int(diag_values(status)['solver_rebuild_failures']) == failures + 1
     assert 'cannot rebuild the MPC' in node.output()
-    rolls = [t for t, _ in probe.rolls_since(t0 + 0.5) if t < t0 + 2.5]
-    checks.check_regular(rolls, 2.0)
+    rolls = [t for t, _ in probe.rolls_since(t0 + 0.5) if t < t0 + 0.5 + checks.RATE_WINDOW]
+    checks.check_regular(rolls, checks.RATE_WINDOW)
