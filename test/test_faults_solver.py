@@ -38,7 +38,7 @@ from kite_mpc.nodes.mpc_node import FAULT_INJECTION_ENV
 pytestmark = pytest.mark.integration
 SHIPPED = params.load_yaml_values(params.default_params_file())
 PSI_MAX = SHIPPED['kite.psi_max']      # [rad]
-WINDOW = 4.0                           # [s] observed per mode
+WINDOW = checks.RATE_WINDOW            # [s] observed per mode (the count tolerance's window)
 ON_PATH = 8.0                          # [m] |d| stays below this (starts on the path)
 #: fallback reasons each mode must produce (garbage: NaN, outside U, failed, misshapen)
 EXPECTED = {'raise': {'exception'}, 'hang': {'late'},
@@ -74,17 +74,22 @@ def loops(ros, tmp_path_factory):
         for loop in out.values():
             checks.wait_for_commands(loop.probe)
         time.sleep(1.0)
-        t0 = time.monotonic()
-        before = {m: _status(loop) for m, loop in out.items()}
-        time.sleep(WINDOW)
-        for mode, loop in out.items():
-            loop.t0, loop.t1 = t0, time.monotonic()
-            loop.before, loop.after = before[mode], _status(loop)
+        observe(out)
         yield out
     finally:
         for loop in out.values():
             loop.process.stop()
             loop.probe.close()
+
+
+def observe(loops):
+    """Observe every loop over one WINDOW: its t0, t1 and diagnostics before and after."""
+    t0 = time.monotonic()
+    before = {m: _status(loop) for m, loop in loops.items()}
+    time.sleep(WINDOW)
+    for mode, loop in loops.items():
+        loop.t0, loop.t1 = t0, time.monotonic()
+        loop.before, loop.after = before[mode], _status(loop)
 
 
 def _status(loop):
@@ -102,7 +107,11 @@ def _delta(loop, key):
 def test_broken_solver_still_gives_a_bounded_command_every_tick(loops, mode):
     loop = loops[mode]
     rolls = [(t, v) for t, v in loop.probe.rolls_since(loop.t0) if t < loop.t1]
-    checks.check_regular([t for t, _ in rolls], loop.t1 - loop.t0)
+    try:
+        checks.check_regular([t for t, _ in rolls], loop.t1 - loop.t0)
+    except AssertionError:
+        observe(loops)   # a rerun (conftest) judges a fresh window, not the same data again
+        raise
     assert max(abs(v) for _, v in rolls) <= PSI_MAX
     assert loop.process.alive(), loop.process.output()[-3000:]
 
