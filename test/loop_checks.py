@@ -148,18 +148,23 @@ def check_starved_budget(probe):
         time.sleep(1.5)   # let the diagnostics window turn over
         _, before, _ = mpc_status(probe)
         t0 = time.monotonic()
-        time.sleep(3.0)
+        time.sleep(RATE_WINDOW)
         times = np.array([t for t, _ in probe.rolls_since(t0)])
+        t1 = time.monotonic()
         level, after, message = mpc_status(probe)
     finally:
         (ok, reason), = probe.set_parameters('mpc', {'mpc.solve_budget': SHIPPED_BUDGET})
         assert ok, reason
-    check_regular(times, 3.0)
-    ticks = int(after['published']) - int(before['published'])
-    misses = int(after['deadline_misses']) - int(before['deadline_misses'])
-    mpc = int(after['mpc_commands']) - int(before['mpc_commands'])
-    assert ticks >= (1.0 - COUNT_TOLERANCE) * 3.0 / DELTA
+    check_regular(times[times < t1], t1 - t0)
+
+    def grew(key):
+        return int(after[key]) - int(before[key])
+    ticks, misses, mpc = grew('published'), grew('deadline_misses'), grew('mpc_commands')
+    # a host stall longer than mpc.state_timeout can make a tick stale: it sends the stale
+    # policy's command without a solve, so it is no deadline miss
+    stale = grew('hold_commands') + grew('loiter_commands')
+    assert ticks >= (1.0 - COUNT_TOLERANCE) * RATE_WINDOW / DELTA
     assert mpc == 0, 'no MPC command can be on time with a 1 us budget'
-    assert misses == ticks, (misses, ticks)
+    assert misses + stale == ticks and stale <= COUNT_TOLERANCE * ticks, (misses, stale, ticks)
     assert after['last_law'] == 'guidance'
     assert level == 1 and 'deadline' in message   # WARN while it misses

@@ -122,7 +122,11 @@ def test_broken_solver_answers_are_never_used_and_the_reason_is_counted(loops, m
     ticks = _delta(loop, 'published')
     assert ticks >= (1.0 - checks.COUNT_TOLERANCE) * WINDOW / checks.DELTA
     assert _delta(loop, 'mpc_commands') == 0
-    assert _delta(loop, 'guidance_commands') == ticks
+    # every command is the guidance law's; a host stall longer than mpc.state_timeout can
+    # make a few ticks stale, and those send the stale policy's hold (or loiter) command
+    stale = _delta(loop, 'hold_commands') + _delta(loop, 'loiter_commands')
+    assert _delta(loop, 'guidance_commands') + stale == ticks
+    assert stale <= checks.COUNT_TOLERANCE * ticks, loop.after[1]
     got = {r for r in EXPECTED[mode] if _delta(loop, f'fallback_{r}') > 0}
     assert got == EXPECTED[mode], loop.after[1]
     level, values, message = loop.after
