@@ -35,7 +35,6 @@ period under load with a loose tolerance).
 
 import argparse
 import contextlib
-import importlib.util
 import json
 import os
 from pathlib import Path
@@ -44,20 +43,13 @@ import sys
 import tempfile
 import time
 
-ROOT = Path(__file__).resolve().parent
+import loop_timing
 
 #: the busy loop each load process runs (pinned to one core, then spinning).
 BUSY_CODE = ('import os, sys\n'
              'os.sched_setaffinity(0, {int(sys.argv[1])})\n'
              'while True:\n'
              '    pass\n')
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / f'{name}.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def default_busy_core():
@@ -152,12 +144,11 @@ def main(argv=None):
     parser.add_argument('--json', default='', help='write the figures to this file')
     args = parser.parse_args(argv)
 
-    timing = _load('loop_timing')
-    helpers = timing._load_helpers()
+    helpers = loop_timing._load_helpers()
     if args.pin_nodes is not None:
         helpers.PREFIX[:] = ['taskset', '-c', str(args.pin_nodes)]
     if 'ROS_DOMAIN_ID' not in os.environ:
-        domain, _lock = timing.claim_domain_id()
+        domain, _lock = loop_timing.claim_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='kite_mpc_bench_log_'))
@@ -176,13 +167,14 @@ def main(argv=None):
             print(f'{kind}: idle for {args.duration:g} s ...', flush=True)
             sub = folder / 'idle'
             sub.mkdir(exist_ok=True)
-            idle = timing.measure(helpers, kind, args.duration, args.warmup, delta, sub)
+            idle = loop_timing.measure(helpers, kind, args.duration, args.warmup, delta, sub)
             print(f'{kind}: with {args.busy} busy process(es) on core {core} ...', flush=True)
             sub = folder / 'loaded'
             sub.mkdir(exist_ok=True)
             with busy_load(args.busy, core) as procs:
                 share = cpu_share([p.pid for p in procs], 1.0)
-                loaded = timing.measure(helpers, kind, args.duration, args.warmup, delta, sub)
+                loaded = loop_timing.measure(helpers, kind, args.duration, args.warmup,
+                                             delta, sub)
             loaded.update(busy=args.busy, busy_core=core, busy_cpu=share,
                           pinned=args.pin_nodes)
             pairs.append((kind, idle, loaded))

@@ -44,7 +44,6 @@ Exit code 0; the numbers depend on the machine and on what else runs on it.
 import argparse
 from collections import Counter
 import csv
-import importlib.util
 import json
 import math
 import os
@@ -53,9 +52,9 @@ import tempfile
 import threading
 import time
 
+import host_stalls
+import loop_timing
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def rss_mb(pid='self'):
@@ -185,22 +184,10 @@ CORE_HEAD = (f"{'min':>11s} {'ticks':>7s} {'missed':>6s} {'MPC %':>6s} {'d RMS':
              f"{'d meas':>8s} {'RSS MB':>8s} {'wall s':>7s}  fallbacks")
 
 
-def _load(name, relative):
-    """Import the module ``name`` from the file ROOT / ``relative``."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / relative)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def _helpers():
-    return _load('ros_processes', 'test/ros_processes.py')
-
-
 def run_ros(duration, window, folder, namespace='/long_run', extra=None, progress=True):
     """Run ``controller`` for ``duration`` s of real time; return (rows, summary)."""
     from kite_mpc.nodes import parameters as params
-    helpers = _helpers()
+    helpers = loop_timing._load_helpers()
     delta = params.load_yaml_values(params.default_params_file())['mpc.sample_period']
     record = Path(folder) / 'long_run.csv'
     process = helpers.RosProcess(
@@ -217,7 +204,6 @@ def run_ros(duration, window, folder, namespace='/long_run', extra=None, progres
         while not stop.wait(min(window, 10.0)):
             samples.append((time.monotonic() - t0, rss_mb(process.proc.pid)))
     thread = threading.Thread(target=monitor, daemon=True)
-    host_stalls = _load('host_stalls', 'benchmarks/host_stalls.py')
     watcher = host_stalls.Watcher(duration + 90.0)
     try:
         end = time.monotonic() + 60.0   # first ticks in the record (start-up)
@@ -320,11 +306,7 @@ def main(argv=None):
         out['core'] = {'windows': rows, 'summary': summary}
     if not args.skip_ros:
         if 'ROS_DOMAIN_ID' not in os.environ:
-            spec = importlib.util.spec_from_file_location(
-                'loop_timing', ROOT / 'benchmarks' / 'loop_timing.py')
-            timing = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(timing)
-            domain, _lock = timing.claim_domain_id()
+            domain, _lock = loop_timing.claim_domain_id()
             os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='kite_mpc_long_log_'))
@@ -339,8 +321,8 @@ def main(argv=None):
               f"rad, RSS {summary['rss_start_mb']:.1f} -> {summary['rss_end_mb']:.1f} MB "
               f"(max {summary['rss_max_mb']:.1f}; second half {summary['rss_second_half_growth_mb']:+.1f}), "
               f"fallbacks {_reasons(summary['fallbacks'])}")
-        print('ros: ' + _load('host_stalls', 'benchmarks/host_stalls.py').describe_attribution(
-            summary['long_intervals'], 'tick intervals'))
+        print('ros: ' + host_stalls.describe_attribution(summary['long_intervals'],
+                                                         'tick intervals'))
         out['ros'] = {'windows': rows, 'summary': summary}
     print(f'load average after: {os.getloadavg()[0]:.2f}')
     if args.json:

@@ -53,22 +53,19 @@ import signal
 import tempfile
 import time
 
+import host_stalls
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name, relative):
-    """Import the module ``name`` from the file ROOT / ``relative``."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / relative)
+def _load_helpers():
+    """Import test/ros_processes.py (the process and probe helpers of the tests)."""
+    spec = importlib.util.spec_from_file_location('ros_processes',
+                                                  ROOT / 'test' / 'ros_processes.py')
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def _load_helpers():
-    """Import test/ros_processes.py (the process and probe helpers of the tests)."""
-    return _load('ros_processes', 'test/ros_processes.py')
 
 
 def claim_domain_id():
@@ -130,17 +127,17 @@ def rclpy_module():
     return rclpy
 
 
-def measure(helpers, kind, duration, warmup, delta, folder, extra=None, stalls=None):
+def measure(helpers, kind, duration, warmup, delta, folder, extra=None, watch=False):
     """
     Run one topology (``extra``: more -p parameters) and return its timing figures.
 
-    ``stalls``: the host_stalls module; its idle watcher runs alongside and the timer's
-    long intervals are set against the stalls it saw.
+    ``watch``: run host_stalls' idle watcher alongside and set the timer's irregular
+    intervals against the stalls it saw.
     """
     namespace = f'/bench_{kind}'
     record = folder / f'{kind}.csv'
     probe = helpers.Probe(namespace, name=f'bench_probe_{kind}')
-    watcher = stalls.Watcher(duration + warmup + 120.0) if stalls else None
+    watcher = host_stalls.Watcher(duration + warmup + 120.0) if watch else None
     topology = helpers.Topology(kind, namespace, dict(extra or {}, record_file=str(record)),
                                 log_dir=folder)
     try:
@@ -171,28 +168,22 @@ def measure(helpers, kind, duration, warmup, delta, folder, extra=None, stalls=N
         'publish_jitter': jitter(published, delta), 'timer_jitter': jitter(fired, delta),
         'latency': stats(latency), 'step_time': stats(step),
         'mpc_share': laws['mpc'] / max(1, len(rows)), 'fallbacks': dict(reasons),
-        'timer_stalls': _stall_lines(stalls, fired, delta, watcher),
+        'timer_stalls': _stall_lines(fired, delta, watcher),
     }
 
 
-def _stall_lines(stalls, fired, delta, watcher):
+def _stall_lines(fired, delta, watcher):
     """Return the timer's jitter > 1 ms and its long intervals set against the stalls."""
     if watcher is None:
         return None
     seen = watcher.stalls()
-    return [stalls.attribute(fired, delta, seen, 1e-3, 1e-3),
-            stalls.attribute(fired, delta, seen, 0.5 * delta, 0.015)]
+    return [host_stalls.attribute(fired, delta, seen, 1e-3, 1e-3),
+            host_stalls.attribute(fired, delta, seen, 0.5 * delta, 0.015)]
 
 
 def _ms(d):
     return (f"{d['p50'] * 1e3:6.2f} {d['p90'] * 1e3:6.2f} {d['p99'] * 1e3:6.1f} "
             f"{d['max'] * 1e3:6.1f} {100 * d['le_1ms']:4.0f}%")
-
-
-def describe_stalls(attribution, what):
-    """Return host_stalls.describe_attribution's line (the module is loaded by main)."""
-    return _load('host_stalls', 'benchmarks/host_stalls.py').describe_attribution(
-        attribution, what)
 
 
 def report(results, delta):
@@ -216,7 +207,8 @@ def report(results, delta):
         if r.get('fallbacks'):
             print(f"fallbacks {r['topology']}: {r['fallbacks']}")
         for attribution in r.get('timer_stalls') or []:
-            print(f"{r['topology']}: {describe_stalls(attribution, 'timer intervals')}")
+            print(f"{r['topology']}: "
+                  f"{host_stalls.describe_attribution(attribution, 'timer intervals')}")
 
 
 def main(argv=None):
@@ -254,7 +246,6 @@ def main(argv=None):
     folder = Path(tempfile.mkdtemp(prefix='kite_mpc_bench_'))
     print(f'ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]}, load average '
           f'{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores, records in {folder}')
-    host_stalls = _load('host_stalls', 'benchmarks/host_stalls.py')
     stalls_before = host_stalls.probe(5.0)
     print(host_stalls.describe(stalls_before), flush=True)
     results = [dict(baseline(delta, min(args.duration, 20.0)), topology='sleep baseline')]
@@ -266,7 +257,7 @@ def main(argv=None):
         for kind in args.topology:
             print(f'measuring {kind} for {args.duration:g} s ...', flush=True)
             results.append(measure(helpers, kind, args.duration, args.warmup, delta, folder,
-                                   extra, host_stalls))
+                                   extra, watch=True))
     finally:
         helpers.kill_leftovers()
         rclpy.try_shutdown()

@@ -22,10 +22,15 @@ Child processes started by the tests inherit both variables.
 """
 
 import os
+from pathlib import Path
 import sys
 import tempfile
 
 import pytest
+
+# the benchmarks import each other by name (scripts run from benchmarks/ have it on
+# sys.path); the tests that reuse them do the same
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'benchmarks'))
 
 _held_lock = None   # the claimed domain's lock file, open for the whole session
 _config = None      # the session's pytest config (pytest_configure)

@@ -22,10 +22,9 @@ psi_max and the process alive; no timing tighter than that, since the VM itself 
 (benchmarks/load_jitter.py measures the jitter and the MPC share, idle vs loaded).
 """
 
-import importlib.util
-from pathlib import Path
 import time
 
+import load_jitter
 import loop_checks as checks
 import pytest
 from ros_processes import diag_values, Probe, Topology
@@ -38,23 +37,14 @@ WINDOW = 6.0   # [s]
 PSI_MAX = params.load_yaml_values(params.default_params_file())['kite.psi_max']
 
 
-def _load_jitter():
-    path = Path(__file__).resolve().parents[1] / 'benchmarks' / 'load_jitter.py'
-    spec = importlib.util.spec_from_file_location('load_jitter', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_mpc_keeps_its_period_with_a_core_saturated_by_a_busy_process(ros, tmp_path):
-    load = _load_jitter()
     probe = Probe(NAMESPACE)
     topology = Topology('controller', NAMESPACE, {'diagnostics.period': 0.5},
                         log_dir=tmp_path)
     try:
         checks.wait_for_commands(probe)
-        with load.busy_load(1) as procs:
-            busy = load.cpu_share([p.pid for p in procs], 1.0)
+        with load_jitter.busy_load(1) as procs:
+            busy = load_jitter.cpu_share([p.pid for p in procs], 1.0)
             t0 = time.monotonic()
             time.sleep(WINDOW)
             t1 = time.monotonic()

@@ -23,9 +23,7 @@ VM stalls now and then; the benchmark reports the exact count), every |roll_cmd|
 psi_max, nothing non-finite, memory growth below ROS_RSS_GROWTH after start-up.
 """
 
-import importlib.util
-from pathlib import Path
-
+import long_run
 import loop_checks as checks
 import pytest
 
@@ -39,16 +37,8 @@ CAPTURED_RMS = 5.0                         # [m] cross-track RMS of the 2nd core
 PSI_MAX = params.load_yaml_values(params.default_params_file())['kite.psi_max']
 
 
-def _long_run():
-    path = Path(__file__).resolve().parents[1] / 'benchmarks' / 'long_run.py'
-    spec = importlib.util.spec_from_file_location('long_run', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_core_closed_loop_for_two_minutes_misses_no_tick_and_does_not_grow():
-    rows, summary = _long_run().run_core(CORE_DURATION, CORE_WINDOW, progress=False)
+    rows, summary = long_run.run_core(CORE_DURATION, CORE_WINDOW, progress=False)
     assert summary['ticks'] == round(CORE_DURATION / 0.05)
     assert summary['missed'] == 0 and summary['non_finite'] == 0, summary
     assert not summary['at_edge'], 'the kite hit the ground or the zenith clamp'
@@ -64,8 +54,8 @@ STARTUP_ALLOWANCE = 2.0
 @pytest.mark.integration
 def test_controller_for_twenty_seconds_keeps_every_tick_bounded_and_does_not_grow(
         ros, tmp_path):
-    rows, summary = _long_run().run_ros(ROS_DURATION, ROS_WINDOW, tmp_path,
-                                        namespace='/it_long_run', progress=False)
+    rows, summary = long_run.run_ros(ROS_DURATION, ROS_WINDOW, tmp_path,
+                                     namespace='/it_long_run', progress=False)
     assert summary['exit_code'] == 0
     assert summary['missed'] <= checks.COUNT_TOLERANCE * summary['expected'], summary
     # run_duration counts from the process start: node creation, loading the compiled
