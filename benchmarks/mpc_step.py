@@ -16,7 +16,9 @@
 """
 Benchmark of the whole MpcController.step (issue 4 item 7).
 
-For each solver (``+jit``: CasADi code generation, compiled once and cached) and each N,
+For each solver (``+jit``: CasADi code generation, compiled once and cached;
+``+native``: the solve handed to the native worker thread of ``kite_mpc.handoff``
+instead of a Python thread) and each N,
 the whole ``step`` call (Python overhead, baseline rollout, warm start, worker hand-off,
 acceptance) is timed on
 
@@ -39,8 +41,8 @@ solver iterations (median), and the fallback reasons.
 Every configuration starts from the shipped parameters: ``config/kite_mpc.yaml``
 (``--params-file``) read through ``kite_mpc.nodes.parameters`` (``mpc.*`` into
 MpcParams, ``kite.*``, ``guidance.lookahead``, ``mpc.sample_period`` and, as the step
-budget, ``mpc.solve_budget``); only the solver and jit flag vary per row (``--set``
-overrides further fields).  The values used are printed.
+budget, ``mpc.solve_budget``); only the solver, the jit flag and the hand-off vary per
+row (``--set`` overrides further fields).  The values used are printed.
 
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
 Numbers measured while other processes share the cores are noisy.
@@ -173,11 +175,30 @@ def summarize(timed):
             'iters': float(np.median(its)) if its else math.nan, 'reasons': reasons}
 
 
+def config_label(prm):
+    """Return the configuration name of MpcParams: solver[+jit][+native]."""
+    return prm.solver + ('+jit' if prm.jit else '') + ('+native' if prm.native_handoff else '')
+
+
 def configurations(names, defaults):
-    """Yield (label, MpcParams) for 'solver' or 'solver+jit' names."""
+    """Yield (label, MpcParams) for 'solver[+jit][+native]' names."""
     for name in names:
-        solver, _, flag = name.partition('+')
-        yield name, replace(defaults, solver=solver, jit=(flag == 'jit'))
+        solver, *flags = name.split('+')
+        unknown = set(flags) - {'jit', 'native'}
+        if unknown:
+            raise SystemExit(f'{name}: unknown flag(s) {sorted(unknown)} (jit, native)')
+        yield name, replace(defaults, solver=solver, jit='jit' in flags,
+                            native_handoff='native' in flags)
+
+
+def override(prm, items):
+    """Return MpcParams with FIELD=VALUE overrides (bools: 1/true/yes, else false)."""
+    for item in items:
+        key, _, value = item.partition('=')
+        kind = type(getattr(prm, key))
+        prm = replace(prm, **{key: (value.lower() in ('1', 'true', 'yes'))
+                              if kind is bool else kind(value)})
+    return prm
 
 
 def main(argv=None):
@@ -186,8 +207,9 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--quick', action='store_true', help='few steps, N = 20 only')
     ap.add_argument('--solvers',
-                    default='fatrop+jit,fatrop,ipopt+jit,ipopt,sqpmethod+jit,sqpmethod',
-                    help='comma separated, e.g. fatrop,fatrop+jit,ipopt,sqpmethod')
+                    default='fatrop+jit+native,fatrop+jit,fatrop,ipopt+jit,ipopt,'
+                            'sqpmethod+jit,sqpmethod',
+                    help='comma separated, e.g. fatrop,fatrop+jit,fatrop+jit+native,ipopt')
     ap.add_argument('--intervals', default='10,20,40', help='comma separated N')
     ap.add_argument('--loops', type=int, default=6, help='closed loops per configuration')
     ap.add_argument('--loop-steps', type=int, default=200, help='steps per closed loop')
@@ -204,7 +226,7 @@ def main(argv=None):
                          'shortest of them (the step without host stalls)')
     ap.add_argument('--default', default=None,
                     help='configuration the p99/def column refers to (default: the file\'s '
-                         'mpc.solver, +jit if mpc.jit)')
+                         'mpc.solver, +jit if mpc.jit, +native if mpc.native_handoff)')
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                     help='override an MpcParams field for every configuration')
     args = ap.parse_args(argv)
@@ -222,12 +244,8 @@ def main(argv=None):
         defaults = replace(defaults, cost=args.cost)
     if args.cache_dir is not None:
         defaults = replace(defaults, cache_dir=args.cache_dir)
-    default_label = args.default or defaults.solver + ('+jit' if defaults.jit else '')
-    for item in args.set:
-        key, _, value = item.partition('=')
-        kind = type(getattr(defaults, key))
-        defaults = replace(defaults, **{key: (value.lower() in ('1', 'true', 'yes'))
-                                        if kind is bool else kind(value)})
+    default_label = args.default or config_label(defaults)
+    defaults = override(defaults, args.set)
     names = [s.strip() for s in args.solvers.split(',') if s.strip()]
     if default_label not in names:
         names.insert(0, default_label)
@@ -262,7 +280,7 @@ def main(argv=None):
             print(f'# done N={n_int} {label} (build {build:.1f} s'
                   f'{", compiled" if compiled else ""})', flush=True)
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
-    head = (f'{"solver":<15}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
+    head = (f'{"solver":<18}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
             f'{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}{"med bst":>8}'
             f'{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
     print(head)
@@ -270,7 +288,7 @@ def main(argv=None):
     for n_int, label, sc, s, build, compiled in rows:
         reasons = ' '.join(f'{k}={v}' for k, v in sorted(s['reasons'].items())) or '-'
         ratio = s['p99'] / ref[(n_int, sc)] if (n_int, sc) in ref else math.nan
-        print(f'{label:<15}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
+        print(f'{label:<18}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
               f'{s["p99"]:>8.3f}{s["max"]:>8.2f}{100 * s["within"]:>8.1f}{ratio:>8.2f}'
               f'{s["med_best"]:>8.3f}{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}'
               f'{100 * s["impr"]:>7.1f}'

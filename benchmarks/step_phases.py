@@ -18,8 +18,12 @@ Where the time of one MPC step goes: its phases, timed on mpc_step.py's closed l
     . scripts/env.sh
     python benchmarks/step_phases.py [--set FIELD=VALUE ...]
 
-Wraps the methods of one MpcController (instance attributes only; the package is not
-changed) with perf_counter marks and prints p50 / p90 / p99 [ms] over the steps that
+Runs two MpcControllers that differ only in the hand-off of the solve to the worker
+thread (``python``: a Python thread, ``native_handoff`` false; ``native``: the C worker of
+``kite_mpc.handoff``), their closed loops interleaved so that both see the same machine,
+wraps their methods (instance attributes only; the package is not changed) with
+perf_counter marks (the native worker's solver times come from its own clock readings)
+and prints p50 / p99 [ms] of each, and their ratios native / python, over the steps that
 sent the MPC command:
 
 * ``before hand-off``: from the call to the hand-off of the solve (checks, parameters,
@@ -51,6 +55,7 @@ def instrument(ctrl, marks):
     """Wrap the controller's phases so that each records its start time in ``marks``."""
     ocp = ctrl.ocp
     run, submit, harvest, accept = ocp.run, ctrl._worker.submit, ctrl._harvest, ctrl._accept
+    handoff = getattr(ctrl._worker, 'handoff', None)   # native: the worker times in C
 
     def timed_run():
         marks['solver'] = time.perf_counter()
@@ -63,6 +68,8 @@ def instrument(ctrl, marks):
 
     def timed_harvest(job):
         marks['harvest'] = time.perf_counter()
+        if handoff is not None and 'submit' in marks:
+            marks['solver'], marks['solver_end'], _ = handoff.last()
         return harvest(job)
 
     def timed_accept(*args):
@@ -72,50 +79,69 @@ def instrument(ctrl, marks):
     ctrl._harvest, ctrl._accept = timed_harvest, timed_accept
 
 
+def measure(ctrl, marks, rows):
+    """Return ctrl.step wrapped so that every step that sent the MPC command adds a row."""
+    step = ctrl.step
+
+    def timed_step(*a, **k):
+        marks.clear()
+        t0 = time.perf_counter()
+        r = step(*a, **k)
+        t1 = time.perf_counter()
+        if r.law == 'mpc':
+            m = marks
+            rows.append((m['submit'] - t0, m['solver'] - m['submit'],
+                         m['solver_end'] - m['solver'], m['harvest'] - m['solver_end'],
+                         m['accept'] - m['harvest'], t1 - m['accept'], t1 - t0))
+        return r
+    return timed_step
+
+
 def main(argv=None):
-    """Run the closed loops of mpc_step.py and print the phases."""
+    """Run the closed loops of mpc_step.py with both hand-offs and print the phases."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE')
     ap.add_argument('--loops', type=int, default=6)
     ap.add_argument('--loop-steps', type=int, default=200)
     args = ap.parse_args(argv)
     values = load_yaml_values(mpc_step.PARAMS_FILE)
-    kite, prm = kite_params(values), mpc_params(values)
-    for item in args.set:
-        key, _, value = item.partition('=')
-        prm = replace(prm, **{key: type(getattr(prm, key))(value)})
+    kite = kite_params(values)
+    prm = mpc_step.override(mpc_params(values), args.set)
     lookahead, delta = values['guidance.lookahead'], values['mpc.sample_period']
     budget = values['mpc.solve_budget']
-    ctrl = MpcController(prm, kite, lookahead, delta)
-    marks, rows = {}, []
+    variants = {name: replace(prm, native_handoff=native)
+                for name, native in (('python', False), ('native', True))}
+    ctrls, rows = {}, {name: [] for name in variants}
     try:
-        mpc_step.run_random(ctrl, kite, np.random.default_rng(0), 10, budget)   # warm-up
-        instrument(ctrl, marks)
-        step = ctrl.step
-
-        def timed_step(*a, **k):
-            marks.clear()
-            t0 = time.perf_counter()
-            r = step(*a, **k)
-            t1 = time.perf_counter()
-            if r.law == 'mpc':
-                m = marks
-                rows.append((m['submit'] - t0, m['solver'] - m['submit'],
-                             m['solver_end'] - m['solver'], m['harvest'] - m['solver_end'],
-                             m['accept'] - m['harvest'], t1 - m['accept'], t1 - t0))
-            return r
-        ctrl.step = timed_step
-        mpc_step.run_loops(ctrl, kite, np.random.default_rng(1), args.loops, args.loop_steps,
-                           budget)
+        for name, p in variants.items():
+            ctrl = ctrls[name] = MpcController(p, kite, lookahead, delta)
+            mpc_step.run_random(ctrl, kite, np.random.default_rng(0), 10, budget)  # warm-up
+            marks = {}
+            instrument(ctrl, marks)
+            ctrl.step = measure(ctrl, marks, rows[name])
+        for loop in range(args.loops):     # interleaved: both see the same machine
+            for name, ctrl in ctrls.items():
+                mpc_step.run_loops(ctrl, kite, np.random.default_rng(1 + loop), 1,
+                                   args.loop_steps, budget)
     finally:
-        ctrl.close()
-    a = np.array(rows) * 1e3
-    print(f'# {" ".join(sys.argv[1:]) or "(defaults)"}: {len(rows)} steps that sent the MPC '
-          f'command, solver {prm.solver}{"+jit" if prm.jit else ""}, N = {prm.intervals}')
-    print(f'{"phase":<18}{"p50 ms":>8}{"p90 ms":>8}{"p99 ms":>8}')
-    for j, name in enumerate(PHASES):
-        p50, p90, p99 = np.percentile(a[:, j], [50, 90, 99])
-        print(f'{name:<18}{p50:>8.3f}{p90:>8.3f}{p99:>8.3f}')
+        for ctrl in ctrls.values():
+            ctrl.close()
+    table = {name: np.array(r) * 1e3 for name, r in rows.items()}
+    print(f'# {" ".join(sys.argv[1:]) or "(defaults)"}: solver {prm.solver}'
+          f'{"+jit" if prm.jit else ""}, N = {prm.intervals}; steps that sent the MPC command: '
+          + ', '.join(f'{name} {len(a)}' for name, a in table.items()))
+    print(f'# hand-off: python = a Python worker thread (native_handoff false), native = '
+          f'kite_mpc.handoff; loops interleaved')
+    head = f'{"phase":<18}' + ''.join(f'{name + " " + q:>13}' for name in table
+                                      for q in ('p50', 'p99')) + f'{"p50 n/p":>9}{"p99 n/p":>9}'
+    print(head)
+    for j, phase in enumerate(PHASES):
+        cells, pct = '', {}
+        for name, a in table.items():
+            pct[name] = np.percentile(a[:, j], [50, 99])
+            cells += f'{pct[name][0]:>13.3f}{pct[name][1]:>13.3f}'
+        ratio = pct['native'] / np.maximum(pct['python'], 1e-9)
+        print(f'{phase:<18}{cells}{ratio[0]:>9.2f}{ratio[1]:>9.2f}')
 
 
 if __name__ == '__main__':

@@ -123,6 +123,7 @@ class MpcParams:
     acceptance_reserve: float = 2e-4   # [s] budget kept back for the acceptance check
     switch_interval: float = 1e-4      # [s] sys.setswitchinterval set by the controller
     spin_wait: float = 2e-3            # [s] poll for the solver's answer this long, then block
+    native_handoff: bool = False       # [-] solve in a worker that never leaves C (handoff.py)
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
@@ -222,12 +223,86 @@ class _Job:
         return self._signal.acquire(blocking=False) or self.finished
 
 
+class _NativeJob:
+    """
+    One solve handed to the native worker (:class:`kite_mpc.handoff.NativeHandoff`).
+
+    The interface of :class:`_Job`; ``finished``, ``solve_time`` and ``error`` come from
+    the worker's state, which describes this job until the next one is submitted (only
+    after this one has been harvested).
+    """
+
+    __slots__ = ('request', 'step_index', 'epoch', 'collect', 'raw', 'solution', 'error',
+                 'solve_time', '_handoff', '_done')
+
+    def __init__(self, request, step_index, epoch, handoff, collect):
+        self.request = request
+        self.step_index = step_index
+        self.epoch = epoch
+        self.collect = collect
+        self.raw = None
+        self.solution = None
+        self.error = None
+        self.solve_time = math.nan
+        self._handoff = handoff
+        self._done = False
+
+    @property
+    def finished(self):
+        """Return True once the worker is done with this job."""
+        if not self._done and not self._handoff.busy:
+            self.finish()
+        return self._done
+
+    def finish(self, error=None):
+        """Record the worker's timing and outcome of this job (or ``error``)."""
+        start, end, raised = self._handoff.last()
+        self.solve_time = end - start
+        if error is None and raised:
+            error = RuntimeError('the solver raised a C++ exception (native hand-off)')
+        self.error = error
+        self._done = True
+
+    def wait(self, timeout, spin=0.0):
+        """Return True if the job is done within ``timeout`` [s] (caller thread)."""
+        if self.finished:
+            return True
+        self._handoff.wait(timeout, spin)    # in C, without the GIL
+        return self.finished
+
+
+class _NativeWorker:
+    """The solver thread in C (kite_mpc.handoff): armed at the start of every step."""
+
+    def __init__(self, ocp, params):
+        from kite_mpc.handoff import NativeHandoff   # compiles the worker on a cache miss
+        self.handoff = NativeHandoff.for_buffer(
+            ocp.solve_buffer, params.spin_wait, ocp.cache_dir, params.jit_compiler,
+            params.jit_flags)
+
+    def arm(self):
+        self.handoff.arm()
+
+    def submit(self, job):
+        if not self.handoff.submit():          # never: a step submits only when idle
+            job.finish(RuntimeError('native hand-off refused the job (worker busy)'))
+
+    def stop(self):
+        self.handoff.stop(timeout=0.0)
+
+    def join(self, timeout=None):
+        self.handoff.stop(timeout)
+
+
 class _Worker(threading.Thread):
     """The solver thread: takes jobs one at a time, never more than one in flight."""
 
     def __init__(self):
         super().__init__(name='kite_mpc_solver', daemon=True)
         self._jobs = queue.SimpleQueue()
+
+    def arm(self):
+        """Nothing to prepare: the thread wakes when the job comes."""
 
     def submit(self, job):
         self._jobs.put(job)
@@ -270,8 +345,11 @@ class MpcController:
         self.ocp = KiteOcp(params)
         self.intervals = self.ocp.intervals
         self._solve_fn = solve_fn
-        self._worker = _Worker()
-        self._worker.start()
+        if solve_fn is None and params.native_handoff:
+            self._worker = _NativeWorker(self.ocp, params)
+        else:
+            self._worker = _Worker()
+            self._worker.start()
         self._zeros = np.zeros(self.intervals)
         self._lock = threading.Lock()
         self._job = None                 # the last job handed to the worker, until harvested
@@ -342,6 +420,7 @@ class MpcController:
         return kappa
 
     def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel):
+        self._worker.arm()       # the native worker wakes while the request is prepared
         with self._lock:
             self._step_index += 1
             k = self._step_index
@@ -419,7 +498,11 @@ class MpcController:
         if self._solve_fn is None:
             ocp = self.ocp
             ocp.load(request)       # the buffers are free: the last job was harvested
-            job = _Job(request, step_index, epoch, ocp.run, lambda raw: ocp.unload())
+            if isinstance(self._worker, _NativeWorker):
+                job = _NativeJob(request, step_index, epoch, self._worker.handoff,
+                                 lambda raw: ocp.unload())
+            else:
+                job = _Job(request, step_index, epoch, ocp.run, lambda raw: ocp.unload())
         else:
             fn = self._solve_fn
             job = _Job(request, step_index, epoch, lambda: fn(request), lambda raw: raw)

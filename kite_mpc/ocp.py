@@ -354,6 +354,43 @@ def _dependencies_writer(solver):
     return write
 
 
+def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', libs=(),
+                   hint='install a C compiler or set jit false'):
+    """
+    Return (path, compiled_now) of a shared library built from generated or shipped source.
+
+    ``write_source(path)`` writes the source into a temporary ``name + suffix``; the
+    library is ``cache_dir/name_<key>.so`` with the key a hash of the source, the CasADi
+    version, the compiler, the flags (a space-separated string) and ``libs`` (linked after
+    the source, e.g. ``('-lstdc++',)``), compiled only when that file does not exist yet and
+    installed atomically, so that concurrent starts see all of it or nothing.  A failed
+    compilation raises RuntimeError with the compiler's message and ``hint``.
+    """
+    flags = str(flags).split()
+    with tempfile.TemporaryDirectory(prefix='kite_mpc_jit_') as tmp:
+        src = Path(tmp) / f'{name}{suffix}'
+        write_source(src)   # never through the process cwd: nodes are multi-threaded
+        key = hashlib.sha256(b'\0'.join(
+            [src.read_bytes(), ca.__version__.encode(), compiler.encode()]
+            + [f.encode() for f in [*flags, *libs]])).hexdigest()[:24]
+        lib = Path(cache_dir) / f'{name}_{key}.so'
+        if lib.exists():
+            return lib, False
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        out = Path(tmp) / lib.name
+        cmd = [compiler, *flags, '-fPIC', '-shared', str(src), '-o', str(out), *libs]
+        try:
+            subprocess.run(cmd, check=True, capture_output=True, text=True)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = getattr(exc, 'stderr', '') or str(exc)
+            raise RuntimeError(f"'{' '.join(cmd)}' failed ({detail.strip()[-500:]}); "
+                               + hint) from exc
+        part = lib.with_name(f'{lib.name}.{os.getpid()}.part')
+        shutil.copyfile(out, part)
+        os.replace(part, lib)        # atomic: a concurrent start sees all or nothing
+        return lib, True
+
+
 # --------------------------------------------------------------------------------------
 # Data passed to and from a solver
 # --------------------------------------------------------------------------------------
@@ -407,11 +444,11 @@ class _Buffered:
         self.fn = fn
         self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
-        self._buffer, self._trigger = fn.buffer()
+        self.buffer, self._trigger = fn.buffer()
         for i, a in enumerate(self.args):
-            self._buffer.set_arg(i, memoryview(a))
+            self.buffer.set_arg(i, memoryview(a))
         for i, r in enumerate(self.res):
-            self._buffer.set_res(i, memoryview(r))
+            self.buffer.set_res(i, memoryview(r))
 
     def __call__(self):
         """Evaluate with the current ``args``; results land in ``res`` (GIL released)."""
@@ -419,7 +456,7 @@ class _Buffered:
 
     def stats(self):
         """Return the statistics of the last evaluation (solvers)."""
-        return self._buffer.stats()
+        return self.buffer.stats()
 
 
 class KiteOcp:
@@ -681,28 +718,10 @@ class KiteOcp:
 
     def _compiled(self, name, write_source):
         """Return a shared library of generated C code, compiling only on a cache miss."""
-        compiler, flags = self.params.jit_compiler, str(self.params.jit_flags).split()
-        with tempfile.TemporaryDirectory(prefix='kite_mpc_jit_') as tmp:
-            src = Path(tmp) / f'{name}.c'
-            write_source(src)   # never through the process cwd: nodes are multi-threaded
-            key = hashlib.sha256(b'\0'.join(
-                [src.read_bytes(), ca.__version__.encode(), compiler.encode()]
-                + [f.encode() for f in flags])).hexdigest()[:24]
-            lib = self.cache_dir / f'{name}_{key}.so'
-            if not lib.exists():
-                self.cache_dir.mkdir(parents=True, exist_ok=True)
-                out = Path(tmp) / lib.name
-                cmd = [compiler, *flags, '-fPIC', '-shared', str(src), '-o', str(out)]
-                try:
-                    subprocess.run(cmd, check=True, capture_output=True, text=True)
-                except (OSError, subprocess.CalledProcessError) as exc:
-                    detail = getattr(exc, 'stderr', '') or str(exc)
-                    raise RuntimeError(f"jit: '{' '.join(cmd)}' failed ({detail.strip()[-500:]});"
-                                       ' install a C compiler or set jit false') from exc
-                part = lib.with_name(f'{lib.name}.{os.getpid()}.part')
-                shutil.copyfile(out, part)
-                os.replace(part, lib)        # atomic: a concurrent start sees all or nothing
-                self.compiled.append(lib)
+        lib, fresh = compile_cached(name, write_source, self.cache_dir, self.params.jit_compiler,
+                                    self.params.jit_flags)
+        if fresh:
+            self.compiled.append(lib)
         self.libraries.append(lib)
         return lib
 
@@ -780,6 +799,11 @@ class KiteOcp:
     def run(self):
         """Run the solver on the loaded buffers (the GIL is released meanwhile)."""
         self._solve_buf()
+
+    @property
+    def solve_buffer(self):
+        """Return the solver's casadi.FunctionBuffer (what :meth:`run` evaluates)."""
+        return self._solve_buf.buffer
 
     def unload(self):
         """Return the solution of the last :meth:`run` as an OcpSolution."""

@@ -178,6 +178,9 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.spin_wait', float, 's', "poll for the solver's answer this long (yielding the "
          'CPU), then block until the budget ends: a blocked thread can take 0.1-1 ms to wake',
          0.0, 1.0),
+    Spec('mpc.native_handoff', bool, '-', 'solve in a worker thread that never leaves C '
+         '(compiled once with mpc.jit_compiler, cached): armed at the start of a step, it '
+         'takes the solve without waking up or taking the GIL; false: a Python thread'),
     Spec('mpc.weight_distance', float, '1/s', 'quadratic cost weight of (d / L0)^2', 0.0, 1e6),
     Spec('mpc.weight_heading', float, '1/s', 'quadratic cost weight of (2 sin(eta2 / 2))^2',
          0.0, 1e6),

@@ -1,0 +1,176 @@
+// Copyright 2026 kite_mpc developers
+//
+// Licensed under the Apache License, Version 2.0 (the "License");
+// you may not use this file except in compliance with the License.
+// You may obtain a copy of the License at
+//
+//     http://www.apache.org/licenses/LICENSE-2.0
+//
+// Unless required by applicable law or agreed to in writing, software
+// distributed under the License is distributed on an "AS IS" BASIS,
+// WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+// See the License for the specific language governing permissions and
+// limitations under the License.
+
+// Native hand-off of one solve to a worker thread (kite_mpc/handoff.py says why).
+//
+// One word of state, changed by compare-and-swap, and a futex on it for sleeping:
+//
+//   IDLE/DONE --arm--> ARMED --submit--> JOB --worker--> RUNNING --worker--> DONE
+//   IDLE/DONE --submit--> JOB
+//
+// The worker thread (kite_handoff_serve, entered once through ctypes, so without the
+// GIL) sleeps on the futex while IDLE or DONE, spins (yielding the CPU) for arm_spin
+// seconds once ARMED and then sleeps again, and runs the job the moment it is JOB.
+// The caller waits for DONE spinning (yielding) for up to `spin` seconds, then sleeps on
+// the futex until its timeout.  Only one job is ever in flight: submit refuses while
+// JOB or RUNNING.  A C++ exception out of the evaluation is caught and reported.
+
+#include <atomic>
+#include <climits>
+#include <ctime>
+#include <linux/futex.h>
+#include <sched.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+namespace {
+
+enum State : int { IDLE = 0, ARMED = 1, JOB = 2, RUNNING = 3, DONE = 4, STOP = 5 };
+
+typedef void (*eval_t)(void *);
+
+struct Handoff {
+  std::atomic<int> state;
+  int error;            // the last job threw a C++ exception
+  eval_t eval;          // e.g. casadi::_function_buffer_eval
+  void *buffer;         // its argument (a casadi::FunctionBuffer)
+  double arm_spin;      // [s] an armed worker spins this long, then sleeps
+  double start;         // [s] CLOCK_MONOTONIC when the last job started
+  double end;           // [s] ... and when it ended
+};
+
+double now() {
+  timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
+
+// Sleep while the state is `value`, at most `timeout` [s] (forever if < 0).
+void futex_wait(Handoff *h, int value, double timeout) {
+  timespec ts;
+  timespec *tsp = nullptr;
+  if (timeout >= 0.0) {
+    ts.tv_sec = static_cast<time_t>(timeout);
+    ts.tv_nsec = static_cast<long>((timeout - static_cast<double>(ts.tv_sec)) * 1e9);
+    tsp = &ts;
+  }
+  syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAIT_PRIVATE, value, tsp,
+          nullptr, 0);
+}
+
+void futex_wake(Handoff *h) {
+  syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAKE_PRIVATE, INT_MAX,
+          nullptr, nullptr, 0);
+}
+
+int load(const Handoff *h) { return h->state.load(std::memory_order_acquire); }
+
+}  // namespace
+
+extern "C" {
+
+long kite_handoff_size() { return static_cast<long>(sizeof(Handoff)); }
+
+void kite_handoff_init(Handoff *h, eval_t eval, void *buffer, double arm_spin) {
+  h->state.store(IDLE);
+  h->error = 0;
+  h->eval = eval;
+  h->buffer = buffer;
+  h->arm_spin = arm_spin;
+  h->start = h->end = 0.0;
+}
+
+// The worker thread's body: returns once kite_handoff_stop was called.
+int kite_handoff_serve(Handoff *h) {
+  for (;;) {
+    int s = load(h);
+    if (s == STOP) return 0;
+    if (s == JOB) {
+      int expected = JOB;
+      if (!h->state.compare_exchange_strong(expected, RUNNING)) continue;
+      int error = 0;
+      h->start = now();
+      try {
+        h->eval(h->buffer);
+      } catch (...) {
+        error = 1;
+      }
+      h->end = now();
+      h->error = error;
+      expected = RUNNING;   // (stop may have come meanwhile: then stay STOP)
+      h->state.compare_exchange_strong(expected, DONE, std::memory_order_release);
+      futex_wake(h);
+    } else if (s == ARMED) {
+      const double end = now() + h->arm_spin;
+      while (load(h) == ARMED && now() < end) sched_yield();
+      if (load(h) == ARMED) futex_wait(h, ARMED, -1.0);
+    } else {
+      futex_wait(h, s, -1.0);
+    }
+  }
+}
+
+// Wake the worker so that it spins until the job comes; 1 if it is (now) armed.
+int kite_handoff_arm(Handoff *h) {
+  int s = load(h);
+  if (s == ARMED) return 1;
+  if ((s != IDLE && s != DONE) || !h->state.compare_exchange_strong(s, ARMED)) return 0;
+  futex_wake(h);
+  return 1;
+}
+
+// Start the job on the loaded buffers; 0 if one is in flight (or stopped).
+int kite_handoff_submit(Handoff *h) {
+  int s = load(h);
+  if (s != IDLE && s != DONE && s != ARMED) return 0;
+  if (!h->state.compare_exchange_strong(s, JOB, std::memory_order_release)) return 0;
+  futex_wake(h);
+  return 1;
+}
+
+int kite_handoff_busy(Handoff *h) {
+  const int s = load(h);
+  return s == JOB || s == RUNNING;
+}
+
+// Wait up to `timeout` [s] for the job, spinning for the first `spin` [s]; 1 if done.
+int kite_handoff_wait(Handoff *h, double timeout, double spin) {
+  const double start = now();
+  const double end = start + timeout;
+  const double spin_end = start + (spin < timeout ? spin : timeout);
+  int s;
+  while ((s = load(h)) != DONE && (s == JOB || s == RUNNING) && now() < spin_end) {
+    sched_yield();
+  }
+  for (;;) {
+    if (s == DONE) return 1;
+    if (s != JOB && s != RUNNING) return 0;
+    const double left = end - now();
+    if (left <= 0.0) return 0;
+    futex_wait(h, s, left);
+    s = load(h);
+  }
+}
+
+int kite_handoff_state(Handoff *h) { return load(h); }
+int kite_handoff_error(Handoff *h) { return h->error; }
+double kite_handoff_start(Handoff *h) { return h->start; }
+double kite_handoff_end(Handoff *h) { return h->end; }
+
+void kite_handoff_stop(Handoff *h) {
+  h->state.store(STOP, std::memory_order_release);
+  futex_wake(h);
+}
+
+}  // extern "C"

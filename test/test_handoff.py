@@ -1,0 +1,206 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The native hand-off (kite_mpc.handoff): its states, timeouts and failures, without ROS."""
+
+import ctypes
+from dataclasses import replace
+import math
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kite_mpc import local_model as lm
+from kite_mpc.handoff import ARMED, DONE, IDLE, load_library, NativeHandoff, RUNNING
+from kite_mpc.mpc import _NativeJob, FallbackReason, MpcController, MpcParams
+from kite_mpc.ocp import compile_cached
+
+KITE = lm.KiteParams()
+L0, DELTA, BUDGET = 20.0, 0.05, 2.0
+
+#: test jobs: sleep data[0] seconds then count in data[1]; or throw
+TEST_JOBS = r'''
+#include <ctime>
+#include <stdexcept>
+extern "C" void kite_test_sleep(void *p) {
+  double *data = static_cast<double *>(p);
+  timespec t;
+  t.tv_sec = static_cast<time_t>(data[0]);
+  t.tv_nsec = static_cast<long>((data[0] - static_cast<double>(t.tv_sec)) * 1e9);
+  nanosleep(&t, nullptr);
+  data[1] += 1.0;
+}
+extern "C" void kite_test_throw(void *p) {
+  static_cast<double *>(p)[1] += 1.0;
+  throw std::runtime_error("solver exploded");
+}
+'''
+
+
+@pytest.fixture(scope='module')
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp('handoff_cache')
+
+
+@pytest.fixture(scope='module')
+def jobs(cache):
+    path, _ = compile_cached('kite_test_jobs', lambda p: p.write_text(TEST_JOBS), cache, 'gcc',
+                             '-O1', suffix='.cpp', libs=('-lstdc++',))
+    return ctypes.CDLL(str(path))
+
+
+def handoff_for(jobs, cache, name, seconds=0.0, arm_spin=0.002):
+    """Return (NativeHandoff running jobs.<name> on data, data = [seconds, count])."""
+    data = np.array([seconds, 0.0])
+    address = ctypes.cast(getattr(jobs, name), ctypes.c_void_p).value
+    lib = load_library(cache, 'gcc', '-O1')
+    return NativeHandoff(lib, address, data.ctypes.data, arm_spin, keep=data), data
+
+
+def test_a_casadi_function_buffer_is_evaluated_by_the_native_worker(cache):
+    x = ca.SX.sym('x', 3)
+    f = ca.Function('f', [x], [2.0 * x + 1.0, ca.sumsqr(x)])
+    buf, trigger = f.buffer()
+    arg, out, out2 = np.array([1.0, -2.0, 0.5]), np.zeros(3), np.zeros(1)
+    buf.set_arg(0, memoryview(arg))
+    buf.set_res(0, memoryview(out))
+    buf.set_res(1, memoryview(out2))
+    h = NativeHandoff.for_buffer(buf, 0.002, cache, 'gcc', '-O1')
+    try:
+        assert h.state == IDLE and not h.busy
+        for k in range(3):
+            arg[0] = float(k)
+            assert h.submit()
+            assert h.wait(5.0, 0.001)
+            np.testing.assert_array_equal(out, 2.0 * arg + 1.0)
+            assert out2[0] == pytest.approx(float(arg @ arg))
+            start, end, raised = h.last()
+            assert not raised and start <= end <= time.perf_counter()   # one clock
+    finally:
+        h.stop()
+    assert not h.is_alive()
+
+
+def test_a_running_job_makes_the_caller_time_out_on_time_and_refuses_a_second_one(jobs, cache):
+    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.3)
+    try:
+        assert h.arm() and h.state == ARMED
+        assert h.submit()
+        t = time.perf_counter()
+        assert not h.wait(0.03, 0.01)                 # spins 10 ms, sleeps the rest
+        waited = time.perf_counter() - t
+        assert 0.03 <= waited < 0.03 + 0.05           # slack: a loaded 2-core VM
+        assert h.busy and h.state == RUNNING
+        assert not h.submit() and not h.arm()         # never a second job in flight
+        assert h.wait(5.0)
+        assert h.state == DONE and not h.busy and data[1] == 1.0
+        start, end, raised = h.last()
+        assert end - start >= 0.3 and not raised
+        assert h.submit() and h.wait(5.0) and data[1] == 2.0    # the next one runs
+    finally:
+        h.stop()
+
+
+def test_a_blocked_wait_and_an_armed_idle_worker_do_not_burn_the_cpu(jobs, cache):
+    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.2, arm_spin=0.01)
+    try:
+        cpu = time.process_time()
+        assert h.submit() and h.wait(5.0, 0.0)        # no spin: sleeps on the futex
+        assert time.process_time() - cpu < 0.1        # vs 0.2 s if it had spun
+        cpu = time.process_time()
+        assert h.arm()
+        time.sleep(0.3)                               # armed, but no job comes
+        assert time.process_time() - cpu < 0.1        # spun 10 ms, then slept
+        assert h.state == ARMED
+        data[0] = 0.0
+        assert h.submit() and h.wait(5.0)             # an armed, sleeping worker still wakes
+        assert data[1] == 2.0
+    finally:
+        h.stop()
+
+
+def test_a_cpp_exception_of_the_job_is_reported_and_the_worker_goes_on(jobs, cache):
+    h, data = handoff_for(jobs, cache, 'kite_test_throw')
+    try:
+        for k in (1, 2):
+            job = _NativeJob(None, k, 1, h, None)
+            assert h.submit()
+            assert job.wait(5.0, 0.001) and job.finished
+            assert isinstance(job.error, RuntimeError) and 'C++ exception' in str(job.error)
+            assert math.isfinite(job.solve_time) and data[1] == k
+    finally:
+        h.stop()
+    assert not h.is_alive()
+
+
+def test_stop_ends_an_armed_or_sleeping_worker(jobs, cache):
+    for arm in (False, True):
+        h, _ = handoff_for(jobs, cache, 'kite_test_sleep', arm_spin=10.0)
+        if arm:
+            assert h.arm()
+        h.stop(timeout=2.0)
+        assert not h.is_alive()
+        assert not h.submit() and not h.wait(0.01)
+
+
+def test_native_and_python_hand_offs_give_the_same_steps():
+    """The same closed loop through both workers: bit for bit the same commands."""
+    def fly(native):
+        prm = replace(MpcParams(), intervals=10, native_handoff=native)
+        ctrl = MpcController(prm, KITE, L0, DELTA)
+        out, (d, eta2, v) = [], (30.0, 0.7, 25.0)
+        try:
+            assert ctrl._worker.__class__.__name__ == ('_NativeWorker' if native else '_Worker')
+            for _ in range(25):
+                r = ctrl.step(d, eta2, v, KITE.lift_force(v), BUDGET)
+                out.append(r)
+                d, eta2 = d + v * math.sin(eta2) * DELTA, float(lm.wrap_angle(
+                    eta2 - r.accel / v * DELTA))
+        finally:
+            ctrl.close()
+        return out
+    native, python = fly(True), fly(False)
+    assert sum(r.law == 'mpc' for r in native) >= 20
+    for a, b in zip(native, python):
+        assert (a.roll, a.law, a.reason, a.iterations) == (b.roll, b.law, b.reason, b.iterations)
+        np.testing.assert_array_equal(a.controls, b.controls)
+        assert a.solve_time > 0.0 and a.solve_time < a.step_time or a.law == 'guidance'
+
+
+def test_late_native_answer_falls_back_late_and_warm_starts_the_next_step():
+    ctrl = MpcController(replace(MpcParams(), native_handoff=True), KITE, L0, DELTA)
+    ocp, loaded = ctrl.ocp, []
+    real_load = ocp.load
+    ocp.load = lambda request: (loaded.append(request), real_load(request))
+    lift = KITE.lift_force(25.0)
+    budget = ctrl.params.acceptance_reserve + 3e-4   # the hand-off is reached, the solve is not
+    try:
+        for _ in range(20):      # a host stall before the hand-off makes a try not count
+            ctrl.reset()
+            n = len(loaded)
+            r1 = ctrl.step(10.0, 0.2, 25.0, lift, budget)
+            if r1.reason is FallbackReason.LATE and len(loaded) == n + 1:
+                break
+        assert r1.reason is FallbackReason.LATE and len(loaded) == n + 1 and r1.law == 'guidance'
+        t_end = time.monotonic() + 10.0
+        while ctrl.busy and time.monotonic() < t_end:
+            time.sleep(0.001)
+        r2 = ctrl.step(10.0, 0.2, 25.0, lift, BUDGET)
+        assert r2.law == 'mpc', r2.reason
+        assert len(loaded) == n + 2 and not np.array_equal(loaded[-1].guess_controls,
+                                                           np.zeros(ctrl.intervals))
+    finally:
+        ctrl.close()
