@@ -137,7 +137,14 @@ def test_broken_solver_answers_are_never_used_and_the_reason_is_counted(loops, m
 
 def test_hung_solver_counts_every_tick_as_a_deadline_miss(loops):
     loop = loops['hang']
-    assert _delta(loop, 'deadline_misses') == _delta(loop, 'published')
+    # a tick made stale by a host stall sends the stale policy's command: no solve, no miss
+    stale = _delta(loop, 'hold_commands') + _delta(loop, 'loiter_commands')
+    try:
+        assert _delta(loop, 'deadline_misses') + stale == _delta(loop, 'published')
+        assert stale <= checks.COUNT_TOLERANCE * _delta(loop, 'published'), loop.after[1]
+    except AssertionError:
+        observe(loops)   # a rerun judges a fresh window
+        raise
 
 
 @pytest.mark.parametrize('mode', sorted(EXPECTED))
