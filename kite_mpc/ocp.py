@@ -246,7 +246,8 @@ def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=
 
     Eq. (11) equals ``abar clip(k sin(clip(eta, -pi/2, pi/2)) / abar, -1, 1)`` with
     ``k = 2 v^2 / L1`` for eta in (-pi, pi].  The inner clip is already C1 (sin is flat at
-    pi/2); the outer one, the roll saturation at ``abar``, becomes :func:`smooth_clip1`
+    pi/2; sin(eta) is formed from sin(eta2), cos(eta2) and the chord, no sin of its own);
+    the outer one, the roll saturation at ``abar``, becomes :func:`smooth_clip1`
     with width ``width`` [-], so the model is exactly eq. (11) except where the
     unsaturated ``|k sin(...)| / abar`` is within ``width`` of 1 (error <= width / 4).
     eta is :func:`curved_eta` with chord terms ``chord`` (default: straight path); it is
@@ -259,7 +260,11 @@ def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=
     eta = curved_eta(d, eta2, L0, chord)
     half_pi = 0.5 * np.pi
     abar = lm.accel_bound(lift, mass, psi_max)
-    z = 2.0 * speed * speed / L1 * ca.sin(ca.fmin(half_pi, ca.fmax(-half_pi, eta))) / abar
+    A, B = chord
+    x, y = L0 * B, d - L0 * A          # sin(eta) without a sin: eta - eta2 = atan2(y, x)
+    sin_eta = (x * ca.sin(eta2) + y * ca.cos(eta2)) / ca.sqrt(x * x + y * y)
+    z = 2.0 * speed * speed / L1 * ca.if_else(ca.fabs(eta) <= half_pi, sin_eta,
+                                              ca.sign(eta)) / abar   # sin(clip(eta))
     return abar * smooth_clip1(z, width)
 
 
@@ -615,7 +620,8 @@ class KiteOcp:
         # SX (interpreted) inlines it into one flat expression graph, the fastest to
         # interpret; MX (jit) keeps N calls of one function, so the generated C code holds
         # its derivatives once: ~5x faster to compile and ~1.5x faster to run.
-        interval = ca.Function('kite_interval', [xs, us, c], [x_end, dJ, a_over_abar + us])
+        interval = ca.Function('kite_interval', [xs, us, c], [x_end, dJ, a_over_abar + us],
+                               {'is_diff_in': [True, True, False]})   # c: parameters only
 
         w, g, lbg, ubg, eq = [], [], [], [], []
         X = sym.sym('X0', _NX)
