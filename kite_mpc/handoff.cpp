@@ -42,6 +42,7 @@ typedef void (*eval_t)(void *);
 
 struct Handoff {
   std::atomic<int> state;
+  std::atomic<int> sleepers;   // threads in (or entering) futex_wait: a wake is needed
   int error;            // the last job threw a C++ exception
   eval_t eval;          // e.g. casadi::_function_buffer_eval
   void *buffer;         // its argument (a casadi::FunctionBuffer)
@@ -65,11 +66,21 @@ void futex_wait(Handoff *h, int value, double timeout) {
     ts.tv_nsec = static_cast<long>((timeout - static_cast<double>(ts.tv_sec)) * 1e9);
     tsp = &ts;
   }
-  syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAIT_PRIVATE, value, tsp,
-          nullptr, 0);
+  // announce the sleep before the last look at the state (both sequentially consistent):
+  // a thread that changes the state either sees the sleeper and wakes it, or the sleeper
+  // sees the new state and does not sleep
+  h->sleepers.fetch_add(1);
+  if (h->state.load() == value) {
+    syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAIT_PRIVATE, value, tsp,
+            nullptr, 0);
+  }
+  h->sleepers.fetch_sub(1);
 }
 
+// Wake the sleepers after a change of state; no system call when nobody sleeps (a
+// futex wake costs 5-40 us on a virtual machine, more when it has to wake a CPU).
 void futex_wake(Handoff *h) {
+  if (h->sleepers.load() == 0) return;
   syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAKE_PRIVATE, INT_MAX,
           nullptr, nullptr, 0);
 }
@@ -84,6 +95,7 @@ long kite_handoff_size() { return static_cast<long>(sizeof(Handoff)); }
 
 void kite_handoff_init(Handoff *h, eval_t eval, void *buffer, double arm_spin) {
   h->state.store(IDLE);
+  h->sleepers.store(0);
   h->error = 0;
   h->eval = eval;
   h->buffer = buffer;
@@ -109,7 +121,7 @@ int kite_handoff_serve(Handoff *h) {
       h->end = now();
       h->error = error;
       expected = RUNNING;   // (stop may have come meanwhile: then stay STOP)
-      h->state.compare_exchange_strong(expected, DONE, std::memory_order_release);
+      h->state.compare_exchange_strong(expected, DONE);
       futex_wake(h);
     } else if (s == ARMED) {
       const double end = now() + h->arm_spin;
@@ -134,7 +146,7 @@ int kite_handoff_arm(Handoff *h) {
 int kite_handoff_submit(Handoff *h) {
   int s = load(h);
   if (s != IDLE && s != DONE && s != ARMED) return 0;
-  if (!h->state.compare_exchange_strong(s, JOB, std::memory_order_release)) return 0;
+  if (!h->state.compare_exchange_strong(s, JOB)) return 0;
   futex_wake(h);
   return 1;
 }
@@ -169,7 +181,7 @@ double kite_handoff_start(Handoff *h) { return h->start; }
 double kite_handoff_end(Handoff *h) { return h->end; }
 
 void kite_handoff_stop(Handoff *h) {
-  h->state.store(STOP, std::memory_order_release);
+  h->state.store(STOP);
   futex_wake(h);
 }
 
