@@ -135,11 +135,17 @@ class NativeHandoff:
         lib.kite_handoff_serve(ctypes.cast(block, ctypes.c_void_p))
 
     @classmethod
-    def for_buffer(cls, function_buffer, arm_spin, cache_dir, compiler, flags):
-        """Return a hand-off that evaluates a casadi.FunctionBuffer (its trigger, in C)."""
+    def for_buffer(cls, function_buffer, arm_spin, cache_dir, compiler, flags, keep=None):
+        """
+        Return a hand-off that evaluates a casadi.FunctionBuffer (its trigger, in C).
+
+        ``keep``: what owns the arrays the buffer's arguments and results point into; the
+        worker thread holds it (and the buffer) until it returns, so that a solve still
+        running when the owner is dropped never writes into freed memory.
+        """
         lib = load_library(cache_dir, compiler, flags)
         return cls(lib, function_buffer_eval(), buffer_address(function_buffer), arm_spin,
-                   keep=function_buffer)
+                   keep=(function_buffer, keep))
 
     def arm(self):
         """Wake the worker to spin for the coming job; False if a job is in flight."""

@@ -278,7 +278,7 @@ class _NativeWorker:
         from kite_mpc.handoff import NativeHandoff   # compiles the worker on a cache miss
         self.handoff = NativeHandoff.for_buffer(
             ocp.solve_buffer, params.spin_wait, ocp.cache_dir, params.jit_compiler,
-            params.jit_flags)
+            params.jit_flags, keep=ocp)
 
     def arm(self):
         self.handoff.arm()
@@ -365,6 +365,11 @@ class MpcController:
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
         # a job still in flight stays the worker's: steps fall back LATE until it is done
+
+    @property
+    def handoff(self):
+        """Return how solves reach the worker: 'native' (kite_mpc.handoff) or 'python'."""
+        return 'native' if isinstance(self._worker, _NativeWorker) else 'python'
 
     @property
     def busy(self):

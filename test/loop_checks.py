@@ -137,6 +137,7 @@ def check_solver_rebuild_at_run_time(probe):
     check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 3.0], 3.0)
     level, values, _ = mpc_status(probe)
     assert int(values['solver_rebuilds']) >= 2
+    assert values['solver_handoff'] == 'native'      # the shipped mpc.native_handoff, rebuilt
 
 
 def check_starved_budget(probe):

@@ -516,6 +516,7 @@ class MpcNode(Node):
             'solve_budget': self._settings.solve_budget, 'solver_rebuilds': self._rebuilds,
             'solver_rebuild_failures': self._rebuild_failures,
             'solver_rebuilding': self._building,
+            'solver_handoff': getattr(self._controller, 'handoff', 'none'),
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]

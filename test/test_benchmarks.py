@@ -1,0 +1,36 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The step benchmarks still run against the core (short versions; no time is asserted)."""
+
+import re
+
+import solver_iteration
+import step_phases
+
+
+def test_step_phases_prints_every_phase_for_both_hand_offs(capsys):
+    step_phases.main(['--loops', '1', '--loop-steps', '30'])
+    out = capsys.readouterr().out
+    assert re.search(r'steps that sent the MPC command: python \d+, native \d+', out)
+    for phase in step_phases.PHASES:
+        row = next(line for line in out.splitlines() if line.startswith(phase))
+        assert len(re.findall(r'\d+\.\d+', row)) == 6, row   # 2 x (p50, p99) + 2 ratios
+
+
+def test_solver_iteration_prints_the_functions_and_the_fit(capsys):
+    solver_iteration.main(['--loops', '1', '--states', '20', '--calls', '50'])
+    out = capsys.readouterr().out
+    for name in solver_iteration.FUNCTIONS + solver_iteration.TIMERS + ('time_total',):
+        assert re.search(rf'^{name}\s+-?\d+\.\d+', out, re.M), name
