@@ -45,7 +45,10 @@ budget, ``mpc.solve_budget``); only the solver, the jit flag and the hand-off va
 row (``--set`` overrides further fields).  The values used are printed.
 
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
-Numbers measured while other processes share the cores are noisy.
+Numbers measured while other processes share the cores are noisy.  By default the steps
+follow each other at once (the step's cost with warm caches); ``--paced`` starts them delta
+apart, as the mpc node's timer does, which on a virtual machine whose CPUs idle in between
+costs more (caches and CPUs gone cold).
 """
 
 import argparse
@@ -69,6 +72,7 @@ PARAMS_FILE = Path(__file__).resolve().parents[1] / 'config' / 'kite_mpc.yaml'
 SPEEDS = (15.0, 35.0)       # [m/s] range of the frozen speed
 LOOKAHEAD = 20.0            # [m] L0 (overwritten from the parameters file in main)
 SAMPLE_PERIOD = 0.05        # [s] delta (overwritten from the parameters file in main)
+PACED = False               # steps delta apart, as the node's timer calls them (--paced)
 KICK_PERIOD = 2.0           # [s] heading kick in the closed loops
 KICK_STD = 0.6              # [rad] std of the kick
 
@@ -99,8 +103,14 @@ def plant_step(d, eta2, v, accel, dt, substeps=5):
 
 
 def pace(ctrl, t_step):
-    """Emulate the node's timer when a solve is still running: the next tick is delta later."""
-    if ctrl.busy:
+    """
+    Wait like the node's timer would before the next step.
+
+    With ``PACED`` (``--paced``) every step starts delta after the previous one, as in the mpc
+    node: the machine idles in between.  Without, the next step follows at once, unless a
+    solve is still running: then it comes delta later, when the node's next tick would.
+    """
+    if PACED or ctrl.busy:
         time.sleep(max(0.0, t_step + SAMPLE_PERIOD - time.perf_counter()))
 
 
@@ -229,10 +239,14 @@ def main(argv=None):
                          'mpc.solver, +jit if mpc.jit, +native if mpc.native_handoff)')
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                     help='override an MpcParams field for every configuration')
+    ap.add_argument('--paced', action='store_true',
+                    help='start the steps delta apart, as the mpc node\'s timer does (the '
+                         'machine idles in between; the replays of --repeats follow at once)')
     args = ap.parse_args(argv)
     if args.quick:
         args.intervals, args.loops, args.loop_steps, args.states = '20', 2, 100, 100
-    global LOOKAHEAD, SAMPLE_PERIOD
+    global LOOKAHEAD, SAMPLE_PERIOD, PACED
+    PACED = args.paced
     values = load_yaml_values(args.params_file)
     kite = kite_params(values)
     LOOKAHEAD = float(values['guidance.lookahead'])
@@ -252,7 +266,8 @@ def main(argv=None):
     print(f'# kite_mpc MPC step benchmark: {" ".join(sys.argv[1:]) or "(defaults)"}')
     print(f'# default: {default_label}; L0 = {LOOKAHEAD} m, delta = {SAMPLE_PERIOD} s, '
           f'v in {SPEEDS} m/s, budget {args.budget * 1e3:.0f} ms, cost {defaults.cost}, '
-          f'T = {defaults.horizon} s; load average {os.getloadavg()[0]:.2f} at start')
+          f'T = {defaults.horizon} s; load average {os.getloadavg()[0]:.2f} at start; '
+          + ('steps delta apart (--paced)' if PACED else 'steps back to back'))
     print(f'# parameters from {args.params_file}: {kite}')
     print('# MpcParams: ' + ', '.join(f'{f.name}={getattr(defaults, f.name)!r}'
                                       for f in fields(defaults)))
