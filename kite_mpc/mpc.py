@@ -77,6 +77,17 @@ def roll_from_accel(accel, lift, mass, psi_max):
     return float(np.arcsin(min(s, max(-s, r)) if r == r else -s))
 
 
+def wrap_angle(a):
+    """
+    Return ``local_model.wrap_angle`` of one float, bit for bit, without numpy.
+
+    Python's float ``%`` and numpy's ``mod`` are the same operation (fmod, then the
+    divisor's sign); one numpy call on a scalar costs more than the whole of this.
+    """
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w
+
+
 class FallbackReason(str, enum.Enum):
     """Why the guidance command went out instead of the MPC's."""
 
@@ -122,7 +133,8 @@ class MpcParams:
     solver_wall_time: float = 0.05     # [s] Ipopt max_wall_time (others: max_iterations)
     acceptance_reserve: float = 2e-4   # [s] budget kept back for the acceptance check
     switch_interval: float = 1e-4      # [s] sys.setswitchinterval set by the controller
-    spin_wait: float = 2e-3            # [s] poll for the solver's answer this long, then block
+    spin_wait: float = 2e-3            # [s] poll for the answer this long, then block (and the
+    #                                    native worker's spin when armed, see kite_mpc.handoff)
     native_handoff: bool = False       # [-] solve in a worker that never leaves C (handoff.py)
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
@@ -413,16 +425,19 @@ class MpcController:
             return self._emergency(t0, d, eta2, speed, lift, guidance_accel)
 
     def _curvatures(self, curvature):
-        """Return the N curvatures [1/m] as an array, None if not finite or misshapen."""
+        """Return (the N curvatures [1/m], max |kappa|); (None, nan) if not finite or misshapen."""
+        if isinstance(curvature, (float, int)):         # the node's case: kappa at Q
+            c = float(curvature)
+            return (np.full(self.intervals, c), abs(c)) if math.isfinite(c) else (None, math.nan)
         try:
             kappa = np.array(curvature, dtype=float).reshape(-1)
         except (TypeError, ValueError):
-            return None
+            return None, math.nan
         if kappa.size == 1:
             kappa = np.full(self.intervals, kappa[0])
         if kappa.size != self.intervals or not np.all(np.isfinite(kappa)):
-            return None
-        return kappa
+            return None, math.nan
+        return kappa, float(np.max(np.abs(kappa)))
 
     def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel):
         self._worker.arm()       # the native worker wakes while the request is prepared
@@ -438,9 +453,9 @@ class MpcController:
                 or lift <= 0.0 or not math.isfinite(guidance_accel or 0.0)):
             return self._unusable(t0)
         budget = budget if math.isfinite(budget) else 0.0
-        x0 = np.array([d, float(lm.wrap_angle(eta2))])
-        kappa = self._curvatures(curvature)
-        usable_path = kappa is not None and np.max(np.abs(kappa)) * L0 <= _ENVELOPE['turn_angle']
+        x0 = np.array([d, wrap_angle(eta2)])
+        kappa, max_kappa = self._curvatures(curvature)
+        usable_path = kappa is not None and max_kappa * L0 <= _ENVELOPE['turn_angle']
         if not usable_path:
             kappa = self._zeros        # for the fallback's prediction only
         # the model's K_GL at x0 (eq. 11 at the curved eta) and the offset to the law's

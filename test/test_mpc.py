@@ -540,3 +540,24 @@ def test_scalar_roll_and_model_accel_equal_the_numpy_law_on_random_states():
             lm.guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max))
     assert roll_from_accel(math.nan, 1.0, 1.0, 0.3) == float(
         lm.roll_from_accel(math.nan, 1.0, 1.0, 0.3))
+
+
+def test_scalar_wrap_angle_is_the_numpy_one_bit_for_bit():
+    from kite_mpc.mpc import wrap_angle
+    rng = np.random.default_rng(22)
+    edges = [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, 1e-300,
+             -1e-300, 1e6, -1e6, math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0)]
+    for a in edges + list(rng.uniform(-50.0, 50.0, 5000)):
+        w = wrap_angle(float(a))
+        assert w == float(lm.wrap_angle(a)) and -math.pi < w <= math.pi, a
+
+
+def test_scalar_and_array_curvature_give_the_same_step(controller):
+    lift = KITE.lift_force(25.0)
+    out = []
+    for kappa in (0.004, np.float64(0.004), [0.004], np.full(PARAMS.intervals, 0.004)):
+        controller.reset()
+        out.append(controller.step(12.0, 0.3, 25.0, lift, BUDGET, curvature=kappa))
+    for r in out[1:]:
+        assert (r.roll, r.law, r.iterations) == (out[0].roll, out[0].law, out[0].iterations)
+        np.testing.assert_array_equal(r.controls, out[0].controls)

@@ -176,8 +176,8 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.acceptance_reserve', float, 's', 'part of the budget kept for the acceptance '
          'check', 0.0, 1.0),
     Spec('mpc.spin_wait', float, 's', "poll for the solver's answer this long (yielding the "
-         'CPU), then block until the budget ends: a blocked thread can take 0.1-1 ms to wake',
-         0.0, 1.0),
+         'CPU), then block until the budget ends: a blocked thread can take 0.1-1 ms to wake; '
+         'also how long an armed native worker waits spinning for its job', 0.0, 1.0),
     Spec('mpc.native_handoff', bool, '-', 'solve in a worker thread that never leaves C '
          '(compiled once with mpc.jit_compiler, cached): armed at the start of a step, it '
          'takes the solve without waking up or taking the GIL; false: a Python thread'),
