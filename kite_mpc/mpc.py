@@ -186,7 +186,24 @@ class MpcResult:
     controls: np.ndarray            # [m/s^2] (N,) u of what went out (zeros for guidance)
 
 
-class _Job:
+class _JobRecord:
+    """What the caller keeps of one solve handed to a worker (either kind of worker)."""
+
+    __slots__ = ('request', 'step_index', 'epoch', 'collect', 'raw', 'solution', 'error',
+                 'solve_time')
+
+    def __init__(self, request, step_index, epoch, collect):
+        self.request = request
+        self.step_index = step_index
+        self.epoch = epoch
+        self.collect = collect      # raw answer -> OcpSolution, run by the caller
+        self.raw = None
+        self.solution = None
+        self.error = None
+        self.solve_time = math.nan
+
+
+class _Job(_JobRecord):
     """
     One solve handed to the worker thread.
 
@@ -198,20 +215,12 @@ class _Job:
     blocks on the lock; a blocked thread on an idle virtual CPU can take 0.1-1 ms to wake.
     """
 
-    __slots__ = ('request', 'step_index', 'epoch', 'run', 'collect', 'finished', 'raw',
-                 'solution', 'error', 'solve_time', '_signal')
+    __slots__ = ('run', 'finished', '_signal')
 
     def __init__(self, request, step_index, epoch, run, collect):
-        self.request = request
-        self.step_index = step_index
-        self.epoch = epoch
+        super().__init__(request, step_index, epoch, collect)
         self.run = run
-        self.collect = collect
         self.finished = False
-        self.raw = None
-        self.solution = None
-        self.error = None
-        self.solve_time = math.nan
         self._signal = threading.Lock()
         self._signal.acquire()
 
@@ -235,7 +244,7 @@ class _Job:
         return self._signal.acquire(blocking=False) or self.finished
 
 
-class _NativeJob:
+class _NativeJob(_JobRecord):
     """
     One solve handed to the native worker (:class:`kite_mpc.handoff.NativeHandoff`).
 
@@ -244,18 +253,10 @@ class _NativeJob:
     after this one has been harvested).
     """
 
-    __slots__ = ('request', 'step_index', 'epoch', 'collect', 'raw', 'solution', 'error',
-                 'solve_time', '_handoff', '_done')
+    __slots__ = ('_handoff', '_done')
 
     def __init__(self, request, step_index, epoch, handoff, collect):
-        self.request = request
-        self.step_index = step_index
-        self.epoch = epoch
-        self.collect = collect
-        self.raw = None
-        self.solution = None
-        self.error = None
-        self.solve_time = math.nan
+        super().__init__(request, step_index, epoch, collect)
         self._handoff = handoff
         self._done = False
 

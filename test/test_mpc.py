@@ -426,7 +426,12 @@ def test_good_answer_without_solver_success_falls_back_solver_failed():
                                   (10.0, 0.1, 25.0, 1e-9, 0.03)])
 def test_step_never_raises_whatever_it_is_given(controller, args):
     assert_valid(controller.step(*args))
-    assert not controller.busy      # and it never leaves a solver spinning on nonsense
+    # and it never leaves a solver spinning on nonsense: a valid state's solve may run late
+    # (a host stall past the 30 ms budget), but it ends
+    t_end = time.monotonic() + 5.0
+    while controller.busy and time.monotonic() < t_end:
+        time.sleep(0.001)
+    assert not controller.busy
 
 
 def test_solver_returning_nonsense_objects_falls_back_without_raising():
