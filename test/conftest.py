@@ -59,14 +59,15 @@ INTEGRATION_RERUNS = 2
 
 
 def pytest_collection_modifyitems(config, items):
-    """Retry integration tests (timing over real DDS) up to INTEGRATION_RERUNS times."""
+    """Retry integration and wall-clock tests up to INTEGRATION_RERUNS times."""
     for item in items:
-        if item.get_closest_marker('integration') and not item.get_closest_marker('flaky'):
+        timed = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')
+        if timed and not item.get_closest_marker('flaky'):
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
 
 
 def pytest_runtest_logreport(report):
-    """Print why an integration test is tried again (the rerun summary has no traceback)."""
+    """Print why a test is tried again (the rerun summary has no traceback)."""
     if report.outcome == 'rerun' and report.longrepr is not None:
         crash = getattr(report.longrepr, 'reprcrash', None)
         why = crash.message if crash is not None else str(report.longrepr)

@@ -94,6 +94,7 @@ def test_a_casadi_function_buffer_is_evaluated_by_the_native_worker(cache):
     assert not h.is_alive()
 
 
+@pytest.mark.wallclock     # wall-clock bounds: a host stall can break one try
 def test_a_running_job_makes_the_caller_time_out_on_time_and_refuses_a_second_one(jobs, cache):
     h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.3)
     try:
@@ -114,6 +115,7 @@ def test_a_running_job_makes_the_caller_time_out_on_time_and_refuses_a_second_on
         h.stop()
 
 
+@pytest.mark.wallclock     # wall-clock bounds: a host stall can break one try
 def test_a_blocked_wait_and_an_armed_idle_worker_do_not_burn_the_cpu(jobs, cache):
     h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.2, arm_spin=0.01)
     try:

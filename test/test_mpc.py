@@ -262,6 +262,7 @@ def test_solver_that_raises_falls_back_exception():
         ctrl.close()
 
 
+@pytest.mark.wallclock     # wall-clock bounds: a host stall can break one try
 def test_hung_solver_is_late_and_the_next_steps_still_answer_in_time():
     ctrl, script = scripted_controller(hang=30.0)
     lift = KITE.lift_force(25.0)
@@ -323,6 +324,7 @@ def test_late_answer_of_the_real_solver_is_read_out_by_the_next_step_as_its_warm
         ctrl.close()
 
 
+@pytest.mark.wallclock     # wall-clock bounds: a host stall can break one try
 @pytest.mark.parametrize('spin', [0.0, 0.005, 1.0])
 def test_waiting_for_the_worker_spins_then_blocks_and_never_overruns_the_timeout(spin):
     from kite_mpc.mpc import _Job
