@@ -125,19 +125,23 @@ def check_refusals_keep_the_loop_running(probe):
 
 
 def check_solver_rebuild_at_run_time(probe):
-    """Check that a valid mpc.intervals change rebuilds the solver while ticks keep time."""
+    """Check that valid mpc.* changes rebuild the solver (and its hand-off) in time."""
     wait_for_commands(probe)
     t0 = time.monotonic()
-    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 12})
+    assert mpc_status(probe)[1]['solver_handoff'] == 'native'   # shipped mpc.native_handoff
+    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 12,
+                                                 'mpc.native_handoff': False}, atomically=True)
     assert ok, reason
     time.sleep(2.0)
-    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 20})
+    assert mpc_status(probe)[1]['solver_handoff'] == 'python'
+    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 20,
+                                                 'mpc.native_handoff': True}, atomically=True)
     assert ok, reason
     time.sleep(1.0)
     check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 3.0], 3.0)
     level, values, _ = mpc_status(probe)
     assert int(values['solver_rebuilds']) >= 2
-    assert values['solver_handoff'] == 'native'      # the shipped mpc.native_handoff, rebuilt
+    assert values['solver_handoff'] == 'native'
 
 
 def check_starved_budget(probe):
