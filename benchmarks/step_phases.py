@@ -103,7 +103,10 @@ def main(argv=None):
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE')
     ap.add_argument('--loops', type=int, default=6)
     ap.add_argument('--loop-steps', type=int, default=200)
+    ap.add_argument('--paced', action='store_true',
+                    help='steps delta apart, as the node\'s timer calls them (mpc_step.py)')
     args = ap.parse_args(argv)
+    mpc_step.PACED = args.paced
     values = load_yaml_values(mpc_step.PARAMS_FILE)
     kite = kite_params(values)
     prm = mpc_step.override(mpc_params(values), args.set)
@@ -131,7 +134,8 @@ def main(argv=None):
           f'{"+jit" if prm.jit else ""}, N = {prm.intervals}; steps that sent the MPC command: '
           + ', '.join(f'{name} {len(a)}' for name, a in table.items()))
     print(f'# hand-off: python = a Python worker thread (native_handoff false), native = '
-          f'kite_mpc.handoff; loops interleaved')
+          f'kite_mpc.handoff; loops interleaved; steps '
+          + ('delta apart (--paced)' if args.paced else 'back to back'))
     head = f'{"phase":<18}' + ''.join(f'{name + " " + q:>13}' for name in table
                                       for q in ('p50', 'p99')) + f'{"p50 n/p":>9}{"p99 n/p":>9}'
     print(head)
