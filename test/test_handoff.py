@@ -206,3 +206,16 @@ def test_late_native_answer_falls_back_late_and_warm_starts_the_next_step():
                                                            np.zeros(ctrl.intervals))
     finally:
         ctrl.close()
+
+
+def test_without_a_compiler_the_native_hand_off_says_which_parameter_to_set_false(tmp_path):
+    prm = replace(MpcParams(), intervals=5, native_handoff=True, jit_compiler='no-such-cc',
+                  cache_dir=str(tmp_path))
+    with pytest.raises(RuntimeError, match='native_handoff false'):
+        MpcController(prm, KITE, L0, DELTA)
+    ctrl = MpcController(replace(prm, native_handoff=False), KITE, L0, DELTA)   # Python worker
+    try:
+        assert ctrl.handoff == 'python'
+        assert ctrl.step(10.0, 0.2, 25.0, KITE.lift_force(25.0), BUDGET).law == 'mpc'
+    finally:
+        ctrl.close()
