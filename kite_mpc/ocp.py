@@ -200,6 +200,21 @@ def frenet_turn_rate(d, eta2, speed, curvature):
     return curvature * speed * ca.cos(eta2) / g
 
 
+def curved_sin_cos(d, eta2, L0, chord):
+    """
+    Return (sin eta, cos eta) of :func:`curved_eta` without its atan, nor a sin of eta.
+
+    ``eta - eta2`` is the angle of ``(x, y) = (L0 B, d - L0 A)`` (chord terms ``chord``),
+    so both come from sin(eta2), cos(eta2) and that vector's norm; smooth and periodic in
+    eta2 (no wrapping).  *symbolic*.
+    """
+    A, B = chord
+    x, y = L0 * B, d - L0 * A          # (cos, sin) of eta - eta2, times their norm
+    n = ca.sqrt(x * x + y * y)
+    return ((x * ca.sin(eta2) + y * ca.cos(eta2)) / n,
+            (x * ca.cos(eta2) - y * ca.sin(eta2)) / n)
+
+
 def exact_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0)):
     """
     Return a_s of the guidance law K_GL exactly as eq. (11), symbolically.
@@ -246,7 +261,7 @@ def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=
 
     Eq. (11) equals ``abar clip(k sin(clip(eta, -pi/2, pi/2)) / abar, -1, 1)`` with
     ``k = 2 v^2 / L1`` for eta in (-pi, pi].  The inner clip is already C1 (sin is flat at
-    pi/2; sin(eta) is formed from sin(eta2), cos(eta2) and the chord, no sin of its own);
+    pi/2; sin(eta) is :func:`curved_sin_cos`'s, without a sin of its own);
     the outer one, the roll saturation at ``abar``, becomes :func:`smooth_clip1`
     with width ``width`` [-], so the model is exactly eq. (11) except where the
     unsaturated ``|k sin(...)| / abar`` is within ``width`` of 1 (error <= width / 4).
@@ -260,9 +275,7 @@ def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=
     eta = curved_eta(d, eta2, L0, chord)
     half_pi = 0.5 * np.pi
     abar = lm.accel_bound(lift, mass, psi_max)
-    A, B = chord
-    x, y = L0 * B, d - L0 * A          # sin(eta) without a sin: eta - eta2 = atan2(y, x)
-    sin_eta = (x * ca.sin(eta2) + y * ca.cos(eta2)) / ca.sqrt(x * x + y * y)
+    sin_eta, _ = curved_sin_cos(d, eta2, L0, chord)
     z = 2.0 * speed * speed / L1 * ca.if_else(ca.fabs(eta) <= half_pi, sin_eta,
                                               ca.sign(eta)) / abar   # sin(clip(eta))
     return abar * smooth_clip1(z, width)
@@ -292,12 +305,8 @@ def terminal_set_residuals(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 
     holds.  eta is :func:`curved_eta` (chord terms ``chord``, default straight).  Both
     residuals are smooth and periodic in eta2: no wrapping of eta needed.
     """
-    A, B = chord
     L1 = lm.l1_length(d, L0)
-    x, y = L0 * B, d - L0 * A          # (cos, sin) of eta - eta2, times their norm
-    n = ca.sqrt(x * x + y * y)
-    s = (x * ca.sin(eta2) + y * ca.cos(eta2)) / n
-    c = (x * ca.cos(eta2) - y * ca.sin(eta2)) / n
+    s, c = curved_sin_cos(d, eta2, L0, chord)
     return c, 2.0 * speed * speed / L1 * s / lm.accel_bound(lift, mass, psi_max)
 
 
