@@ -23,13 +23,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from kite_mpc import local_model as lm
 from kite_mpc.handoff import ARMED, DONE, IDLE, load_library, NativeHandoff, RUNNING
 from kite_mpc.mpc import _NativeJob, FallbackReason, MpcController, MpcParams
 from kite_mpc.ocp import compile_cached
+from test_mpc import BUDGET, closed_loop, DELTA, KITE, L0, wait_until_idle
 
-KITE = lm.KiteParams()
-L0, DELTA, BUDGET = 20.0, 0.05, 2.0
 
 #: test jobs: sleep data[0] seconds then count in data[1]; or throw
 TEST_JOBS = r'''
@@ -163,17 +161,11 @@ def test_native_and_python_hand_offs_give_the_same_steps():
     def fly(native):
         prm = replace(MpcParams(), intervals=10, native_handoff=native)
         ctrl = MpcController(prm, KITE, L0, DELTA)
-        out, (d, eta2, v) = [], (30.0, 0.7, 25.0)
         try:
             assert ctrl._worker.__class__.__name__ == ('_NativeWorker' if native else '_Worker')
-            for _ in range(25):
-                r = ctrl.step(d, eta2, v, KITE.lift_force(v), BUDGET)
-                out.append(r)
-                d, eta2 = d + v * math.sin(eta2) * DELTA, float(lm.wrap_angle(
-                    eta2 - r.accel / v * DELTA))
+            return closed_loop(ctrl, 25, d=30.0, eta2=0.7)[0]
         finally:
             ctrl.close()
-        return out
     native, python = fly(True), fly(False)
     assert sum(r.law == 'mpc' for r in native) >= 20
     for a, b in zip(native, python):
@@ -197,9 +189,7 @@ def test_late_native_answer_falls_back_late_and_warm_starts_the_next_step():
             if r1.reason is FallbackReason.LATE and len(loaded) == n + 1:
                 break
         assert r1.reason is FallbackReason.LATE and len(loaded) == n + 1 and r1.law == 'guidance'
-        t_end = time.monotonic() + 10.0
-        while ctrl.busy and time.monotonic() < t_end:
-            time.sleep(0.001)
+        wait_until_idle(ctrl, 10.0)
         r2 = ctrl.step(10.0, 0.2, 25.0, lift, BUDGET)
         assert r2.law == 'mpc', r2.reason
         assert len(loaded) == n + 2 and not np.array_equal(loaded[-1].guess_controls,

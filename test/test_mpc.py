@@ -73,6 +73,13 @@ def scripted_controller(**kwargs):
     return ctrl, script
 
 
+def wait_until_idle(ctrl, timeout):
+    """Wait up to ``timeout`` [s] for the controller's worker to finish a (late) solve."""
+    t_end = time.monotonic() + timeout
+    while ctrl.busy and time.monotonic() < t_end:
+        time.sleep(0.001)
+
+
 def random_states(n, seed):
     """Return (d, eta2, v) uniformly in S: |d| <= 3 L0, eta2 in (-pi, pi], v in [15, 35]."""
     rng = np.random.default_rng(seed)
@@ -280,9 +287,7 @@ def test_hung_solver_is_late_and_the_next_steps_still_answer_in_time():
         assert_valid(r2)
         script.hang = None
         script.release.set()                                # the hung solve finishes late
-        t_end = time.monotonic() + 10.0
-        while ctrl.busy and time.monotonic() < t_end:
-            time.sleep(0.001)
+        wait_until_idle(ctrl, 10.0)
         r3 = ctrl.step(11.0, 0.2, 25.0, lift, BUDGET)
         assert r3.law == 'mpc', r3.reason
         # the late answer was not used for control, but it warm-started this solve
@@ -305,9 +310,7 @@ def test_late_answer_of_the_real_solver_is_read_out_by_the_next_step_as_its_warm
     try:
         r1 = ctrl.step(10.0, 0.2, 25.0, lift, 0.02)
         assert r1.reason is FallbackReason.LATE and ctrl.busy and len(loaded) == 1
-        t_end = time.monotonic() + 10.0
-        while ctrl.busy and time.monotonic() < t_end:
-            time.sleep(0.001)
+        wait_until_idle(ctrl, 10.0)
         ocp.run = real_run
         r2 = ctrl.step(10.0, 0.2, 25.0, lift, BUDGET)
         assert r2.law == 'mpc', r2.reason
@@ -430,9 +433,7 @@ def test_step_never_raises_whatever_it_is_given(controller, args):
     assert_valid(controller.step(*args))
     # and it never leaves a solver spinning on nonsense: a valid state's solve may run late
     # (a host stall past the 30 ms budget), but it ends
-    t_end = time.monotonic() + 5.0
-    while controller.busy and time.monotonic() < t_end:
-        time.sleep(0.001)
+    wait_until_idle(controller, 5.0)
     assert not controller.busy
 
 
