@@ -104,8 +104,9 @@ def baseline(delta, duration):
 
 def rclpy_baseline(delta, duration):
     """Measure a bare rclpy timer of period ``delta``: one node, nothing else to do."""
+    import rclpy     # imported late, like in main: ROS_DOMAIN_ID is set first
     from rclpy.executors import SingleThreadedExecutor
-    node = rclpy_module().create_node('bench_bare_timer')
+    node = rclpy.create_node('bench_bare_timer')
     fired = []
     node.create_timer(delta, lambda: fired.append(time.monotonic()))
     executor = SingleThreadedExecutor()
@@ -119,12 +120,6 @@ def rclpy_baseline(delta, duration):
         node.destroy_node()
     return {'timer_jitter': jitter(fired, delta), 'count': len(fired),
             'expected': int(round(duration / delta))}
-
-
-def rclpy_module():
-    """Return rclpy (imported late: ROS_DOMAIN_ID is set first)."""
-    import rclpy
-    return rclpy
 
 
 def measure(helpers, kind, duration, warmup, delta, folder, extra=None, watch=False):
