@@ -136,6 +136,7 @@ class MpcParams:
     spin_wait: float = 2e-3            # [s] poll for the answer this long, then block (and the
     #                                    native worker's spin when armed, see kite_mpc.handoff)
     native_handoff: bool = False       # [-] solve in a worker that never leaves C (handoff.py)
+    generated_solver: bool = False     # [-] fatrop + jit: the whole solver as generated C code
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
@@ -383,6 +384,11 @@ class MpcController:
     def handoff(self):
         """Return how solves reach the worker: 'native' (kite_mpc.handoff) or 'python'."""
         return 'native' if isinstance(self._worker, _NativeWorker) else 'python'
+
+    @property
+    def solver_code(self):
+        """Return what runs the solve: 'generated' (all C), 'plugin' (CasADi's) or 'injected'."""
+        return 'injected' if self._solve_fn is not None else self.ocp.solver_code
 
     @property
     def busy(self):

@@ -85,6 +85,7 @@ through CasADi's zero-copy function buffers.
 """
 
 from dataclasses import dataclass
+import ctypes
 import hashlib
 import math
 import os
@@ -368,6 +369,77 @@ def _dependencies_writer(solver):
     return write
 
 
+#: appended to CasADi's generated code of the whole Fatrop solver (same translation unit:
+#: the solver's memory is static there); {name} is the solver's name
+_STATUS_SOURCE = r"""
+/* kite_mpc: the outcome of the last solve, read from the solver's only memory */
+#if CASADI_MAX_NUM_THREADS != 1
+#error "{name}_status reads memory 0: compile without CASADI_MAX_NUM_THREADS"
+#endif
+CASADI_SYMBOL_EXPORT void {name}_status(long long* flags, double* timers) {{
+  const struct casadi_fatrop_data* d = &casadi_f0_mem[0];
+  flags[0] = d->success;
+  flags[1] = d->return_status;
+  flags[2] = d->stats.iterations_count;
+  timers[0] = d->stats.time_total;
+  timers[1] = d->stats.initialization_time;
+  timers[2] = d->stats.eval_hess_time;
+  timers[3] = d->stats.eval_jac_time;
+  timers[4] = d->stats.eval_grad_time;
+  timers[5] = d->stats.eval_obj_time;
+  timers[6] = d->stats.eval_cv_time;
+  timers[7] = d->stats.compute_sd_time;
+}}
+"""
+#: the Fatrop timers ``{name}_status`` reads, in its order (names of stats()['fatrop'])
+FATROP_TIMERS = ('time_total', 'initialization_time', 'eval_hess_time', 'eval_jac_time',
+                 'eval_grad_time', 'eval_obj_time', 'eval_cv_time', 'compute_sd_time')
+
+
+def _generated_solver_writer(solver):
+    """
+    Return write(path): CasADi's C code of the whole Fatrop solver, plus ``<name>_status``.
+
+    The generated code calls Fatrop's C interface itself (no CasADi plugin at run time)
+    and keeps the solver's state in one static memory; the appended accessor reads the
+    outcome from there.  The code layout it relies on is checked: a CasADi whose code
+    differs fails here, with the parameter that avoids this path.
+    """
+    name = solver.name()
+
+    def write(path):
+        _function_writer(solver)(path)
+        code = path.read_text()
+        needed = (f'CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, '
+                  'casadi_int* iw, casadi_real* w, int mem){\n  return casadi_f0(',
+                  'static struct casadi_fatrop_data casadi_f0_mem[CASADI_MAX_NUM_THREADS];')
+        if not all(n in code for n in needed):
+            raise RuntimeError(f'the generated code of {name} is not laid out as expected '
+                               f'(CasADi {ca.__version__}); set generated_solver false')
+        path.write_text(code + _STATUS_SOURCE.format(name=name))
+    return write
+
+
+class _GeneratedStatus:
+    """``<name>_status`` of a generated solver, through ctypes (~1 us, no dict)."""
+
+    def __init__(self, library, name):
+        # the same path as ca.external's dlopen: the same loaded library, the same memory
+        self._lib = ctypes.CDLL(str(library))
+        self._fn = getattr(self._lib, f'{name}_status')
+        self._fn.restype = None
+        self._fn.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+        self.flags = np.zeros(3, dtype=np.int64)
+        self.timers = np.zeros(len(FATROP_TIMERS))
+        self._args = (self.flags.ctypes.data, self.timers.ctypes.data)
+
+    def __call__(self):
+        """Return (success, return status, iterations) of the last solve."""
+        self._fn(*self._args)
+        f = self.flags
+        return bool(f[0]), str(int(f[1])), int(f[2])
+
+
 def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', libs=(),
                    hint='install a C compiler or set jit false'):
     """
@@ -376,7 +448,7 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
     ``write_source(path)`` writes the source into a temporary ``name + suffix``; the
     library is ``cache_dir/name_<key>.so`` with the key a hash of the source, the CasADi
     version, the compiler, the flags (a space-separated string) and ``libs`` (linked after
-    the source, e.g. ``('-lstdc++',)``), compiled only when that file does not exist yet and
+    the source, e.g. ``('-lstdc++',)``, or include and library folders), compiled only when that file does not exist yet and
     installed atomically, so that concurrent starts see all of it or nothing.  A failed
     compilation raises RuntimeError with the compiler's message and ``hint``.
     """
@@ -479,7 +551,8 @@ class KiteOcp:
 
     ``params`` is a ``kite_mpc.mpc.MpcParams`` (horizon, intervals, rk4_substeps, solver,
     cost, max_iterations, tolerance, barrier_init, smoothing, terminal_margin, jit,
-    jit_compiler, jit_flags, cache_dir, solver_wall_time, quadratic weights).
+    jit_compiler, jit_flags, cache_dir, solver_wall_time, generated_solver, quadratic
+    weights).
 
     Not re-entrant: :meth:`solve` and :meth:`evaluate` each reuse one set of buffers, so
     call each from one thread at a time (``MpcController`` solves in its worker thread and
@@ -696,14 +769,29 @@ class KiteOcp:
                 'qpsol_options': {'print_iter': False, 'print_header': False,
                                   'print_info': False, 'error_on_fail': False}}
 
+    @property
+    def solver_code(self):
+        """Return 'generated' (the whole solver compiled from CasADi's C code) or 'plugin'."""
+        return 'generated' if self._generated is not None else 'plugin'
+
     def _build_solver(self):
+        prm = self.params
         opts = self._solver_options()
-        solver = ca.nlpsol('kite_ocp', self.params.solver, self._nlp, opts)
+        solver = ca.nlpsol('kite_ocp', prm.solver, self._nlp, opts)
         rollout = self._rollout_fn
-        if self.params.jit:
+        self._generated = None
+        if prm.jit and prm.generated_solver and prm.solver == 'fatrop':
+            # the whole solver as C: Fatrop's C interface called by generated code
+            where = Path(ca.__file__).resolve().parent      # Fatrop's headers and library
+            solver = self._load('kite_ocp_generated', _generated_solver_writer(solver),
+                                lambda lib: ca.external('kite_ocp', str(lib)),
+                                libs=(f'-I{where / "include"}', f'-L{where}', '-lfatrop',
+                                      f'-Wl,-rpath,{where}'))
+            self._generated = _GeneratedStatus(self.libraries[-1], 'kite_ocp')
+        elif prm.jit:            # CasADi's plugin calling the compiled NLP functions
             solver = self._load('kite_ocp', _dependencies_writer(solver),
-                                lambda lib: ca.nlpsol('kite_ocp', self.params.solver, str(lib),
-                                                      opts))
+                                lambda lib: ca.nlpsol('kite_ocp', prm.solver, str(lib), opts))
+        if prm.jit:
             rollout = self._load('kite_rollout', _function_writer(rollout),
                                  lambda lib: ca.external('kite_rollout', str(lib)))
         self.solver = solver
@@ -719,9 +807,9 @@ class KiteOcp:
         self._out_w = self._solve_buf.res[solver.index_out('x')]
         self._out_f = self._solve_buf.res[solver.index_out('f')]
 
-    def _load(self, name, write_source, load):
+    def _load(self, name, write_source, load, libs=()):
         """Load the cached library of ``name``; a cached file that fails to load is rebuilt."""
-        lib = self._compiled(name, write_source)
+        lib = self._compiled(name, write_source, libs)
         try:
             return load(lib)
         except RuntimeError:
@@ -729,12 +817,12 @@ class KiteOcp:
                 raise
             lib.unlink(missing_ok=True)      # stale or foreign file under the same key
             self.libraries.remove(lib)
-            return load(self._compiled(name, write_source))
+            return load(self._compiled(name, write_source, libs))
 
-    def _compiled(self, name, write_source):
+    def _compiled(self, name, write_source, libs=()):
         """Return a shared library of generated C code, compiling only on a cache miss."""
         lib, fresh = compile_cached(name, write_source, self.cache_dir, self.params.jit_compiler,
-                                    self.params.jit_flags)
+                                    self.params.jit_flags, libs=libs)
         if fresh:
             self.compiled.append(lib)
         self.libraries.append(lib)
@@ -820,19 +908,33 @@ class KiteOcp:
         """Return the solver's casadi.FunctionBuffer (what :meth:`run` evaluates)."""
         return self._solve_buf.buffer
 
+    def solver_stats(self):
+        """Return the last solve's Fatrop timers [s] and 'iterations_count' (Fatrop only)."""
+        if self._generated is not None:
+            _, _, iterations = self._generated()
+            return {**dict(zip(FATROP_TIMERS, self._generated.timers.tolist())),
+                    'iterations_count': iterations}
+        return dict(self._solve_buf.stats()['fatrop'])
+
+    def _outcome(self):
+        """Return (success, return status, iterations) of the last :meth:`run`."""
+        if self._generated is not None:
+            return self._generated()
+        stats = self._solve_buf.stats()
+        return (bool(stats.get('success', False)), str(stats.get('return_status', '')),
+                int(stats.get('iter_count', -1)))
+
     def unload(self):
         """Return the solution of the last :meth:`run` as an OcpSolution."""
         N = self.intervals
         v, L0, abar, shift = self._loaded
-        stats = self._solve_buf.stats()
+        success, status, iterations = self._outcome()
         w = self._out_w
         states = w[self._ix].reshape(N + 1, _NX)
         states[:, 0] *= L0
         states[:, 1] -= shift
         return OcpSolution(
             controls=w[self._iu] * abar, states=states,
-            success=bool(stats.get('success', False)),
-            status=str(stats.get('return_status', '')),
-            iterations=int(stats.get('iter_count', -1)),
+            success=success, status=status, iterations=iterations,
             objective=float(self._out_f[0]) * (v * v if self.params.cost == 'lyapunov'
                                                else 1.0))

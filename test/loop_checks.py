@@ -128,20 +128,27 @@ def check_solver_rebuild_at_run_time(probe):
     """Check that valid mpc.* changes rebuild the solver (and its hand-off) in time."""
     wait_for_commands(probe)
     t0 = time.monotonic()
-    assert mpc_status(probe)[1]['solver_handoff'] == 'native'   # shipped mpc.native_handoff
+    values = mpc_status(probe)[1]
+    # the shipped mpc.native_handoff and mpc.generated_solver
+    assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
     (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 12,
-                                                 'mpc.native_handoff': False}, atomically=True)
+                                                 'mpc.native_handoff': False,
+                                                 'mpc.generated_solver': False},
+                                         atomically=True)
     assert ok, reason
     time.sleep(2.0)
-    assert mpc_status(probe)[1]['solver_handoff'] == 'python'
+    values = mpc_status(probe)[1]
+    assert (values['solver_handoff'], values['solver_code']) == ('python', 'plugin')
     (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 20,
-                                                 'mpc.native_handoff': True}, atomically=True)
+                                                 'mpc.native_handoff': True,
+                                                 'mpc.generated_solver': True},
+                                         atomically=True)
     assert ok, reason
     time.sleep(1.0)
     check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 3.0], 3.0)
     level, values, _ = mpc_status(probe)
     assert int(values['solver_rebuilds']) >= 2
-    assert values['solver_handoff'] == 'native'
+    assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
 
 
 def check_starved_budget(probe):

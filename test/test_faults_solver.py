@@ -133,6 +133,7 @@ def test_broken_solver_answers_are_never_used_and_the_reason_is_counted(loops, m
     assert level >= 1 and message.startswith(f'FAULT INJECTION {mode}'), message
     assert values['fault_injection'] == mode
     assert values['solver_handoff'] == 'python'     # an injected solver runs in Python
+    assert values['solver_code'] == 'injected'
     assert 'FAULT INJECTION ACTIVE' in loop.process.output()
 
 

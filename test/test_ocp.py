@@ -461,3 +461,73 @@ def test_missing_compiler_is_reported_not_swallowed(tmp_path):
                   cache_dir=str(tmp_path))
     with pytest.raises(RuntimeError, match='no-such-cc'):
         KiteOcp(prm)
+
+
+def _same_solution(a, b):
+    """Assert two OcpSolutions are equal bit for bit (controls, states, outcome)."""
+    np.testing.assert_array_equal(a.controls, b.controls)
+    np.testing.assert_array_equal(a.states, b.states)
+    assert (a.success, a.status, a.iterations, a.objective) == \
+        (b.success, b.status, b.iterations, b.objective)
+
+
+def _requests(ocp, states, speeds=(18.0, 25.0, 33.0)):
+    """Yield OcpRequests from x0 in ``states`` with the u = 0 rollout as the guess."""
+    zeros = np.zeros(ocp.intervals)
+    for x0 in states:
+        for v in speeds:
+            par = ocp.parameters(v, L0, KITE.lift_force(v), KITE.mass, KITE.psi_max,
+                                 0.004, 0.3)
+            yield OcpRequest(np.asarray(x0, float), par,
+                             ocp.evaluate(np.asarray(x0, float), zeros, par).states, zeros)
+
+
+def test_generated_solver_gives_the_plugins_answers_bit_for_bit():
+    # the shipped configuration (fatrop, jit, generated_solver) against CasADi's plugin
+    # running the same compiled NLP functions, over easy, hard and wrapped states
+    shipped = replace(MpcParams(), jit=True, generated_solver=True)
+    generated, plugin = KiteOcp(shipped), KiteOcp(replace(shipped, generated_solver=False))
+    assert (generated.solver_code, plugin.solver_code) == ('generated', 'plugin')
+    states = [(0.0, 0.0), (15.0, 0.4), (-40.0, 1.2), (30.0, 3.1), (-5.0, -math.pi + 0.05),
+              (55.0, -2.0)]
+    outcomes = set()
+    for req in _requests(plugin, states):
+        a, b = generated.solve(req), plugin.solve(req)
+        _same_solution(a, b)
+        stats = generated.solver_stats()
+        assert stats['iterations_count'] == a.iterations
+        assert 0.0 < stats['eval_hess_time'] < stats['time_total']
+        outcomes.add((a.success, a.iterations > 10))
+    assert (True, False) in outcomes and (True, True) in outcomes   # easy and hard solves
+
+
+def test_generated_solver_reports_a_failed_solve_like_the_plugin(tmp_path):
+    # an iteration limit the hard states cannot meet: success false, the same iterate
+    small = replace(MpcParams(), intervals=4, horizon=0.8, max_iterations=2, jit=True,
+                    jit_flags='-O0', cache_dir=str(tmp_path), generated_solver=True)
+    generated, plugin = KiteOcp(small), KiteOcp(replace(small, generated_solver=False))
+    failed = 0
+    for req in _requests(plugin, [(-40.0, 1.2), (30.0, 3.1), (55.0, -2.0), (1.0, 0.1)]):
+        a, b = generated.solve(req), plugin.solve(req)
+        _same_solution(a, b)
+        failed += not a.success
+    assert failed >= 3
+
+
+def test_generated_solver_refuses_code_laid_out_otherwise(tmp_path, monkeypatch):
+    from kite_mpc import ocp as ocp_module
+
+    def writer(fn):
+        return lambda path: path.write_text('int kite_ocp_other_layout;\n')
+    monkeypatch.setattr(ocp_module, '_function_writer', writer)
+    prm = replace(MpcParams(), intervals=2, jit=True, cache_dir=str(tmp_path),
+                  generated_solver=True)
+    with pytest.raises(RuntimeError, match='set generated_solver false'):
+        KiteOcp(prm)
+
+
+def test_generated_solver_is_fatrop_with_jit_only():
+    assert KiteOcp(replace(MpcParams(), intervals=2, generated_solver=True)).solver_code \
+        == 'plugin'                                   # interpreted: CasADi's plugin
+    assert KiteOcp(replace(MpcParams(), intervals=2, solver='ipopt',
+                           generated_solver=True)).solver_code == 'plugin'

@@ -517,6 +517,7 @@ class MpcNode(Node):
             'solver_rebuild_failures': self._rebuild_failures,
             'solver_rebuilding': self._building,
             'solver_handoff': getattr(self._controller, 'handoff', 'none'),
+            'solver_code': getattr(self._controller, 'solver_code', 'none'),
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]

@@ -181,6 +181,9 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.native_handoff', bool, '-', 'solve in a worker thread that never leaves C '
          '(compiled once with mpc.jit_compiler, cached): armed at the start of a step, it '
          'takes the solve without waking up or taking the GIL; false: a Python thread'),
+    Spec('mpc.generated_solver', bool, '-', 'with mpc.solver fatrop and mpc.jit: compile the '
+         "whole solver from CasADi's generated C code (Fatrop called from C, cached) instead "
+         "of CasADi's Fatrop plugin calling the compiled NLP functions; no effect otherwise"),
     Spec('mpc.weight_distance', float, '1/s', 'quadratic cost weight of (d / L0)^2', 0.0, 1e6),
     Spec('mpc.weight_heading', float, '1/s', 'quadratic cost weight of (2 sin(eta2 / 2))^2',
          0.0, 1e6),
