@@ -447,9 +447,10 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
 
     ``write_source(path)`` writes the source into a temporary ``name + suffix``; the
     library is ``cache_dir/name_<key>.so`` with the key a hash of the source, the CasADi
-    version, the compiler, the flags (a space-separated string) and ``libs`` (linked after
-    the source, e.g. ``('-lstdc++',)``, or include and library folders), compiled only when that file does not exist yet and
-    installed atomically, so that concurrent starts see all of it or nothing.  A failed
+    version, the compiler, the flags (a space-separated string) and ``libs`` (after the
+    source: libraries such as ``('-lstdc++',)``, include and library folders), compiled
+    only when that file does not exist yet and installed atomically, so that concurrent
+    starts see all of it or nothing.  A failed
     compilation raises RuntimeError with the compiler's message and ``hint``.
     """
     flags = str(flags).split()
