@@ -17,8 +17,10 @@
 Benchmark of the whole MpcController.step (issue 4 item 7).
 
 For each solver (``+jit``: CasADi code generation, compiled once and cached;
-``+native``: the solve handed to the native worker thread of ``kite_mpc.handoff``
-instead of a Python thread) and each N,
+``+gen``: with fatrop+jit, the whole solver compiled from CasADi's generated C code
+instead of CasADi's plugin calling the compiled NLP functions; ``+native``: the solve
+handed to the native worker thread of ``kite_mpc.handoff`` instead of a Python thread)
+and each N,
 the whole ``step`` call (Python overhead, baseline rollout, warm start, worker hand-off,
 acceptance) is timed on
 
@@ -41,8 +43,8 @@ solver iterations (median), and the fallback reasons.
 Every configuration starts from the shipped parameters: ``config/kite_mpc.yaml``
 (``--params-file``) read through ``kite_mpc.nodes.parameters`` (``mpc.*`` into
 MpcParams, ``kite.*``, ``guidance.lookahead``, ``mpc.sample_period`` and, as the step
-budget, ``mpc.solve_budget``); only the solver, the jit flag and the hand-off vary per
-row (``--set`` overrides further fields).  The values used are printed.
+budget, ``mpc.solve_budget``); only the solver, the jit flag, the solver code and the
+hand-off vary per row (``--set`` overrides further fields).  The values used are printed.
 
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
 Numbers measured while other processes share the cores are noisy.  By default the steps
@@ -186,18 +188,23 @@ def summarize(timed):
 
 
 def config_label(prm):
-    """Return the configuration name of MpcParams: solver[+jit][+native]."""
-    return prm.solver + ('+jit' if prm.jit else '') + ('+native' if prm.native_handoff else '')
+    """Return the configuration name of MpcParams: solver[+jit][+gen][+native]."""
+    generated = prm.generated_solver and prm.jit and prm.solver == 'fatrop'
+    return (prm.solver + ('+jit' if prm.jit else '') + ('+gen' if generated else '')
+            + ('+native' if prm.native_handoff else ''))
 
 
 def configurations(names, defaults):
-    """Yield (label, MpcParams) for 'solver[+jit][+native]' names."""
+    """Yield (label, MpcParams) for 'solver[+jit][+gen][+native]' names."""
     for name in names:
         solver, *flags = name.split('+')
-        unknown = set(flags) - {'jit', 'native'}
+        unknown = set(flags) - {'jit', 'gen', 'native'}
         if unknown:
-            raise SystemExit(f'{name}: unknown flag(s) {sorted(unknown)} (jit, native)')
+            raise SystemExit(f'{name}: unknown flag(s) {sorted(unknown)} (jit, gen, native)')
+        if 'gen' in flags and not (solver == 'fatrop' and 'jit' in flags):
+            raise SystemExit(f'{name}: +gen (the generated solver) needs fatrop+jit')
         yield name, replace(defaults, solver=solver, jit='jit' in flags,
+                            generated_solver='gen' in flags,
                             native_handoff='native' in flags)
 
 
@@ -217,9 +224,9 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--quick', action='store_true', help='few steps, N = 20 only')
     ap.add_argument('--solvers',
-                    default='fatrop+jit+native,fatrop+jit,fatrop,ipopt+jit,ipopt,'
-                            'sqpmethod+jit,sqpmethod',
-                    help='comma separated, e.g. fatrop,fatrop+jit,fatrop+jit+native,ipopt')
+                    default='fatrop+jit+gen+native,fatrop+jit+native,fatrop+jit,fatrop,'
+                            'ipopt+jit,ipopt,sqpmethod+jit,sqpmethod',
+                    help='comma separated, e.g. fatrop,fatrop+jit,fatrop+jit+gen+native,ipopt')
     ap.add_argument('--intervals', default='10,20,40', help='comma separated N')
     ap.add_argument('--loops', type=int, default=6, help='closed loops per configuration')
     ap.add_argument('--loop-steps', type=int, default=200, help='steps per closed loop')
@@ -295,7 +302,7 @@ def main(argv=None):
             print(f'# done N={n_int} {label} (build {build:.1f} s'
                   f'{", compiled" if compiled else ""})', flush=True)
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
-    head = (f'{"solver":<18}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
+    head = (f'{"solver":<22}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
             f'{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}{"med bst":>8}'
             f'{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
     print(head)
@@ -303,7 +310,7 @@ def main(argv=None):
     for n_int, label, sc, s, build, compiled in rows:
         reasons = ' '.join(f'{k}={v}' for k, v in sorted(s['reasons'].items())) or '-'
         ratio = s['p99'] / ref[(n_int, sc)] if (n_int, sc) in ref else math.nan
-        print(f'{label:<18}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
+        print(f'{label:<22}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
               f'{s["p99"]:>8.3f}{s["max"]:>8.2f}{100 * s["within"]:>8.1f}{ratio:>8.2f}'
               f'{s["med_best"]:>8.3f}{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}'
               f'{100 * s["impr"]:>7.1f}'

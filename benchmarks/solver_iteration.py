@@ -22,13 +22,14 @@ Part 1 calls each function of the compiled NLP (``nlp_f``, ``nlp_g``, ``nlp_grad
 ``nlp_jac_g``, ``nlp_hess_l``: objective, constraints, gradient, Jacobian, Hessian of the
 Lagrangian) through its function buffer at a typical point, 3000 times, and prints the
 median and the minimum per call [us].  Part 2 runs mpc_step.py's closed loops and random
-states and fits Fatrop's own timers of every solve (``stats()['fatrop']``) to
+states and fits Fatrop's own timers of every solve (``KiteOcp.solver_stats``) to
 ``a + b * iterations``: ``b`` is the cost of one iteration by part (function evaluations,
 search direction, the rest), ``a`` the fixed cost of a solve.  Fatrop only (the shipped
 solver); the numbers depend on the machine, compare configurations with ``--set``.
 """
 
 import argparse
+from dataclasses import replace
 import sys
 import time
 
@@ -43,12 +44,19 @@ TIMERS = ('eval_hess_time', 'eval_jac_time', 'eval_grad_time', 'eval_obj_time',
           'eval_cv_time', 'compute_sd_time', 'initialization_time')
 
 
-def time_functions(ctrl, calls=3000):
-    """Return {name: (median, min) [us]} of the NLP functions at the last solve's point."""
-    from kite_mpc.ocp import _Buffered
+def time_functions(ctrl, prm, calls=3000):
+    """
+    Return {name: (median, min) [us]} of the NLP functions at the last solve's point.
+
+    The functions are taken from CasADi's plugin on the same compiled NLP (a generated
+    solver has them inside its own C code, the same code, not callable one by one).
+    """
+    from kite_mpc.ocp import _Buffered, KiteOcp
     ocp, out = ctrl.ocp, {}
+    plugin = ocp if ocp.solver_code == 'plugin' else KiteOcp(replace(prm,
+                                                                     generated_solver=False))
     for name in FUNCTIONS:
-        fn = ocp.solver.get_function(name)
+        fn = plugin.solver.get_function(name)
         buf = _Buffered(fn)
         for i in range(fn.n_in()):
             src = {'x': ocp._out_w, 'p': ocp._in_p}.get(fn.name_in(i))
@@ -80,11 +88,11 @@ def main(argv=None):
     unload = ctrl.ocp.unload
 
     def recording_unload():
-        stats.append(ctrl.ocp._solve_buf.stats()['fatrop'])
+        stats.append(ctrl.ocp.solver_stats())
         return unload()
     try:
         mpc_step.run_random(ctrl, kite, np.random.default_rng(0), 10, budget)    # warm-up
-        funcs = time_functions(ctrl, args.calls)
+        funcs = time_functions(ctrl, prm, args.calls)
         ctrl.ocp.unload = recording_unload
         mpc_step.run_loops(ctrl, kite, np.random.default_rng(1), args.loops, 200, budget)
         mpc_step.run_random(ctrl, kite, np.random.default_rng(2), args.states, budget)

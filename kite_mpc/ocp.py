@@ -372,9 +372,10 @@ def _dependencies_writer(solver):
 #: appended to CasADi's generated code of the whole Fatrop solver (same translation unit:
 #: the solver's memory is static there); {name} is the solver's name
 _STATUS_SOURCE = r"""
-/* kite_mpc: the outcome of the last solve, read from the solver's only memory */
-#if CASADI_MAX_NUM_THREADS != 1
-#error "{name}_status reads memory 0: compile without CASADI_MAX_NUM_THREADS"
+/* kite_mpc: the outcome of the last solve in memory 0, the first one checked out: the
+   function buffer KiteOcp makes right after loading its private copy of this library */
+#if CASADI_MAX_NUM_THREADS < 2
+#error "compile with -DCASADI_MAX_NUM_THREADS=2: memory 0 is the buffer's, 1 for a direct call"
 #endif
 CASADI_SYMBOL_EXPORT void {name}_status(long long* flags, double* timers) {{
   const struct casadi_fatrop_data* d = &casadi_f0_mem[0];
@@ -420,12 +421,27 @@ def _generated_solver_writer(solver):
     return write
 
 
-class _GeneratedStatus:
-    """``<name>_status`` of a generated solver, through ctypes (~1 us, no dict)."""
+class _GeneratedSolver:
+    """
+    A generated solver loaded privately: its Function and ``<name>_status`` (ctypes).
+
+    The library keeps the solver's memory in static variables, so each KiteOcp loads its
+    own copy of the cached file (dlopen shares one load per path): two OCPs in a process
+    (a node rebuilding, tests, benchmarks) never share a memory.  The copy is removed
+    once loaded.  ``status()`` costs ~1 us, against ~13 us for CasADi's stats() dict.
+    """
 
     def __init__(self, library, name):
-        # the same path as ca.external's dlopen: the same loaded library, the same memory
-        self._lib = ctypes.CDLL(str(library))
+        fd, private = tempfile.mkstemp(prefix=f'{Path(library).stem}.', suffix='.so',
+                                       dir=str(Path(library).parent))
+        try:
+            with os.fdopen(fd, 'wb') as out, open(library, 'rb') as src:
+                shutil.copyfileobj(src, out)
+            # ctypes first, then CasADi: the same path, so the same load and memory
+            self._lib = ctypes.CDLL(private)
+            self.function = ca.external(name, private)
+        finally:
+            os.unlink(private)
         self._fn = getattr(self._lib, f'{name}_status')
         self._fn.restype = None
         self._fn.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
@@ -433,8 +449,8 @@ class _GeneratedStatus:
         self.timers = np.zeros(len(FATROP_TIMERS))
         self._args = (self.flags.ctypes.data, self.timers.ctypes.data)
 
-    def __call__(self):
-        """Return (success, return status, iterations) of the last solve."""
+    def status(self):
+        """Return (success, return status, iterations) of the buffer's last solve."""
         self._fn(*self._args)
         f = self.flags
         return bool(f[0]), str(int(f[1])), int(f[2])
@@ -784,11 +800,12 @@ class KiteOcp:
         if prm.jit and prm.generated_solver and prm.solver == 'fatrop':
             # the whole solver as C: Fatrop's C interface called by generated code
             where = Path(ca.__file__).resolve().parent      # Fatrop's headers and library
-            solver = self._load('kite_ocp_generated', _generated_solver_writer(solver),
-                                lambda lib: ca.external('kite_ocp', str(lib)),
-                                libs=(f'-I{where / "include"}', f'-L{where}', '-lfatrop',
-                                      f'-Wl,-rpath,{where}'))
-            self._generated = _GeneratedStatus(self.libraries[-1], 'kite_ocp')
+            self._generated = self._load(
+                'kite_ocp_generated', _generated_solver_writer(solver),
+                lambda lib: _GeneratedSolver(lib, 'kite_ocp'),
+                libs=('-DCASADI_MAX_NUM_THREADS=2', f'-I{where / "include"}', f'-L{where}',
+                      '-lfatrop', f'-Wl,-rpath,{where}'))
+            solver = self._generated.function
         elif prm.jit:            # CasADi's plugin calling the compiled NLP functions
             solver = self._load('kite_ocp', _dependencies_writer(solver),
                                 lambda lib: ca.nlpsol('kite_ocp', prm.solver, str(lib), opts))
@@ -912,7 +929,7 @@ class KiteOcp:
     def solver_stats(self):
         """Return the last solve's Fatrop timers [s] and 'iterations_count' (Fatrop only)."""
         if self._generated is not None:
-            _, _, iterations = self._generated()
+            _, _, iterations = self._generated.status()
             return {**dict(zip(FATROP_TIMERS, self._generated.timers.tolist())),
                     'iterations_count': iterations}
         return dict(self._solve_buf.stats()['fatrop'])
@@ -920,7 +937,7 @@ class KiteOcp:
     def _outcome(self):
         """Return (success, return status, iterations) of the last :meth:`run`."""
         if self._generated is not None:
-            return self._generated()
+            return self._generated.status()
         stats = self._solve_buf.stats()
         return (bool(stats.get('success', False)), str(stats.get('return_status', '')),
                 int(stats.get('iter_count', -1)))

@@ -531,3 +531,27 @@ def test_generated_solver_is_fatrop_with_jit_only():
         == 'plugin'                                   # interpreted: CasADi's plugin
     assert KiteOcp(replace(MpcParams(), intervals=2, solver='ipopt',
                            generated_solver=True)).solver_code == 'plugin'
+
+
+def test_generated_solvers_in_one_process_keep_their_own_memory():
+    # a node rebuilding, or a benchmark, holds two OCPs of one cached library: each has
+    # its private copy, so they solve at the same time without touching each other
+    import threading
+    shipped = replace(MpcParams(), jit=True, generated_solver=True)
+    a, b = KiteOcp(shipped), KiteOcp(shipped)
+    reqs = list(_requests(a, [(-40.0, 1.2), (15.0, 0.4)], speeds=(25.0,)))
+    alone = [a.solve(r) for r in reqs]
+    assert alone[0].iterations != alone[1].iterations
+    for _ in range(5):
+        a.load(reqs[0])
+        b.load(reqs[1])
+        threads = [threading.Thread(target=o.run) for o in (a, b)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        # a direct call (a second memory of the same library) between run and unload
+        a.solver(x0=a._in_w0, p=a._in_p, lbx=a._in_lbx, ubx=a._in_ubx, lbg=a._lbg,
+                 ubg=a._ubg)
+        _same_solution(a.unload(), alone[0])
+        _same_solution(b.unload(), alone[1])
