@@ -22,6 +22,11 @@
 // The worker thread (kite_handoff_serve, entered once through ctypes, so without the
 // GIL) sleeps on the futex while IDLE or DONE, spins (yielding the CPU) for arm_spin
 // seconds once ARMED and then sleeps again, and runs the job the moment it is JOB.
+// The caller arms at the start of every step, and arms come periodically (the node's
+// timer): while IDLE or DONE the worker also wakes by itself arm_spin / 2 before the
+// next arm is due (the last arm + the mean interval between arms) and spins until
+// arm_spin / 2 after it, once per interval.  An arm that finds it spinning costs no
+// system call (a futex wake that has to wake a halted CPU takes 25-100 us here).
 // The caller waits for DONE spinning (yielding) for up to `spin` seconds, then sleeps on
 // the futex until its timeout.  Only one job is ever in flight: submit refuses while
 // JOB or RUNNING.  A C++ exception out of the evaluation is caught and reported.
@@ -49,6 +54,10 @@ struct Handoff {
   double arm_spin;      // [s] an armed worker spins this long, then sleeps
   double start;         // [s] CLOCK_MONOTONIC when the last job started
   double end;           // [s] ... and when it ended
+  std::atomic<double> last_arm;   // [s] when the caller last armed (0: never)
+  std::atomic<double> period;     // [s] the mean interval between its arms (0: none yet)
+  double early_for;     // the worker's: the last_arm it already woke up early after
+  std::atomic<long> wakes;        // futex wake system calls made (for tests)
 };
 
 double now() {
@@ -81,11 +90,33 @@ void futex_wait(Handoff *h, int value, double timeout) {
 // futex wake costs 5-40 us on a virtual machine, more when it has to wake a CPU).
 void futex_wake(Handoff *h) {
   if (h->sleepers.load() == 0) return;
+  h->wakes.fetch_add(1);
   syscall(SYS_futex, reinterpret_cast<int *>(&h->state), FUTEX_WAKE_PRIVATE, INT_MAX,
           nullptr, nullptr, 0);
 }
 
 int load(const Handoff *h) { return h->state.load(std::memory_order_acquire); }
+
+// While IDLE or DONE (state s): sleep until the next arm is due, then spin around it;
+// forever if no arm is due or the worker already woke up early for this one.
+void await_next_step(Handoff *h, int s) {
+  const double last = h->last_arm.load();
+  const double period = h->period.load();
+  if (last <= 0.0 || period <= 0.0 || period > 10.0 || h->early_for == last ||
+      h->arm_spin <= 0.0) {
+    futex_wait(h, s, -1.0);
+    return;
+  }
+  const double wake = last + period - 0.5 * h->arm_spin;
+  const double left = wake - now();
+  if (left > 0.0) {
+    futex_wait(h, s, left);
+    if (load(h) != s || now() < wake) return;   // woken by a change (or early): look again
+  }
+  h->early_for = last;
+  const double end = wake + h->arm_spin;
+  while (load(h) == s && now() < end) sched_yield();
+}
 
 }  // namespace
 
@@ -101,6 +132,10 @@ void kite_handoff_init(Handoff *h, eval_t eval, void *buffer, double arm_spin) {
   h->buffer = buffer;
   h->arm_spin = arm_spin;
   h->start = h->end = 0.0;
+  h->last_arm.store(0.0);
+  h->period.store(0.0);
+  h->early_for = 0.0;
+  h->wakes.store(0);
 }
 
 // The worker thread's body: returns once kite_handoff_stop was called.
@@ -127,14 +162,21 @@ int kite_handoff_serve(Handoff *h) {
       const double end = now() + h->arm_spin;
       while (load(h) == ARMED && now() < end) sched_yield();
       if (load(h) == ARMED) futex_wait(h, ARMED, -1.0);
-    } else {
-      futex_wait(h, s, -1.0);
+    } else if (s == IDLE || s == DONE) {
+      await_next_step(h, s);
     }
   }
 }
 
 // Wake the worker so that it spins until the job comes; 1 if it is (now) armed.
 int kite_handoff_arm(Handoff *h) {
+  const double t = now();
+  const double last = h->last_arm.exchange(t);
+  const double interval = last > 0.0 ? t - last : 0.0, period = h->period.load();
+  // the mean interval (a timer's period), forgetting within a few steps: one late tick
+  // moves the prediction by a quarter of its lateness only
+  h->period.store(period > 0.0 && interval > 0.0 && interval < 10.0
+                  ? period + 0.25 * (interval - period) : interval);
   int s = load(h);
   if (s == ARMED) return 1;
   if ((s != IDLE && s != DONE) || !h->state.compare_exchange_strong(s, ARMED)) return 0;
@@ -179,6 +221,7 @@ int kite_handoff_state(Handoff *h) { return load(h); }
 int kite_handoff_error(Handoff *h) { return h->error; }
 double kite_handoff_start(Handoff *h) { return h->start; }
 double kite_handoff_end(Handoff *h) { return h->end; }
+long kite_handoff_wakes(Handoff *h) { return h->wakes.load(); }
 
 void kite_handoff_stop(Handoff *h) {
   h->state.store(STOP);

@@ -23,7 +23,11 @@ never leaves C: it sleeps on a futex, is *armed* at the start of a step (it wake
 the caller prepares the request, spinning with ``sched_yield`` so that it does not take
 the other CPU from anybody), and calls the solver's CasADi function buffer the moment the
 caller submits; the caller waits in C too (ctypes releases the GIL), spinning for
-``spin`` seconds and then sleeping on the futex up to its timeout.
+``spin`` seconds and then sleeping on the futex up to its timeout.  Arms come
+periodically (the node's timer), so after two of them the worker also wakes by itself
+shortly before the next one is due and spins around that moment (``arm_spin`` in all, once
+per interval): an arm that finds it spinning costs the caller no system call (the futex
+wake of a sleeping worker took 25-100 us of every step here, ``benchmarks/step_phases.py``).
 
 The evaluation is ``casadi::_function_buffer_eval`` (the C++ function behind
 ``Function.buffer()``'s trigger), looked up in the libcasadi the casadi extension has
@@ -68,6 +72,7 @@ def _bind(lib):
         'kite_handoff_error': ([vp], ctypes.c_int),
         'kite_handoff_start': ([vp], d),
         'kite_handoff_end': ([vp], d),
+        'kite_handoff_wakes': ([vp], ctypes.c_long),
         'kite_handoff_stop': ([vp], None),
     }
     for name, (args, res) in signatures.items():
@@ -174,6 +179,11 @@ class NativeHandoff:
         """Return (start, end, raised) of the last job; times on time.perf_counter's clock."""
         lib, p = self._lib, self._ptr
         return lib.kite_handoff_start(p), lib.kite_handoff_end(p), bool(lib.kite_handoff_error(p))
+
+    @property
+    def wakes(self):
+        """Return how many futex wake system calls the hand-off has made."""
+        return int(self._lib.kite_handoff_wakes(self._ptr))
 
     def stop(self, timeout=1.0):
         """Stop the worker (a running job is finished first, waited for up to ``timeout``)."""

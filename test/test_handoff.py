@@ -209,3 +209,31 @@ def test_without_a_compiler_the_native_hand_off_says_which_parameter_to_set_fals
         assert ctrl.step(10.0, 0.2, 25.0, KITE.lift_force(25.0), BUDGET).law == 'mpc'
     finally:
         ctrl.close()
+
+
+@pytest.mark.wallclock     # a host stall can make an arm miss the spinning window
+def test_periodic_arms_find_the_worker_awake_without_a_wake_system_call(jobs, cache):
+    # the caller's steps come every 30 ms (a node's timer): from the third on, the worker
+    # is spinning when the step arms it, and the arm and submit make no futex wake; when
+    # the steps stop, the worker sleeps again (one spin of arm_spin, then nothing)
+    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.001, arm_spin=0.008)
+    period, free, late = 0.03, [], []
+    try:
+        t = time.perf_counter()
+        for k in range(8):
+            t += period
+            time.sleep(max(0.0, t - time.perf_counter()))
+            late.append(round((time.perf_counter() - t) * 1e3, 2))    # [ms] for the message
+            before = h.wakes
+            assert h.arm()
+            assert h.submit()
+            free.append(h.wakes == before)
+            assert h.wait(1.0, 0.002)
+        assert free[:2] == [False, False]            # no interval known yet: woken
+        assert sum(free[2:]) >= 3, (free, late)      # a host stall can spoil one or two
+        time.sleep(0.05)                              # past the next window: asleep again
+        cpu = time.process_time()
+        time.sleep(0.2)
+        assert time.process_time() - cpu < 0.02
+    finally:
+        h.stop()
