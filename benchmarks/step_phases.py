@@ -18,12 +18,15 @@ Where the time of one MPC step goes: its phases, timed on mpc_step.py's closed l
     . scripts/env.sh
     python benchmarks/step_phases.py [--set FIELD=VALUE ...]
 
-Runs two MpcControllers that differ only in the hand-off of the solve to the worker
-thread (``python``: a Python thread, ``native_handoff`` false; ``native``: the C worker of
-``kite_mpc.handoff``), their closed loops interleaved so that both see the same machine,
-wraps their methods (instance attributes only; the package is not changed) with
-perf_counter marks (the native worker's solver times come from its own clock readings)
-and prints p50 / p99 [ms] of each, and their ratios native / python, over the steps that
+Runs two MpcControllers that differ only in one switch, ``--compare FIELD`` of
+MpcParams: by default the hand-off of the solve to the worker thread (``python``: a
+Python thread, ``native_handoff`` false; ``native``: the C worker of
+``kite_mpc.handoff``); ``--compare generated_solver`` sets CasADi's Fatrop plugin
+(``plugin``) against the whole solver compiled from generated C (``generated``).  Their
+closed loops are interleaved so that both see the same machine; their methods are wrapped
+(instance attributes only; the package is not changed) with perf_counter marks (the native
+worker's solver times come from its own clock readings); printed are p50 / p99 [ms] of
+each phase and their ratios (second / first, e.g. native / python) over the steps that
 sent the MPC command:
 
 * ``before hand-off``: from the call to the hand-off of the solve (checks, parameters,
@@ -49,6 +52,8 @@ from kite_mpc.nodes.parameters import kite_params, load_yaml_values, mpc_params
 
 PHASES = ('before hand-off', 'to worker', 'solver', 'back to caller', 'read-out',
           'acceptance', 'whole step')
+#: the names of the two variants (switch false, switch true) of a --compare field
+NAMES = {'native_handoff': ('python', 'native'), 'generated_solver': ('plugin', 'generated')}
 
 
 def instrument(ctrl, marks):
@@ -98,11 +103,14 @@ def measure(ctrl, marks, rows):
 
 
 def main(argv=None):
-    """Run the closed loops of mpc_step.py with both hand-offs and print the phases."""
+    """Run the closed loops of mpc_step.py with both variants and print the phases."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE')
     ap.add_argument('--loops', type=int, default=6)
     ap.add_argument('--loop-steps', type=int, default=200)
+    ap.add_argument('--compare', default='native_handoff', metavar='FIELD',
+                    help='the boolean MpcParams field the two variants differ in '
+                         '(native_handoff, generated_solver)')
     ap.add_argument('--paced', action='store_true',
                     help='steps delta apart, as the node\'s timer calls them (mpc_step.py)')
     args = ap.parse_args(argv)
@@ -112,8 +120,11 @@ def main(argv=None):
     prm = mpc_step.override(mpc_params(values), args.set)
     lookahead, delta = values['guidance.lookahead'], values['mpc.sample_period']
     budget = values['mpc.solve_budget']
-    variants = {name: replace(prm, native_handoff=native)
-                for name, native in (('python', False), ('native', True))}
+    if not isinstance(getattr(prm, args.compare, None), bool):
+        raise SystemExit(f'--compare: {args.compare} is not a boolean field of MpcParams')
+    off, on = NAMES.get(args.compare, ('off', 'on'))
+    variants = {off: replace(prm, **{args.compare: False}),
+                on: replace(prm, **{args.compare: True})}
     ctrls, rows = {}, {name: [] for name in variants}
     try:
         for name, p in variants.items():
@@ -133,18 +144,19 @@ def main(argv=None):
     print(f'# {" ".join(sys.argv[1:]) or "(defaults)"}: solver {prm.solver}'
           f'{"+jit" if prm.jit else ""}, N = {prm.intervals}; steps that sent the MPC command: '
           + ', '.join(f'{name} {len(a)}' for name, a in table.items()))
-    print(f'# hand-off: python = a Python worker thread (native_handoff false), native = '
-          f'kite_mpc.handoff; loops interleaved; steps '
-          + ('delta apart (--paced)' if args.paced else 'back to back'))
-    head = f'{"phase":<18}' + ''.join(f'{name + " " + q:>13}' for name in table
-                                      for q in ('p50', 'p99')) + f'{"p50 n/p":>9}{"p99 n/p":>9}'
+    print(f'# {off} = {args.compare} false, {on} = {args.compare} true; loops interleaved; '
+          'steps ' + ('delta apart (--paced)' if args.paced else 'back to back'))
+    pair = f'{on[0]}/{off[0]}'
+    head = f'{"phase":<18}' + ''.join(f'{name + " " + q:>15}' for name in table
+                                      for q in ('p50', 'p99')) + f'{"p50 " + pair:>9}' \
+        + f'{"p99 " + pair:>9}'
     print(head)
     for j, phase in enumerate(PHASES):
         cells, pct = '', {}
         for name, a in table.items():
             pct[name] = np.percentile(a[:, j], [50, 99])
-            cells += f'{pct[name][0]:>13.3f}{pct[name][1]:>13.3f}'
-        ratio = pct['native'] / np.maximum(pct['python'], 1e-9)
+            cells += f'{pct[name][0]:>15.3f}{pct[name][1]:>15.3f}'
+        ratio = pct[on] / np.maximum(pct[off], 1e-9)
         print(f'{phase:<18}{cells}{ratio[0]:>9.2f}{ratio[1]:>9.2f}')
 
 

@@ -761,11 +761,9 @@ class KiteOcp:
         nw = self._nlp['x'].numel()
         self._lbx = np.full(nw, -np.inf)
         self._ubx = np.full(nw, np.inf)
-        self._iu = np.arange(N) * (_NX + _NU) + _NX   # indices of the controls in w
-        self._lbx[self._iu] = -2.0                     # |a_s| <= abar: |u| <= 2 abar
-        self._ubx[self._iu] = 2.0
-        self._ix = np.concatenate([np.arange(k * (_NX + _NU), k * (_NX + _NU) + _NX)
-                                   for k in range(N + 1)])
+        iu = np.arange(N) * (_NX + _NU) + _NX          # indices of the controls in w
+        self._lbx[iu] = -2.0                           # |a_s| <= abar: |u| <= 2 abar
+        self._ubx[iu] = 2.0
 
     def _solver_options(self):
         prm = self.params
@@ -824,6 +822,17 @@ class KiteOcp:
         a[idx['ubg']][:] = self._ubg
         self._out_w = self._solve_buf.res[solver.index_out('x')]
         self._out_f = self._solve_buf.res[solver.index_out('f')]
+        # only the bounds of x_0 change from solve to solve (load)
+        self._in_lbx[:] = self._lbx
+        self._in_ubx[:] = self._ubx
+        self._w0_views = self._stage_views(self._in_w0)
+        self._w_views = self._stage_views(self._out_w)
+
+    def _stage_views(self, w):
+        """Return views (x_0..x_{N-1} (N, 2), u (N,), x_N (2,)) of a stage-ordered w."""
+        n = self.intervals * (_NX + _NU)
+        body = w[:n].reshape(self.intervals, _NX + _NU)    # rows (x_k, u_k)
+        return body[:, :_NX], body[:, _NX], w[n:]
 
     def _load(self, name, write_source, load, libs=()):
         """Load the cached library of ``name``; a cached file that fails to load is rebuilt."""
@@ -906,15 +915,12 @@ class KiteOcp:
         shift = math.remainder(eta0, 2.0 * math.pi) - eta0
         xs[:, 1] += shift
         xs[0] = (d0, e0 + shift)
-        w0 = self._in_w0
-        w0[self._ix] = xs.ravel()
-        w0[self._iu] = request.guess_controls
-        w0[self._iu] /= abar
+        w_x, w_u, w_xN = self._w0_views
+        w_x[:] = xs[:N]
+        w_xN[:] = xs[N]
+        np.divide(request.guess_controls, abar, out=w_u)
         self._in_p[:] = par
-        lbx, ubx = self._in_lbx, self._in_ubx
-        lbx[:] = self._lbx
-        ubx[:] = self._ubx
-        lbx[:_NX] = ubx[:_NX] = xs[0]
+        self._in_lbx[:_NX] = self._in_ubx[:_NX] = xs[0]
         self._loaded = (v, L0, abar, shift)
 
     def run(self):
@@ -947,12 +953,14 @@ class KiteOcp:
         N = self.intervals
         v, L0, abar, shift = self._loaded
         success, status, iterations = self._outcome()
-        w = self._out_w
-        states = w[self._ix].reshape(N + 1, _NX)
+        w_x, w_u, w_xN = self._w_views
+        states = np.empty((N + 1, _NX))
+        states[:N] = w_x
+        states[N] = w_xN
         states[:, 0] *= L0
         states[:, 1] -= shift
         return OcpSolution(
-            controls=w[self._iu] * abar, states=states,
+            controls=w_u * abar, states=states,
             success=success, status=status, iterations=iterations,
             objective=float(self._out_f[0]) * (v * v if self.params.cost == 'lyapunov'
                                                else 1.0))

@@ -16,14 +16,17 @@
 
 import re
 
+import pytest
 import solver_iteration
 import step_phases
 
 
-def test_step_phases_prints_every_phase_for_both_hand_offs(capsys):
-    step_phases.main(['--loops', '1', '--loop-steps', '30'])
+@pytest.mark.parametrize('compare, names', [
+    ('native_handoff', ('python', 'native')), ('generated_solver', ('plugin', 'generated'))])
+def test_step_phases_prints_every_phase_for_both_variants(capsys, compare, names):
+    step_phases.main(['--loops', '1', '--loop-steps', '30', '--compare', compare])
     out = capsys.readouterr().out
-    assert re.search(r'steps that sent the MPC command: python \d+, native \d+', out)
+    assert re.search(rf'steps that sent the MPC command: {names[0]} \d+, {names[1]} \d+', out)
     for phase in step_phases.PHASES:
         row = next(line for line in out.splitlines() if line.startswith(phase))
         assert len(re.findall(r'\d+\.\d+', row)) == 6, row   # 2 x (p50, p99) + 2 ratios
