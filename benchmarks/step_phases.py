@@ -31,6 +31,8 @@ sent the MPC command:
 
 * ``before hand-off``: from the call to the hand-off of the solve (checks, parameters,
   warm start rollout, loading the solver's buffers);
+* ``arming``: the part of it spent arming the worker (native: a futex wake unless the
+  worker is already awake; python: nothing to do);
 * ``to worker``: hand-off until the worker starts the solver;
 * ``solver``: the solver's C code (the worker's only work);
 * ``back to caller``: solver end until the caller reads the answer out;
@@ -50,7 +52,7 @@ import numpy as np
 from kite_mpc.mpc import MpcController
 from kite_mpc.nodes.parameters import kite_params, load_yaml_values, mpc_params
 
-PHASES = ('before hand-off', 'to worker', 'solver', 'back to caller', 'read-out',
+PHASES = ('before hand-off', 'arming', 'to worker', 'solver', 'back to caller', 'read-out',
           'acceptance', 'whole step')
 #: the names of the two variants (switch false, switch true) of a --compare field
 NAMES = {'native_handoff': ('python', 'native'), 'generated_solver': ('plugin', 'generated')}
@@ -60,7 +62,13 @@ def instrument(ctrl, marks):
     """Wrap the controller's phases so that each records its start time in ``marks``."""
     ocp = ctrl.ocp
     run, submit, harvest, accept = ocp.run, ctrl._worker.submit, ctrl._harvest, ctrl._accept
+    arm = ctrl._worker.arm
     handoff = getattr(ctrl._worker, 'handoff', None)   # native: the worker times in C
+
+    def timed_arm():
+        t = time.perf_counter()
+        arm()
+        marks['arming'] = time.perf_counter() - t
 
     def timed_run():
         marks['solver'] = time.perf_counter()
@@ -80,7 +88,7 @@ def instrument(ctrl, marks):
     def timed_accept(*args):
         marks['accept'] = time.perf_counter()
         return accept(*args)
-    ocp.run, ctrl._worker.submit = timed_run, timed_submit
+    ocp.run, ctrl._worker.submit, ctrl._worker.arm = timed_run, timed_submit, timed_arm
     ctrl._harvest, ctrl._accept = timed_harvest, timed_accept
 
 
@@ -95,7 +103,7 @@ def measure(ctrl, marks, rows):
         t1 = time.perf_counter()
         if r.law == 'mpc':
             m = marks
-            rows.append((m['submit'] - t0, m['solver'] - m['submit'],
+            rows.append((m['submit'] - t0, m['arming'], m['solver'] - m['submit'],
                          m['solver_end'] - m['solver'], m['harvest'] - m['solver_end'],
                          m['accept'] - m['harvest'], t1 - m['accept'], t1 - t0))
         return r
