@@ -237,3 +237,22 @@ def test_periodic_arms_find_the_worker_awake_without_a_wake_system_call(jobs, ca
         assert time.process_time() - cpu < 0.02
     finally:
         h.stop()
+
+
+def test_no_job_is_lost_whatever_the_arms_timing(jobs, cache):
+    # the worker sleeps, sleeps with a timeout (self-arming), spins early or armed: a
+    # submit at any moment of that must run the job (a lost wake-up would time out)
+    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.0, arm_spin=0.002)
+    rng = np.random.default_rng(7)
+    try:
+        for k in range(1500):
+            time.sleep(float(rng.choice([0.0, 1e-4, 5e-4, 1e-3, 2e-3, 3e-3])))
+            if rng.random() < 0.8:
+                h.arm()
+                if rng.random() < 0.5:
+                    time.sleep(float(rng.uniform(0.0, 3e-3)))
+            assert h.submit(), k
+            assert h.wait(0.5, float(rng.choice([0.0, 1e-3]))), k
+        assert data[1] == 1500.0
+    finally:
+        h.stop()
