@@ -156,13 +156,17 @@ def test_stop_ends_an_armed_or_sleeping_worker(jobs, cache):
         assert not h.submit() and not h.wait(0.01)
 
 
-def test_native_and_python_hand_offs_give_the_same_steps():
+@pytest.mark.parametrize('code', ['plugin', 'generated'])
+def test_native_and_python_hand_offs_give_the_same_steps(code):
     """The same closed loop through both workers: bit for bit the same commands."""
+    solver = {'plugin': {}, 'generated': dict(jit=True, generated_solver=True)}[code]
+
     def fly(native):
-        prm = replace(MpcParams(), intervals=10, native_handoff=native)
+        prm = replace(MpcParams(), intervals=10, native_handoff=native, **solver)
         ctrl = MpcController(prm, KITE, L0, DELTA)
         try:
             assert ctrl._worker.__class__.__name__ == ('_NativeWorker' if native else '_Worker')
+            assert ctrl.solver_code == code
             return closed_loop(ctrl, 25, d=30.0, eta2=0.7)[0]
         finally:
             ctrl.close()

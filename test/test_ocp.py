@@ -555,3 +555,29 @@ def test_generated_solvers_in_one_process_keep_their_own_memory():
                  ubg=a._ubg)
         _same_solution(a.unload(), alone[0])
         _same_solution(b.unload(), alone[1])
+
+
+def test_generated_solver_releases_the_gil_while_it_solves():
+    # the Python hand-off relies on it: the caller runs Python while the worker solves
+    import threading
+    ocp = KiteOcp(replace(MpcParams(), jit=True, generated_solver=True))
+    reqs = list(_requests(ocp, [(-40.0, 1.2), (30.0, 3.1), (55.0, -2.0)]))
+    hard = max(reqs, key=lambda r: ocp.solve(r).iterations)
+    counts = []
+    for _ in range(5):
+        ocp.load(hard)
+        span = []
+
+        def run():
+            t0 = time.perf_counter()
+            ocp.run()
+            span.extend((t0, time.perf_counter()))
+        worker = threading.Thread(target=run)
+        ticks = []
+        worker.start()
+        while worker.is_alive():
+            ticks.append(time.perf_counter())
+        worker.join()
+        assert ocp.unload().iterations > 10     # a solve of a few ms
+        counts.append(sum(span[0] < t < span[1] for t in ticks))   # Python ran meanwhile
+    assert max(counts) > 100, counts
