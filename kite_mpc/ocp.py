@@ -432,8 +432,11 @@ class _GeneratedSolver:
     """
 
     def __init__(self, library, name):
-        fd, private = tempfile.mkstemp(prefix=f'{Path(library).stem}.', suffix='.so',
-                                       dir=str(Path(library).parent))
+        try:        # next to the cache entry; a read-only cache: the temporary folder
+            fd, private = tempfile.mkstemp(prefix=f'{Path(library).stem}.', suffix='.so',
+                                           dir=str(Path(library).parent))
+        except OSError:
+            fd, private = tempfile.mkstemp(prefix=f'{Path(library).stem}.', suffix='.so')
         try:
             with os.fdopen(fd, 'wb') as out, open(library, 'rb') as src:
                 shutil.copyfileobj(src, out)

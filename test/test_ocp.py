@@ -581,3 +581,17 @@ def test_generated_solver_releases_the_gil_while_it_solves():
         assert ocp.unload().iterations > 10     # a solve of a few ms
         counts.append(sum(span[0] < t < span[1] for t in ticks))   # Python ran meanwhile
     assert max(counts) > 100, counts
+
+
+def test_generated_solver_loads_its_copy_elsewhere_when_the_cache_is_read_only(monkeypatch):
+    import tempfile
+    real = tempfile.mkstemp
+
+    def mkstemp(*args, dir=None, **kwargs):
+        if dir is not None:
+            raise PermissionError(13, 'read-only cache', dir)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(tempfile, 'mkstemp', mkstemp)
+    ocp = KiteOcp(replace(MpcParams(), jit=True, generated_solver=True))
+    req = next(iter(_requests(ocp, [(15.0, 0.4)], speeds=(25.0,))))
+    assert ocp.solver_code == 'generated' and ocp.solve(req).success
