@@ -69,6 +69,7 @@
       acceptance_reserve: 0.0002    # [s] budget kept back for the acceptance check
       spin_wait: 0.002              # [s] poll for the solver's answer this long, then block
       native_handoff: true          # [-] solve in a worker thread that never leaves C (compiled once)
+      wake_ahead: true              # [-] native worker awake around the next periodic step
       generated_solver: true        # [-] fatrop + jit: the whole solver compiled from generated C
       weight_distance: 1.0          # [1/s] quadratic cost: (d / L0)^2
       weight_heading: 1.0           # [1/s] quadratic cost: (2 sin(eta2 / 2))^2

@@ -25,7 +25,7 @@
 // The caller arms at the start of every step, and arms come periodically (the node's
 // timer): while IDLE or DONE the worker also wakes by itself arm_spin / 2 before the
 // next arm is due (the last arm + the mean interval between arms) and spins until
-// arm_spin / 2 after it, once per interval.  An arm that finds it spinning costs no
+// arm_spin / 2 after it, once per interval (if wake_ahead).  An arm that finds it spinning costs no
 // system call (a futex wake that has to wake a halted CPU takes 25-100 us here).
 // The caller waits for DONE spinning (yielding) for up to `spin` seconds, then sleeps on
 // the futex until its timeout.  Only one job is ever in flight: submit refuses while
@@ -52,6 +52,7 @@ struct Handoff {
   eval_t eval;          // e.g. casadi::_function_buffer_eval
   void *buffer;         // its argument (a casadi::FunctionBuffer)
   double arm_spin;      // [s] an armed worker spins this long, then sleeps
+  int wake_ahead;       // wake by itself before the next periodic arm (1) or not (0)
   double start;         // [s] CLOCK_MONOTONIC when the last job started
   double end;           // [s] ... and when it ended
   std::atomic<double> last_arm;   // [s] when the caller last armed (0: never)
@@ -102,8 +103,8 @@ int load(const Handoff *h) { return h->state.load(std::memory_order_acquire); }
 void await_next_step(Handoff *h, int s) {
   const double last = h->last_arm.load();
   const double period = h->period.load();
-  if (last <= 0.0 || period <= 0.0 || period > 10.0 || h->early_for == last ||
-      h->arm_spin <= 0.0) {
+  if (!h->wake_ahead || last <= 0.0 || period <= 0.0 || period > 10.0 ||
+      h->early_for == last || h->arm_spin <= 0.0) {
     futex_wait(h, s, -1.0);
     return;
   }
@@ -124,13 +125,15 @@ extern "C" {
 
 long kite_handoff_size() { return static_cast<long>(sizeof(Handoff)); }
 
-void kite_handoff_init(Handoff *h, eval_t eval, void *buffer, double arm_spin) {
+void kite_handoff_init(Handoff *h, eval_t eval, void *buffer, double arm_spin,
+                       int wake_ahead) {
   h->state.store(IDLE);
   h->sleepers.store(0);
   h->error = 0;
   h->eval = eval;
   h->buffer = buffer;
   h->arm_spin = arm_spin;
+  h->wake_ahead = wake_ahead;
   h->start = h->end = 0.0;
   h->last_arm.store(0.0);
   h->period.store(0.0);

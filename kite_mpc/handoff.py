@@ -26,8 +26,9 @@ caller submits; the caller waits in C too (ctypes releases the GIL), spinning fo
 ``spin`` seconds and then sleeping on the futex up to its timeout.  Arms come
 periodically (the node's timer), so after two of them the worker also wakes by itself
 shortly before the next one is due and spins around that moment (``arm_spin`` in all, once
-per interval): an arm that finds it spinning costs the caller no system call (the futex
-wake of a sleeping worker took 25-100 us of every step here, ``benchmarks/step_phases.py``).
+per interval; ``wake_ahead``): an arm that finds it spinning costs the caller no system
+call (the futex wake of a sleeping worker took 25-100 us of every step here,
+``benchmarks/step_phases.py``).
 
 The evaluation is ``casadi::_function_buffer_eval`` (the C++ function behind
 ``Function.buffer()``'s trigger), looked up in the libcasadi the casadi extension has
@@ -62,7 +63,7 @@ def _bind(lib):
     vp, d = ctypes.c_void_p, ctypes.c_double
     signatures = {
         'kite_handoff_size': ([], ctypes.c_long),
-        'kite_handoff_init': ([vp, vp, vp, d], None),
+        'kite_handoff_init': ([vp, vp, vp, d, ctypes.c_int], None),
         'kite_handoff_serve': ([vp], ctypes.c_int),
         'kite_handoff_arm': ([vp], ctypes.c_int),
         'kite_handoff_submit': ([vp], ctypes.c_int),
@@ -118,17 +119,19 @@ class NativeHandoff:
 
     ``eval_address``/``buffer_address``: a C function ``void (void *)`` and its argument
     (by default CasADi's buffer evaluation and a FunctionBuffer, see ``for_buffer``).
-    ``arm_spin`` [s]: how long an armed worker spins before it sleeps again.  The owner
+    ``arm_spin`` [s]: how long an armed worker spins before it sleeps again;
+    ``wake_ahead``: also wake by itself around the next periodic arm.  The owner
     keeps whatever ``buffer_address`` points to alive until :meth:`stop` has returned.
     """
 
     def __init__(self, lib, eval_address, buffer_address, arm_spin, name='kite_mpc_solver',
-                 keep=None):
+                 keep=None, wake_ahead=True):
         self._lib = lib
         self._keep = keep      # what buffer_address points into, kept alive with the worker
         self._h = ctypes.create_string_buffer(lib.kite_handoff_size())
         self._ptr = ctypes.cast(self._h, ctypes.c_void_p)
-        lib.kite_handoff_init(self._ptr, eval_address, buffer_address, float(arm_spin))
+        lib.kite_handoff_init(self._ptr, eval_address, buffer_address, float(arm_spin),
+                              int(bool(wake_ahead)))
         # the thread holds the state block (and the buffer) until it returns, even if this
         # object is dropped while a hung job runs
         self._thread = threading.Thread(target=self._serve, args=(lib, self._h, keep),
@@ -140,7 +143,8 @@ class NativeHandoff:
         lib.kite_handoff_serve(ctypes.cast(block, ctypes.c_void_p))
 
     @classmethod
-    def for_buffer(cls, function_buffer, arm_spin, cache_dir, compiler, flags, keep=None):
+    def for_buffer(cls, function_buffer, arm_spin, cache_dir, compiler, flags, keep=None,
+                   wake_ahead=True):
         """
         Return a hand-off that evaluates a casadi.FunctionBuffer (its trigger, in C).
 
@@ -150,7 +154,7 @@ class NativeHandoff:
         """
         lib = load_library(cache_dir, compiler, flags)
         return cls(lib, function_buffer_eval(), buffer_address(function_buffer), arm_spin,
-                   keep=(function_buffer, keep))
+                   keep=(function_buffer, keep), wake_ahead=wake_ahead)
 
     def arm(self):
         """Wake the worker to spin for the coming job; False if a job is in flight."""

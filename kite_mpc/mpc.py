@@ -137,6 +137,7 @@ class MpcParams:
     #                                    native worker's spin when armed, see kite_mpc.handoff)
     native_handoff: bool = False       # [-] solve in a worker that never leaves C (handoff.py)
     generated_solver: bool = False     # [-] fatrop + jit: the whole solver as generated C code
+    wake_ahead: bool = True            # [-] native worker: awake around the next periodic step
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
@@ -292,7 +293,7 @@ class _NativeWorker:
         from kite_mpc.handoff import NativeHandoff   # compiles the worker on a cache miss
         self.handoff = NativeHandoff.for_buffer(
             ocp.solve_buffer, params.spin_wait, ocp.cache_dir, params.jit_compiler,
-            params.jit_flags, keep=ocp)
+            params.jit_flags, keep=ocp, wake_ahead=params.wake_ahead)
 
     def arm(self):
         self.handoff.arm()

@@ -60,12 +60,13 @@ def jobs(cache):
     return ctypes.CDLL(str(path))
 
 
-def handoff_for(jobs, cache, name, seconds=0.0, arm_spin=0.002):
+def handoff_for(jobs, cache, name, seconds=0.0, arm_spin=0.002, wake_ahead=True):
     """Return (NativeHandoff running jobs.<name> on data, data = [seconds, count])."""
     data = np.array([seconds, 0.0])
     address = ctypes.cast(getattr(jobs, name), ctypes.c_void_p).value
     lib = load_library(cache, 'gcc', '-O1')
-    return NativeHandoff(lib, address, data.ctypes.data, arm_spin, keep=data), data
+    return NativeHandoff(lib, address, data.ctypes.data, arm_spin, keep=data,
+                         wake_ahead=wake_ahead), data
 
 
 def test_a_casadi_function_buffer_is_evaluated_by_the_native_worker(cache):
@@ -216,11 +217,15 @@ def test_without_a_compiler_the_native_hand_off_says_which_parameter_to_set_fals
 
 
 @pytest.mark.wallclock     # a host stall can make an arm miss the spinning window
-def test_periodic_arms_find_the_worker_awake_without_a_wake_system_call(jobs, cache):
+@pytest.mark.parametrize('wake_ahead', [True, False])
+def test_periodic_arms_find_the_worker_awake_without_a_wake_system_call(jobs, cache,
+                                                                        wake_ahead):
     # the caller's steps come every 30 ms (a node's timer): from the third on, the worker
     # is spinning when the step arms it, and the arm and submit make no futex wake; when
-    # the steps stop, the worker sleeps again (one spin of arm_spin, then nothing)
-    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.001, arm_spin=0.008)
+    # the steps stop, the worker sleeps again (one spin of arm_spin, then nothing).
+    # Without wake_ahead every arm has to wake it.
+    h, data = handoff_for(jobs, cache, 'kite_test_sleep', seconds=0.001, arm_spin=0.008,
+                          wake_ahead=wake_ahead)
     period, free, late = 0.03, [], []
     try:
         t = time.perf_counter()
@@ -234,7 +239,10 @@ def test_periodic_arms_find_the_worker_awake_without_a_wake_system_call(jobs, ca
             free.append(h.wakes == before)
             assert h.wait(1.0, 0.002)
         assert free[:2] == [False, False]            # no interval known yet: woken
-        assert sum(free[2:]) >= 3, (free, late)      # a host stall can spoil one or two
+        if wake_ahead:
+            assert sum(free[2:]) >= 3, (free, late)  # a host stall can spoil one or two
+        else:
+            assert not any(free), (free, late)
         time.sleep(0.05)                              # past the next window: asleep again
         cpu = time.process_time()
         time.sleep(0.2)

@@ -181,6 +181,10 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.native_handoff', bool, '-', 'solve in a worker thread that never leaves C '
          '(compiled once with mpc.jit_compiler, cached): armed at the start of a step, it '
          'takes the solve without waking up or taking the GIL; false: a Python thread'),
+    Spec('mpc.wake_ahead', bool, '-', 'with mpc.native_handoff: the worker also wakes by '
+         'itself half of mpc.spin_wait before the next periodic step is due and spins until half '
+         'of it after, so that the step finds it awake (no futex wake); false: it sleeps until '
+         'the step arms it'),
     Spec('mpc.generated_solver', bool, '-', 'with mpc.solver fatrop and mpc.jit: compile the '
          "whole solver from CasADi's generated C code (Fatrop called from C, cached) instead "
          "of CasADi's Fatrop plugin calling the compiled NLP functions; no effect otherwise"),
