@@ -15,8 +15,9 @@
 """
 Fault table, solver rows: the solver raises, returns garbage, or hangs far past the budget.
 
-Three ``controller`` processes (plant + guidance + mpc, the closed loop) run at once, each
-with ``KITE_MPC_FAULT_INJECTION`` set to one mode (the mpc node's explicit test hook,
+Three ``controller`` processes (plant + guidance + mpc, the closed loop), one after the
+other (three at once on two CPUs judged the machine's load more than the fault handling),
+each with ``KITE_MPC_FAULT_INJECTION`` set to one mode (the mpc node's explicit test hook,
 see kite_mpc/nodes/mpc_node.py). In each: roll_cmd once per delta, every |roll_cmd| <=
 psi_max, no MPC command ever goes out, the fallback reason is counted, diagnostics say
 FAULT INJECTION, the process stays alive and the guidance law keeps the kite on the path.
@@ -61,35 +62,42 @@ def fault_injection(mode):
 
 @pytest.fixture(scope='module')
 def loops(ros, tmp_path_factory):
-    folder = tmp_path_factory.mktemp('faults_solver')
-    out = {}
+    out = {'folder': tmp_path_factory.mktemp('faults_solver'), 'probes': []}
     try:
         for mode in EXPECTED:
-            namespace = f'/it_faults_{mode}'
-            probe = Probe(namespace)
-            with fault_injection(mode):
-                process = RosProcess('controller', namespace, {'diagnostics.period': 0.25},
-                                     log_dir=folder)
-            out[mode] = types.SimpleNamespace(probe=probe, process=process)
-        for loop in out.values():
-            checks.wait_for_commands(loop.probe)
-        time.sleep(1.0)
-        observe(out)
+            fly(out, mode)
         yield out
     finally:
-        for loop in out.values():
-            loop.process.stop()
-            loop.probe.close()
+        for probe in out['probes']:
+            probe.close()
 
 
-def observe(loops):
-    """Observe every loop over one WINDOW: its t0, t1 and diagnostics before and after."""
-    t0 = time.monotonic()
-    before = {m: _status(loop) for m, loop in loops.items()}
-    time.sleep(WINDOW)
-    for mode, loop in loops.items():
-        loop.t0, loop.t1 = t0, time.monotonic()
-        loop.before, loop.after = before[mode], _status(loop)
+def fly(loops, mode):
+    """
+    Run one mode's controller alone and observe it over one WINDOW.
+
+    Sets ``loops[mode]``: its probe, t0, t1, the diagnostics before and after, whether the
+    process was alive at the end and its output; the process is stopped afterwards.  A
+    rerun (conftest) calls it again: a fresh process and window, not the same data.
+    """
+    namespace = f'/it_faults_{mode}'
+    probe = Probe(namespace)
+    loops['probes'].append(probe)
+    with fault_injection(mode):
+        process = RosProcess('controller', namespace, {'diagnostics.period': 0.25},
+                             log_dir=loops['folder'])
+    loop = types.SimpleNamespace(probe=probe, process=process)
+    try:
+        checks.wait_for_commands(loop.probe)
+        time.sleep(1.0)
+        loop.t0, loop.before = time.monotonic(), _status(loop)
+        time.sleep(WINDOW)
+        loop.t1, loop.after = time.monotonic(), _status(loop)
+        loop.alive = process.alive()
+    finally:
+        process.stop()
+    loop.output = process.output()
+    loops[mode] = loop
 
 
 def _status(loop):
@@ -110,10 +118,10 @@ def test_broken_solver_still_gives_a_bounded_command_every_tick(loops, mode):
     try:
         checks.check_regular([t for t, _ in rolls], loop.t1 - loop.t0)
     except AssertionError:
-        observe(loops)   # a rerun (conftest) judges a fresh window, not the same data again
+        fly(loops, mode)   # a rerun (conftest) judges a fresh window, not the same data again
         raise
     assert max(abs(v) for _, v in rolls) <= PSI_MAX
-    assert loop.process.alive(), loop.process.output()[-3000:]
+    assert loop.alive, loop.output[-3000:]
 
 
 @pytest.mark.parametrize('mode', sorted(EXPECTED))
@@ -134,7 +142,7 @@ def test_broken_solver_answers_are_never_used_and_the_reason_is_counted(loops, m
     assert values['fault_injection'] == mode
     assert values['solver_handoff'] == 'python'     # an injected solver runs in Python
     assert values['solver_code'] == 'injected'
-    assert 'FAULT INJECTION ACTIVE' in loop.process.output()
+    assert 'FAULT INJECTION ACTIVE' in loop.output
 
 
 def test_hung_solver_counts_every_tick_as_a_deadline_miss(loops):
@@ -145,7 +153,7 @@ def test_hung_solver_counts_every_tick_as_a_deadline_miss(loops):
         assert _delta(loop, 'deadline_misses') + stale == _delta(loop, 'published')
         assert stale <= checks.COUNT_TOLERANCE * _delta(loop, 'published'), loop.after[1]
     except AssertionError:
-        observe(loops)   # a rerun judges a fresh window
+        fly(loops, 'hang')   # a rerun judges a fresh window
         raise
 
 
