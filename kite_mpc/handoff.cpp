@@ -25,8 +25,9 @@
 // The caller arms at the start of every step, and arms come periodically (the node's
 // timer): while IDLE or DONE the worker also wakes by itself arm_spin / 2 before the
 // next arm is due (the last arm + the mean interval between arms) and spins until
-// arm_spin / 2 after it, once per interval (if wake_ahead).  An arm that finds it spinning costs no
-// system call (a futex wake that has to wake a halted CPU takes 25-100 us here).
+// arm_spin / 2 after it, once per interval (if wake_ahead).  An arm that finds it
+// spinning costs no system call (a futex wake that has to wake a halted CPU takes
+// 25-100 us here).
 // The caller waits for DONE spinning (yielding) for up to `spin` seconds, then sleeps on
 // the futex until its timeout.  Only one job is ever in flight: submit refuses while
 // JOB or RUNNING.  A C++ exception out of the evaluation is caught and reported.

@@ -469,8 +469,8 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
     version, the compiler, the flags (a space-separated string) and ``libs`` (after the
     source: libraries such as ``('-lstdc++',)``, include and library folders), compiled
     only when that file does not exist yet and installed atomically, so that concurrent
-    starts see all of it or nothing.  A failed
-    compilation raises RuntimeError with the compiler's message and ``hint``.
+    starts see all of it or nothing.  A failed compilation raises RuntimeError with the
+    compiler's message and ``hint``.
     """
     flags = str(flags).split()
     with tempfile.TemporaryDirectory(prefix='kite_mpc_jit_') as tmp:

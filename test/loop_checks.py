@@ -131,19 +131,19 @@ def check_solver_rebuild_at_run_time(probe):
     values = mpc_status(probe)[1]
     # the shipped mpc.native_handoff and mpc.generated_solver
     assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
-    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 12,
-                                                 'mpc.native_handoff': False,
-                                                 'mpc.generated_solver': False},
-                                         atomically=True)
-    assert ok, reason
+
+    def rebuild(intervals, shipped_code):
+        """Change N with both code switches (shipped, or both off) in one atomic request."""
+        (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': intervals,
+                                                     'mpc.native_handoff': shipped_code,
+                                                     'mpc.generated_solver': shipped_code},
+                                             atomically=True)
+        assert ok, reason
+    rebuild(12, False)
     time.sleep(2.0)
     values = mpc_status(probe)[1]
     assert (values['solver_handoff'], values['solver_code']) == ('python', 'plugin')
-    (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 20,
-                                                 'mpc.native_handoff': True,
-                                                 'mpc.generated_solver': True},
-                                         atomically=True)
-    assert ok, reason
+    rebuild(20, True)
     time.sleep(1.0)
     check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 3.0], 3.0)
     level, values, _ = mpc_status(probe)
