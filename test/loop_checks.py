@@ -16,13 +16,14 @@
 Checks of the running closed loop, shared by the one- and three-process test modules.
 
 So ``controller`` and plant + guidance + mpc are held to the very same behaviour.
-Tolerances are stated here once; roll_cmd times are the middleware's reception times in
-the test process (ros_processes.Probe) on a 2-core machine shared with other work, so
-they include DDS delivery but not the test process's own Python scheduling. On
-this (virtual) machine even a bare ``time.sleep`` loop shows stalls of ~50 ms now and
-then (and more while other jobs run), so the checks bound the count and the median
-tightly and the single worst interval loosely; benchmarks/loop_timing.py measures the
-percentiles.
+Tolerances are stated here once. roll_cmd times are the middleware's reception times in
+the test process (ros_processes.Probe). The timing checks judge the node, not the
+machine: every window is set against the bare-timer floor (test/floor_timer.py, a
+sibling process started by the probe) received over the same DDS in the same window, so
+host stalls and load that hit a bare rclpy timer as much are not counted against the
+node; what the node does beyond that floor is. Percentiles stay in the benchmarks
+(benchmarks/loop_timing.py). That the checks still catch a node that misses ticks is
+tested with injected skipped and late ticks (test_loop_checks.py).
 """
 
 import csv
@@ -38,11 +39,15 @@ _SHIPPED = params.load_yaml_values(params.default_params_file())
 DELTA = _SHIPPED['mpc.sample_period']         # [s] 0.05 in the shipped YAML
 SHIPPED_BUDGET = _SHIPPED['mpc.solve_budget']  # [s]
 RATE_WINDOW = 5.0            # [s] window of the rate check
-COUNT_TOLERANCE = 0.10       # [-] share of commands more or fewer than window / delta
-INTERVAL_P50_TOLERANCE = 0.005   # [s] half of the intervals within delta +- this
-INTERVAL_MAX = 8.0 * DELTA   # [s] no interval longer than this: the 2-vCPU VM stalls a
-#                             process for up to ~0.26 s now and then (a bare sleep loop
-#                             there: max 100-210 ms), which is not the node missing a tick
+COUNT_TOLERANCE = 0.10       # [-] share of ticks the diagnostics' counters may differ by
+FLOOR_COUNT_MARGIN = 0.03    # [-] of window / delta: commands fewer than the floor's ticks
+IRREGULAR = 0.010            # [s] an interval further than this from delta is irregular
+IRREGULAR_MARGIN = 0.05      # [-] share of irregular intervals allowed beyond the floor's
+GAP = 1.5 * DELTA            # [s] an interval longer than this skipped a period
+GAP_MARGIN = 0.01            # [-] of window / delta: gaps allowed beyond the floor's (>= 1)
+INTERVAL_MAX = 8.0 * DELTA   # [s] no interval longer than this (nor than the floor's longest
+#                             + delta): a stall of the node's own process of ~0.26 s has
+#                             been seen on the 2-vCPU VM while a bare timer ran on
 #: initial offset: 10 deg above the path's centre (the crossing of the eight), ~35 m.
 OFFSET_PARAMS = {'plant.initial_elevation': math.radians(36.0)}
 CAPTURE_D = 4.0              # [m] |d| below this ...
@@ -57,17 +62,56 @@ def wait_for_commands(probe, timeout=60.0):
     assert ok, f'no roll_cmd on {probe.namespace} within {timeout} s'
 
 
-def check_regular(times, window):
-    """Check that publications at ``times`` [s] over ``window`` [s] come once per delta."""
-    times = np.asarray(times, dtype=float)
-    intervals = np.diff(times)
+def irregular_share(times):
+    """Return the share of the intervals between ``times`` further than IRREGULAR from delta."""
+    intervals = np.diff(np.sort(np.asarray(times, dtype=float)))
+    return float(np.mean(np.abs(intervals - DELTA) > IRREGULAR)) if intervals.size else 0.0
+
+
+def gaps(times):
+    """Return how many intervals between ``times`` are longer than GAP (a skipped period)."""
+    return int(np.sum(np.diff(np.sort(np.asarray(times, dtype=float))) > GAP))
+
+
+def check_regular(times, window, floor):
+    """
+    Check that publications at ``times`` [s] over ``window`` [s] come once per delta.
+
+    ``floor``: the bare timer's ticks received in the same window (Probe.floor_since).
+    Judged against it: a command every period (not fewer than the floor's ticks, never
+    more than one per period), no more skipped periods and no larger share of irregular
+    intervals than the floor's plus a margin, and no interval longer than INTERVAL_MAX
+    or the floor's longest + delta.
+    """
+    times = np.sort(np.asarray(times, dtype=float))
+    floor = np.sort(np.asarray(floor, dtype=float))
     expected = window / DELTA
-    allowed = max(2.0, COUNT_TOLERANCE * expected)
-    assert abs(len(times) - expected) <= allowed, (len(times), expected)
-    deviation = np.abs(intervals - DELTA)
-    assert np.percentile(deviation, 50) < INTERVAL_P50_TOLERANCE, np.percentile(deviation, 50)
-    assert intervals.max() < INTERVAL_MAX, intervals.max()
+    assert floor.size >= 0.5 * expected, \
+        f'the floor timer sent {floor.size} ticks in {window:.1f} s: the test harness is broken'
+    margin = max(2.0, FLOOR_COUNT_MARGIN * expected)
+    floor_intervals = np.diff(floor)
+    summary = (f'node: {times.size} commands, {gaps(times)} gaps, '
+               f'{irregular_share(times):.0%} irregular; floor: {floor.size} ticks, '
+               f'{gaps(floor)} gaps, {irregular_share(floor):.0%} irregular '
+               f'(window {window:.2f} s, delta {DELTA} s)')
+    assert times.size >= floor.size - margin, f'missed ticks: {summary}'
+    assert times.size <= expected + margin, f'more than one command per period: {summary}'
+    assert gaps(times) <= gaps(floor) + max(1.0, GAP_MARGIN * expected), \
+        f'skipped periods: {summary}'
+    assert irregular_share(times) <= irregular_share(floor) + IRREGULAR_MARGIN, \
+        f'late or early commands: {summary}'
+    intervals = np.diff(times)
+    longest = max(INTERVAL_MAX, (floor_intervals.max() if floor_intervals.size else 0) + DELTA)
+    assert intervals.max() < longest, f'an interval of {intervals.max():.3f} s: {summary}'
     return intervals
+
+
+def check_window(probe, t0, t1, times=None):
+    """check_regular of roll_cmd (or ``times``) in [t0, t1) against the probe's floor."""
+    if times is None:
+        times = [t for t, _ in probe.rolls_since(t0)]
+    times = [t for t in times if t0 <= t < t1]
+    return check_regular(times, t1 - t0, probe.floor_since(t0, t1))
 
 
 def check_roll_cmd_rate(probe):
@@ -75,7 +119,7 @@ def check_roll_cmd_rate(probe):
     wait_for_commands(probe)
     t0 = time.monotonic()
     time.sleep(RATE_WINDOW)
-    return check_regular([t for t, _ in probe.rolls_since(t0)], RATE_WINDOW)
+    return check_window(probe, t0, t0 + RATE_WINDOW)
 
 
 def check_captures_from_offset(probe, record):
@@ -121,16 +165,25 @@ def check_refusals_keep_the_loop_running(probe):
     (ok, reason), = probe.set_parameters('mpc', {'mpc.solver': 'cplex'})
     assert not ok and 'one of' in reason, reason
     time.sleep(max(0.0, t0 + 2.0 - time.monotonic()))
-    check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 2.0], 2.0)
+    check_window(probe, t0, t0 + 2.0)
+
+
+def wait_until_idle(probe, timeout=20.0):
+    """Wait for a status from now on saying no rebuild is under way; return its values."""
+    since = time.monotonic()
+
+    def idle():
+        status = probe.last_status('mpc', since)
+        return status is not None and diag_values(status)['solver_rebuilding'] == 'False' \
+            and diag_values(status)
+    values = probe.wait_for(idle, timeout, period=0.1)
+    assert values, f'the mpc node is still rebuilding its solver after {timeout} s'
+    return values
 
 
 def check_solver_rebuild_at_run_time(probe):
     """Check that valid mpc.* changes rebuild the solver (and its hand-off) in time."""
     wait_for_commands(probe)
-    t0 = time.monotonic()
-    values = mpc_status(probe)[1]
-    # the shipped mpc.native_handoff and mpc.generated_solver
-    assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
 
     def rebuild(intervals, shipped_code):
         """Change N with both code switches (shipped, or both off) in one atomic request."""
@@ -139,15 +192,24 @@ def check_solver_rebuild_at_run_time(probe):
                                                      'mpc.generated_solver': shipped_code},
                                              atomically=True)
         assert ok, reason
+
+    # a known start, also on a retry: no rebuild under way, the shipped solver in use
+    values = wait_until_idle(probe)
+    if (values['solver_handoff'], values['solver_code']) != ('native', 'generated'):
+        rebuild(20, True)
+        values = wait_until_idle(probe)
+    assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
+    rebuilds = int(values['solver_rebuilds'])
+    t0 = time.monotonic()
     rebuild(12, False)
-    time.sleep(2.0)
-    values = mpc_status(probe)[1]
+    values = wait_until_idle(probe)
     assert (values['solver_handoff'], values['solver_code']) == ('python', 'plugin')
     rebuild(20, True)
-    time.sleep(1.0)
-    check_regular([t for t, _ in probe.rolls_since(t0) if t < t0 + 3.0], 3.0)
-    level, values, _ = mpc_status(probe)
-    assert int(values['solver_rebuilds']) >= 2
+    t1 = time.monotonic()
+    values = wait_until_idle(probe)
+    time.sleep(max(0.0, t1 + 1.0 - time.monotonic()))
+    check_window(probe, t0, time.monotonic())
+    assert int(values['solver_rebuilds']) >= rebuilds + 2
     assert (values['solver_handoff'], values['solver_code']) == ('native', 'generated')
 
 
@@ -167,7 +229,7 @@ def check_starved_budget(probe):
     finally:
         (ok, reason), = probe.set_parameters('mpc', {'mpc.solve_budget': SHIPPED_BUDGET})
         assert ok, reason
-    check_regular(times[times < t1], t1 - t0)
+    check_window(probe, t0, t1, times)
 
     def grew(key):
         return int(after[key]) - int(before[key])

@@ -22,11 +22,13 @@ their output to a log file, and are always ended (SIGINT, then SIGKILL) by ``sto
 
 from collections import defaultdict, deque
 import fcntl
+import math
 import os
 from pathlib import Path
 import random
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -76,20 +78,25 @@ def executable(name: str) -> str:
 class RosProcess:
     """One installed executable running as a child process."""
 
-    def __init__(self, name, namespace='', params=None, ros_args=(), log_dir=None):
+    def __init__(self, name, namespace='', params=None, ros_args=(), log_dir=None, env=None,
+                 command=None):
         self.name = name
-        args = list(PREFIX) + [executable(name), '--ros-args']
-        if namespace:
-            args += ['-r', f'__ns:={namespace}']
-        for key, value in (params or {}).items():
-            args += ['-p', f'{key}:={_ros_value(value)}']
-        args += list(ros_args)
+        if command is None:
+            args = list(PREFIX) + [executable(name), '--ros-args']
+            if namespace:
+                args += ['-r', f'__ns:={namespace}']
+            for key, value in (params or {}).items():
+                args += ['-p', f'{key}:={_ros_value(value)}']
+            args += list(ros_args)
+        else:
+            args = list(command)
         self.args = args
         log_dir = Path(log_dir or tempfile.mkdtemp(prefix='kite_mpc_proc_'))
         self.log_path = log_dir / f"{namespace.strip('/').replace('/', '_') or 'root'}_{name}.log"
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ), start_new_session=True)
+                                     env=dict(os.environ, **(env or {})),
+                                     start_new_session=True)
         LIVE.add(self)
 
     def alive(self) -> bool:
@@ -138,10 +145,23 @@ def run_to_exit(name, params=None, timeout=30.0, namespace=''):
     return code, p.output()
 
 
-class Probe:
-    """An rclpy node in the test process that records what the kite_mpc nodes publish."""
+def floor_timer(namespace, period, log_dir=None):
+    """Start the bare-timer floor (test/floor_timer.py) publishing ``floor_tick``."""
+    script = Path(__file__).with_name('floor_timer.py')
+    return RosProcess('floor_timer', namespace, log_dir=log_dir,
+                      command=[sys.executable, str(script), namespace or '/', repr(period)])
 
-    def __init__(self, namespace, name='probe'):
+
+class Probe:
+    """
+    An rclpy node in the test process that records what the kite_mpc nodes publish.
+
+    With ``floor_period`` [s] it also starts the bare-timer floor (:func:`floor_timer`)
+    in the same namespace and records its ``floor_tick`` like roll_cmd: the machine's own
+    regularity in the same window, for the timing checks (test/loop_checks.py).
+    """
+
+    def __init__(self, namespace, name='probe', floor_period=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -160,9 +180,11 @@ class Probe:
         self._wall_to_monotonic = time.monotonic() - time.time()
         self.guidance = deque(maxlen=20000)  # (receive time, GuidanceSample)
         self.states = deque(maxlen=20000)    # (receive time, KiteStateSample)
+        self.floor = deque(maxlen=20000)     # receive time of floor_tick (bare timer)
         self.diagnostics = defaultdict(lambda: deque(maxlen=200))  # name -> (t, status)
         qos = msgs.CONTROL_QOS
         self.node.create_subscription(Float64, 'roll_cmd', self._on_roll, qos)
+        self.node.create_subscription(Float64, 'floor_tick', self._on_floor, qos)
         self.node.create_subscription(JointState, 'guidance', self._on_guidance, qos)
         self.node.create_subscription(JointState, 'kite_state', self._on_state, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
@@ -173,17 +195,28 @@ class Probe:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+        self.floor_process = (floor_timer(namespace, floor_period)
+                              if floor_period is not None else None)
 
     def _spin(self):
         while not self._stop.is_set():
             self._executor.spin_once(timeout_sec=0.05)
 
-    def _on_roll(self, msg, info):
+    def _received(self, info):
+        """Return the middleware's reception time of a sample [s, monotonic]."""
         received = info.get('received_timestamp', 0) if isinstance(info, dict) else 0
         now = time.monotonic()
-        t = received * 1e-9 + self._wall_to_monotonic if received > 0 else now
+        return min(received * 1e-9 + self._wall_to_monotonic, now) if received > 0 else now
+
+    def _on_roll(self, msg, info):
+        t = self._received(info)
         with self.lock:
-            self.roll.append((min(t, now), msg.data))
+            self.roll.append((t, msg.data))
+
+    def _on_floor(self, msg, info):
+        t = self._received(info)
+        with self.lock:
+            self.floor.append(t)
 
     def _on_guidance(self, msg):
         try:
@@ -211,6 +244,11 @@ class Probe:
         """Return [(t, roll)] received after monotonic time ``t0``."""
         with self.lock:
             return [(t, v) for t, v in self.roll if t >= t0]
+
+    def floor_since(self, t0, t1=math.inf):
+        """Return the floor_tick receive times in [t0, t1) (the bare-timer floor)."""
+        with self.lock:
+            return [t for t in self.floor if t0 <= t < t1]
 
     def guidance_since(self, t0):
         """Return [(t, GuidanceSample)] received after ``t0``."""
@@ -297,8 +335,14 @@ class Probe:
         finally:
             self.node.destroy_client(client)
 
+    def stop_floor(self):
+        """Stop the floor timer (what it sent so far stays recorded)."""
+        if self.floor_process is not None:
+            self.floor_process.stop()
+
     def close(self):
-        """Stop spinning and destroy the node."""
+        """Stop spinning and destroy the node (and the floor timer)."""
+        self.stop_floor()
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._executor.shutdown(timeout_sec=1.0)

@@ -122,7 +122,7 @@ class Feeder:
 
 @pytest.fixture(scope='module')
 def loop(ros, tmp_path_factory):
-    probe = Probe(NAMESPACE)
+    probe = Probe(NAMESPACE, floor_period=checks.DELTA)
     process = RosProcess('controller', NAMESPACE,
                          {'external_kite': True, 'diagnostics.period': DIAG_PERIOD},
                          log_dir=tmp_path_factory.mktemp('faults_inputs'))
@@ -141,7 +141,7 @@ def check_loop_survives(loop, t0, t1=None):
     """Check the fault table's invariant over [t0, t1]: a command per delta, bounded, alive."""
     t1 = time.monotonic() if t1 is None else t1
     rolls = [(t, v) for t, v in loop.probe.rolls_since(t0) if t < t1]
-    checks.check_regular([t for t, _ in rolls], t1 - t0)
+    checks.check_window(loop.probe, t0, t1)
     worst = max(abs(v) for _, v in rolls)
     assert worst <= PSI_MAX, f'|roll_cmd| {worst} > psi_max {PSI_MAX}'
     assert loop.process.alive(), loop.process.output()[-3000:]

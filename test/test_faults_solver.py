@@ -34,7 +34,7 @@ import pytest
 from ros_processes import diag_level, diag_values, Probe, RosProcess, run_to_exit
 
 from kite_mpc.nodes import parameters as params
-from kite_mpc.nodes.mpc_node import FAULT_INJECTION_ENV
+from kite_mpc.nodes.fault_injection import FAULT_INJECTION_ENV
 
 pytestmark = pytest.mark.integration
 SHIPPED = params.load_yaml_values(params.default_params_file())
@@ -81,7 +81,7 @@ def fly(loops, mode):
     rerun (conftest) calls it again: a fresh process and window, not the same data.
     """
     namespace = f'/it_faults_{mode}'
-    probe = Probe(namespace)
+    probe = Probe(namespace, floor_period=checks.DELTA)
     loops['probes'].append(probe)
     with fault_injection(mode):
         process = RosProcess('controller', namespace, {'diagnostics.period': 0.25},
@@ -96,6 +96,7 @@ def fly(loops, mode):
         loop.alive = process.alive()
     finally:
         process.stop()
+        probe.stop_floor()
     loop.output = process.output()
     loops[mode] = loop
 
@@ -116,7 +117,7 @@ def test_broken_solver_still_gives_a_bounded_command_every_tick(loops, mode):
     loop = loops[mode]
     rolls = [(t, v) for t, v in loop.probe.rolls_since(loop.t0) if t < loop.t1]
     try:
-        checks.check_regular([t for t, _ in rolls], loop.t1 - loop.t0)
+        checks.check_window(loop.probe, loop.t0, loop.t1)
     except AssertionError:
         fly(loops, mode)   # a rerun (conftest) judges a fresh window, not the same data again
         raise
@@ -173,7 +174,7 @@ def test_unknown_fault_injection_value_stops_the_mpc_node_naming_the_variable(ro
 
 
 def test_fault_injection_is_off_unless_the_variable_names_a_mode():
-    from kite_mpc.nodes.mpc_node import fault_injection_mode
+    from kite_mpc.nodes.fault_injection import fault_injection_mode
     assert fault_injection_mode({}) == ''
     assert fault_injection_mode({FAULT_INJECTION_ENV: ''}) == ''
     assert fault_injection_mode({FAULT_INJECTION_ENV: 'hang'}) == 'hang'

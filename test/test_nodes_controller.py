@@ -29,7 +29,7 @@ NAMESPACE = '/it_controller'
 def loop(ros, tmp_path_factory):
     folder = tmp_path_factory.mktemp('controller')
     record = folder / 'ticks.csv'
-    probe = Probe(NAMESPACE)
+    probe = Probe(NAMESPACE, floor_period=checks.DELTA)
     topology = Topology('controller', NAMESPACE,
                         dict(checks.OFFSET_PARAMS, record_file=str(record), status_period=1.0),
                         log_dir=folder)

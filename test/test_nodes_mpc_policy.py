@@ -40,7 +40,7 @@ LOITER = _SHIPPED['mpc.stale_roll']   # [rad]
 
 @pytest.fixture(scope='module')
 def node(ros, tmp_path_factory):
-    probe = Probe(NAMESPACE)
+    probe = Probe(NAMESPACE, floor_period=checks.DELTA)
     process = RosProcess('mpc', NAMESPACE, log_dir=tmp_path_factory.mktemp('mpc_alone'))
     process.probe = probe
     try:
@@ -95,7 +95,7 @@ def test_fresh_guidance_gives_a_command_every_tick(node):
     t0 = time.monotonic()
     _feed(probe, _Output(d=8.0, eta2=0.05), 3.0)
     rolls = [(t, v) for t, v in probe.rolls_since(t0 + 1.0) if t < t0 + 3.0]
-    checks.check_regular([t for t, _ in rolls], 2.0)
+    checks.check_window(probe, t0 + 1.0, t0 + 3.0)
     psi_max = params.kite_params(params.load_yaml_values(params.default_params_file())).psi_max
     assert all(abs(v) <= psi_max + 1e-12 for _, v in rolls)
 
@@ -107,7 +107,7 @@ def test_stale_guidance_holds_k_gl_then_loiters_in_the_same_turn_with_an_error(n
     t_last = time.monotonic()
     time.sleep(2.0)
     rolls = probe.rolls_since(t_last)
-    checks.check_regular([t for t, _ in rolls if t < t_last + 2.0], 2.0)  # the rate goes on
+    checks.check_window(probe, t_last, t_last + 2.0)  # the rate goes on
     margin = 0.2   # [s] DDS delivery and scheduling at both ends (VM stalls up to ~0.26 s)
     start, end = t_last + TIMEOUT + margin, t_last + TIMEOUT + HOLD - margin
     hold = [v for t, v in rolls if start < t < end]
@@ -196,7 +196,7 @@ def test_missed_deadline_sends_the_guidance_nodes_k_gl_on_every_tick(node):
         (ok, reason), = probe.set_parameters('mpc', {'mpc.solve_budget': checks.SHIPPED_BUDGET})
         assert ok, reason
     rolls = [(t, v) for t, v in probe.rolls_since(t0 + 0.5) if t < t0 + 2.5]
-    checks.check_regular([t for t, _ in rolls], 2.0)
+    checks.check_window(probe, t0 + 0.5, t0 + 2.5)
     assert all(v == out.roll for _, v in rolls)
     status = probe.last_status('mpc', since=t0 + 1.5)
     values = diag_values(status)
@@ -233,5 +233,4 @@ def test_failed_solver_rebuild_is_reverted_while_the_ticks_go_on(node):
     status = probe.wait_for(lambda: probe.last_status('mpc', since=time.monotonic() - 1.0), 3.0)
     assert int(diag_values(status)['solver_rebuild_failures']) == failures + 1
     assert 'cannot rebuild the MPC' in node.output()
-    rolls = [t for t, _ in probe.rolls_since(t0 + 0.5) if t < t0 + 0.5 + checks.RATE_WINDOW]
-    checks.check_regular(rolls, checks.RATE_WINDOW)
+    checks.check_window(probe, t0 + 0.5, t0 + 0.5 + checks.RATE_WINDOW)

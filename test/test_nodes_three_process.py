@@ -31,7 +31,7 @@ NAMESPACE = '/it_three'
 def loop(ros, tmp_path_factory):
     folder = tmp_path_factory.mktemp('three_process')
     record = folder / 'ticks.csv'
-    probe = Probe(NAMESPACE)
+    probe = Probe(NAMESPACE, floor_period=checks.DELTA)
     # record_file is declared by the mpc node only; the others ignore it.
     topology = Topology('three_process', NAMESPACE,
                         dict(checks.OFFSET_PARAMS, record_file=str(record)), log_dir=folder)
@@ -138,7 +138,7 @@ def test_killed_guidance_process_goes_stale_then_recovers_after_restart(loop):
     level, values, message = checks.mpc_status(probe)
     assert level == 2 and 'stale' in message, message
     rolls = probe.rolls_since(t_kill)
-    checks.check_regular([t for t, _ in rolls if t < t_kill + 2.0], 2.0)
+    checks.check_window(probe, t_kill, t_kill + 2.0)
     loiter = params.load_yaml_values(params.default_params_file())['mpc.stale_roll']
     late = [v for t, v in rolls if t > t_kill + 1.2]   # > timeout 0.25 + hold 0.5 (+ slack)
     assert late and all(abs(v) == loiter for v in late) and len(set(late)) == 1

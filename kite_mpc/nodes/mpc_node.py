@@ -63,21 +63,15 @@ A guidance message whose K_GL lies outside +-kite.psi_max is rejected (``out_of_
 counted like the other malformed inputs): what goes out on a fallback or a hold is K_GL
 itself, and roll_cmd must stay within +-psi_max whatever the sender does.
 
-Fault injection (tests only). The environment variable ``KITE_MPC_FAULT_INJECTION``,
-read by this node alone, wraps the solver in :class:`FaultySolver`: ``raise`` (every
-solve raises), ``garbage`` (every solve returns a corrupted answer: NaN controls,
-controls far outside U, a failed status, a wrongly shaped array, in turn) or ``hang``
-(every solve blocks FAULT_HANG s, far past any budget). Unset or empty it is off; any
-other value stops the node at start (exit code 2) naming the variable. While it is on,
-the node logs an ERROR at start and /diagnostics says ``FAULT INJECTION <mode>`` with
-at least WARN and the value ``fault_injection``. No ROS parameter can switch it on.
+Fault injection (tests only): a broken solver or broken ticks, switched on by environment
+variables alone (``kite_mpc.nodes.fault_injection``); ERROR at start and WARN with
+``fault_injection`` / ``tick_fault`` in /diagnostics while on.
 """
 
 from collections import Counter, deque
 import csv
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 import math
-import os
 import threading
 import time
 from typing import Optional
@@ -90,6 +84,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from kite_mpc.nodes import diagnostics as diag
+from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
@@ -105,59 +100,8 @@ REASON_STALE = 'stale'       # the newest guidance is older than mpc.state_timeo
 #: [s] a step returning later than this after its deadline counts as a tick overrun.
 OVERRUN_TOLERANCE = 1e-3
 LAW_HOLD, LAW_LOITER, LAW_LEVEL = 'hold', 'loiter', 'level'
-#: environment variable that switches the solver fault injector on (tests only).
-FAULT_INJECTION_ENV = 'KITE_MPC_FAULT_INJECTION'
-FAULT_MODES = ('raise', 'garbage', 'hang')
-#: [s] how long each solve blocks with KITE_MPC_FAULT_INJECTION=hang (40 ticks of 50 ms).
-FAULT_HANG = 2.0
 #: [-] relative slack of the |K_GL| <= kite.psi_max check of guidance messages.
 ROLL_BOUND_SLACK = 1e-9
-
-
-def fault_injection_mode(environ=None) -> str:
-    """Return the solver fault mode set by KITE_MPC_FAULT_INJECTION ('' = off)."""
-    value = (os.environ if environ is None else environ).get(FAULT_INJECTION_ENV, '')
-    if value == '':
-        return ''
-    if value not in FAULT_MODES:
-        raise params.ParameterError(
-            FAULT_INJECTION_ENV, f"environment variable is {value!r}, not one of "
-                                 f"{', '.join(FAULT_MODES)}: unset it for normal operation")
-    return value
-
-
-class FaultySolver:
-    """
-    A ``solve_fn`` for MpcController that breaks the real solver on purpose (test hook).
-
-    ``solve`` is the real solver (set once the controller is built). Modes: see the
-    module docstring. The core must turn each into a fallback (notes §1.6).
-    """
-
-    def __init__(self, mode: str):
-        if mode not in FAULT_MODES:
-            raise ValueError(f'unknown fault mode {mode!r}')
-        self.mode = mode
-        self.solve = None
-        self.calls = 0
-
-    def __call__(self, request):
-        """Return a broken answer to ``request`` (or raise, or block), as the mode says."""
-        self.calls += 1
-        if self.mode == 'raise':
-            raise RuntimeError(f'injected solver fault ({FAULT_INJECTION_ENV}=raise)')
-        if self.mode == 'hang':
-            time.sleep(FAULT_HANG)
-            return self.solve(request)
-        sol = self.solve(request)
-        n = len(sol.controls)
-        kind = self.calls % 4
-        if kind == 2:   # the real answer with a failed status
-            return replace(sol, success=False)
-        controls = ([math.nan] * n if kind == 0 else      # not finite
-                    [1e6] * n if kind == 1 else           # far outside U
-                    [0.0] * (n + 3))                       # wrongly shaped
-        return replace(sol, controls=controls, success=True, objective=-1e9)
 
 
 @dataclass(frozen=True)
@@ -187,7 +131,8 @@ class MpcNode(Node):
     def __init__(self, **kwargs):
         super().__init__('mpc', **kwargs)
         self._values = params.declare(self, params.MPC_NODE)
-        self._fault_mode = fault_injection_mode()
+        self._fault_mode = faults.fault_injection_mode()
+        self._tick_fault = faults.tick_fault()
         self._settings = params.mpc_node_settings(self._values)
         self._input = params.input_settings(self._values)
         self._lock = threading.Lock()
@@ -243,8 +188,12 @@ class MpcNode(Node):
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
         if self._fault_mode:
             self.get_logger().error(
-                f'FAULT INJECTION ACTIVE ({FAULT_INJECTION_ENV}={self._fault_mode}): the '
-                'solver is broken on purpose; never fly like this')
+                f'FAULT INJECTION ACTIVE ({faults.FAULT_INJECTION_ENV}={self._fault_mode}): '
+                'the solver is broken on purpose; never fly like this')
+        if self._tick_fault is not None:
+            self.get_logger().error(
+                f'FAULT INJECTION ACTIVE ({faults.TICK_FAULT_ENV}={self._tick_fault.label}): '
+                'ticks are skipped or delayed on purpose; never fly like this')
         s = self._settings
         self.get_logger().info(
             f"MPC every {s.sample_period * 1e3:.0f} ms (budget {s.solve_budget * 1e3:.1f} ms, "
@@ -253,7 +202,7 @@ class MpcNode(Node):
     # -- construction / parameters ---------------------------------------------------------
     def _make_controller(self, values):
         from kite_mpc.mpc import MpcController
-        injector = FaultySolver(self._fault_mode) if self._fault_mode else None
+        injector = faults.FaultySolver(self._fault_mode) if self._fault_mode else None
         try:
             controller = MpcController(params.mpc_params(values), params.kite_params(values),
                                        lookahead=values['guidance.lookahead'],
@@ -381,6 +330,8 @@ class MpcNode(Node):
             wait = deadline - time.monotonic()
             if wait > 0.0:
                 time.sleep(wait)
+        if self._tick_fault is not None and not self._tick_fault.before_publish():
+            return    # injected: this tick sends nothing (tests of the timing checks)
         self._pub.publish(msgs.roll_message(roll))
         published_ns = self.get_clock().now().nanoseconds
         tick = Tick(time=(published_ns - self._t0_ns) * 1e-9, tick_time=now_ns * 1e-9,
@@ -523,6 +474,7 @@ class MpcNode(Node):
             values[f'fallback_{reason}'] = self._reasons[reason]
         values.update(self._health.values())
         values['fault_injection'] = self._fault_mode or 'off'
+        values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'
         if tick is not None:
             values.update({'last_law': tick.law, 'last_reason': tick.reason or 'none',
                            'last_roll_cmd': tick.roll})
@@ -550,6 +502,9 @@ class MpcNode(Node):
                 level = diag.OK
         if self._fault_mode:
             level, text = max(level, diag.WARN), f'FAULT INJECTION {self._fault_mode}: {text}'
+        if self._tick_fault is not None:
+            level = max(level, diag.WARN)
+            text = f'FAULT INJECTION {self._tick_fault.label}: {text}'
         for w in (self._w_solve, self._w_step, self._w_age, self._w_jitter, self._w_kgl_diff,
                   self._w_latency, self._w_overrun):
             w.reset()
