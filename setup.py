@@ -33,6 +33,9 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    # every file the package reads at run time: the native hand-off's C++ source is
+    # compiled at the first start (kite_mpc.handoff), so it ships with the modules
+    package_data={PACKAGE: ['handoff.cpp']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

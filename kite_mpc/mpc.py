@@ -56,8 +56,8 @@ import time
 import numpy as np
 
 from kite_mpc import local_model as lm
-from kite_mpc.ocp import (chord_terms, COSTS, KiteOcp, model_guidance_accel,
-                          OcpRequest, SOLVERS)
+from kite_mpc.ocp import (chord_terms, COSTS, Degraded, degraded_reason, KiteOcp,
+                          model_guidance_accel, OcpRequest, SOLVERS)
 
 
 #: gives the CPU (and the GIL) away for a moment
@@ -360,9 +360,15 @@ class MpcController:
         self.ocp = KiteOcp(params)
         self.intervals = self.ocp.intervals
         self._solve_fn = solve_fn
+        #: accelerators asked for that could not be made ready (the portable path runs)
+        self.degraded = list(self.ocp.degraded)
+        self._worker = None
         if solve_fn is None and params.native_handoff:
-            self._worker = _NativeWorker(self.ocp, params)
-        else:
+            try:
+                self._worker = _NativeWorker(self.ocp, params)
+            except Exception as exc:   # noqa: B902 - any failure: the Python worker
+                self.degraded.append(Degraded('mpc.native_handoff', degraded_reason(exc)))
+        if self._worker is None:
             self._worker = _Worker()
             self._worker.start()
         self._zeros = np.zeros(self.intervals)

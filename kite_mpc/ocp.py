@@ -94,6 +94,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -118,6 +119,19 @@ SOLVERS = ('fatrop', 'ipopt', 'sqpmethod')
 COSTS = ('lyapunov', 'quadratic')
 
 _NX, _NU = 2, 1   # state and control dimensions
+
+
+class Degraded(NamedTuple):
+    """An accelerator that was asked for but could not be made ready: the portable path runs."""
+
+    parameter: str     # the parameter that asked for it (set it false to silence this)
+    reason: str        # why it could not be made ready
+
+
+def degraded_reason(exc):
+    """Return one line saying why an accelerator failed (for logs and /diagnostics)."""
+    text = ' '.join(str(exc).split()) or type(exc).__name__
+    return f'{type(exc).__name__}: {text[:400]}'
 
 
 def default_cache_dir():
@@ -792,27 +806,50 @@ class KiteOcp:
         """Return 'generated' (the whole solver compiled from CasADi's C code) or 'plugin'."""
         return 'generated' if self._generated is not None else 'plugin'
 
+    @property
+    def jit_in_use(self):
+        """Return True if the NLP functions run compiled (jit asked for and made ready)."""
+        return self.params.jit and not any(d.parameter == 'mpc.jit' for d in self.degraded)
+
     def _build_solver(self):
+        """
+        Build the solver: generated code, CasADi's plugin on compiled or on plain functions.
+
+        Each accelerator (``generated_solver``, ``jit``) that cannot be made ready (no
+        compiler, a CasADi whose generated code it does not know, an unloadable library)
+        is recorded in ``degraded`` and the next, more portable path is built instead.
+        """
         prm = self.params
         opts = self._solver_options()
-        solver = ca.nlpsol('kite_ocp', prm.solver, self._nlp, opts)
+        solver = plain = ca.nlpsol('kite_ocp', prm.solver, self._nlp, opts)
         rollout = self._rollout_fn
         self._generated = None
+        self.degraded = []
         if prm.jit and prm.generated_solver and prm.solver == 'fatrop':
             # the whole solver as C: Fatrop's C interface called by generated code
             where = Path(ca.__file__).resolve().parent      # Fatrop's headers and library
-            self._generated = self._load(
-                'kite_ocp_generated', _generated_solver_writer(solver),
-                lambda lib: _GeneratedSolver(lib, 'kite_ocp'),
-                libs=('-DCASADI_MAX_NUM_THREADS=2', f'-I{where / "include"}', f'-L{where}',
-                      '-lfatrop', f'-Wl,-rpath,{where}'))
-            solver = self._generated.function
-        elif prm.jit:            # CasADi's plugin calling the compiled NLP functions
-            solver = self._load('kite_ocp', _dependencies_writer(solver),
-                                lambda lib: ca.nlpsol('kite_ocp', prm.solver, str(lib), opts))
+            try:
+                self._generated = self._load(
+                    'kite_ocp_generated', _generated_solver_writer(plain),
+                    lambda lib: _GeneratedSolver(lib, 'kite_ocp'),
+                    libs=('-DCASADI_MAX_NUM_THREADS=2', f'-I{where / "include"}',
+                          f'-L{where}', '-lfatrop', f'-Wl,-rpath,{where}'))
+                solver = self._generated.function
+            except Exception as exc:   # noqa: B902 - any failure: the next path
+                self.degraded.append(Degraded('mpc.generated_solver', degraded_reason(exc)))
         if prm.jit:
-            rollout = self._load('kite_rollout', _function_writer(rollout),
-                                 lambda lib: ca.external('kite_rollout', str(lib)))
+            try:
+                if self._generated is None:   # CasADi's plugin calling the compiled NLP
+                    solver = self._load('kite_ocp', _dependencies_writer(plain),
+                                        lambda lib: ca.nlpsol('kite_ocp', prm.solver, str(lib),
+                                                              opts))
+                rollout = self._load('kite_rollout', _function_writer(rollout),
+                                     lambda lib: ca.external('kite_rollout', str(lib)))
+            except Exception as exc:   # noqa: B902 - any failure: plain CasADi functions
+                self.degraded.append(Degraded('mpc.jit', degraded_reason(exc)))
+                if self._generated is None:
+                    solver = plain
+                rollout = self._rollout_fn
         self.solver = solver
         self.rollout = rollout
         self._solve_buf = _Buffered(solver)

@@ -2,10 +2,13 @@
 # SPDX-License-Identifier: Apache-2.0
 #
 # Source this file (bash). It creates the pinned venv once (.venv, reused while
-# requirements.txt is unchanged), builds kite_mpc with colcon into install/ exactly
-# as a ROS user would, and sources install/setup.bash.
+# requirements.txt is unchanged), builds kite_mpc with a plain `colcon build` into
+# install/ exactly as a ROS user (or a binary release) would, and sources
+# install/setup.bash. The tests run against that copy, never against the sources.
 #   KITE_MPC_VENV   venv folder (default: <repo>/.venv)
 #   KITE_MPC_SKIP_BUILD=1   reuse the existing install/ without rebuilding
+#   KITE_MPC_SYMLINK=1      developer shell: build with --symlink-install into
+#                           install-dev/ instead (edits take effect without a rebuild)
 
 KITE_MPC_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 KITE_MPC_VENV="${KITE_MPC_VENV:-$KITE_MPC_ROOT/.venv}"
@@ -35,9 +38,20 @@ export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 export MPLBACKEND=Agg
 export PYTHONDONTWRITEBYTECODE=1
 
-if [ "${KITE_MPC_SKIP_BUILD:-0}" != "1" ] || [ ! -f "$KITE_MPC_ROOT/install/setup.bash" ]; then
+if [ "${KITE_MPC_SYMLINK:-0}" = "1" ]; then
+    _kite_mpc_install=install-dev _kite_mpc_build=build-dev _kite_mpc_how=--symlink-install
+else
+    _kite_mpc_install=install _kite_mpc_build=build _kite_mpc_how=
+fi
+if [ "${KITE_MPC_SKIP_BUILD:-0}" != "1" ] || \
+        [ ! -f "$KITE_MPC_ROOT/$_kite_mpc_install/setup.bash" ]; then
     mkdir -p "$KITE_MPC_ROOT/log"
-    (cd "$KITE_MPC_ROOT" && colcon build --symlink-install --event-handlers console_cohesion- summary- \
+    # a symlink build leaves links in build/ that a plain build would follow: start clean
+    if [ -z "$_kite_mpc_how" ] && [ -L "$KITE_MPC_ROOT/build/kite_mpc/kite_mpc" ]; then
+        rm -rf "$KITE_MPC_ROOT/build/kite_mpc" "$KITE_MPC_ROOT/install/kite_mpc"
+    fi
+    (cd "$KITE_MPC_ROOT" && colcon build $_kite_mpc_how --build-base "$_kite_mpc_build" \
+        --install-base "$_kite_mpc_install" --event-handlers console_cohesion- summary- \
         >"$KITE_MPC_ROOT/log/colcon-build.txt" 2>&1) || {
         echo "[kite_mpc] colcon build failed:" >&2
         tail -n 40 "$KITE_MPC_ROOT/log/colcon-build.txt" >&2
@@ -46,5 +60,5 @@ if [ "${KITE_MPC_SKIP_BUILD:-0}" != "1" ] || [ ! -f "$KITE_MPC_ROOT/install/setu
 fi
 # shellcheck disable=SC1091
 _kite_mpc_u=$([[ $- == *u* ]] && echo 1); set +u
-. "$KITE_MPC_ROOT/install/setup.bash"
-[ -n "$_kite_mpc_u" ] && set -u; unset _kite_mpc_u
+. "$KITE_MPC_ROOT/$_kite_mpc_install/setup.bash"
+[ -n "$_kite_mpc_u" ] && set -u; unset _kite_mpc_u _kite_mpc_install _kite_mpc_build _kite_mpc_how

@@ -203,17 +203,43 @@ def test_late_native_answer_falls_back_late_and_warm_starts_the_next_step():
         ctrl.close()
 
 
-def test_without_a_compiler_the_native_hand_off_says_which_parameter_to_set_false(tmp_path):
-    prm = replace(MpcParams(), intervals=5, native_handoff=True, jit_compiler='no-such-cc',
-                  cache_dir=str(tmp_path))
-    with pytest.raises(RuntimeError, match='native_handoff false'):
-        MpcController(prm, KITE, L0, DELTA)
-    ctrl = MpcController(replace(prm, native_handoff=False), KITE, L0, DELTA)   # Python worker
+def _degraded_flies(prm):
+    """Build a controller with the native hand-off asked for; return its degraded items."""
+    ctrl = MpcController(prm, KITE, L0, DELTA)
     try:
-        assert ctrl.handoff == 'python'
+        assert ctrl.handoff == 'python'   # the portable worker took over
         assert ctrl.step(10.0, 0.2, 25.0, KITE.lift_force(25.0), BUDGET).law == 'mpc'
+        return [d for d in ctrl.degraded if d.parameter == 'mpc.native_handoff']
     finally:
         ctrl.close()
+
+
+def test_without_a_compiler_the_native_hand_off_degrades_and_names_its_parameter(tmp_path):
+    prm = replace(MpcParams(), intervals=5, native_handoff=True, jit_compiler='no-such-cc',
+                  cache_dir=str(tmp_path))
+    (item,) = _degraded_flies(prm)
+    assert 'no-such-cc' in item.reason and 'native_handoff false' in item.reason
+
+
+def test_without_its_source_the_native_hand_off_degrades(tmp_path, monkeypatch):
+    from kite_mpc import handoff
+    monkeypatch.setattr(handoff, 'SOURCE', tmp_path / 'missing' / 'handoff.cpp')
+    prm = replace(MpcParams(), intervals=5, native_handoff=True, cache_dir=str(tmp_path))
+    (item,) = _degraded_flies(prm)
+    assert 'handoff.cpp' in item.reason
+
+
+def test_with_a_casadi_it_does_not_know_the_native_hand_off_degrades(tmp_path, monkeypatch):
+    from kite_mpc import handoff
+    monkeypatch.setattr(handoff, 'EVAL_SYMBOL', '_ZN6casadi_no_such_symbolEPv')
+    prm = replace(MpcParams(), intervals=5, native_handoff=True, cache_dir=str(tmp_path))
+    (item,) = _degraded_flies(prm)
+    assert 'not found in libcasadi' in item.reason
+
+
+def test_the_shipped_source_of_the_native_hand_off_is_installed():
+    from kite_mpc import handoff
+    assert handoff.SOURCE.is_file(), f'{handoff.SOURCE} is not installed'
 
 
 @pytest.mark.wallclock     # a host stall can make an arm miss the spinning window

@@ -78,3 +78,24 @@ def test_package_xml_is_an_ament_python_package():
     exec_deps = {d.name for d in pkg.exec_depends}
     assert {'rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'nav_msgs',
             'diagnostic_msgs', 'python3-numpy'} <= exec_deps
+
+
+def test_the_suite_runs_against_a_plain_install_not_the_sources():
+    """scripts/env.sh builds with a plain `colcon build`, as a user or a release does."""
+    import kite_mpc
+    installed = Path(kite_mpc.__file__).resolve().parent
+    assert ROOT / 'kite_mpc' != installed and (ROOT / 'kite_mpc') not in installed.parents, \
+        f'kite_mpc is imported from the sources ({installed}), not from an install space'
+    assert not (installed / 'handoff.py').is_symlink()
+
+
+def test_every_file_the_package_reads_at_run_time_is_installed():
+    import kite_mpc
+    installed = Path(kite_mpc.__file__).resolve().parent
+    data = [p for p in (ROOT / 'kite_mpc').rglob('*')
+            if p.is_file() and p.suffix not in ('.py', '.pyc') and '__pycache__' not in p.parts]
+    assert data, 'the package reads handoff.cpp at run time'
+    for source in data:
+        target = installed / source.relative_to(ROOT / 'kite_mpc')
+        assert target.is_file(), f'{source.name} is not installed ({target})'
+        assert target.read_bytes() == source.read_bytes(), f'{target} is stale: rebuild'

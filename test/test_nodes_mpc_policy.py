@@ -215,22 +215,34 @@ def test_running_node_describes_its_parameters_with_unit_range_and_policy(node):
     assert d['mpc.intervals'].integer_range[0].from_value == 1
 
 
-def test_failed_solver_rebuild_is_reverted_while_the_ticks_go_on(node):
-    probe = node.probe
-    _feed(probe, _Output(d=4.0, eta2=0.0), 0.5)
-    status = probe.wait_for(lambda: probe.last_status('mpc'), 3.0)
-    failures = int(diag_values(status).get('solver_rebuild_failures', 0))   # a rerun: > 0
-    t0 = time.monotonic()
-    (ok, reason), = probe.set_parameters(
-        'mpc', {'mpc.jit': True, 'mpc.jit_compiler': 'no_such_compiler'}, atomically=True)
-    assert ok, reason   # accepted: the build runs on its own thread
-    _feed(probe, _Output(d=4.0, eta2=0.0), checks.RATE_WINDOW + 0.5)
+def test_failed_solver_rebuild_is_reverted_while_the_ticks_go_on(ros, tmp_path):
+    """A rebuild that fails (injected: KITE_MPC_FAULT_INJECTION=rebuild) is reverted."""
+    from kite_mpc.nodes.fault_injection import FAULT_INJECTION_ENV
+    namespace = NAMESPACE + '_rebuild'
+    probe = Probe(namespace, floor_period=checks.DELTA)
+    node = RosProcess('mpc', namespace, log_dir=tmp_path, env={FAULT_INJECTION_ENV: 'rebuild'})
+    try:
+        end = time.monotonic() + 60.0     # the node starts: feed it until it answers
+        while len(probe.roll) < 10 and time.monotonic() < end:
+            _feed(probe, _Output(d=4.0, eta2=0.0), 0.5)
+        checks.wait_for_commands(probe, timeout=0.0)
+        status = probe.wait_for(lambda: probe.last_status('mpc'), 3.0)
+        assert int(diag_values(status).get('solver_rebuild_failures', 0)) == 0
+        t0 = time.monotonic()
+        (ok, reason), = probe.set_parameters('mpc', {'mpc.intervals': 12, 'mpc.horizon': 1.5},
+                                             atomically=True)
+        assert ok, reason   # accepted: the build runs on its own thread
+        _feed(probe, _Output(d=4.0, eta2=0.0), checks.RATE_WINDOW + 0.5)
 
-    def reverted():
-        values = probe.get_parameters('mpc', ['mpc.jit', 'mpc.jit_compiler'])
-        return values == {k: _SHIPPED[k] for k in ('mpc.jit', 'mpc.jit_compiler')}
-    assert probe.wait_for(reverted, 10.0, period=0.5), node.output()[-2000:]
-    status = probe.wait_for(lambda: probe.last_status('mpc', since=time.monotonic() - 1.0), 3.0)
-    assert int(diag_values(status)['solver_rebuild_failures']) == failures + 1
-    assert 'cannot rebuild the MPC' in node.output()
-    checks.check_window(probe, t0 + 0.5, t0 + 0.5 + checks.RATE_WINDOW)
+        def reverted():
+            values = probe.get_parameters('mpc', ['mpc.intervals', 'mpc.horizon'])
+            return values == {k: _SHIPPED[k] for k in ('mpc.intervals', 'mpc.horizon')}
+        assert probe.wait_for(reverted, 10.0, period=0.5), node.output()[-2000:]
+        status = probe.wait_for(
+            lambda: probe.last_status('mpc', since=time.monotonic() - 1.0), 3.0)
+        assert int(diag_values(status)['solver_rebuild_failures']) == 1
+        assert 'cannot rebuild the MPC' in node.output()
+        checks.check_window(probe, t0 + 0.5, t0 + 0.5 + checks.RATE_WINDOW)
+    finally:
+        node.stop()
+        probe.close()

@@ -84,3 +84,33 @@ def test_controller_with_an_external_kite_steers_the_state_it_is_given(ros):
         code = process.stop(signal.SIGINT, timeout=15.0)
         probe.close()
     assert code == 0
+
+
+def test_accelerators_that_cannot_be_made_ready_leave_the_controller_flying(ros, tmp_path):
+    """No compiler: jit, generated solver and native hand-off degrade with one WARN each."""
+    from ros_processes import diag_values, Probe, RosProcess
+    namespace = '/it_degraded'
+    probe = Probe(namespace)
+    process = RosProcess('controller', namespace,
+                         {'mpc.jit_compiler': 'no-such-cc', 'mpc.cache_dir': str(tmp_path),
+                          'diagnostics.period': 0.5})
+    try:
+        assert probe.wait_for(lambda: len(probe.roll) >= 20, 60.0), process.output()
+        status = probe.wait_for(lambda: probe.last_status('mpc'), 5.0)
+        values = diag_values(status)
+        assert (values['solver_handoff'], values['solver_code'], values['solver_jit']) == \
+            ('python', 'plugin', 'False'), values
+        for name in ('mpc.native_handoff', 'mpc.jit'):
+            assert name in values['accelerator_fallback'], values['accelerator_fallback']
+        assert int(values['mpc_commands']) > 0
+        assert process.alive()
+    finally:
+        code = process.stop(signal.SIGINT, timeout=15.0)
+        probe.close()
+    output = process.output()
+    warnings = [line for line in output.splitlines()
+                if '[WARN]' in line and 'cannot be used' in line]
+    assert {w.split(' is true')[0].split()[-1] for w in warnings} == \
+        {'mpc.generated_solver', 'mpc.jit', 'mpc.native_handoff'}, output[-3000:]
+    assert all('no-such-cc' in w for w in warnings), warnings
+    assert code == 0, output[-3000:]

@@ -456,11 +456,19 @@ def test_compiled_solver_is_cached_on_disk_and_matches_the_interpreted_one(
     assert third.solve(req).success
 
 
-def test_missing_compiler_is_reported_not_swallowed(tmp_path):
+def test_missing_compiler_degrades_to_plain_casadi_and_says_why(tmp_path):
     prm = replace(MpcParams(), intervals=2, jit=True, jit_compiler='no-such-cc',
                   cache_dir=str(tmp_path))
-    with pytest.raises(RuntimeError, match='no-such-cc'):
-        KiteOcp(prm)
+    ocp = KiteOcp(prm)
+    (item,) = ocp.degraded
+    assert item.parameter == 'mpc.jit' and 'no-such-cc' in item.reason, item
+    assert not ocp.jit_in_use and ocp.solver_code == 'plugin' and not ocp.libraries
+    plain = KiteOcp(replace(prm, jit=False))
+    assert plain.degraded == [] and not plain.jit_in_use
+    req = next(_requests(plain, [(10.0, 0.2)]))
+    a, b = ocp.solve(req), plain.solve(req)     # the portable path itself
+    assert a.success and (a.iterations, a.status) == (b.iterations, b.status)
+    np.testing.assert_allclose(a.controls, b.controls, rtol=1e-12, atol=1e-12)
 
 
 def _same_solution(a, b):
@@ -514,16 +522,24 @@ def test_generated_solver_reports_a_failed_solve_like_the_plugin(tmp_path):
     assert failed >= 3
 
 
-def test_generated_solver_refuses_code_laid_out_otherwise(tmp_path, monkeypatch):
+def test_generated_code_laid_out_otherwise_degrades_to_the_plugin(tmp_path, monkeypatch):
     from kite_mpc import ocp as ocp_module
 
-    def writer(fn):
-        return lambda path: path.write_text('int kite_ocp_other_layout;\n')
+    real = ocp_module._function_writer
+
+    def writer(fn):   # the whole solver's code in a layout this package does not know
+        if fn.name() == 'kite_ocp':
+            return lambda path: path.write_text('int kite_ocp_other_layout;\n')
+        return real(fn)
     monkeypatch.setattr(ocp_module, '_function_writer', writer)
     prm = replace(MpcParams(), intervals=2, jit=True, cache_dir=str(tmp_path),
                   generated_solver=True)
-    with pytest.raises(RuntimeError, match='set generated_solver false'):
-        KiteOcp(prm)
+    ocp = KiteOcp(prm)
+    (item,) = ocp.degraded
+    assert item.parameter == 'mpc.generated_solver' and 'generated_solver false' in item.reason
+    assert ocp.solver_code == 'plugin' and ocp.jit_in_use
+    req = next(_requests(ocp, [(10.0, 0.2)]))
+    assert ocp.solve(req).success
 
 
 def test_generated_solver_is_fatrop_with_jit_only():

@@ -21,6 +21,8 @@ logs an ERROR while one is on and says so in /diagnostics.
 * ``KITE_MPC_FAULT_INJECTION`` = ``raise`` | ``garbage`` | ``hang``: :class:`FaultySolver`
   wraps the real solver (every solve raises; returns NaN, out-of-U, failed or misshapen
   answers in turn; or blocks FAULT_HANG s). The core must turn each into a fallback.
+  ``rebuild``: the solver is intact, but every run-time rebuild fails (check_rebuild),
+  so the node must keep the running MPC and revert the change.
 * ``KITE_MPC_TICK_FAULT`` = ``skip:K`` | ``delay:K:S``: :class:`TickFault` makes every
   K-th publishing tick send nothing, or send S seconds late. It stands for a node that
   really misses ticks, so the tests can show that their timing checks catch one.
@@ -38,7 +40,9 @@ from kite_mpc.nodes import parameters as params
 
 #: environment variable that switches the solver fault injector on (tests only).
 FAULT_INJECTION_ENV = 'KITE_MPC_FAULT_INJECTION'
-FAULT_MODES = ('raise', 'garbage', 'hang')
+#: solver faults (FaultySolver), and 'rebuild': every run-time rebuild of the MPC fails
+SOLVER_FAULTS = ('raise', 'garbage', 'hang')
+FAULT_MODES = SOLVER_FAULTS + ('rebuild',)
 #: [s] how long each solve blocks with KITE_MPC_FAULT_INJECTION=hang (40 ticks of 50 ms).
 FAULT_HANG = 2.0
 
@@ -55,6 +59,12 @@ def fault_injection_mode(environ=None) -> str:
     return value
 
 
+def check_rebuild(mode):
+    """Raise the injected rebuild failure when ``mode`` is 'rebuild' (else nothing)."""
+    if mode == 'rebuild':
+        raise RuntimeError(f'injected rebuild failure ({FAULT_INJECTION_ENV}=rebuild)')
+
+
 class FaultySolver:
     """
     A ``solve_fn`` for MpcController that breaks the real solver on purpose (test hook).
@@ -64,8 +74,8 @@ class FaultySolver:
     """
 
     def __init__(self, mode: str):
-        if mode not in FAULT_MODES:
-            raise ValueError(f'unknown fault mode {mode!r}')
+        if mode not in SOLVER_FAULTS:
+            raise ValueError(f'unknown solver fault mode {mode!r}')
         self.mode = mode
         self.solve = None
         self.calls = 0

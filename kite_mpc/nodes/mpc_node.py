@@ -185,7 +185,9 @@ class MpcNode(Node):
         self._timer = self.create_timer(self._settings.sample_period, self._on_tick,
                                         callback_group=tick_group)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
+        self._pending_rebuild = None          # (values, changed, previous) of an accepted set
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
+        self.add_post_set_parameters_callback(self._after_set)
         if self._fault_mode:
             self.get_logger().error(
                 f'FAULT INJECTION ACTIVE ({faults.FAULT_INJECTION_ENV}={self._fault_mode}): '
@@ -200,21 +202,28 @@ class MpcNode(Node):
             f"solver {self._values['mpc.solver']}) -> {self.resolve_topic_name('roll_cmd')}")
 
     # -- construction / parameters ---------------------------------------------------------
-    def _make_controller(self, values):
+    def _make_controller(self, values, rebuild=False):
         from kite_mpc.mpc import MpcController
-        injector = faults.FaultySolver(self._fault_mode) if self._fault_mode else None
+        if rebuild:
+            faults.check_rebuild(self._fault_mode)
+        mode = self._fault_mode if self._fault_mode in faults.SOLVER_FAULTS else ''
+        injector = faults.FaultySolver(mode) if mode else None
         try:
             controller = MpcController(params.mpc_params(values), params.kite_params(values),
                                        lookahead=values['guidance.lookahead'],
                                        sample_period=values['mpc.sample_period'],
                                        solve_fn=injector)
-            if injector is not None:
-                injector.solve = controller.ocp.solve
-            return controller
         except params.ParameterError:
             raise
         except (ValueError, TypeError, RuntimeError) as exc:
             raise params.ParameterError('mpc', f'cannot build the MPC: {exc}') from exc
+        if injector is not None:
+            injector.solve = controller.ocp.solve
+        for item in controller.degraded:   # an accelerator that is not ready: say so, once
+            self.get_logger().warning(
+                f'{item.parameter} is true but cannot be used ({item.reason}); running the '
+                f'portable path instead (set {item.parameter} false to choose it)')
+        return controller
 
     def _apply(self, values, changed):
         settings = params.mpc_node_settings(values)
@@ -228,16 +237,24 @@ class MpcNode(Node):
                                     'set it again when that is done')
                 self._building = True
             previous = {k: self._values[k] for k in changed}
-            threading.Thread(target=self._rebuild, args=(dict(values), changed, previous),
-                             name='mpc_rebuild', daemon=True).start()
+            # started once the change is stored (_after_set): a rebuild that fails at
+            # once must not revert before the change it reverts has been applied
+            self._pending_rebuild = (dict(values), changed, previous)
         self._settings = settings
         self._input = params.input_settings(values)
+
+    def _after_set(self, _parameters):
+        """Start the rebuild of an accepted change now that the node holds the new values."""
+        pending, self._pending_rebuild = self._pending_rebuild, None
+        if pending is not None:
+            threading.Thread(target=self._rebuild, args=pending, name='mpc_rebuild',
+                             daemon=True).start()
 
     def _rebuild(self, values, changed, previous):
         """Build a new MpcController on this thread and swap it in, or revert the change."""
         t0 = time.perf_counter()
         try:
-            new = self._make_controller(values)
+            new = self._make_controller(values, rebuild=True)
         except Exception as exc:
             self._rebuild_failures += 1
             self.get_logger().error(f"cannot rebuild the MPC for {', '.join(changed)}: {exc}; "
@@ -469,6 +486,9 @@ class MpcNode(Node):
             'solver_rebuilding': self._building,
             'solver_handoff': getattr(self._controller, 'handoff', 'none'),
             'solver_code': getattr(self._controller, 'solver_code', 'none'),
+            'solver_jit': self._controller.ocp.jit_in_use,
+            'accelerator_fallback': '; '.join(f'{d.parameter}: {d.reason}'
+                                              for d in self._controller.degraded) or 'none',
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]
