@@ -12,21 +12,32 @@
   <maintainer email="kite_mpc@example.org">kite_mpc developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- what the package imports at run time (test/test_dependencies.py checks it) -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- CasADi has no rosdep key: install it with pip (see README). -->
+  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- CasADi >= 3.7 (releases the GIL during a solve): rosdep installs it with pip -->
+  <exec_depend>casadi-pip</exec_depend>
 
+  <!-- what the tests and benchmarks import besides the above -->
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-rerunfailures</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-catkin-pkg</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -39,8 +39,8 @@ WINDOW = 6.0   # [s]
 PSI_MAX = params.load_yaml_values(params.default_params_file())['kite.psi_max']
 
 
-def test_mpc_keeps_its_period_with_a_core_saturated_by_a_busy_process(ros, tmp_path,
-                                                                        record_property):
+def test_mpc_keeps_its_period_with_a_core_saturated_by_a_busy_process(
+        ros, tmp_path, record_property):
     probe = Probe(NAMESPACE, floor_period=checks.DELTA)
     topology = Topology('controller', NAMESPACE, {'diagnostics.period': 0.5},
                         log_dir=tmp_path)

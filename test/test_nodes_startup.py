@@ -114,3 +114,34 @@ def test_accelerators_that_cannot_be_made_ready_leave_the_controller_flying(ros,
         {'mpc.generated_solver', 'mpc.jit', 'mpc.native_handoff'}, output[-3000:]
     assert all('no-such-cc' in w for w in warnings), warnings
     assert code == 0, output[-3000:]
+
+
+def test_a_best_effort_kite_driver_is_heard(ros):
+    """A driver publishing kite_state with qos_profile_sensor_data gets roll_cmd back."""
+    import math
+    import time
+
+    from rclpy.qos import qos_profile_sensor_data
+    from ros_processes import Probe, RosProcess
+
+    from kite_mpc.nodes import messages as msgs
+    namespace = '/it_best_effort'
+    probe = Probe(namespace)
+    process = RosProcess('controller', namespace, {'external_kite': True})
+    try:
+        clock = probe.node.get_clock()
+        publisher = probe.node.create_publisher(msgs.JointState, 'kite_state',
+                                                qos_profile_sensor_data)
+        phi, beta, phi_dot = 0.0, math.radians(31.0), 25.0 / (200.0 * math.cos(0.54))
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and len(probe.roll) < 20:
+            publisher.publish(msgs.kite_state_message(clock.now().nanoseconds, phi, beta,
+                                                      phi_dot, 0.0))
+            time.sleep(0.02)
+        assert len(probe.roll) >= 20, process.output()[-3000:]
+        assert probe.guidance and abs(probe.guidance[-1][1].d) > 5.0
+        assert 'incompatible QoS' not in process.output()
+    finally:
+        code = process.stop(signal.SIGINT, timeout=15.0)
+        probe.close()
+    assert code == 0

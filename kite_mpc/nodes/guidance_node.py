@@ -89,8 +89,8 @@ class GuidanceNode(Node):
         self._trail_pub = self.create_publisher(Path, 'kite_trail', msgs.TRAIL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, 'kite_state', self._on_state, msgs.INPUT_QOS,
-                                 callback_group=group)
+        self.create_subscription(JointState, 'kite_state', self._on_state,
+                                 msgs.EXTERNAL_INPUT_QOS, callback_group=group)
         self.create_timer(self._visual.trail_period, self._on_trail)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))

@@ -68,6 +68,18 @@ CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 #: always works on the NEWEST state / guidance / command, never on a backlog.
 INPUT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+#: what the nodes subscribe to data from OTHER people's nodes with (kite_state from a
+#: kite driver, roll_cmd in the plant): best effort, keep last 1. A best-effort
+#: subscription matches reliable publishers (ours) and best-effort ones (a driver using
+#: qos_profile_sensor_data) alike; a reliable one would get nothing from the latter.
+#: Only the newest sample matters to a controller, so a lost one is simply replaced.
+EXTERNAL_INPUT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                durability=DurabilityPolicy.VOLATILE,
+                                history=HistoryPolicy.KEEP_LAST)
+#: the same, keep last 10: the mpc node's record matches states to ticks by stamp
+EXTERNAL_HISTORY_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                  durability=DurabilityPolicy.VOLATILE,
+                                  history=HistoryPolicy.KEEP_LAST)
 #: reference_path: reliable, transient local (late subscribers such as rviz get it).
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,

@@ -179,7 +179,7 @@ class MpcNode(Node):
             self._open_record(self._settings.record_file)
             # created before the guidance subscription: taken first when both are ready
             self.create_subscription(JointState, 'kite_state', self._on_state,
-                                     msgs.CONTROL_QOS, callback_group=input_group)
+                                     msgs.EXTERNAL_HISTORY_QOS, callback_group=input_group)
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS,
                                  callback_group=input_group)
         self._timer = self.create_timer(self._settings.sample_period, self._on_tick,

@@ -60,8 +60,8 @@ class PlantNode(Node):
         self._state_pub = self.create_publisher(msgs.JointState, 'kite_state', msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
-        self.create_subscription(Float64, 'roll_cmd', self._on_roll_cmd, msgs.INPUT_QOS,
-                                 callback_group=group)
+        self.create_subscription(Float64, 'roll_cmd', self._on_roll_cmd,
+                                 msgs.EXTERNAL_INPUT_QOS, callback_group=group)
         self._period = 1.0 / self._values['plant.publish_rate']
         self._last_ns = self.get_clock().now().nanoseconds
         self.create_timer(self._period, self._on_tick, callback_group=group)
