@@ -18,12 +18,14 @@
     ros2 run kite_mpc controller [--ros-args --params-file my.yaml -p run_duration:=60.0
                                   -p record_file:=run.csv -p external_kite:=true]
 
-The nodes are the same classes the ``plant``, ``guidance`` and ``mpc`` executables run,
-on one MultiThreadedExecutor; the MPC timer has a MutuallyExclusiveCallbackGroup of its
-own (and the MPC step its own solver thread; CasADi releases the GIL while it solves), so
-the tick keeps time while the plant and the guidance law run. A ``controller`` node
-holds the process's own parameters (external_kite, run_duration, status_period) and logs
-one status line every status_period: tick rate, share of MPC commands, cross-track RMS.
+The nodes are the same classes the ``plant``, ``guidance`` and ``mpc`` executables run.
+Each node, the ``controller`` node too, is spun by a SingleThreadedExecutor of its own on
+a thread of its own (``runtime.run``; no MultiThreadedExecutor), so the MPC tick never
+waits for the plant's or the guidance law's callbacks; the mpc node's timer has a
+MutuallyExclusiveCallbackGroup of its own, and the solve runs on the MPC's worker thread
+(CasADi releases the GIL while it solves). The ``controller`` node holds the process's
+own parameters (external_kite, run_duration, status_period) and logs one status line
+every status_period: tick rate, share of MPC commands, cross-track RMS.
 ``run_duration`` > 0 ends the run with exit code 0 after that time; Ctrl-C and SIGTERM
 end it cleanly with exit code 0 too.
 """
