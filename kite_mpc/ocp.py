@@ -16,72 +16,13 @@
 """
 The paper's optimal control problem P(x_tk) (eqs. 8, 12-15) as a parametric CasADi NLP.
 
-Model (eq. 12, extended to curved paths): ``x = (d, eta2)``,
-``f(x, u) = (v sin eta2, -(a(x) + u) / v - kappa v cos(eta2) / (1 - kappa d))`` with
-``u`` [m/s^2] the MPC's correction and ``a(x)`` the model of the guidance law's lateral
-acceleration (eq. 11); the speed ``v`` is frozen over the horizon.  ``kappa`` [1/m] is
-the path's geodesic curvature (> 0 turning left, :meth:`SpherePath.curvature`), one
-value per shooting interval (the curvature at Q held over the horizon, or a profile
-sampled along it); the second term is the turning of the path's Frenet frame, with
-``1 - kappa d`` kept above :data:`FRENET_FLOOR` by a C1 corner (:func:`frenet_turn_rate`).
-The guidance law on a curved path aims at the reference point R an arc L0 ahead of Q
-(section 2.3), which carries its curvature feed-forward (Park et al. 2004); the model
-takes the path between Q and R as a circle of curvature kappa, so that
-``eta = eta2 + atan((d - L0 A) / (L0 B))`` with the chord terms
-``(A, B) = ((1 - cos kappa L0) / (kappa L0), sin(kappa L0) / (kappa L0))``
-(:func:`chord_terms`, :func:`curved_eta`), and ``a(x) = a_s(x; kappa) + a_offset`` with
-``a_offset`` [m/s^2] a constant per solve: the guidance law's published a_s at x0 minus
-the model's, so that ``u = 0`` at x0 is exactly the K_GL that went out and the offset
-carries what the circle leaves out (the sphere, curvature varying within L0).  The offset
-is added after eq. (11)'s saturation; U still bounds the total ``|a + u| <= abar`` and the
-rollout clips ``a + u`` to it, so the reachable accelerations are those of a saturated
-``clip(a_s + a_offset)`` (only the parameterisation of u differs), and ``kappa = 0,
-a_offset = 0`` is the paper's straight-path model, expression by expression.
-
-Cost (eq. 14, notes §1.3, §1.7), unchanged on a curve (d and eta2 are the errors to the
-path wherever it bends): ``G = V`` (``local_model.lyapunov``) and ``L = local_model.running_cost``
-(``>= 0`` on S, ``= -dV/dt`` in S1), or a quadratic tracking cost for comparison.
-Terminal set (eq. 13): ``x(T) in S1``, with the model's eta at T (the curvature of the
-last interval).  Input set (eq. 15, notes §1.8): ``|a + u| <= abar = F_lift sin(psi_max) / m``.
-
-Transcription: direct multiple shooting on ``N`` intervals of length ``h = T / N``
-with ``u`` piecewise constant, one RK4 integrator with ``rk4_substeps`` steps per
-interval that integrates the state and the running cost together.  The NLP is built
-once; everything that changes from tick to tick enters as a parameter
-``p = (v, L0, F_lift, m, psi_max, a_offset, kappa_0 .. kappa_{N-1})`` or, for ``x0``, as
-the (equal) lower and upper bound of the first shooting node, which CasADi's solvers
-treat as a fixed variable (Fatrop's documented way to pose the initial state).
-Nothing is rebuilt per tick.
-
-What the solver sees and what judges it (notes §1.6, §1.9), each named once here:
-
-* The *evaluation* rollout (:meth:`KiteOcp.evaluate`) uses eq. (11) exactly
-  (:func:`exact_guidance_accel`, the law ``local_model.guidance_accel`` evaluates, at
-  the model's eta), the same curvature model, the total acceleration clipped to U, and
-  the exact cost (``local_model.running_cost``
-  and ``lyapunov``), with the solver's RK4 discretisation.  The ``u = 0`` baseline and
-  every solver answer go through this one function, so their objectives compare like
-  with like.
-* The *solver* sees C1 versions of the two kinks, both built from
-  :func:`smooth_max0` (a Huber-type corner of half-width ``smoothing``, equal to
-  ``max(x, 0)`` outside the band): the roll saturation at ``abar`` in
-  :func:`smooth_guidance_accel` and the ``max(cos eta, 0)`` of the running cost in
-  :func:`smooth_running_cost`.  Both are exact outside their bands; the running cost
-  stays ``>= 0`` on S and equal to ``-dV/dt`` on S1 wherever ``cos(eta) >= smoothing``.
-  Eq. (11)'s sign jump at ``eta = +-pi`` cannot be smoothed away; the solver's model
-  keeps the branch it starts on (``eta(0)`` handed over in ``(-pi, pi]``).
-* The terminal set is posed smoothly and without angle wrapping
-  (:func:`terminal_set_residuals`), tightened inside the solver by
-  ``terminal_margin`` so that the exact rollout of an answer lands in S1 despite the
-  smoothing.
-
-Variables are scaled for the solver (``d / L0``, ``u / abar``, cost ``/ v^2``); every
-interface of this module is in physical units.  Interpreted (``jit`` false) the NLP
-is one flat SX graph; with ``jit`` it is an MX graph of N calls of one interval
-function, generated as C, compiled once with the configured compiler and cached under
-``cache_dir`` keyed by a hash of the generated code, the CasADi version, compiler and
-flags (never compiled inside a tick: only in the constructor).  All numeric calls go
-through CasADi's zero-copy function buffers.
+Model (eq. 12, extended to curved paths by Frenet kinematics and a chord model of eta),
+cost ``G = V``, ``L = local_model.running_cost`` (or quadratic), terminal set S1 and input
+set U; direct multiple shooting with RK4, built once, x0 and the per-tick values as
+parameters. The solver sees C1 corners of the kinks (``smooth_max0``); the exact rollout
+(:meth:`KiteOcp.evaluate`) judges every answer and the u = 0 baseline alike. Optional
+accelerators (compiled NLP, the whole solver generated as C) fall back to the portable
+path, recorded in ``KiteOcp.degraded``. Full account: docs/design.md.
 """
 
 from dataclasses import dataclass
