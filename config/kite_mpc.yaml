@@ -48,6 +48,8 @@
       initial_heading: 1.1519173063162575  # [rad] start heading chi (66 deg from north)
       wait_for_command: true        # [-] frozen at the initial state until the first roll_cmd
       publish_rate: 50.0            # [Hz] kite_state rate (plant timer)
+      real_time_factor: 1.0         # [-] use_sim_time only: sim seconds per wall second
+      clock_step: 0.01              # [s] use_sim_time only: sim time between /clock messages
     mpc:
       horizon: 2.0                  # [s] T
       intervals: 20                 # [-] N

@@ -145,3 +145,53 @@ def test_a_best_effort_kite_driver_is_heard(ros):
         code = process.stop(signal.SIGINT, timeout=15.0)
         probe.close()
     assert code == 0
+
+
+def test_on_simulated_time_the_plant_is_the_clock_at_its_real_time_factor(ros, tmp_path):
+    """use_sim_time: /clock from the plant at 2x; stamps, ticks and run_duration follow it."""
+    import csv
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from ros_processes import RosProcess
+    from rosgraph_msgs.msg import Clock
+
+    record = tmp_path / 'sim.csv'
+    clock = []   # (wall time received [s], simulated time [s])
+    node = rclpy.create_node('clock_probe', namespace='/it_sim_time')
+    node.create_subscription(Clock, '/clock', lambda m: clock.append(
+        (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    process = RosProcess('controller', '/it_sim_time',
+                         {'use_sim_time': True, 'plant.real_time_factor': 2.0,
+                          'run_duration': 10.0, 'record_file': str(record)}, log_dir=tmp_path)
+    try:
+        end = time.monotonic() + 90.0
+        while process.alive() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        code = process.wait(5.0)
+    finally:
+        process.stop()
+        executor.shutdown()
+        node.destroy_node()
+    output = process.output()
+    assert code == 0 and 'run_duration 10 s reached' in output, output[-3000:]
+    assert clock, 'no /clock from the plant'
+    # the simulated time ran at about twice the wall time (a host stall only slows it)
+    (w0, s0), (w1, s1) = clock[len(clock) // 10], clock[-1]
+    assert 1.4 < (s1 - s0) / (w1 - w0) <= 2.1, ((s1 - s0), (w1 - w0))
+    assert s1 <= 12.0, s1     # /clock started at 0 and stopped with the run (10 s + start)
+    with open(record, newline='') as handle:
+        rows = list(csv.DictReader(handle))
+    stamps = [float(r['stamp']) for r in rows]
+    assert stamps and 0.0 < stamps[0] and stamps[-1] <= s1 + 1e-6, (stamps[:3], stamps[-3:])
+    ticks = [float(r['tick_time']) for r in rows]
+    assert abs(len(rows) - (ticks[-1] - ticks[0]) / 0.05) <= 0.1 * len(rows)   # one per delta
+    ages = [float(r['input_age']) for r in rows]
+    assert max(ages) < 0.25, max(ages)   # stamps and ages on the same (simulated) clock
+    share = sum(r['law'] == 'mpc' for r in rows) / len(rows)
+    assert share > 0.5, share          # the MPC still sends its command on most ticks

@@ -147,6 +147,12 @@ SPECS: Tuple[Spec, ...] = (
          '(runs start the same whatever order the processes come up in)', change=START),
     Spec('plant.publish_rate', float, 'Hz', 'rate of kite_state (plant integration timer)',
          1.0, 1000.0, change=START),
+    Spec('plant.real_time_factor', float, '-',
+         'with use_sim_time: simulated seconds per wall-clock second (the plant publishes '
+         '/clock); ignored on wall-clock time', 0.05, 20.0, change=START),
+    Spec('plant.clock_step', float, 's',
+         'with use_sim_time: simulated time between two /clock messages', 1e-3, 0.1,
+         change=START),
     # -- MPC (MpcParams) -------------------------------------------------------------
     Spec('mpc.horizon', float, 's', 'prediction horizon T', 0.05, 60.0),
     Spec('mpc.intervals', int, '-', 'shooting intervals N over the horizon', 1, 500),

@@ -23,6 +23,13 @@ Before the first command the roll is 0; with ``plant.wait_for_command`` (default
 kite does not move at all until then (its state is published, stamped now), so a run
 starts the same whatever order the processes come up in.
 
+On simulated time (``use_sim_time``) the plant is the clock: a wall-clock timer
+advances the simulated time by ``plant.clock_step`` every clock_step /
+``plant.real_time_factor`` wall seconds, publishes it on ``/clock`` (rosgraph_msgs/Clock,
+starting at 0 like a simulator) and integrates the kite every 1/publish_rate simulated
+seconds, stamped with the simulated time. The other nodes' timers, stamps and ages then
+follow /clock; the MPC's solver budget stays wall-clock (a compute limit).
+
 Run-time changes of kite.* and plant.* (except initial_* and publish_rate, read-only)
 rebuild the plant and continue from the current true state.
 """
@@ -31,7 +38,11 @@ import threading
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMessage
 from std_msgs.msg import Float64
 
 from kite_mpc.nodes import diagnostics as diag
@@ -41,6 +52,8 @@ from kite_mpc.nodes import runtime
 
 #: longest wall-time gap integrated in one tick [s]: after a stall the plant does not jump.
 MAX_STEP = 0.25
+#: /clock: reliable, keep last 1 (matches rclpy's best-effort clock subscription too)
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class PlantNode(Node):
@@ -63,15 +76,26 @@ class PlantNode(Node):
         self.create_subscription(Float64, 'roll_cmd', self._on_roll_cmd,
                                  msgs.EXTERNAL_INPUT_QOS, callback_group=group)
         self._period = 1.0 / self._values['plant.publish_rate']
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self._last_ns = self.get_clock().now().nanoseconds
-        self.create_timer(self._period, self._on_tick, callback_group=group)
+        if self._sim_time:   # the plant is the clock: /clock from a wall-clock timer
+            self._clock_pub = self.create_publisher(ClockMessage, '/clock', CLOCK_QOS)
+            self._sim_ns = self._last_ns = self._next_state_ns = 0
+            step = self._values['plant.clock_step']
+            self._clock_step_ns = int(round(step * 1e9))
+            self.create_timer(step / self._values['plant.real_time_factor'], self._on_clock,
+                              callback_group=group, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            self.create_timer(self._period, self._on_tick, callback_group=group)
+            self._publish_state(self._last_ns)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
-        self._publish_state(self._last_ns)
         self.get_logger().info(
             f"simulating the kite ({self._values['plant.fidelity']} model) at "
             f"{self._values['plant.publish_rate']:g} Hz on "
-            f"{self.resolve_topic_name('kite_state')}")
+            f"{self.resolve_topic_name('kite_state')}" + (
+                f", publishing /clock at {self._values['plant.real_time_factor']:g}x real "
+                'time' if self._sim_time else ''))
 
     def _make_plant(self, values, previous=None):
         from kite_mpc.plant import KitePlant
@@ -100,8 +124,20 @@ class PlantNode(Node):
         self._commands.accepted += 1
         self._roll_cmd = roll
 
+    def _on_clock(self):
+        """Simulated time: advance it one clock step, publish /clock, the state when due."""
+        self._sim_ns += self._clock_step_ns
+        self._clock_pub.publish(ClockMessage(clock=Time(nanoseconds=self._sim_ns).to_msg()))
+        if self._sim_ns >= self._next_state_ns:
+            while self._next_state_ns <= self._sim_ns:
+                self._next_state_ns += int(round(self._period * 1e9))
+            self._step(self._sim_ns)
+
     def _on_tick(self):
-        now_ns = self.get_clock().now().nanoseconds
+        self._step(self.get_clock().now().nanoseconds)
+
+    def _step(self, now_ns):
+        """Integrate the kite up to ``now_ns`` (ROS time) and publish its state stamped so."""
         dt = min(MAX_STEP, max(0.0, (now_ns - self._last_ns) * 1e-9))
         self._late.add(max(0.0, dt - self._period))
         self._last_ns = now_ns
