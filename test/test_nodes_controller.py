@@ -62,6 +62,61 @@ def test_starved_budget_sends_the_guidance_command_every_tick_and_counts_misses(
     checks.check_starved_budget(loop.probe)
 
 
+def test_prediction_and_decision_are_published_every_tick_stamped_with_the_state(loop):
+    import math
+    import threading
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
+
+    from kite_mpc.nodes import messages as msgs
+    from kite_mpc.nodes import parameters as params
+    shipped = params.load_yaml_values(params.default_params_file())
+    probe, got, lock = loop.probe, {'path': [], 'decision': []}, threading.Lock()
+
+    def keep(kind):
+        def callback(msg):
+            with lock:
+                got[kind].append(msg)
+        return callback
+    subs = [probe.node.create_subscription(Path, 'mpc_prediction', keep('path'),
+                                           msgs.CONTROL_QOS),
+            probe.node.create_subscription(DiagnosticArray, 'mpc_decision', keep('decision'),
+                                           msgs.CONTROL_QOS)]
+    try:
+        checks.wait_for_commands(probe)
+        assert probe.wait_for(lambda: len(got['decision']) >= 40 and len(got['path']) >= 40,
+                              10.0), {k: len(v) for k, v in got.items()}
+    finally:
+        for sub in subs:
+            probe.node.destroy_subscription(sub)
+    with lock:
+        paths, decisions = list(got['path']), list(got['decision'])
+    stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in decisions}
+    states = {s.stamp_ns: s for _, s in list(probe.states)}
+    r, n = shipped['kite.tether_length'], shipped['mpc.intervals']
+    joined = 0
+    for path in paths[5:]:
+        assert path.header.frame_id == 'ground'
+        key = (path.header.stamp.sec, path.header.stamp.nanosec)
+        decision = stamp.get(key)
+        if decision is None:
+            continue
+        joined += 1
+        values = {kv.key: kv.value for kv in decision.status[0].values}
+        assert decision.status[0].message == values['law'] in ('mpc', 'guidance')
+        assert len(path.poses) == n + 1 == int(values['prediction_points'])
+        for pose in path.poses:   # on the sphere of the tether length
+            p = pose.pose.position
+            assert abs(math.sqrt(p.x ** 2 + p.y ** 2 + p.z ** 2) - r) < 1e-6 * r
+        state = states.get(key[0] * 1_000_000_000 + key[1])
+        if state is not None:     # the first predicted point is where the kite was
+            x, y, z = msgs.sphere_to_ground(state.phi, state.beta, r)
+            p = path.poses[0].pose.position
+            assert math.dist((x, y, z), (p.x, p.y, p.z)) < 0.5, (values, (x, y, z), p)
+    assert joined >= 30, f'only {joined} predictions share a stamp with a decision'
+
+
 def test_status_line_reports_tick_rate_mpc_share_and_cross_track_rms(loop):
     text = loop.process('controller').output()
     lines = [line for line in text.splitlines() if 'tick rate' in line]

@@ -63,9 +63,10 @@ def test_every_node_declares_only_known_parameters():
         params.select(('mpc.no_such_thing',))
 
 
-def test_mpc_node_does_not_declare_plant_or_path_parameters():
+def test_mpc_node_declares_the_path_for_its_prediction_but_no_plant_parameters():
     names = {s.name for s in params.select(params.MPC_NODE)}
-    assert not any(n.startswith(('plant.', 'path.')) for n in names)
+    assert not any(n.startswith('plant.') for n in names)
+    assert 'path.shape' in names and 'kite.tether_length' in names   # mpc_prediction
     assert 'mpc.sample_period' in names and 'guidance.lookahead' in names
 
 

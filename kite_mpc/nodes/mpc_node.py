@@ -85,6 +85,7 @@ from std_msgs.msg import Float64
 
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import fault_injection as faults
+from kite_mpc.nodes.decision import DecisionOutputs
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
@@ -138,6 +139,8 @@ class MpcNode(Node):
         self._lock = threading.Lock()
         self._controller = self._make_controller(self._values)
         self._rebuild_names = _ocp_parameter_names() | set(params.KITE) | {'guidance.lookahead'}
+        self._path_names = {'kite.tether_length'} | {
+            s.name for s in params.select(('path.',))}
         self._needs_reset = False
         self._latest: Optional[msgs.GuidanceSample] = None
         self._gate = msgs.StampGate()
@@ -170,6 +173,7 @@ class MpcNode(Node):
         tick_group = MutuallyExclusiveCallbackGroup()   # the timer keeps time on its own
         input_group = MutuallyExclusiveCallbackGroup()
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
+        self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self._record = None
@@ -227,6 +231,8 @@ class MpcNode(Node):
 
     def _apply(self, values, changed):
         settings = params.mpc_node_settings(values)
+        if self._path_names.intersection(changed):
+            self._outputs.configure(values)    # the prediction's path; refused if invalid
         if self._rebuild_names.intersection(changed) and not self._reverting:
             params.mpc_params(values)          # invalid combinations are refused right here
             params.kite_params(values)
@@ -415,6 +421,7 @@ class MpcNode(Node):
             self._s_mpc += tick.law == 'mpc'
             self._s_d.add(tick.sample.d)
         self._last_tick = tick
+        self._outputs.publish(tick, self._controller.ocp.step)
         if self._record is not None:
             self._write_record(tick)
         for listener in self._listeners:

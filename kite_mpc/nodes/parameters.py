@@ -251,7 +251,8 @@ KITE = ('kite.mass', 'kite.wing_area', 'kite.lift_coefficient', 'kite.air_densit
 PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
 GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'input.',
                         'diagnostics.', 'visual.')
-MPC_NODE = KITE + ('guidance.lookahead', 'mpc.', 'input.', 'diagnostics.', 'record_file')
+MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'mpc.', 'input.',
+                   'diagnostics.', 'record_file')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
 
 

@@ -125,7 +125,7 @@ class PlantNode(Node):
         self._roll_cmd = roll
 
     def _on_clock(self):
-        """Simulated time: advance it one clock step, publish /clock, the state when due."""
+        """Advance the simulated time one clock step, publish /clock and the state when due."""
         self._sim_ns += self._clock_step_ns
         self._clock_pub.publish(ClockMessage(clock=Time(nanoseconds=self._sim_ns).to_msg()))
         if self._sim_ns >= self._next_state_ns:
