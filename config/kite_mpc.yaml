@@ -85,6 +85,7 @@
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)
     record_file: ''                 # [-] per-tick CSV written by the mpc node ('' = off)
+    autostart: true                 # [-] mpc node: configure + activate itself (simulation)
     input:
       max_future_stamp: 0.05        # [s] reject messages stamped further in the future
     diagnostics:

@@ -17,7 +17,8 @@
 Start plant, guidance and mpc as three processes with config/kite_mpc.yaml.
 
 ros2 launch kite_mpc kite_mpc.launch.py [params_file:=...] [namespace:=...]
-    [external_kite:=true]   # do not start the simulated kite (plant)
+    [external_kite:=true]   # no simulated kite (plant); the mpc node (a lifecycle node)
+                            # waits unconfigured: ros2 lifecycle set /mpc configure, activate
 """
 
 import os
@@ -26,7 +27,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import UnlessCondition
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
 
@@ -37,10 +38,12 @@ def generate_launch_description():
     namespace = LaunchConfiguration('namespace')
     external_kite = LaunchConfiguration('external_kite')
 
-    def node(executable, **kwargs):
+    def node(executable, parameters=(), **kwargs):
         return Node(package='kite_mpc', executable=executable, name=executable,
-                    namespace=namespace, parameters=[params_file], output='screen',
-                    emulate_tty=True, **kwargs)
+                    namespace=namespace, parameters=[params_file, *parameters],
+                    output='screen', emulate_tty=True, **kwargs)
+    # a real kite is armed explicitly: the mpc node activates itself on the simulated one only
+    simulated = PythonExpression(["'", external_kite, "'.lower() != 'true'"])
 
     return LaunchDescription([
         DeclareLaunchArgument('params_file', default_value=default_params,
@@ -51,5 +54,5 @@ def generate_launch_description():
                               description='true: control a real/external kite, no plant node'),
         node('plant', condition=UnlessCondition(external_kite)),
         node('guidance'),
-        node('mpc'),
+        node('mpc', parameters=[{'autostart': simulated}]),
     ])

@@ -340,6 +340,42 @@ class Probe:
         if self.floor_process is not None:
             self.floor_process.stop()
 
+    def _call(self, srv, name, request, timeout):
+        """Call the service ``name`` of type ``srv``; return its response (raises on timeout)."""
+        client = self.node.create_client(srv, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise TimeoutError(f'no service {name}')
+            future = client.call_async(request)
+            end = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < end:
+                time.sleep(0.01)
+            if not future.done():
+                raise TimeoutError(f'{name} did not answer')
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def change_state(self, node, transition, timeout=30.0):
+        """Trigger the lifecycle ``transition`` ('configure', 'activate', ...) of ``node``."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        request = ChangeState.Request()
+        request.transition.id = getattr(Transition, f'TRANSITION_{transition.upper()}')
+        return self._call(ChangeState, f"{self.namespace.rstrip('/')}/{node}/change_state",
+                          request, timeout).success
+
+    def lifecycle_state(self, node, timeout=10.0):
+        """Return the label of the lifecycle state of ``node`` ('active', 'inactive', ...)."""
+        from lifecycle_msgs.srv import GetState
+        return self._call(GetState, f"{self.namespace.rstrip('/')}/{node}/get_state",
+                          GetState.Request(), timeout).current_state.label
+
+    def arm(self, node='mpc'):
+        """Configure and activate a lifecycle node (what a real kite's operator does)."""
+        assert self.change_state(node, 'configure'), f'{node}: configure failed'
+        assert self.change_state(node, 'activate'), f'{node}: activate failed'
+
     def close(self):
         """Stop spinning and destroy the node (and the floor timer)."""
         self.stop_floor()

@@ -129,6 +129,7 @@ def loop(ros, tmp_path_factory):
     feeder = Feeder(probe)
     loop = types.SimpleNamespace(probe=probe, process=process, feeder=feeder)
     try:
+        probe.arm()   # an external kite: the mpc node commands once configured and activated
         checks.wait_for_commands(probe)
         yield loop
     finally:

@@ -43,6 +43,12 @@ class _LaunchConfiguration(_Recorder):
         self.name = name
 
 
+class _PythonExpression(_Recorder):
+    def __init__(self, parts):
+        super().__init__(parts)
+        self.parts = parts
+
+
 class _UnlessCondition(_Recorder):
     def __init__(self, predicate):
         super().__init__(predicate)
@@ -64,6 +70,7 @@ def description():
                                                            (_Recorder,), {})
     modules['launch.conditions'].UnlessCondition = _UnlessCondition
     modules['launch.substitutions'].LaunchConfiguration = _LaunchConfiguration
+    modules['launch.substitutions'].PythonExpression = _PythonExpression
     modules['launch_ros.actions'].Node = type('Node', (_Recorder,), {})
     saved = {k: sys.modules.get(k) for k in modules}
     sys.modules.update(modules)
@@ -104,8 +111,7 @@ def test_launch_passes_the_params_file_argument_defaulting_to_the_shipped_yaml(d
     assert default == Path(get_package_share_directory('kite_mpc')) / 'config' / 'kite_mpc.yaml'
     assert default.is_file()
     for n in _nodes(description):
-        (param,) = n.kwargs['parameters']
-        assert param.name == 'params_file'
+        assert n.kwargs['parameters'][0].name == 'params_file'
 
 
 def test_launch_skips_the_plant_for_an_external_kite(description):
@@ -115,6 +121,18 @@ def test_launch_skips_the_plant_for_an_external_kite(description):
     assert by_exe['plant'].kwargs['condition'].predicate.name == 'external_kite'
     assert 'condition' not in by_exe['guidance'].kwargs
     assert 'condition' not in by_exe['mpc'].kwargs
+
+
+def test_launch_arms_the_mpc_node_by_itself_on_the_simulated_kite_only(description):
+    by_exe = {n.kwargs['executable']: n for n in _nodes(description)}
+    for name in ('plant', 'guidance'):
+        assert len(by_exe[name].kwargs['parameters']) == 1
+    params_file, extra = by_exe['mpc'].kwargs['parameters']
+    expression = extra['autostart']
+    text = ''.join(p if isinstance(p, str) else f'<{p.name}>' for p in expression.parts)
+    assert text == "'<external_kite>'.lower() != 'true'"
+    for value, autostart in (('true', False), ('True', False), ('false', True)):
+        assert eval(text.replace('<external_kite>', value)) is autostart   # noqa: S307
 
 
 def test_launch_puts_every_node_in_the_namespace_argument(description):

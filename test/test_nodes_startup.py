@@ -65,6 +65,7 @@ def test_controller_with_an_external_kite_steers_the_state_it_is_given(ros):
     probe = Probe(namespace)
     process = RosProcess('controller', namespace, {'external_kite': True})
     try:
+        probe.arm()   # an external kite is armed explicitly (lifecycle)
         clock = probe.node.get_clock()
         publisher = probe.node.create_publisher(msgs.JointState, 'kite_state',
                                                 msgs.CONTROL_QOS)
@@ -129,6 +130,7 @@ def test_a_best_effort_kite_driver_is_heard(ros):
     probe = Probe(namespace)
     process = RosProcess('controller', namespace, {'external_kite': True})
     try:
+        probe.arm()   # an external kite is armed explicitly (lifecycle)
         clock = probe.node.get_clock()
         publisher = probe.node.create_publisher(msgs.JointState, 'kite_state',
                                                 qos_profile_sensor_data)

@@ -84,7 +84,9 @@ def build(stop_event):
         if not controller.external_kite:
             nodes.append(PlantNode())
         nodes.append(GuidanceNode())
-        mpc = MpcNode()
+        # a real kite is armed explicitly: with external_kite the mpc node waits
+        # unconfigured for configure + activate (its lifecycle services)
+        mpc = MpcNode(autostart=False if controller.external_kite else None)
         nodes.append(mpc)
     except Exception:
         for node in reversed(nodes):

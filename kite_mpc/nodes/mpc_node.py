@@ -72,13 +72,15 @@ from collections import Counter, deque
 import csv
 from dataclasses import dataclass, fields
 import math
+import queue
 import threading
 import time
+import traceback
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -126,18 +128,64 @@ def _ocp_parameter_names():
     return {'mpc.' + f.name for f in fields(MpcParams)}
 
 
-class MpcNode(Node):
-    """Publish one roll command per sampling period: MPC, guidance fallback, or stale policy."""
+class _DeadlinePublisher:
+    """A thread that calls ``send(*args)`` at each submitted deadline, in order."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, send, logger):
+        self._send, self._logger = send, logger
+        self._jobs = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name='mpc_deadline', daemon=True)
+        self._thread.start()
+
+    def submit(self, deadline, args):
+        """Call send(*args) at ``deadline`` [s, time.monotonic]."""
+        self._jobs.put((deadline, args))
+
+    def stop(self, timeout=1.0):
+        """Send what is queued, then end the thread."""
+        self._jobs.put(None)
+        self._thread.join(timeout)
+
+    def _run(self):
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            deadline, args = job
+            wait = deadline - time.monotonic()
+            if wait > 0.0:
+                time.sleep(wait)
+            try:
+                self._send(*args)
+            except Exception:   # noqa: B902 - logged; the next tick publishes again
+                self._logger.error('publishing the command failed:\n' + traceback.format_exc(),
+                                   throttle_duration_sec=5.0)
+
+
+class MpcNode(LifecycleNode):
+    """
+    Publish one roll command per sampling period: MPC, guidance fallback, or stale policy.
+
+    A managed (lifecycle) node: the solver is built on ``configure`` and roll_cmd goes out
+    only while ACTIVE; ``deactivate`` stops the commands at once. With ``autostart``
+    (``autostart`` parameter, unless the constructor says otherwise) it configures and
+    activates itself at start, and a solver that cannot be built stops it (exit code 2).
+    """
+
+    def __init__(self, autostart=None, **kwargs):
         super().__init__('mpc', **kwargs)
         self._values = params.declare(self, params.MPC_NODE)
         self._fault_mode = faults.fault_injection_mode()
         self._tick_fault = faults.tick_fault()
         self._settings = params.mpc_node_settings(self._values)
         self._input = params.input_settings(self._values)
+        params.mpc_params(self._values)        # invalid values stop the node now (exit 2)
+        params.kite_params(self._values)
         self._lock = threading.Lock()
-        self._controller = self._make_controller(self._values)
+        self._controller = None                # built on configure
+        self._lifecycle = 'unconfigured'
+        self._active = False                   # roll_cmd goes out only while active
+        self._inactive_ticks = 0
         self._rebuild_names = _ocp_parameter_names() | set(params.KITE) | {'guidance.lookahead'}
         self._path_names = {'kite.tether_length'} | {
             s.name for s in params.select(('path.',))}
@@ -186,6 +234,7 @@ class MpcNode(Node):
                                      msgs.EXTERNAL_HISTORY_QOS, callback_group=input_group)
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS,
                                  callback_group=input_group)
+        self._deadline = _DeadlinePublisher(self._send, self.get_logger())
         self._timer = self.create_timer(self._settings.sample_period, self._on_tick,
                                         callback_group=tick_group)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
@@ -204,6 +253,69 @@ class MpcNode(Node):
         self.get_logger().info(
             f"MPC every {s.sample_period * 1e3:.0f} ms (budget {s.solve_budget * 1e3:.1f} ms, "
             f"solver {self._values['mpc.solver']}) -> {self.resolve_topic_name('roll_cmd')}")
+        autostart = self._values['autostart'] if autostart is None else autostart
+        self._prebuilt = None
+        if autostart:   # build now so that a solver that cannot be built stops the node
+            self._prebuilt = self._make_controller(self._values)
+            self.trigger_configure()
+            self.trigger_activate()
+        else:
+            self.get_logger().info(
+                f'unconfigured: no roll_cmd until `ros2 lifecycle set '
+                f'{self.get_fully_qualified_name()} configure` and then `activate`')
+
+    # -- lifecycle (managed node) -----------------------------------------------------------
+    def on_configure(self, state):
+        """Build the MPC (the solver); FAILURE with the reason logged if it cannot be."""
+        prebuilt, self._prebuilt = self._prebuilt, None
+        try:
+            controller = prebuilt or self._make_controller(self._values)
+        except params.ParameterError as exc:
+            self.get_logger().error(f'configure failed: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        with self._lock:
+            self._controller = controller
+        self._needs_reset = True
+        self._lifecycle = 'inactive'
+        self.get_logger().info('configured (inactive): the MPC is built, no roll_cmd yet')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        """Start commanding: one roll_cmd per tick from the next tick on."""
+        self._needs_reset = True               # no warm start from before the pause
+        self._active = True
+        self._lifecycle = 'active'
+        self.get_logger().info(f"active: commanding {self.resolve_topic_name('roll_cmd')}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state):
+        """Stop commanding at once (the tick under way publishes nothing)."""
+        self._active = False
+        self._lifecycle = 'inactive'
+        self.get_logger().warning('deactivated: no roll_cmd is sent until activated again')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state):
+        """Drop the MPC (back to unconfigured)."""
+        self._active = False
+        with self._lock:
+            controller, self._controller = self._controller, None
+        if controller is not None:
+            controller.close()
+        self._lifecycle = 'unconfigured'
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        """Stop commanding (the process ends the node)."""
+        self._active = False
+        self._lifecycle = 'finalized'
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state):
+        """Stop commanding after an error in a transition."""
+        self._active = False
+        self._lifecycle = 'unconfigured'
+        return TransitionCallbackReturn.SUCCESS
 
     # -- construction / parameters ---------------------------------------------------------
     def _make_controller(self, values, rebuild=False):
@@ -233,7 +345,8 @@ class MpcNode(Node):
         settings = params.mpc_node_settings(values)
         if self._path_names.intersection(changed):
             self._outputs.configure(values)    # the prediction's path; refused if invalid
-        if self._rebuild_names.intersection(changed) and not self._reverting:
+        if self._rebuild_names.intersection(changed) and not self._reverting \
+                and self._controller is not None:   # unconfigured: used on configure
             params.mpc_params(values)          # invalid combinations are refused right here
             params.kite_params(values)
             with self._lock:
@@ -333,6 +446,9 @@ class MpcNode(Node):
             self._w_jitter.add(abs((now_ns - self._last_tick_ns) * 1e-9 - settings.sample_period))
         self._last_tick_ns = now_ns
         self._ticks += 1
+        if not self._active:     # unconfigured or inactive: not armed, nothing goes out
+            self._inactive_ticks += 1
+            return
         sample = self._latest
         if sample is None:
             self._idle_ticks += 1
@@ -349,12 +465,20 @@ class MpcNode(Node):
                     'stale: MPC resumes')
                 self._stale_since = None
             roll, law, reason, result = self._solve(sample, deadline)
-        if settings.publish_at_deadline:   # constant phase: tick + budget, every tick
-            wait = deadline - time.monotonic()
-            if wait > 0.0:
-                time.sleep(wait)
+        send = (roll, law, reason, result, sample, age, now_ns)
+        if settings.publish_at_deadline and deadline > time.monotonic():
+            # constant phase: out at tick + budget, from a thread of its own, so that the
+            # executor goes on with the node's other callbacks (inputs, /clock) meanwhile
+            self._deadline.submit(deadline, send)
+        else:
+            self._send(*send)
+
+    def _send(self, roll, law, reason, result, sample, age, now_ns):
+        """Publish the tick's command (unless deactivated meanwhile) and account for it."""
         if self._tick_fault is not None and not self._tick_fault.before_publish():
             return    # injected: this tick sends nothing (tests of the timing checks)
+        if not self._active:
+            return    # deactivated while this tick ran: the command is not sent
         self._pub.publish(msgs.roll_message(roll))
         published_ns = self.get_clock().now().nanoseconds
         tick = Tick(time=(published_ns - self._t0_ns) * 1e-9, tick_time=now_ns * 1e-9,
@@ -473,6 +597,7 @@ class MpcNode(Node):
         tick = self._last_tick
         published = sum(self._laws.values())
         misses = self._reasons['late']
+        controller = self._controller
         values = {
             'ticks': self._ticks, 'published': published, 'ticks_without_guidance':
             self._idle_ticks, 'mpc_commands': self._laws['mpc'],
@@ -491,11 +616,12 @@ class MpcNode(Node):
             'solve_budget': self._settings.solve_budget, 'solver_rebuilds': self._rebuilds,
             'solver_rebuild_failures': self._rebuild_failures,
             'solver_rebuilding': self._building,
-            'solver_handoff': getattr(self._controller, 'handoff', 'none'),
-            'solver_code': getattr(self._controller, 'solver_code', 'none'),
-            'solver_jit': self._controller.ocp.jit_in_use,
-            'accelerator_fallback': '; '.join(f'{d.parameter}: {d.reason}'
-                                              for d in self._controller.degraded) or 'none',
+            'solver_handoff': getattr(controller, 'handoff', 'none'),
+            'solver_code': getattr(controller, 'solver_code', 'none'),
+            'solver_jit': controller is not None and controller.ocp.jit_in_use,
+            'accelerator_fallback': '; '.join(f'{d.parameter}: {d.reason}' for d in
+                                              getattr(controller, 'degraded', ())) or 'none',
+            'lifecycle_state': self._lifecycle, 'inactive_ticks': self._inactive_ticks,
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]
@@ -527,6 +653,11 @@ class MpcNode(Node):
                 share = values['mpc_share']
                 text = f'running; MPC command on {100 * share:.0f} % of the ticks'
                 level = diag.OK
+        if not self._active:
+            level = diag.WARN
+            step = 'configure' if controller is None else 'activate'
+            text = (f'{self._lifecycle}: no roll_cmd is sent (ros2 lifecycle set '
+                    f'{self.get_fully_qualified_name()} {step})')
         if self._fault_mode:
             level, text = max(level, diag.WARN), f'FAULT INJECTION {self._fault_mode}: {text}'
         if self._tick_fault is not None:
@@ -542,9 +673,12 @@ class MpcNode(Node):
     def close(self):
         """Stop the timer, close the controller and the record."""
         self._timer.cancel()
+        self._deadline.stop()
+        self._active = False
         with self._lock:
             controller = self._controller
-        controller.close()
+        if controller is not None:
+            controller.close()
         if self._record is not None:
             while self._pending_rows:
                 tick = self._pending_rows.popleft()

@@ -222,6 +222,11 @@ SPECS: Tuple[Spec, ...] = (
          change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
+    Spec('autostart', bool, '-',
+         'mpc node (a lifecycle node): configure and activate itself at start (simulation); '
+         'false: start unconfigured and command roll_cmd only once configured and activated '
+         'through its change_state service (ros2 lifecycle set); the controller with '
+         'external_kite never activates itself', change=START),
     # -- every node ------------------------------------------------------------------
     Spec('input.max_future_stamp', float, 's',
          'a message stamped further than this in the future is rejected', 0.0, 10.0,
@@ -252,7 +257,7 @@ PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
 GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'input.',
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'mpc.', 'input.',
-                   'diagnostics.', 'record_file')
+                   'diagnostics.', 'record_file', 'autostart')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
 
 
