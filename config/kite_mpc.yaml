@@ -27,6 +27,7 @@
       reacquire_distance: 10.0      # [m] search the whole path again beyond this |d|
       min_speed: 1.0                # [m/s] no guidance output below this speed
       reset_gap: 0.5                # [s] a longer gap between states resets the tracker
+      saturation: published         # [-] K_GL in S2/S3: published (+-psi_max, eq. 7) | continuous
     plant:
       fidelity: paper               # [-] paper (constant speed) | realistic (wind window)
       speed: 25.0                   # [m/s] constant speed (paper)
@@ -55,7 +56,8 @@
       intervals: 20                 # [-] N
       rk4_substeps: 1               # [-] RK4 steps per interval
       solver: fatrop                # [-] fatrop | ipopt | sqpmethod
-      cost: lyapunov                # [-] lyapunov | quadratic
+      cost: lyapunov                # [-] lyapunov | quadratic | strict_lyapunov
+      cost_epsilon: 0.5             # [-] eps of V_eps (strict_lyapunov), in [0, 1]
       max_iterations: 50            # [-] solver iteration limit
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)

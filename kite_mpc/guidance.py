@@ -53,6 +53,7 @@ class GuidanceParams:
     lookahead: float = 15.0           # [m] L0: distance of R ahead of Q along the path
     reacquire_distance: float = 10.0  # [m] |d| beyond which the projection searches globally
     min_speed: float = 1.0            # [m/s] below it the law is not evaluated (v -> 0 guard)
+    saturation: str = 'published'     # [-] S2/S3: 'published' +-psi_max (eq. 7) | 'continuous'
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,8 @@ class GuidanceLaw:
                              f'not {tether_length} m')
         if not params.lookahead > 0.0:
             raise ValueError('lookahead L0 must be > 0 [m]')
+        if params.saturation not in lm.SATURATIONS:
+            raise ValueError(f'saturation must be one of {lm.SATURATIONS}')
         self.path = path
         self.kite = kite
         self.params = params
@@ -164,7 +167,8 @@ class GuidanceLaw:
         # guidance_accel takes (d, eta2) and forms eta = eta2 + atan(d / L0): passing
         # eta - atan(d / L0) makes it evaluate eq. (11) at the geometric eta.
         eta2_law = eta - np.arctan(d / L0)
-        a_s = lm.guidance_accel(d, eta2_law, speed, L0, lift, kite.mass, kite.psi_max)
+        a_s = lm.guidance_accel(d, eta2_law, speed, L0, lift, kite.mass, kite.psi_max,
+                                self.params.saturation)
         roll = lm.roll_from_accel(a_s, lift, kite.mass, kite.psi_max)   # eqs. (1), (7)
         region = lm.region(eta, eb)
 

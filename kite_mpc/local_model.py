@@ -48,6 +48,10 @@ ASIN_CLIP = 1.0 - 1e-9
 
 REGION_S1, REGION_S2, REGION_S3 = 1, 2, 3
 
+#: what K_GL commands in S2 / S3: 'published' = +-psi_max (eq. 7), 'continuous' = the
+#: S1-boundary value +-2 v^2 / L1 sin(eta_bar) (eq. 11), less than psi_max when eta_bar = pi/2
+SATURATIONS = ('published', 'continuous')
+
 
 @dataclass(frozen=True)
 class KiteParams:
@@ -132,20 +136,22 @@ def region(eta, eta_bar_value):
                     np.where(eta > 0.0, REGION_S2, REGION_S3)).astype(int)
 
 
-def guidance_accel(d, eta2, speed, L0, lift, mass, psi_max):
+def guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, saturation='published'):
     """
-    Lateral acceleration a_s [m/s^2] of the guidance law K_GL (eqs. 2 and 11).
+    Lateral acceleration a_s [m/s^2] of the guidance law K_GL (eqs. 2, 7 and 11).
 
-    In S1 ``2 v^2 / L1 sin(eta)``; in S2 / S3 ``+- 2 v^2 / L1 sin(eta_bar)``, which is
-    the full-roll acceleration whenever eta_bar < pi/2 and the S1 boundary value
-    otherwise, so K_GL is continuous on S (eq. 7 with its saturation).
+    In S1 ``2 v^2 / L1 sin(eta)``.  In S2 / S3 (``saturation``, :data:`SATURATIONS`):
+    'published' gives full roll ``+- abar`` (eq. 7: +-psi_max); 'continuous' gives
+    ``+- 2 v^2 / L1 sin(eta_bar)`` (eq. 11), continuous on S.  The two differ only where
+    eta_bar = pi/2 (then ``2 v^2 / L1 <= abar``); elsewhere both are full roll.
     """
     L1 = l1_length(d, L0)
     eta = eta_from_eta2(d, eta2, L0)
     s_bar = sin_eta_bar(L1, speed, lift, mass, psi_max)
     eb = np.arcsin(s_bar)
     k = 2.0 * speed * speed / L1
-    return np.where(np.abs(eta) <= eb, k * np.sin(eta), np.sign(eta) * k * s_bar)
+    outside = accel_bound(lift, mass, psi_max) if saturation == 'published' else k * s_bar
+    return np.where(np.abs(eta) <= eb, k * np.sin(eta), np.sign(eta) * outside)
 
 
 def roll_from_accel(accel, lift, mass, psi_max):
@@ -155,9 +161,9 @@ def roll_from_accel(accel, lift, mass, psi_max):
     return o.asin(o.fmin(s, o.fmax(-s, mass * accel / lift)))
 
 
-def guidance_roll(d, eta2, speed, L0, lift, mass, psi_max):
-    """Roll command [rad] of the guidance law K_GL(d, eta) (eq. 7)."""
-    return roll_from_accel(guidance_accel(d, eta2, speed, L0, lift, mass, psi_max),
+def guidance_roll(d, eta2, speed, L0, lift, mass, psi_max, saturation='published'):
+    """Roll command [rad] of the guidance law K_GL(d, eta) (eq. 7; see guidance_accel)."""
+    return roll_from_accel(guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, saturation),
                            lift, mass, psi_max)
 
 
@@ -190,7 +196,80 @@ def running_cost(d, eta2, speed, L0):
     return (2.0 * speed ** 3 / l1_length(d, L0)) * o.sin(eta2) ** 2 * o.fmax(o.cos(eta), 0.0)
 
 
-def local_dynamics(d, eta2, u, speed, L0, lift, mass, psi_max):
+def strict_lyapunov(d, eta2, speed, L0, eps):
+    """
+    Return V_eps = v^2 [1/2 sin^2(eta2) + ln(1 + rho^2) + eps rho sin(eta2) / sqrt(1 + rho^2)].
+
+    rho = d / L0 (notes §5): V of section 3.2 plus a cross term that makes dV_eps/dt
+    strictly negative along K_GL in S1 away from the origin (eps = 0 gives V). *symbolic*.
+    """
+    o = _ops(d, eta2, speed, L0, eps)
+    rho = d / L0
+    s = o.sin(eta2)
+    return speed ** 2 * (0.5 * s * s + o.log(1.0 + rho * rho)
+                         + eps * rho * s / o.sqrt(1.0 + rho * rho))
+
+
+def strict_decay(d, eta2, L0, eps):
+    """
+    Return b [-] with dV_eps/dt = -(v^3 / L0) b along K_GL in S1 (straight path).
+
+    With rho = d / L0, q = sqrt(1 + rho^2), eq. (10) and a_s = 2 v^2 / L1 sin(eta)
+    (eq. 11 in S1, L1 = L0 q, eta = eta2 + atan(rho)):
+    ``b = 2 sin^2(eta2) cos(eta) / q + eps (2 rho^2 c^2 + 2 rho c s - s^2) / q^3``,
+    s, c = sin, cos(eta2).  The first term is the paper's -Vdot L0 / v^3. *symbolic*.
+    """
+    o = _ops(d, eta2, L0, eps)
+    rho = d / L0
+    q2 = 1.0 + rho * rho
+    q = o.sqrt(q2)
+    s, c = o.sin(eta2), o.cos(eta2)
+    cos_eta = (c - rho * s) / q
+    return 2.0 * s * s * cos_eta / q + eps * (2.0 * rho * rho * c * c + 2.0 * rho * c * s
+                                              - s * s) / (q2 * q)
+
+
+def strict_lyapunov_rate_s1(d, eta2, speed, L0, eps):
+    """dV_eps/dt along K_GL in S1 (straight path): -(v^3 / L0) strict_decay. *symbolic*."""
+    return -(speed ** 3 / L0) * strict_decay(d, eta2, L0, eps)
+
+
+def strict_running_cost(d, eta2, speed, L0, eps):
+    """
+    L_eps(x) = (v^3 / L0) max(strict_decay, 0) >= 0 on S (notes §5, §1.7).
+
+    Equals -dV_eps/dt along K_GL wherever that is >= 0.  That holds on all of S1 (so
+    the decrease condition (9) holds with equality on X_f = S1) when eps <= 1 and
+    eta_bar stays well below pi/2 near the path: for the shipped kite up to L0 = 20 m,
+    not from 22 m on (:func:`strict_certificate_violation` checks a configuration).
+    *symbolic*.
+    """
+    o = _ops(d, eta2, speed, L0, eps)
+    return (speed ** 3 / L0) * o.fmax(strict_decay(d, eta2, L0, eps), 0.0)
+
+
+def strict_certificate_violation(kite, L0, eps, speed, d_max=None, points=801):
+    """
+    Return (max over S1 of (dV_eps/dt + L_eps) L0 / v^3, max of -V_eps / v^2) on a grid.
+
+    The decrease condition (9) with G = V_eps, L = L_eps and kappa = K_GL, and the positive
+    definiteness of V_eps, checked on a ``points`` x ``points`` grid over
+    |d| <= d_max (default 20 L0) and |eta| <= eta_bar(d) (straight-path model).  Both
+    numbers are <= 0 (up to rounding) where the pair is a certificate for this kite and L0.
+    """
+    d_max = 20.0 * L0 if d_max is None else d_max
+    d = np.linspace(-d_max, d_max, points)[:, None]
+    lift = kite.lift_force(speed)
+    eb = eta_bar(l1_length(d, L0), speed, lift, kite.mass, kite.psi_max)
+    eta = np.linspace(-1.0, 1.0, points)[None, :] * eb
+    eta2 = eta - np.arctan(d / L0)
+    b = strict_decay(d, eta2, L0, eps)
+    gap = np.max(np.maximum(-b, 0.0))          # (dV_eps/dt + L_eps) L0 / v^3 = max(-b, 0)
+    v_eps = strict_lyapunov(d, eta2, 1.0, L0, eps)
+    return float(gap), float(np.max(-v_eps))
+
+
+def local_dynamics(d, eta2, u, speed, L0, lift, mass, psi_max, saturation='published'):
     """f(x, u) = (v sin eta2, -(a_s(x) + u) / v) (eqs. 10, 12), exact a_s of eq. 11."""
-    a = guidance_accel(d, eta2, speed, L0, lift, mass, psi_max) + u
+    a = guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, saturation) + u
     return speed * np.sin(eta2), -a / speed

@@ -118,7 +118,11 @@ class MpcParams:
     intervals: int = 20                # [-] N, shooting intervals (h = T / N)
     rk4_substeps: int = 1              # [-] RK4 steps per interval
     solver: str = 'fatrop'             # [-] 'fatrop' | 'ipopt' | 'sqpmethod' (qrqp)
-    cost: str = 'lyapunov'             # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic'
+    cost: str = 'lyapunov'             # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
+    #                                    'strict_lyapunov' (G = V_eps, L = -dV_eps/dt, notes §5)
+    cost_epsilon: float = 0.5          # [-] eps of V_eps (strict_lyapunov), in [0, 1]
+    guidance_saturation: str = 'published'  # [-] K_GL in S2/S3 the model assumes
+    #                                    (local_model.SATURATIONS; the guidance law's own)
     max_iterations: int = 50           # [-] solver iteration limit
     tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
     barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
@@ -151,6 +155,9 @@ class MpcParams:
             (self.rk4_substeps >= 1, 'rk4_substeps must be >= 1'),
             (self.solver in SOLVERS, f'solver must be one of {SOLVERS}'),
             (self.cost in COSTS, f'cost must be one of {COSTS}'),
+            (0.0 <= self.cost_epsilon <= 1.0, 'cost_epsilon must be in [0, 1]'),
+            (self.guidance_saturation in lm.SATURATIONS,
+             f'guidance_saturation must be one of {lm.SATURATIONS}'),
             (self.max_iterations >= 1, 'max_iterations must be >= 1'),
             (self.tolerance > 0.0 and self.barrier_init > 0.0,
              'tolerance and barrier_init must be > 0'),
@@ -398,6 +405,22 @@ class MpcController:
         return 'injected' if self._solve_fn is not None else self.ocp.solver_code
 
     @property
+    def certificate_gap(self):
+        """
+        Return max over S1 of (dG/dt + L) L0 / v^3 under K_GL, straight path (0: certified).
+
+        The decrease condition (9) of the cost in use, checked on a grid by
+        ``local_model.strict_certificate_violation`` ('lyapunov': 0 by construction,
+        'quadratic': not a Lyapunov pair, NaN).  Speed-independent (F ~ v^2).
+        """
+        if self.params.cost == 'lyapunov':
+            return 0.0
+        if self.params.cost == 'quadratic':
+            return math.nan
+        return lm.strict_certificate_violation(self.kite, self.lookahead,
+                                               self.params.cost_epsilon, 1.0)[0]
+
+    @property
     def busy(self):
         """Return True while a solve (on time or late) is still running in the worker."""
         job = self._job
@@ -474,7 +497,8 @@ class MpcController:
             kappa = self._zeros        # for the fallback's prediction only
         # the model's K_GL at x0 (eq. 11 at the curved eta) and the offset to the law's
         a_model = model_guidance_accel(x0[0], x0[1], speed, L0, lift, kite.mass, kite.psi_max,
-                                       chord_terms(kappa[0] * L0))
+                                       chord_terms(kappa[0] * L0),
+                                       self.params.guidance_saturation)
         accel_g, offset = a_model, 0.0
         if guidance_accel is not None:
             accel_g = guidance_accel
@@ -643,7 +667,8 @@ class MpcController:
             else:
                 accel = float(lm.guidance_accel(float(d), float(lm.wrap_angle(eta2)),
                                                 float(speed), self.lookahead, float(lift),
-                                                kite.mass, kite.psi_max))
+                                                kite.mass, kite.psi_max,
+                                                self.params.guidance_saturation))
             roll = float(lm.roll_from_accel(accel, float(lift), kite.mass, kite.psi_max))
         except Exception:
             roll = accel = math.nan

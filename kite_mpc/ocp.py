@@ -57,7 +57,7 @@ FRENET_WIDTH = 0.1
 _SMALL_TURN = 1e-4
 
 SOLVERS = ('fatrop', 'ipopt', 'sqpmethod')
-COSTS = ('lyapunov', 'quadratic')
+COSTS = ('lyapunov', 'quadratic', 'strict_lyapunov')
 
 _NX, _NU = 2, 1   # state and control dimensions
 
@@ -171,9 +171,13 @@ def curved_sin_cos(d, eta2, L0, chord):
             (x * ca.cos(eta2) - y * ca.sin(eta2)) / n)
 
 
-def exact_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0)):
+def exact_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0),
+                         saturation='published'):
     """
     Return a_s of the guidance law K_GL exactly as eq. (11), symbolically.
+
+    ``saturation`` (``local_model.SATURATIONS``): S2/S3 give full roll (eq. 7) or the
+    S1-boundary value (eq. 11).
 
     The same law as ``local_model.guidance_accel`` (numpy), written with CasADi's
     ``if_else`` from local_model's symbolic pieces (eta wrapped by atan2, eq. 4 for
@@ -185,10 +189,12 @@ def exact_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.
     eta = ca.atan2(ca.sin(e), ca.cos(e))
     s_bar = lm.sin_eta_bar(L1, speed, lift, mass, psi_max)
     k = 2.0 * speed * speed / L1
-    return ca.if_else(ca.fabs(eta) <= ca.asin(s_bar), k * ca.sin(eta), ca.sign(eta) * k * s_bar)
+    outside = lm.accel_bound(lift, mass, psi_max) if saturation == 'published' else k * s_bar
+    return ca.if_else(ca.fabs(eta) <= ca.asin(s_bar), k * ca.sin(eta), ca.sign(eta) * outside)
 
 
-def model_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0)):
+def model_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0),
+                         saturation='published'):
     """
     Return the model's a_s(x; kappa) at one state (floats): eq. (11) at the curved eta.
 
@@ -208,10 +214,13 @@ def model_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.
     k = 2.0 * speed * speed / L1
     if abs(eta) <= float(np.arcsin(s_bar)):
         return k * float(np.sin(eta))
+    if saturation == 'published':      # eq. (7): full roll, lm.accel_bound
+        return math.copysign(lift * float(np.sin(psi_max)) / mass, eta)
     return math.copysign(k * s_bar, eta)
 
 
-def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=(0.0, 1.0)):
+def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=(0.0, 1.0),
+                          saturation='published'):
     """
     Return the model of a_s (eq. 11) the solver uses (notes §1.9), symbolically.
 
@@ -226,15 +235,33 @@ def smooth_guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, width, chord=
     eta(0) in (-pi, pi] and the model keeps the branch of eq. (11) it starts on; only a
     plan that turns through eta = +-pi (flying straight away from the path) sees the
     other branch late, which the exact acceptance rollout catches.
+
+    With ``saturation`` 'published' (eq. 7) the law jumps from ``k`` to ``abar`` at
+    |eta| = pi/2 where eta_bar = pi/2 (``k < abar``): the model ramps ``z`` from ``k / abar``
+    to ``1 + width`` over ``width`` rad beyond pi/2 (C1 smoothstep, :func:`published_ramp`),
+    beyond the corner of the outer clip, which makes it exactly full roll there; where
+    ``k >= abar (1 + width)`` it stays beyond the corner throughout, as before.
     """
     L1 = lm.l1_length(d, L0)
     eta = curved_eta(d, eta2, L0, chord)
     half_pi = 0.5 * np.pi
     abar = lm.accel_bound(lift, mass, psi_max)
     sin_eta, _ = curved_sin_cos(d, eta2, L0, chord)
-    z = 2.0 * speed * speed / L1 * ca.if_else(ca.fabs(eta) <= half_pi, sin_eta,
-                                              ca.sign(eta)) / abar   # sin(clip(eta))
+    k_ratio = 2.0 * speed * speed / L1 / abar
+    if saturation == 'published':
+        # towards 1 + width: past the corner of smooth_clip1, so exactly full roll there
+        ramp = published_ramp(ca.fabs(eta) - half_pi, width)
+        outside = k_ratio + (1.0 + width - k_ratio) * ramp
+    else:
+        outside = k_ratio
+    z = ca.if_else(ca.fabs(eta) <= half_pi, k_ratio * sin_eta, ca.sign(eta) * outside)
     return abar * smooth_clip1(z, width)
+
+
+def published_ramp(t, width):
+    """Return the C1 smoothstep 3 x^2 - 2 x^3 of x = clip(t / width, 0, 1). *symbolic*."""
+    x = ca.fmin(1.0, ca.fmax(0.0, t / width))
+    return x * x * (3.0 - 2.0 * x)
 
 
 def smooth_running_cost(d, eta2, speed, L0, width):
@@ -249,6 +276,16 @@ def smooth_running_cost(d, eta2, speed, L0, width):
     L1 = lm.l1_length(d, L0)
     c = (L0 * ca.cos(eta2) - d * ca.sin(eta2)) / L1   # cos(eta), eta = eta2 + atan(d/L0)
     return 2.0 * speed ** 3 / L1 * ca.sin(eta2) ** 2 * smooth_max0(c, width)
+
+
+def smooth_strict_running_cost(d, eta2, speed, L0, eps, width):
+    """
+    Return L_eps = (v^3 / L0) smooth_max0(strict_decay) for the solver (notes §5, §1.9).
+
+    ``local_model.strict_running_cost`` with its ``max(., 0)`` made C1: >= 0 on S, equal
+    to -dV_eps/dt along K_GL wherever ``strict_decay >= width``.  *symbolic*.
+    """
+    return speed ** 3 / L0 * smooth_max0(lm.strict_decay(d, eta2, L0, eps), width)
 
 
 def terminal_set_residuals(d, eta2, speed, L0, lift, mass, psi_max, chord=(0.0, 1.0)):
@@ -544,6 +581,10 @@ class KiteOcp:
         if not 0.0 < params.smoothing < 1.0:
             raise ValueError('smoothing must be in (0, 1)')
         self.params = params
+        #: the guidance law's S2/S3 roll the model uses (local_model.SATURATIONS)
+        self.saturation = getattr(params, 'guidance_saturation', 'published')
+        if self.saturation not in lm.SATURATIONS:
+            raise ValueError(f'guidance_saturation must be one of {lm.SATURATIONS}')
         self.intervals = int(params.intervals)
         self.step = float(params.horizon) / self.intervals        # [s] h
         self.cache_dir = Path(params.cache_dir) if params.cache_dir else default_cache_dir()
@@ -562,12 +603,19 @@ class KiteOcp:
             if smooth:
                 return smooth_running_cost(x[0], x[1], v, L0, self.params.smoothing)
             return lm.running_cost(x[0], x[1], v, L0)
+        if self.params.cost == 'strict_lyapunov':
+            eps = self.params.cost_epsilon
+            if smooth:
+                return smooth_strict_running_cost(x[0], x[1], v, L0, eps, self.params.smoothing)
+            return lm.strict_running_cost(x[0], x[1], v, L0, eps)
         return quadratic_running_cost(x[0], x[1], u, L0, lm.accel_bound(F, m, psi), self.params)
 
     def _terminal_cost(self, x, p):
         """Terminal cost G(x): V (eq. 14) or the quadratic one."""
         if self.params.cost == 'lyapunov':
             return lm.lyapunov(x[0], x[1], p[0], p[1])
+        if self.params.cost == 'strict_lyapunov':
+            return lm.strict_lyapunov(x[0], x[1], p[0], p[1], self.params.cost_epsilon)
         return quadratic_terminal_cost(x[0], x[1], p[1], self.params)
 
     def _build_functions(self):
@@ -579,6 +627,7 @@ class KiteOcp:
         u = ca.SX.sym('u')
         off, kap = ca.SX.sym('a_offset'), ca.SX.sym('kappa')
         abar = lm.accel_bound(F, m, psi)
+        sat = self.saturation
         #: the running cost the evaluation integrates (exact, eq. 14)
         self.stage_cost = ca.Function('kite_stage_cost', [x, u, p],
                                       [self._running_cost(x, u, p)], ['x', 'u', 'p'], ['L'])
@@ -589,15 +638,16 @@ class KiteOcp:
         #: the solver's model of a_s and the exact one on a straight path, for tests and plots
         self.model_accel = ca.Function(
             'kite_model_accel', [x, p],
-            [smooth_guidance_accel(x[0], x[1], v, L0, F, m, psi, self.params.smoothing),
-             exact_guidance_accel(x[0], x[1], v, L0, F, m, psi)], ['x', 'p'],
+            [smooth_guidance_accel(x[0], x[1], v, L0, F, m, psi, self.params.smoothing,
+                                   saturation=sat),
+             exact_guidance_accel(x[0], x[1], v, L0, F, m, psi, saturation=sat)], ['x', 'p'],
             ['smooth', 'exact'])
 
         # the model with curvature kappa and offset: a(x) = a_s(x; kappa) + a_offset
         chord = chord_terms(kap * L0)
-        a_model = exact_guidance_accel(x[0], x[1], v, L0, F, m, psi, chord) + off
+        a_model = exact_guidance_accel(x[0], x[1], v, L0, F, m, psi, chord, sat) + off
         a_smooth = smooth_guidance_accel(x[0], x[1], v, L0, F, m, psi, self.params.smoothing,
-                                         chord) + off
+                                         chord, sat) + off
         turn = frenet_turn_rate(x[0], x[1], v, kap)
         w = ca.fmin(abar, ca.fmax(-abar, a_model + u))          # a + u clipped to U
         xdot = ca.vertcat(v * ca.sin(x[1]), -w / v - turn)       # eq. (12) on a curve
@@ -663,12 +713,15 @@ class KiteOcp:
         w_s = prm.smoothing
         half_pi = 0.5 * np.pi          # sin(psi_max) = 1 with lift = q, mass = 1: abar = q
         a_over_abar = smooth_guidance_accel(xs[0], xs[1], 1.0, 1.0, q, 1.0, half_pi, w_s,
-                                            (A, B)) / q + off_s
+                                            (A, B), self.saturation) / q + off_s
         rhs = ca.vertcat(rate_d * ca.sin(xs[1]),                                    # eq. (12)
                          -rate_eta2 * (a_over_abar + us)
                          - rate_d * frenet_turn_rate(xs[0], xs[1], 1.0, turn))
         if prm.cost == 'lyapunov':
             stage = rate_d * smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)       # L / v^2
+        elif prm.cost == 'strict_lyapunov':                                        # L_eps / v^2
+            stage = rate_d * smooth_strict_running_cost(xs[0], xs[1], 1.0, 1.0,
+                                                        prm.cost_epsilon, w_s)
         else:
             stage = quadratic_running_cost(xs[0], xs[1], us, 1.0, 1.0, prm)
         f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
@@ -702,6 +755,8 @@ class KiteOcp:
             X = Xn
         if prm.cost == 'lyapunov':
             J = J + lm.lyapunov(X[0], X[1], 1.0, 1.0)                    # V / v^2
+        elif prm.cost == 'strict_lyapunov':
+            J = J + lm.strict_lyapunov(X[0], X[1], 1.0, 1.0, prm.cost_epsilon)   # V_eps / v^2
         else:
             J = J + quadratic_terminal_cost(X[0], X[1], 1.0, prm)
         # x(T) in S1 (eq. 13): cos(eta) >= 0 and |k sin(eta) / abar| <= 1
@@ -943,5 +998,5 @@ class KiteOcp:
         return OcpSolution(
             controls=w_u * abar, states=states,
             success=success, status=status, iterations=iterations,
-            objective=float(self._out_f[0]) * (v * v if self.params.cost == 'lyapunov'
-                                               else 1.0))
+            objective=float(self._out_f[0]) * (1.0 if self.params.cost == 'quadratic'
+                                               else v * v))

@@ -19,6 +19,7 @@ The guidance law K_GL: its formulas, guards, symmetry, and its closed loop with 
 Closed-loop runs simulate whole grids of kites at once (the core is vectorised).
 """
 
+from dataclasses import replace
 import functools
 import math
 from pathlib import Path
@@ -108,11 +109,11 @@ def test_defaults_leave_s2_and_s3_non_trivial_near_the_path():
 @pytest.mark.parametrize('path, d', [(CIRCLE, -30.0), (CIRCLE, -8.0), (CIRCLE, 0.0),
                                      (CIRCLE, 25.0), (EIGHT, -9.0), (EIGHT, 0.0),
                                      (EIGHT, 4.0)])
-def test_k_gl_is_continuous_across_s1_s2_s3_and_within_psi_max(path, d):
+def test_continuous_k_gl_is_continuous_across_s1_s2_s3_and_within_psi_max(path, d):
     # (on the eight |d| stays within the reacquisition distance: farther out the
     # closest point itself can switch between parts of the path as the heading turns)
     eta = np.linspace(-math.pi + 1e-9, math.pi - 1e-9, 2001)
-    law = _law(path)
+    law = _law(path, replace(GP, saturation='continuous'))
     out = law.compute(*kite_state(path, np.full(eta.shape, 60.0), d, eta, 25.0))
     assert np.all(out.valid)
     assert np.allclose(out.eta, eta, atol=1e-9)
@@ -136,6 +137,33 @@ def test_k_gl_is_continuous_across_s1_s2_s3_and_within_psi_max(path, d):
             assert abs(out.roll[i]) == pytest.approx(KITE.psi_max, abs=0.01)
         else:
             assert abs(out.roll[i]) < KITE.psi_max - 0.01
+
+
+@pytest.mark.parametrize('path, d', [(CIRCLE, -30.0), (CIRCLE, -8.0), (CIRCLE, 0.0),
+                                     (CIRCLE, 25.0), (EIGHT, -9.0), (EIGHT, 4.0)])
+def test_published_k_gl_gives_full_roll_in_s2_and_s3(path, d):
+    # eq. (7) as printed: +psi_max in S2, -psi_max in S3, eq. (3) in S1; it equals the
+    # continuous form except where eta_bar = pi/2 (|d| large), where it jumps at pi/2
+    eta = np.linspace(-math.pi + 1e-9, math.pi - 1e-9, 2001)
+    state = kite_state(path, np.full(eta.shape, 60.0), d, eta, 25.0)
+    out = _law(path).compute(*state)
+    cont = _law(path, replace(GP, saturation='continuous')).compute(*state)
+    assert GP.saturation == 'published'
+    assert np.all(out.valid)
+    s2, s3, s1 = out.region == 2, out.region == 3, out.region == 1
+    assert s2.any() and s3.any()
+    assert np.allclose(out.roll[s2], KITE.psi_max, atol=1e-12)
+    assert np.allclose(out.roll[s3], -KITE.psi_max, atol=1e-12)
+    assert np.array_equal(out.roll[s1], cont.roll[s1])
+    wide = out.eta_bar >= 0.5 * math.pi - 1e-9
+    differs = ~np.isclose(out.roll, cont.roll, atol=1e-12)
+    assert np.all(wide[differs])          # they differ only where eta_bar = pi/2
+    assert differs.any() == bool(np.any(wide & ~s1))
+
+
+def test_saturation_must_be_known():
+    with pytest.raises(ValueError, match='saturation'):
+        _law(CIRCLE, replace(GP, saturation='clipped'))
 
 
 @given(st.floats(0.0, 1.0), st.floats(-80.0, 80.0), st.floats(-math.pi, math.pi),
@@ -268,13 +296,14 @@ def test_law_refuses_a_path_made_for_another_tether():
 
 
 def _fly(path, state, duration, period, fidelity='paper', speed=25.0, record_from=0.0,
-         seed=0, step=0.01):
+         seed=0, step=0.01, params=GP):
     """Fly K_GL from kite states (phi, beta, chi) arrays; return the record."""
     plant = KitePlant(PlantParams(tether_length=path.radius, fidelity=fidelity, speed=speed,
                                   step_size=min(step, period), seed=seed), KITE)
     plant.reset(*state)
-    monitor = _law(path) if fidelity == 'realistic' else None
-    return simulate_guidance(plant, _law(path), duration, period, monitor, record_from), plant
+    monitor = _law(path, params) if fidelity == 'realistic' else None
+    return simulate_guidance(plant, _law(path, params), duration, period, monitor,
+                             record_from), plant
 
 
 def _s1_grid(n_d=7, n_eta=7, d_max=40.0, frac=0.95, v=25.0):
@@ -346,7 +375,9 @@ def test_s1_boundary_moves_as_derived_so_s1_is_not_invariant_for_every_d():
     side = np.repeat([1.0, -1.0], 33)
     eb = lm.eta_bar(np.hypot(d, L0), v, KITE.lift_force(v), KITE.mass, KITE.psi_max)
     state = _start(path, 0.0, d, side * eb * (1 - 1e-9) - np.arctan(d / L0))
-    rec, _ = _fly(path, state, 2 * h, h)
+    # eq. (11)'s law: on the boundary where eta_bar = pi/2 the published eq. (7) jumps
+    # to full roll, and the state sits on the boundary to within rounding
+    rec, _ = _fly(path, state, 2 * h, h, params=replace(GP, saturation='continuous'))
     gap = np.abs(rec['eta']) - rec['eta_bar']
     rate_fd = (gap[2] - gap[0]) / (2 * h)
     rate = s1_boundary_rate(d, side, v, KITE, L0)

@@ -487,9 +487,11 @@ def test_next_solve_starts_from_the_shifted_previous_solution():
     ctrl, script = scripted_controller()
     try:
         lift = KITE.lift_force(25.0)
-        r1 = ctrl.step(30.0, 0.6, 25.0, lift, BUDGET)
+        # eta = 0.4 + atan(1.5) in S1 (0.6 would be just past pi/2, where eq. (7) jumps to
+        # full roll and the solver's model ramps to it: that answer may be rejected)
+        r1 = ctrl.step(30.0, 0.4, 25.0, lift, BUDGET)
         assert r1.law == 'mpc'
-        ctrl.step(30.0, 0.6, 25.0, lift, BUDGET)
+        ctrl.step(30.0, 0.4, 25.0, lift, BUDGET)
         # h = T / N = 0.2 s, delta = 0.05 s: each new interval averages 3/4 and 1/4 of the
         # old ones it overlaps (u = 0 past the old horizon)
         u = np.concatenate([r1.controls, [0.0]])

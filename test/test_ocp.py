@@ -88,11 +88,19 @@ def test_smooth_accel_equals_eq11_outside_the_saturation_band(ocp):
     z = 2.0 * v * v / L1 * np.sin(np.clip(eta, -math.pi / 2, math.pi / 2)) / abar
     far = np.abs(np.abs(z) - 1.0) >= WIDTH                 # outside the C1 corner
     front = np.abs(eta) < math.pi - 1e-9
-    np.testing.assert_allclose(smooth[far & front], exact[far & front], rtol=1e-12,
+    # eq. (7) as published jumps from k to abar at |eta| = pi/2 where eta_bar = pi/2
+    # (k < abar): the model ramps over WIDTH rad beyond pi/2 (published_ramp)
+    k = 2.0 * v * v / L1
+    ramp = (np.abs(eta) > math.pi / 2) & (np.abs(eta) < math.pi / 2 + WIDTH) & (k < abar)
+    assert ocp.saturation == 'published'
+    keep = front & ~ramp
+    np.testing.assert_allclose(smooth[far & keep], exact[far & keep], rtol=1e-12,
                                atol=1e-9)
     # inside the band the smooth saturation stays within width / 4 of eq. (11), and <= abar
-    assert np.all(np.abs(smooth - exact)[front] <= WIDTH / 4.0 * abar[front] + 1e-9)
+    assert np.all(np.abs(smooth - exact)[keep] <= WIDTH / 4.0 * abar[keep] + 1e-9)
     assert np.all(np.abs(smooth) <= abar + 1e-9)
+    # in the ramp it lies between the S1-boundary value and full roll
+    assert np.all(np.abs(smooth[ramp]) >= np.minimum(k[ramp], abar[ramp]) * (1 - WIDTH) - 1e-9)
 
 
 def test_smoothing_primitives_are_c1_and_bound_the_kinks():

@@ -16,6 +16,7 @@
 ``evaluate``: compare the controllers side by side, headless, on the same scenarios and seeds.
 
     evaluate --out results/ [--quick] [--scenarios ...] [--controllers ...] [--seed N]
+             [--l0-sweep L0 ...] [--seeds N] [--settle S]
 
 writes into ``--out``:
 
@@ -27,7 +28,13 @@ writes into ``--out``:
   (d, eta2, roll of the guidance law and the MPCs from the same start),
   ``step_times.png`` (MPC step times against the deadline);
 * with ``--save-runs``: ``runs/<scenario>__<controller>.csv`` per-tick records, and
-  ``runs/doa_not_captured__*.csv`` for every grid cell a controller did not capture.
+  ``runs/doa_not_captured__*.csv`` for every grid cell a controller did not capture;
+* with ``--l0-sweep``: ``tuned.csv`` and a section of ``results.md`` that compares every
+  controller with the best-tuned guidance law (:func:`tuned_comparison`): K_GL flown at
+  every L0 of the sweep, the best L0 per scenario (lowest mean steady-state RMS d among
+  the L0 that capture on every seed), every other controller on top of the law at the
+  config's L0 and at that best L0; the realistic scenarios over seeds 1..``--seeds``
+  (mean and standard deviation), J always at the config's (stated) L0.
 
 Runs are spread over ``--jobs`` processes; a progress bar goes to stderr.
 """
@@ -186,7 +193,7 @@ def evaluate(setup, scenario_names=None, controller_names=ctl.NAMES, seed=1, qui
     futures = {}
     try:
         # MPC work first: the longest tasks start early and the pool stays busy.
-        order = sorted(names, key=lambda n: n not in ('mpc', 'mpc_quadratic'))
+        order = sorted(names, key=lambda n: n not in ctl.MPC_COSTS)
         for n in order:
             for s in scenarios:
                 futures[pool.submit(_run_scenario, s, n, seed)] = ('run', s.name, n)
@@ -220,6 +227,169 @@ def evaluate(setup, scenario_names=None, controller_names=ctl.NAMES, seed=1, qui
                 wall_time=time.monotonic() - start)
 
 
+# --------------------------------------------------------------------------- tuned
+
+#: metrics of the tuned comparison: (RunMetrics field, header, format, scale)
+TUNED_METRICS = (
+    ('objective', 'J', '{:.0f}', 1.0),
+    ('capture_time', 't_capture [s]', '{:.2f}', 1.0),
+    ('rms_d', 'RMS d after capture [m]', '{:.3f}', 1.0),
+    ('steady_rms_d', 'steady RMS d [m]', '{:.3f}', 1.0),
+    ('rms_roll_rate', 'RMS roll rate [deg/s]', '{:.1f}', 180.0 / math.pi),
+    ('steady_rms_roll_rate', 'steady RMS roll rate [deg/s]', '{:.1f}', 180.0 / math.pi),
+    ('mpc_share', 'MPC out [%]', '{:.0f}', 100.0),
+    ('step_p99', 'step p99 [ms]', '{:.2f}', 1e3),
+    ('late_share', 'steps > deadline [%]', '{:.2f}', 100.0),
+)
+
+
+def with_lookahead(setup, lookahead):
+    """Return ``setup`` with the guidance law's (and so the MPC's) L0 set to ``lookahead`` [m]."""
+    from dataclasses import replace
+    return replace(setup, guidance=replace(setup.guidance, lookahead=float(lookahead)))
+
+
+def tuned_comparison(setup, scenario_names, controller_names, lookaheads, seeds=1,
+                     quick=False, jobs=1, settle=mt.SETTLE, duration=None,
+                     progress_stream=None):
+    """
+    Compare every controller with the best-tuned guidance law; return a dict.
+
+    K_GL is flown at every L0 of ``lookaheads`` [m]; its best L0 per scenario is the one
+    with the lowest mean steady-state RMS d among those that capture on every seed.  The
+    other controllers fly on top of the law at the config's L0 and at that best L0.
+    Realistic scenarios run seeds 1..``seeds``, the deterministic paper plant seed 1.
+    J is always the paper's measure at the config's L0 (``setup.lookahead``).
+
+    Keys: 'rows' (list of dicts, one per scenario, controller and L0: mean and std of
+    each metric of :data:`TUNED_METRICS`, n, best_l0 and the ratios to the best K_GL),
+    'best' {scenario: best L0}, 'seeds', 'settle', 'stated_l0', 'wall_time'.
+    """
+    start = time.monotonic()
+    scenarios = sc.scenarios_by_name(scenario_names, quick, duration)
+    stated = setup.lookahead
+    seed_list = {s.name: (list(range(1, int(seeds) + 1)) if s.fidelity == 'realistic' else [1])
+                 for s in scenarios}
+    metrics = {}     # (scenario, controller, L0) -> [RunMetrics per seed]
+
+    def fly(names, l0, chosen):
+        by_seed = {}
+        for s in chosen:
+            for seed in seed_list[s.name]:
+                by_seed.setdefault(seed, []).append(s.name)
+        for seed, scen in sorted(by_seed.items()):
+            res = evaluate(with_lookahead(setup, l0), scen, names, seed, quick, jobs,
+                           doa=False, duration=duration, progress_stream=progress_stream)
+            for (sname, n), tr in res['runs'].items():
+                metrics.setdefault((sname, n, float(l0)), []).append(mt.run_metrics(
+                    tr, stated, setup.budget, setup.capture, uses_mpc=n in ctl.MPC_COSTS,
+                    settle=settle))
+
+    sweep = sorted({float(x) for x in lookaheads} | {float(stated)})
+    for l0 in sweep:
+        fly(['guidance'], l0, scenarios)
+    best = {}
+    for s in scenarios:
+        def score(l0):
+            runs = metrics[(s.name, 'guidance', l0)]
+            if not all(r.captured and math.isfinite(r.steady_rms_d) for r in runs):
+                return math.inf
+            return float(np.mean([r.steady_rms_d for r in runs]))
+        best[s.name] = min(sweep, key=score)
+    others = [n for n in controller_names if n != 'guidance']
+    if others:
+        for l0 in sorted({float(stated)} | set(best.values())):
+            chosen = [s for s in scenarios if l0 in (float(stated), best[s.name])]
+            fly(others, l0, chosen)
+    rows = []
+    for s in scenarios:
+        ref = _summary(metrics[(s.name, 'guidance', best[s.name])])
+        keys = sorted((k for k in metrics if k[0] == s.name),
+                      key=lambda k: (k[1] != 'guidance', k[1], k[2]))
+        for key in keys:
+            row = dict(scenario=s.name, controller=key[1], lookahead=key[2],
+                       best_l0=best[s.name], **_summary(metrics[key]))
+            gl_same = _summary(metrics[(s.name, 'guidance', key[2])])
+            row['steady_d_vs_best_gl'] = _ratio(row['steady_rms_d'], ref['steady_rms_d'])
+            row['roll_rate_vs_best_gl'] = _ratio(row['rms_roll_rate'], ref['rms_roll_rate'])
+            row['steady_roll_rate_vs_best_gl'] = _ratio(row['steady_rms_roll_rate'],
+                                                        ref['steady_rms_roll_rate'])
+            row['capture_vs_best_gl'] = _ratio(row['capture_time'], ref['capture_time'])
+            row['j_vs_gl_same_l0'] = _ratio(row['objective'], gl_same['objective'])
+            rows.append(row)
+    return dict(rows=rows, best=best, seeds=int(seeds), settle=float(settle),
+                stated_l0=float(stated), wall_time=time.monotonic() - start)
+
+
+def _summary(runs):
+    """Return mean, std (over seeds, ddof 1; 0 for one run), n and captured of metrics."""
+    out = dict(n=len(runs), captured=sum(bool(r.captured) for r in runs))
+    for key, _, _, _ in TUNED_METRICS:
+        x = np.array([getattr(r, key) for r in runs], dtype=float)
+        out[key] = float(np.mean(x)) if x.size and np.all(np.isfinite(x)) else math.nan
+        out[key + '_std'] = (float(np.std(x, ddof=1)) if x.size > 1 else 0.0) \
+            if math.isfinite(out[key]) else math.nan
+    return out
+
+
+def _ratio(a, b):
+    return a / b if math.isfinite(a) and math.isfinite(b) and b != 0.0 else math.nan
+
+
+def tuned_markdown(tuned):
+    """Return the tuned comparison as Markdown: one table, mean ± std over the seeds."""
+    heads = ['scenario', 'controller', 'L0 [m]', 'seeds (captured)']
+    heads += [h for _, h, _, _ in TUNED_METRICS]
+    heads += ['steady d / best K_GL', 'roll rate / best K_GL', 'steady roll rate / best K_GL',
+              't_capture / best K_GL', 'J / J_GL (same L0)']
+    lines = ['| ' + ' | '.join(heads) + ' |',
+             '|' + '|'.join(['---'] * 2 + ['---:'] * (len(heads) - 2)) + '|']
+    for r in tuned['rows']:
+        mark = ' (best)' if r['controller'] == 'guidance' and r['lookahead'] == r['best_l0'] \
+            else ''
+        cells = [r['scenario'], r['controller'] + mark, f"{r['lookahead']:g}",
+                 f"{r['n']} ({r['captured']})"]
+        for key, _, fmt, scale in TUNED_METRICS:
+            m, sd = r[key], r[key + '_std']
+            if not math.isfinite(m):
+                cells.append('-')
+            elif r['n'] > 1:
+                cells.append(fmt.format(m * scale) + ' ± ' + fmt.format(sd * scale))
+            else:
+                cells.append(fmt.format(m * scale))
+        for key in ('steady_d_vs_best_gl', 'roll_rate_vs_best_gl', 'steady_roll_rate_vs_best_gl',
+                    'capture_vs_best_gl', 'j_vs_gl_same_l0'):
+            cells.append(_cell(r[key], '{:.2f}'))
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def tuned_preamble(tuned):
+    """Return the sentence that states how the tuned comparison was made."""
+    swept = {r['lookahead'] for r in tuned['rows'] if r['controller'] == 'guidance'}
+    l0s = ', '.join(f'{x:g}' for x in sorted(swept))
+    best = ', '.join(f'{k} {v:g} m' for k, v in tuned['best'].items())
+    return (f'K_GL flown at L0 = {l0s} m; best L0 per scenario (lowest mean steady-state '
+            f'RMS d among the L0 that capture on every seed): {best}. Realistic scenarios: '
+            f'seeds 1..{tuned["seeds"]}, mean ± standard deviation (paper plant: seed 1, '
+            f'deterministic); J at the stated L0 = {tuned["stated_l0"]:g} m in every row; '
+            f'steady state: t >= t_capture + {tuned["settle"]:g} s; ratios are of the '
+            f'means.\n')
+
+
+def write_tuned(tuned, out_dir):
+    """Write tuned.csv; return its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = list(tuned['rows'][0].keys()) if tuned['rows'] else ['scenario']
+    with open(out / 'tuned.csv', 'w', newline='') as handle:
+        w = csv.DictWriter(handle, fieldnames=keys)
+        w.writeheader()
+        for r in tuned['rows']:
+            w.writerow(r)
+    return out / 'tuned.csv'
+
+
 # --------------------------------------------------------------------------- tables
 
 TABLE_COLUMNS = (
@@ -229,9 +399,11 @@ TABLE_COLUMNS = (
     ('objective_vs_guidance', 'J vs K_GL [%]', '{:+.1f}'),
     ('capture_time', 't_capture [s]', '{:.2f}'),
     ('rms_d', 'RMS d [m]', '{:.3f}'),
+    ('steady_rms_d', 'steady RMS d [m]', '{:.3f}'),
     ('max_d', 'max d [m]', '{:.3f}'),
     ('rms_roll', 'RMS roll [deg]', '{:.2f}'),
     ('rms_roll_rate', 'RMS roll rate [deg/s]', '{:.1f}'),
+    ('steady_rms_roll_rate', 'steady RMS roll rate [deg/s]', '{:.1f}'),
     ('mpc_share', 'MPC out [%]', '{:.1f}'),
     ('step_median', 'step median [ms]', '{:.2f}'),
     ('step_p99', 'step p99 [ms]', '{:.2f}'),
@@ -240,7 +412,7 @@ TABLE_COLUMNS = (
 )
 
 
-def table_rows(result, setup):
+def table_rows(result, setup, settle=mt.SETTLE):
     """Return the results table as a list of dicts (physical units as in TABLE_COLUMNS)."""
     rows = []
     for s in result['scenarios']:
@@ -251,14 +423,15 @@ def table_rows(result, setup):
         for n in result['controllers']:
             tr = result['runs'][(s.name, n)]
             r = mt.run_metrics(tr, setup.lookahead, setup.budget, setup.capture,
-                               uses_mpc=n in ('mpc', 'mpc_quadratic'))
+                               uses_mpc=n in ctl.MPC_COSTS, settle=settle)
             rel = 100.0 * (r.objective - base) / base if base and math.isfinite(base) \
                 else math.nan
             rows.append(dict(
                 scenario=s.name, controller=n, objective=r.objective,
                 objective_vs_guidance=rel, capture_time=r.capture_time, rms_d=r.rms_d,
-                max_d=r.max_d, rms_roll=math.degrees(r.rms_roll),
+                max_d=r.max_d, rms_roll=math.degrees(r.rms_roll), steady_rms_d=r.steady_rms_d,
                 rms_roll_rate=math.degrees(r.rms_roll_rate), mpc_share=100.0 * r.mpc_share,
+                steady_rms_roll_rate=math.degrees(r.steady_rms_roll_rate),
                 step_median=1e3 * r.step_median, step_p99=1e3 * r.step_p99,
                 late_share=100.0 * r.late_share,
                 fallbacks=' '.join(f'{k}:{v}' for k, v in r.fallbacks) or '-',
@@ -319,12 +492,13 @@ def doa_markdown(rows, grid):
 
 # --------------------------------------------------------------------------- output
 
-def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False):
+def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, settle=mt.SETTLE,
+                  tuned=None):
     """Write tables, figures (and per-run CSVs); return the list of files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
-    rows = table_rows(result, setup)
+    rows = table_rows(result, setup, settle)
     with open(out / 'results.csv', 'w', newline='') as handle:
         keys = [k for k, _, _ in TABLE_COLUMNS] + ['left_domain']
         w = csv.DictWriter(handle, fieldnames=keys)
@@ -339,11 +513,17 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False):
           f'{setup.budget * 1e3:.0f} ms; L0 = {setup.lookahead:g} m; fixed L1 = '
           f'{setup.fixed_l1:g} m; command delay {setup.command_delay * 1e3:g} ms; capture: '
           f'|d| < {setup.capture.d_cap:g} m and |eta2| < '
-          f'{math.degrees(setup.capture.eta_cap):g} deg for {setup.capture.dwell:g} s\n',
+          f'{math.degrees(setup.capture.eta_cap):g} deg for {setup.capture.dwell:g} s; '
+          f'steady state: t >= t_capture + {settle:g} s; K_GL in S2/S3: '
+          f'{setup.guidance.saturation}\n',
           '## Scenarios\n']
     for s in result['scenarios']:
         md.append(f'* `{s.name}`: {s.description}; {s.duration:g} s')
     md += ['', '## Results\n', markdown_table(rows), '']
+    if tuned is not None:
+        md += ['## Against the best-tuned guidance law\n', tuned_preamble(tuned),
+               tuned_markdown(tuned), '']
+        files.append(write_tuned(tuned, out))
     if result['doa'] is not None:
         grid, _ = result['doa']
         md += ['## Domain of attraction\n',
@@ -420,7 +600,7 @@ def write_figures(result, setup, out):
                 capture=setup.capture))
     steps = {}
     for n in names:
-        if n in ('mpc', 'mpc_quadratic'):
+        if n in ctl.MPC_COSTS:
             parts = [runs[(s.name, n)].step_time for s in result['scenarios']]
             parts.append(result['doa_steps'].get(n, np.array([])))
             steps[n] = np.concatenate([np.asarray(p, dtype=float) for p in parts])
@@ -486,6 +666,21 @@ def build_parser():
                    help='[s] longest run of a grid cell (default 30; quick 25)')
     p.add_argument('--save-runs', action='store_true',
                    help='also write every run as a per-tick CSV into OUT/runs/')
+    p.add_argument('--settle', type=float, default=mt.SETTLE,
+                   help='[s] settling time after capture before the steady-state window '
+                        '(default %(default)s)')
+    p.add_argument('--l0-sweep', type=float, nargs='+', metavar='L0', default=None,
+                   help='[m] also fly K_GL at each of these L0, pick the best per scenario '
+                        '(steady-state RMS d) and compare every controller with it, the MPCs '
+                        'on top of that tuned law (results.md section, tuned.csv)')
+    p.add_argument('--seeds', type=int, default=5,
+                   help='seeds 1..N of the realistic scenarios in the --l0-sweep comparison '
+                        '(default %(default)s)')
+    p.add_argument('--saturation', choices=('published', 'continuous'), default=None,
+                   help='K_GL in S2/S3 for the law and the MPC model (default: '
+                        'guidance.saturation of the config)')
+    p.add_argument('--epsilon', type=float, default=None,
+                   help='eps of V_eps for mpc_strict (default: mpc.cost_epsilon of the config)')
     return p
 
 
@@ -498,6 +693,11 @@ def main(argv=None):
             raise ValueError('--command-delay must be >= 0 [s]')
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
                               command_delay=args.command_delay)
+        setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon)
+        if args.seeds < 1 or not args.settle >= 0.0:
+            raise ValueError('--seeds must be >= 1 and --settle >= 0 [s]')
+        if args.l0_sweep is not None and not all(x > 0.0 for x in args.l0_sweep):
+            raise ValueError('--l0-sweep values must be > 0 [m]')
         sc.scenarios_by_name(args.scenarios, args.quick, args.duration)
         if not args.no_doa:
             sc.doa_grid(args.quick, args.doa_size, args.doa_duration)
@@ -506,7 +706,7 @@ def main(argv=None):
     except (OSError, ValueError) as err:
         print(f'evaluate: {err}', file=sys.stderr)
         return 2
-    if any(n in ('mpc', 'mpc_quadratic') for n in args.controllers) and setup.mpc is None:
+    if any(n in ctl.MPC_COSTS for n in args.controllers) and setup.mpc is None:
         print('evaluate: kite_mpc.mpc is not available; choose --controllers guidance '
               'fixed_l1', file=sys.stderr)
         return 2
@@ -518,11 +718,21 @@ def main(argv=None):
         result = evaluate(setup, args.scenarios, args.controllers, args.seed, args.quick,
                           args.jobs, not args.no_doa, duration=args.duration,
                           doa_size=args.doa_size, doa_duration=args.doa_duration)
+        tuned = None
+        if args.l0_sweep:
+            tuned = tuned_comparison(setup, args.scenarios, args.controllers, args.l0_sweep,
+                                     args.seeds, args.quick, args.jobs, args.settle,
+                                     args.duration)
     except ValueError as err:
         print(f'evaluate: {err}', file=sys.stderr)
         return 2
-    files = write_outputs(result, setup, args.out, args.seed, argv_text, args.save_runs)
-    print(markdown_table(table_rows(result, setup)))
+    files = write_outputs(result, setup, args.out, args.seed, argv_text, args.save_runs,
+                          args.settle, tuned)
+    print(markdown_table(table_rows(result, setup, args.settle)))
+    if tuned is not None:
+        print()
+        print(tuned_preamble(tuned))
+        print(tuned_markdown(tuned))
     if result['doa'] is not None:
         print()
         print(doa_markdown(doa_rows(result), result['doa'][0]))

@@ -23,6 +23,8 @@ computed from the measurement, plus the measurement itself) and returns a
 * ``mpc``: :class:`kite_mpc.mpc.MpcController` on top of K_GL with the Lyapunov cost
   (eqs. 12-15, the paper).
 * ``mpc_quadratic``: the same MPC with the quadratic tracking cost.
+* ``mpc_strict``: the same MPC with the strict Lyapunov pair (G = V_eps, L = -dV_eps/dt
+  along K_GL, notes §5; ``MpcParams.cost_epsilon``).
 * ``fixed_l1``: the original Park, Deyst and How (2004) guidance. ``L1`` is fixed and
   the reference point R is where the circle of radius L1 around the kite meets the
   path ahead; ``a_s = 2 v^2 / L1 sin(eta)`` (eq. 2 with that eta), saturated by eq. (1).
@@ -43,7 +45,9 @@ import numpy as np
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.path import local_basis, to_cartesian
 
-NAMES = ('guidance', 'mpc', 'mpc_quadratic', 'fixed_l1')
+NAMES = ('guidance', 'mpc', 'mpc_quadratic', 'mpc_strict', 'fixed_l1')
+#: the MPC adapters and the cost each uses
+MPC_COSTS = {'mpc': 'lyapunov', 'mpc_quadratic': 'quadratic', 'mpc_strict': 'strict_lyapunov'}
 
 
 @dataclass(frozen=True)
@@ -297,18 +301,18 @@ def make_controller(name, kite, lookahead, sample_period, budget, mpc_params=Non
     """
     Return the adapter called ``name`` (one of :data:`NAMES`).
 
-    ``mpc_params`` (MpcParams, default: its defaults) is used with cost 'lyapunov' for
-    'mpc' and 'quadratic' for 'mpc_quadratic'; ``fixed_l1`` [m] defaults to L0.
+    ``mpc_params`` (MpcParams, default: its defaults) is used with the cost of
+    :data:`MPC_COSTS` ('lyapunov' for 'mpc', 'quadratic' for 'mpc_quadratic',
+    'strict_lyapunov' for 'mpc_strict'); ``fixed_l1`` [m] defaults to L0.
     """
     if name == 'guidance':
         return GuidanceController()
     if name == 'fixed_l1':
         return FixedL1Controller(kite, lookahead if fixed_l1 is None else fixed_l1)
-    if name in ('mpc', 'mpc_quadratic'):
+    if name in MPC_COSTS:
         if mpc_params is None:
             from kite_mpc.mpc import MpcParams
             mpc_params = MpcParams()
-        cost = 'lyapunov' if name == 'mpc' else 'quadratic'
-        return MpcAdapter(name, replace(mpc_params, cost=cost), kite, lookahead,
+        return MpcAdapter(name, replace(mpc_params, cost=MPC_COSTS[name]), kite, lookahead,
                           sample_period, budget, curvature_model)
     raise ValueError(f'unknown controller {name!r}; choose from {", ".join(NAMES)}')

@@ -32,12 +32,14 @@ COLORS = {
     'guidance': 'tab:blue',
     'mpc': 'tab:red',
     'mpc_quadratic': 'tab:orange',
+    'mpc_strict': 'tab:purple',
     'fixed_l1': 'tab:green',
 }
 LABELS = {
     'guidance': 'guidance law K_GL',
     'mpc': 'MPC (Lyapunov cost)',
     'mpc_quadratic': 'MPC (quadratic cost)',
+    'mpc_strict': 'MPC (strict Lyapunov cost V_eps)',
     'fixed_l1': 'fixed-L1 (Park et al.)',
 }
 

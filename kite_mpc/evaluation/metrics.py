@@ -31,6 +31,9 @@ Definitions (used in the README table):
   ``|d| < d_cap`` and ``|eta2| < eta_cap`` hold at every tick for at least
   ``dwell`` seconds; NaN if that never happens within the run.
 * **RMS / max |d| after capture**: over the ticks with ``t >= t_c`` (NaN if never captured).
+* **steady-state RMS d / roll rate** (:func:`steady_state`): over the ticks with
+  ``t >= t_c + settle`` (``settle`` [s], default :data:`SETTLE`), so that the decay of the
+  capture transient is left out; NaN if never captured or the run ends before.
 * **RMS roll / roll rate**: of the commanded roll over the whole run; the rate is the
   finite difference between consecutive ticks.
 * **MPC share**: the share of ticks whose published command came from the MPC.
@@ -52,6 +55,9 @@ CSV_COLUMNS = ('time', 'phi', 'beta', 'd', 'eta', 'eta2', 'region', 'K_GL', 'rol
                'law', 'reason', 'solve_time', 'objective', 'baseline_objective', 'speed')
 #: Extra columns the headless evaluation records (ground truth of the simulated plant).
 EXTRA_COLUMNS = ('step_time', 'd_true', 'eta2_true', 'roll', 'phi_true', 'beta_true')
+
+#: [s] default settling time after capture before the steady-state window starts
+SETTLE = 5.0
 
 _TEXT_COLUMNS = ('law', 'reason')
 _ATTR = {'K_GL': 'k_gl'}
@@ -250,6 +256,11 @@ def after_capture(time, values, t_capture):
     return values[time >= t_capture - 1e-12]
 
 
+def steady_state(time, values, t_capture, settle=SETTLE):
+    """Return the samples of ``values`` with time >= t_capture + settle (empty if none)."""
+    return after_capture(time, values, t_capture + settle)
+
+
 def rate(time, values):
     """Return the finite-difference rate between consecutive ticks [unit/s]."""
     time = np.asarray(time, dtype=float)
@@ -297,15 +308,19 @@ class RunMetrics:
     fallbacks: tuple = ()      # ((reason, ticks), ...) sorted by reason
     duration: float = math.nan  # [s] last tick time - first tick time
     ticks: int = 0              # [-] number of ticks
+    steady_rms_d: float = math.nan          # [m] RMS |d| for t >= t_c + settle
+    steady_rms_roll_rate: float = math.nan  # [rad/s] RMS roll-command rate, same window
 
 
 def run_metrics(trajectory, lookahead, deadline=math.nan, capture=CaptureParams(),
-                uses_mpc=None):
+                uses_mpc=None, settle=SETTLE):
     """
     Return the :class:`RunMetrics` of a trajectory.
 
-    ``lookahead`` is L0 [m] (for J); ``deadline`` the MPC budget [s]; ``uses_mpc``
-    says whether the MPC ran (default: some tick has a finite solve or step time).
+    ``lookahead`` is L0 [m] (for J: the paper's measure at that stated L0, whatever L0
+    the controller flew with); ``deadline`` the MPC budget [s]; ``uses_mpc`` says whether
+    the MPC ran (default: some tick has a finite solve or step time); ``settle`` [s] the
+    settling time of the steady-state window (:func:`steady_state`).
     """
     tr = trajectory
     d, eta2 = tr.track_d, tr.track_eta2
@@ -330,6 +345,9 @@ def run_metrics(trajectory, lookahead, deadline=math.nan, capture=CaptureParams(
         fallbacks=tuple(sorted(fallback_counts(tr.law, tr.reason).items())),
         duration=float(tr.time[-1] - tr.time[0]) if len(tr) else math.nan,
         ticks=len(tr),
+        steady_rms_d=rms(steady_state(tr.time, d, t_c, settle)),
+        steady_rms_roll_rate=rms(steady_state(tr.time[1:], rate(tr.time, tr.roll_cmd), t_c,
+                                              settle)),
     )
 
 

@@ -132,7 +132,7 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     mpc_yaml = dict(sec.get('mpc', {}))
     try:
         from kite_mpc.mpc import MpcParams
-        mpc = _fill(MpcParams, mpc_yaml)
+        mpc = _fill(MpcParams, mpc_yaml, guidance_saturation=guidance.saturation)
     except ImportError:
         mpc = None
     sample_period = float(mpc_yaml.get('sample_period', 0.05))
@@ -143,6 +143,22 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
                  command_delay=float(command_delay), capture=capture or CaptureParams())
+
+
+def override(setup, saturation=None, epsilon=None):
+    """
+    Return ``setup`` with K_GL's S2/S3 roll (law and MPC model) and/or eps of V_eps set.
+
+    ``saturation``: 'published' | 'continuous' (``local_model.SATURATIONS``);
+    ``epsilon`` [-]: ``MpcParams.cost_epsilon``; None leaves a value as configured.
+    """
+    if saturation is not None:
+        setup = replace(setup, guidance=replace(setup.guidance, saturation=saturation))
+        if setup.mpc is not None:
+            setup = replace(setup, mpc=replace(setup.mpc, guidance_saturation=saturation))
+    if epsilon is not None and setup.mpc is not None:
+        setup = replace(setup, mpc=replace(setup.mpc, cost_epsilon=float(epsilon)))
+    return setup
 
 
 # --------------------------------------------------------------------------- scenarios

@@ -106,6 +106,10 @@ SPECS: Tuple[Spec, ...] = (
          'globally again', 0.1, 100000.0),
     Spec('guidance.min_speed', float, 'm/s', 'below this speed the guidance output is invalid',
          0.0, 100.0),
+    Spec('guidance.saturation', str, '-',
+         'K_GL in S2/S3: published = +-psi_max (eq. 7); continuous = the S1-boundary roll '
+         '2 v^2 / L1 sin(eta_bar) (eq. 11), less than psi_max where eta_bar = pi/2; the mpc '
+         'node models the same law', choices=('published', 'continuous'), change=START),
     Spec('guidance.reset_gap', float, 's',
          'a gap between two kite states longer than this resets the path tracker',
          0.01, 60.0, change=LIVE),
@@ -159,8 +163,12 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.rk4_substeps', int, '-', 'RK4 steps per interval', 1, 50),
     Spec('mpc.solver', str, '-', 'NLP solver (sqpmethod uses qrqp)',
          choices=('fatrop', 'ipopt', 'sqpmethod')),
-    Spec('mpc.cost', str, '-', 'OCP cost: lyapunov (G = V, L = -Vdot, eq. 14) or quadratic',
-         choices=('lyapunov', 'quadratic')),
+    Spec('mpc.cost', str, '-', 'OCP cost: lyapunov (G = V, L = -Vdot, eq. 14), quadratic, or '
+         'strict_lyapunov (G = V_eps, L = -dV_eps/dt along K_GL: sees d, keeps eq. 9)',
+         choices=('lyapunov', 'quadratic', 'strict_lyapunov')),
+    Spec('mpc.cost_epsilon', float, '-', 'eps of the strict Lyapunov function V_eps (cross '
+         'term eps rho sin(eta2) / sqrt(1 + rho^2), rho = d / L0); mpc.cost strict_lyapunov',
+         0.0, 1.0),
     Spec('mpc.max_iterations', int, '-', 'solver iteration limit', 1, 10000),
     Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
@@ -256,8 +264,8 @@ KITE = ('kite.mass', 'kite.wing_area', 'kite.lift_coefficient', 'kite.air_densit
 PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
 GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'input.',
                         'diagnostics.', 'visual.')
-MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'mpc.', 'input.',
-                   'diagnostics.', 'record_file', 'autostart')
+MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
+                   'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
 
 
@@ -366,6 +374,7 @@ NOT_PARAMETERS = {
 #: core field -> parameter name where they differ from '<group>.<field>'.
 RENAMES = {
     'PlantParams': {'tether_length': 'kite.tether_length'},
+    'MpcParams': {'guidance_saturation': 'guidance.saturation'},
 }
 
 
@@ -408,9 +417,9 @@ def plant_params(values):
 
 
 def mpc_params(values):
-    """Return the core MpcParams from the mpc.* parameters."""
+    """Return the core MpcParams from the mpc.* parameters and guidance.saturation."""
     from kite_mpc.mpc import MpcParams
-    return _build(MpcParams, values, 'mpc.')
+    return _build(MpcParams, values, 'mpc.', RENAMES['MpcParams'])
 
 
 @dataclass(frozen=True)
