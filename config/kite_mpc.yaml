@@ -28,6 +28,15 @@
       min_speed: 1.0                # [m/s] no guidance output below this speed
       reset_gap: 0.5                # [s] a longer gap between states resets the tracker
       saturation: published         # [-] K_GL in S2/S3: published (+-psi_max, eq. 7) | continuous
+    estimator:
+      enabled: false                # [-] estimate the state from the noisy measurement
+      position_noise: 0.3           # [m] std of the position measurement per axis
+      velocity_noise: 0.3           # [m/s] std of the velocity measurement per axis
+      heading_noise: 0.2            # [rad/sqrt(s)] random walk of the heading
+      speed_noise: 3.0              # [m/s/sqrt(s)] random walk of the speed
+      roll_noise: 0.05              # [rad/sqrt(s)] random walk of the actual roll
+      roll_time_constant: 0.25      # [s] roll lag in the filter model (0: roll = command)
+      substeps: 2                   # [-] RK4 steps per prediction
     plant:
       fidelity: paper               # [-] paper (constant speed) | realistic (wind window)
       speed: 25.0                   # [m/s] constant speed (paper)
@@ -58,6 +67,7 @@
       solver: fatrop                # [-] fatrop | ipopt | sqpmethod
       cost: lyapunov                # [-] lyapunov | quadratic | strict_lyapunov
       cost_epsilon: 0.5             # [-] eps of V_eps (strict_lyapunov), in [0, 1]
+      cost_control_weight: 0.0      # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
       max_iterations: 50            # [-] solver iteration limit
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)

@@ -121,6 +121,7 @@ class MpcParams:
     cost: str = 'lyapunov'             # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
     #                                    'strict_lyapunov' (G = V_eps, L = -dV_eps/dt, notes §5)
     cost_epsilon: float = 0.5          # [-] eps of V_eps (strict_lyapunov), in [0, 1]
+    cost_control_weight: float = 0.0   # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
     guidance_saturation: str = 'published'  # [-] K_GL in S2/S3 the model assumes
     #                                    (local_model.SATURATIONS; the guidance law's own)
     max_iterations: int = 50           # [-] solver iteration limit
@@ -156,6 +157,7 @@ class MpcParams:
             (self.solver in SOLVERS, f'solver must be one of {SOLVERS}'),
             (self.cost in COSTS, f'cost must be one of {COSTS}'),
             (0.0 <= self.cost_epsilon <= 1.0, 'cost_epsilon must be in [0, 1]'),
+            (self.cost_control_weight >= 0.0, 'cost_control_weight must be >= 0'),
             (self.guidance_saturation in lm.SATURATIONS,
              f'guidance_saturation must be one of {lm.SATURATIONS}'),
             (self.max_iterations >= 1, 'max_iterations must be >= 1'),

@@ -605,9 +605,13 @@ class KiteOcp:
             return lm.running_cost(x[0], x[1], v, L0)
         if self.params.cost == 'strict_lyapunov':
             eps = self.params.cost_epsilon
+            # + (v^3 / L0) w (u / abar)^2: zero under K_GL (u = 0), so (9) is unchanged
+            effort = v ** 3 / L0 * self.params.cost_control_weight \
+                * (u / lm.accel_bound(F, m, psi)) ** 2
             if smooth:
-                return smooth_strict_running_cost(x[0], x[1], v, L0, eps, self.params.smoothing)
-            return lm.strict_running_cost(x[0], x[1], v, L0, eps)
+                return smooth_strict_running_cost(x[0], x[1], v, L0, eps,
+                                                  self.params.smoothing) + effort
+            return lm.strict_running_cost(x[0], x[1], v, L0, eps) + effort
         return quadratic_running_cost(x[0], x[1], u, L0, lm.accel_bound(F, m, psi), self.params)
 
     def _terminal_cost(self, x, p):
@@ -720,8 +724,9 @@ class KiteOcp:
         if prm.cost == 'lyapunov':
             stage = rate_d * smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)       # L / v^2
         elif prm.cost == 'strict_lyapunov':                                        # L_eps / v^2
-            stage = rate_d * smooth_strict_running_cost(xs[0], xs[1], 1.0, 1.0,
-                                                        prm.cost_epsilon, w_s)
+            stage = rate_d * (smooth_strict_running_cost(xs[0], xs[1], 1.0, 1.0,
+                                                         prm.cost_epsilon, w_s)
+                              + prm.cost_control_weight * us * us)
         else:
             stage = quadratic_running_cost(xs[0], xs[1], us, 1.0, 1.0, prm)
         f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])

@@ -111,6 +111,21 @@ def _wrap(a):
     return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
 
 
+def kinematics(beta, chi, psi, speed, radius, lift, mass):
+    """
+    Return (phi_dot, beta_dot, chi_dot) [rad/s] of the point mass on the sphere (see above).
+
+    ``lift`` [N] at ``speed`` [m/s], roll ``psi`` [rad], sphere ``radius`` [m]; the
+    equations of the module docstring, shared by the simulator and kite_mpc.estimator.
+    Floats or numpy arrays.
+    """
+    lateral = lift * np.sin(psi) / mass                                   # eq. (1)
+    cb, sb = np.cos(beta), np.sin(beta)
+    sc, cc = np.sin(chi), np.cos(chi)
+    return (speed * sc / (radius * cb), speed * cc / radius,
+            lateral / speed + (speed / radius) * (sb / cb) * sc)
+
+
 class KitePlant:
     """Fixed-step RK4 simulation of one kite or of an array of kites."""
 
@@ -174,13 +189,9 @@ class KitePlant:
         v = self.speed_at(phi, beta, gust)
         if not self.realistic:
             psi = command
-        lateral = kite.lift_force(v) * np.sin(psi) / kite.mass           # eq. (1)
-        cb, sb = np.cos(beta), np.sin(beta)
-        sc, cc = np.sin(chi), np.cos(chi)
         dx = np.empty_like(x)
-        dx[..., 0] = v * sc / (r * cb)
-        dx[..., 1] = v * cc / r
-        dx[..., 2] = lateral / v + (v / r) * (sb / cb) * sc
+        dx[..., 0], dx[..., 1], dx[..., 2] = kinematics(beta, chi, psi, v, r,
+                                                        kite.lift_force(v), kite.mass)
         dx[..., 3] = (command - psi) / p.roll_time_constant if self.realistic else 0.0
         return dx
 

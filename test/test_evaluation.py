@@ -144,6 +144,27 @@ def test_run_metrics_by_hand():
     assert r.ticks == n
 
 
+def test_steady_state_window_starts_a_settling_time_after_capture():
+    # same run as above: captured at 1 s; with settle = 2 s the window is t >= 3 s, where
+    # |d| = 2 m and the roll flips by 0.2 rad every 0.1 s; settle 10 s: nothing left (NaN)
+    t = np.round(np.arange(0.0, 6.0001, 0.1), 10)
+    n = t.size
+    d = np.where(t < 1.0, 30.0, np.where(t < 2.0, 4.0, np.where(np.arange(n) % 2, 1.0, -1.0)))
+    roll = np.where(t < 2.5, 0.0, np.where(np.arange(n) % 2 == 0, 0.1, -0.1))
+    tr = _trajectory(t, d, 0 * t, roll=roll)
+    cap = m.CaptureParams(d_cap=5.0, eta_cap=0.1, dwell=3.0)
+    r = m.run_metrics(tr, 40.0, capture=cap, settle=2.0)
+    assert r.capture_time == pytest.approx(1.0)
+    assert r.steady_rms_d == pytest.approx(1.0)
+    assert r.rms_d > 1.5                              # the 4 m second counts there
+    assert r.steady_rms_roll_rate == pytest.approx(2.0)
+    assert r.rms_roll_rate < 2.0
+    late = m.run_metrics(tr, 40.0, capture=cap, settle=10.0)
+    assert math.isnan(late.steady_rms_d) and math.isnan(late.steady_rms_roll_rate)
+    never = m.run_metrics(_trajectory(t, 0 * t + 30.0, 0 * t), 40.0, capture=cap)
+    assert math.isnan(never.steady_rms_d)
+
+
 def test_metrics_use_the_ground_truth_when_the_simulator_knows_it():
     t = np.arange(0.0, 5.01, 0.5)
     tr = _trajectory(t, 0 * t + 50.0, 0 * t)       # the (noisy) measurement says 50 m off
@@ -400,6 +421,51 @@ def test_cli_writes_tables_and_non_empty_figures(tmp_path, capsys):
     # the per-tick record is what run_report reads
     summary = run_report.summarize(m.read_csv(out / 'runs' / 'gc_offset__mpc.csv'))
     assert summary['ticks'] == 81
+
+
+def test_tuned_comparison_picks_the_best_l0_and_flies_the_mpc_on_top_of_it(setup):
+    # K_GL on the paper-plant eight at L0 = 8 and 20 m: the smaller L0 tracks tighter
+    # (the measurement), so it is the best; the MPC flies at 20 m (the config's)
+    # and at 8 m; the realistic eight over 2 seeds gives a spread; J at the stated 20 m.
+    from kite_mpc.evaluation import cli
+    tuned = cli.tuned_comparison(setup, ['eight_paper', 'eight_realistic'],
+                                 ['guidance', 'mpc_strict'], [8.0], seeds=2, jobs=1,
+                                 duration=14.0)
+    assert tuned['stated_l0'] == setup.lookahead == 20.0
+    assert tuned['best']['eight_paper'] == 8.0
+    rows = {(r['scenario'], r['controller'], r['lookahead']): r for r in tuned['rows']}
+    assert set(rows) >= {('eight_paper', 'guidance', 8.0), ('eight_paper', 'guidance', 20.0),
+                         ('eight_paper', 'mpc_strict', 8.0),
+                         ('eight_paper', 'mpc_strict', 20.0)}
+    best = rows[('eight_paper', 'guidance', 8.0)]
+    assert best['steady_d_vs_best_gl'] == 1.0 and best['n'] == 1
+    assert best['steady_rms_d'] < rows[('eight_paper', 'guidance', 20.0)]['steady_rms_d']
+    real = rows[('eight_realistic', 'guidance', 20.0)]
+    assert real['n'] == 2 and real['steady_rms_d_std'] > 0.0     # two seeds, two results
+    # the MPC's J is judged at the stated L0 against K_GL's at the same L0 (acceptance (d)
+    # holds per tick by the OCP's own cost, J is the paper's measure along the run)
+    for key, r in rows.items():
+        assert math.isfinite(r['objective'])
+        if key[1] == 'mpc_strict':
+            assert r['mpc_share'] > 0.9
+    text = cli.tuned_markdown(tuned)
+    assert '| eight_paper | guidance (best) | 8 |' in text
+    assert '± ' in text
+
+
+def test_cli_l0_sweep_writes_the_tuned_section(tmp_path, capsys):
+    from kite_mpc.evaluation import cli
+    code = cli.main(['--out', str(tmp_path), '--scenarios', 'gc_offset', '--no-doa',
+                     '--controllers', 'guidance', '--duration', '8', '--jobs', '1',
+                     '--l0-sweep', '10', '--settle', '2', '--saturation', 'continuous'])
+    assert code == 0
+    md = (tmp_path / 'results.md').read_text()
+    assert '## Against the best-tuned guidance law' in md
+    assert 'steady state: t >= t_capture + 2 s' in md and 'K_GL in S2/S3: continuous' in md
+    with open(tmp_path / 'tuned.csv') as handle:
+        rows = list(csv.DictReader(handle))
+    assert sorted(float(r['lookahead']) for r in rows) == [10.0, 20.0]
+    assert cli.main(['--out', str(tmp_path), '--l0-sweep', '-1', '--no-doa']) == 2
 
 
 def test_cli_rejects_unknown_scenarios_and_controllers(tmp_path, capsys):

@@ -210,3 +210,19 @@ def test_controller_reports_whether_its_pair_is_certified(strict_controller):
         assert far.certificate_gap > 0.0
     finally:
         far.close()
+
+
+def test_control_weight_leaves_k_gl_and_its_objective_unchanged():
+    # (v^3 / L0) w (u / abar)^2 vanishes at u = 0: the u = 0 rollout (acceptance (d)'s
+    # baseline) and the decrease condition under K_GL are those of L_eps alone
+    plain = KiteOcp(replace(MpcParams(), cost='strict_lyapunov'))
+    weighted = KiteOcp(replace(MpcParams(), cost='strict_lyapunov', cost_control_weight=2.0))
+    par = plain.parameters(V, 12.0, LIFT, KITE.mass, KITE.psi_max)
+    x0 = np.array([6.0, 0.2])
+    zeros = np.zeros(plain.intervals)
+    assert weighted.evaluate(x0, zeros, par).objective == pytest.approx(
+        plain.evaluate(x0, zeros, par).objective, rel=1e-12)
+    u = np.full(plain.intervals, 0.5)
+    assert weighted.evaluate(x0, u, par).objective > plain.evaluate(x0, u, par).objective
+    with pytest.raises(ValueError, match='cost_control_weight'):
+        MpcParams(cost_control_weight=-1.0)

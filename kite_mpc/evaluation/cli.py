@@ -515,7 +515,8 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, sett
           f'|d| < {setup.capture.d_cap:g} m and |eta2| < '
           f'{math.degrees(setup.capture.eta_cap):g} deg for {setup.capture.dwell:g} s; '
           f'steady state: t >= t_capture + {settle:g} s; K_GL in S2/S3: '
-          f'{setup.guidance.saturation}\n',
+          f'{setup.guidance.saturation}; state estimate: '
+          f'{"on" if setup.estimator.enabled else "off"}\n',
           '## Scenarios\n']
     for s in result['scenarios']:
         md.append(f'* `{s.name}`: {s.description}; {s.duration:g} s')
@@ -679,6 +680,9 @@ def build_parser():
     p.add_argument('--saturation', choices=('published', 'continuous'), default=None,
                    help='K_GL in S2/S3 for the law and the MPC model (default: '
                         'guidance.saturation of the config)')
+    p.add_argument('--estimator', choices=('on', 'off'), default=None,
+                   help='state estimate (kite_mpc.estimator) before guidance and MPC for every '
+                        'controller (default: estimator.enabled of the config)')
     p.add_argument('--epsilon', type=float, default=None,
                    help='eps of V_eps for mpc_strict (default: mpc.cost_epsilon of the config)')
     return p
@@ -693,7 +697,8 @@ def main(argv=None):
             raise ValueError('--command-delay must be >= 0 [s]')
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
                               command_delay=args.command_delay)
-        setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon)
+        setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon,
+                            estimator=None if args.estimator is None else args.estimator == 'on')
         if args.seeds < 1 or not args.settle >= 0.0:
             raise ValueError('--seeds must be >= 1 and --settle >= 0 [s]')
         if args.l0_sweep is not None and not all(x > 0.0 for x in args.l0_sweep):

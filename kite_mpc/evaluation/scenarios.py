@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_mpc.estimator import EstimatorParams, KiteEstimator
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
 from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
 from kite_mpc.guidance import GuidanceLaw, GuidanceParams
@@ -67,6 +68,8 @@ class Setup:
     #                                   (0: the paper's sampled-data loop; the ROS mpc
     #                                   node publishes at tick + budget)
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
+    #                                   before guidance and MPC (enabled: every scenario)
 
     @property
     def lookahead(self):
@@ -138,20 +141,25 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     sample_period = float(mpc_yaml.get('sample_period', 0.05))
     if budget is None:
         budget = float(mpc_yaml.get('solve_budget', getattr(mpc, 'solve_budget', 0.03)))
+    estimator = _fill(EstimatorParams, sec.get('estimator'))
     return Setup(kite=kite, tether_length=tether, path=path, guidance=guidance, plant=plant,
                  realistic=realistic, mpc=mpc, sample_period=sample_period,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
-                 command_delay=float(command_delay), capture=capture or CaptureParams())
+                 command_delay=float(command_delay), capture=capture or CaptureParams(),
+                 estimator=estimator)
 
 
-def override(setup, saturation=None, epsilon=None):
+def override(setup, saturation=None, epsilon=None, estimator=None):
     """
     Return ``setup`` with K_GL's S2/S3 roll (law and MPC model) and/or eps of V_eps set.
 
     ``saturation``: 'published' | 'continuous' (``local_model.SATURATIONS``);
-    ``epsilon`` [-]: ``MpcParams.cost_epsilon``; None leaves a value as configured.
+    ``epsilon`` [-]: ``MpcParams.cost_epsilon``; ``estimator`` [-]: True / False switches
+    the state estimate on / off; None leaves a value as configured.
     """
+    if estimator is not None:
+        setup = replace(setup, estimator=replace(setup.estimator, enabled=bool(estimator)))
     if saturation is not None:
         setup = replace(setup, guidance=replace(setup.guidance, saturation=saturation))
         if setup.mpc is not None:
@@ -295,8 +303,12 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                             'eta2_true', 'roll', 'phi_true', 'beta_true')}
     inside_since = None
     previous = 0.0
+    estimator = KiteEstimator(setup.estimator, setup.kite, tether) \
+        if setup.estimator.enabled else None
     for k in range(ticks):
         meas = plant.measure()
+        if estimator is not None:    # both laws see the same estimate (issue 15 item 3)
+            meas = estimator.update(meas)
         g = law.compute(meas.phi, meas.beta, meas.phi_dot, meas.beta_dot)
         geometry = None
         if getattr(controller, 'needs_geometry', False) and g.valid:
@@ -334,8 +346,12 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             lag = min(setup.command_delay, delta)
             if lag > 0.0:   # the previous command stays on until the new one arrives
                 plant.advance(previous, lag)
+                if estimator is not None:
+                    estimator.predict(previous, lag)
             if lag < delta:
                 plant.advance(dec.roll, delta - lag)
+                if estimator is not None:
+                    estimator.predict(dec.roll, delta - lag)
             previous = dec.roll
     arrays = {}
     for key, values in rows.items():

@@ -113,6 +113,22 @@ SPECS: Tuple[Spec, ...] = (
     Spec('guidance.reset_gap', float, 's',
          'a gap between two kite states longer than this resets the path tracker',
          0.01, 60.0, change=LIVE),
+    # -- state estimator (EstimatorParams; evaluation only, no node uses it yet) -------
+    Spec('estimator.enabled', bool, '-', 'estimate the kite state (EKF on the sphere) from '
+         'the noisy measurement before guidance and MPC (both laws see the estimate)'),
+    Spec('estimator.position_noise', float, 'm', 'std of the position measurement per axis',
+         1e-4, 100.0),
+    Spec('estimator.velocity_noise', float, 'm/s', 'std of the velocity measurement per axis',
+         1e-4, 100.0),
+    Spec('estimator.heading_noise', float, 'rad/sqrt(s)',
+         'random walk of the heading (turns the model does not explain)', 0.0, 10.0),
+    Spec('estimator.speed_noise', float, 'm/(s sqrt(s))',
+         'random walk of the speed (wind window, gusts)', 0.0, 100.0),
+    Spec('estimator.roll_noise', float, 'rad/sqrt(s)', 'random walk of the actual roll',
+         0.0, 10.0),
+    Spec('estimator.roll_time_constant', float, 's',
+         'first-order roll lag of the kite in the filter model (0: roll = command)', 0.0, 10.0),
+    Spec('estimator.substeps', int, '-', 'RK4 steps per prediction', 1, 100),
     # -- plant simulator (PlantParams) -----------------------------------------------
     Spec('plant.fidelity', str, '-', "plant model: the paper's kinematics or a realistic kite",
          choices=('paper', 'realistic')),
@@ -169,6 +185,9 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.cost_epsilon', float, '-', 'eps of the strict Lyapunov function V_eps (cross '
          'term eps rho sin(eta2) / sqrt(1 + rho^2), rho = d / L0); mpc.cost strict_lyapunov',
          0.0, 1.0),
+    Spec('mpc.cost_control_weight', float, '-', 'w of the effort term (v^3 / L0) w (u / abar)^2 '
+         'added to L_eps (mpc.cost strict_lyapunov): trades tracking for roll activity; zero '
+         'under K_GL, so the decrease condition (9) is kept', 0.0, 1e3),
     Spec('mpc.max_iterations', int, '-', 'solver iteration limit', 1, 10000),
     Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
@@ -384,6 +403,7 @@ def kite_params(values):
     return _build(KiteParams, values, 'kite.')
 
 
+    'EstimatorParams': {},
 def resolve_data_file(name: str) -> str:
     """Return ``name`` as given if it exists, else the file of that name in share config."""
     if not name or os.path.isabs(name) or os.path.exists(name):
@@ -425,6 +445,12 @@ def mpc_params(values):
 @dataclass(frozen=True)
 class InputSettings:
     """How a node screens the messages it receives."""
+def estimator_params(values):
+    """Return the core EstimatorParams from the estimator.* parameters."""
+    from kite_mpc.estimator import EstimatorParams
+    return _build(EstimatorParams, values, 'estimator.')
+
+
 
     max_future_stamp: float   # [s] newest acceptable stamp ahead of the local clock
 

@@ -1,0 +1,197 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+State estimate of the kite on the sphere: an extended Kalman filter (issue 15 item 3).
+
+State ``x = (phi, beta, chi, v, psi)``: azimuth, elevation [rad], heading chi [rad] (from
+local north towards east, as :mod:`kite_mpc.plant`), speed v [m/s] and actual roll psi
+[rad].  Prediction: the plant's kinematics on the sphere (``plant.kinematics``, the same
+equations the simulator integrates) with the roll command held over the tick, the roll
+following it with the first-order lag ``roll_time_constant`` (0: psi = command), the
+speed and the heading's unmodelled turning as random walks.  Measurement: position
+(phi, beta) and velocity (east, north), white noise of the given standard deviations,
+the model :mod:`kite_mpc.plant` simulates.  The Jacobians are forward differences of
+the discrete prediction and of the measurement function.
+
+The estimate is returned as a :class:`kite_mpc.plant.KiteMeasurement`, so the guidance
+law (and through it the MPC) takes it in place of the raw measurement: both laws see
+the same estimate, comparisons stay fair.  Pure numpy, no ROS.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from kite_mpc.plant import kinematics, KiteMeasurement
+
+_NX = 5
+_PHI, _BETA, _CHI, _V, _PSI = range(_NX)
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """Noise model and options of the estimator (units per field)."""
+
+    enabled: bool = False              # [-] estimate the state before guidance and MPC
+    position_noise: float = 0.3        # [m] std of the position measurement per axis
+    velocity_noise: float = 0.3        # [m/s] std of the velocity measurement per axis
+    heading_noise: float = 0.2         # [rad/sqrt(s)] random walk of the heading (unmodelled)
+    speed_noise: float = 3.0           # [m/s/sqrt(s)] random walk of the speed (wind, gusts)
+    roll_noise: float = 0.05           # [rad/sqrt(s)] random walk of the actual roll
+    roll_time_constant: float = 0.25   # [s] first-order roll lag of the kite (0: none)
+    substeps: int = 2                  # [-] RK4 steps per prediction
+
+    def __post_init__(self):
+        if not (self.position_noise > 0.0 and self.velocity_noise > 0.0):
+            raise ValueError('position_noise and velocity_noise must be > 0')
+        if min(self.heading_noise, self.speed_noise, self.roll_noise,
+               self.roll_time_constant) < 0.0:
+            raise ValueError('process noises and roll_time_constant must be >= 0')
+        if self.substeps < 1:
+            raise ValueError('substeps must be >= 1')
+
+
+def _wrap(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class KiteEstimator:
+    """EKF over (phi, beta, chi, v, psi) for one kite on a sphere of radius ``tether_length``."""
+
+    def __init__(self, params: EstimatorParams, kite, tether_length: float):
+        """Bind the filter to a kite (KiteParams) on a tether of ``tether_length`` [m]."""
+        self.params = params
+        self.kite = kite
+        self.radius = float(tether_length)
+        self.reset()
+
+    def reset(self):
+        """Forget the estimate: the next update starts from that measurement."""
+        self.x = None
+        self.P = None
+        self.time = 0.0
+
+    # ------------------------------------------------------------------ model
+    def _f(self, x, command):
+        """Return dx/dt of the state ``x`` with roll command ``command`` held."""
+        kite, tau = self.kite, self.params.roll_time_constant
+        v = max(x[_V], 0.1)
+        psi = x[_PSI] if tau > 0.0 else command
+        dphi, dbeta, dchi = kinematics(x[_BETA], x[_CHI], psi, v, self.radius,
+                                       kite.lift_force(v), kite.mass)
+        dpsi = (command - x[_PSI]) / tau if tau > 0.0 else 0.0
+        return np.array([dphi, dbeta, dchi, 0.0, dpsi])
+
+    def _step(self, x, command, duration):
+        """Return the RK4 prediction of ``x`` over ``duration`` [s]."""
+        n = self.params.substeps
+        h = duration / n
+        for _ in range(n):
+            k1 = self._f(x, command)
+            k2 = self._f(x + 0.5 * h * k1, command)
+            k3 = self._f(x + 0.5 * h * k2, command)
+            k4 = self._f(x + h * k3, command)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if self.params.roll_time_constant <= 0.0:
+            x[_PSI] = command
+        psi_max = self.kite.psi_max
+        x[_PSI] = min(psi_max, max(-psi_max, x[_PSI]))
+        return x
+
+    def _h(self, x):
+        """Return the measurement (phi, beta, v_east, v_north) of the state ``x``."""
+        return np.array([x[_PHI], x[_BETA], x[_V] * math.sin(x[_CHI]),
+                         x[_V] * math.cos(x[_CHI])])
+
+    def _measurement_cov(self, beta):
+        p, r = self.params, self.radius
+        sp, sv = p.position_noise, p.velocity_noise
+        return np.diag([(sp / (r * math.cos(beta))) ** 2, (sp / r) ** 2, sv * sv, sv * sv])
+
+    # --------------------------------------------------------------- filter
+    def predict(self, command, duration):
+        """Propagate the estimate over ``duration`` [s] with the roll command [rad] held."""
+        if self.x is None or not duration > 0.0:
+            return
+        command = float(command) if math.isfinite(command) else 0.0
+        command = min(self.kite.psi_max, max(-self.kite.psi_max, command))
+        x0 = self.x
+        x1 = self._step(x0.copy(), command, duration)
+        F = np.empty((_NX, _NX))
+        for j in range(_NX):
+            e = 1e-6 * max(1.0, abs(x0[j]))
+            xp = x0.copy()
+            xp[j] += e
+            F[:, j] = (self._step(xp, command, duration) - x1) / e
+        p = self.params
+        q = np.array([1e-6 / self.radius, 1e-6 / self.radius, p.heading_noise,
+                      p.speed_noise, p.roll_noise]) ** 2 * duration
+        self.P = F @ self.P @ F.T + np.diag(q)
+        x1[_PHI], x1[_CHI] = _wrap(x1[_PHI]), _wrap(x1[_CHI])
+        self.x = x1
+        self.time += duration
+
+    def update(self, meas):
+        """Fuse a KiteMeasurement (phi, beta, phi_dot, beta_dot); return the estimate."""
+        r = self.radius
+        ve = r * math.cos(meas.beta) * meas.phi_dot
+        vn = r * meas.beta_dot
+        z = np.array([meas.phi, meas.beta, ve, vn])
+        if not np.all(np.isfinite(z)):
+            return self.estimate(meas)
+        if self.x is None:
+            p = self.params
+            v = max(math.hypot(ve, vn), 0.1)
+            self.x = np.array([meas.phi, meas.beta, math.atan2(ve, vn), v, 0.0])
+            R = self._measurement_cov(meas.beta)
+            self.P = np.diag([R[0, 0], R[1, 1], (p.velocity_noise / v) ** 2,
+                              p.velocity_noise ** 2, self.kite.psi_max ** 2])
+            self.time = float(meas.time)
+            return self.estimate(meas)
+        x = self.x
+        hx = self._h(x)
+        H = np.zeros((4, _NX))
+        H[0, _PHI] = H[1, _BETA] = 1.0
+        H[2, _CHI], H[2, _V] = x[_V] * math.cos(x[_CHI]), math.sin(x[_CHI])
+        H[3, _CHI], H[3, _V] = -x[_V] * math.sin(x[_CHI]), math.cos(x[_CHI])
+        y = z - hx
+        y[0] = _wrap(y[0])
+        S = H @ self.P @ H.T + self._measurement_cov(x[_BETA])
+        K = np.linalg.solve(S, H @ self.P).T            # P H^T S^-1 (S, P symmetric)
+        x = x + K @ y
+        joseph = np.eye(_NX) - K @ H
+        self.P = joseph @ self.P @ joseph.T + K @ self._measurement_cov(x[_BETA]) @ K.T
+        x[_PHI], x[_CHI] = _wrap(x[_PHI]), _wrap(x[_CHI])
+        x[_V] = max(x[_V], 0.1)
+        self.x = x
+        return self.estimate(meas)
+
+    def estimate(self, meas=None):
+        """Return the estimate as a KiteMeasurement (``meas`` itself before the first update)."""
+        if self.x is None:
+            return meas
+        phi, beta, chi, v, psi = (float(a) for a in self.x)
+        r = self.radius
+        return KiteMeasurement(
+            phi=phi, beta=beta, phi_dot=v * math.sin(chi) / (r * math.cos(beta)),
+            beta_dot=v * math.cos(chi) / r, speed=v, heading=chi, roll=psi,
+            time=getattr(meas, 'time', self.time), at_edge=getattr(meas, 'at_edge', False))
+
+    def std(self):
+        """Return the standard deviations of (phi, beta, chi, v, psi) (NaN before the first)."""
+        if self.P is None:
+            return np.full(_NX, math.nan)
+        return np.sqrt(np.diag(self.P))
