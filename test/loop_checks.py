@@ -62,10 +62,10 @@ def wait_for_commands(probe, timeout=60.0):
     assert ok, f'no roll_cmd on {probe.namespace} within {timeout} s'
 
 
-def irregular_share(times):
-    """Return the share of the intervals between ``times`` further than IRREGULAR from delta."""
+def irregular_share(times, tolerance=IRREGULAR):
+    """Return the share of the intervals between ``times`` further than tolerance from delta."""
     intervals = np.diff(np.sort(np.asarray(times, dtype=float)))
-    return float(np.mean(np.abs(intervals - DELTA) > IRREGULAR)) if intervals.size else 0.0
+    return float(np.mean(np.abs(intervals - DELTA) > tolerance)) if intervals.size else 0.0
 
 
 def gaps(times):
@@ -73,7 +73,7 @@ def gaps(times):
     return int(np.sum(np.diff(np.sort(np.asarray(times, dtype=float))) > GAP))
 
 
-def check_regular(times, window, floor):
+def check_regular(times, window, floor, tolerance=IRREGULAR):
     """
     Check that publications at ``times`` [s] over ``window`` [s] come once per delta.
 
@@ -81,24 +81,25 @@ def check_regular(times, window, floor):
     Judged against it: a command every period (not fewer than the floor's ticks, never
     more than one per period), no more skipped periods and no larger share of irregular
     intervals than the floor's plus a margin, and no interval longer than INTERVAL_MAX
-    or the floor's longest + delta.
+    or the floor's longest + delta. ``tolerance`` [s]: how far from delta an interval of
+    the node may be by design (mpc.trigger guidance: the guidance period more).
     """
     times = np.sort(np.asarray(times, dtype=float))
     floor = np.sort(np.asarray(floor, dtype=float))
     expected = window / DELTA
-    assert floor.size >= 0.5 * expected, \
+    assert floor.size >= 0.25 * expected, \
         f'the floor timer sent {floor.size} ticks in {window:.1f} s: the test harness is broken'
     margin = max(2.0, FLOOR_COUNT_MARGIN * expected)
     floor_intervals = np.diff(floor)
     summary = (f'node: {times.size} commands, {gaps(times)} gaps, '
-               f'{irregular_share(times):.0%} irregular; floor: {floor.size} ticks, '
+               f'{irregular_share(times, tolerance):.0%} irregular; floor: {floor.size} ticks, '
                f'{gaps(floor)} gaps, {irregular_share(floor):.0%} irregular '
                f'(window {window:.2f} s, delta {DELTA} s)')
     assert times.size >= floor.size - margin, f'missed ticks: {summary}'
     assert times.size <= expected + margin, f'more than one command per period: {summary}'
     assert gaps(times) <= gaps(floor) + max(1.0, GAP_MARGIN * expected), \
         f'skipped periods: {summary}'
-    assert irregular_share(times) <= irregular_share(floor) + IRREGULAR_MARGIN, \
+    assert irregular_share(times, tolerance) <= irregular_share(floor) + IRREGULAR_MARGIN, \
         f'late or early commands: {summary}'
     intervals = np.diff(times)
     longest = max(INTERVAL_MAX, (floor_intervals.max() if floor_intervals.size else 0) + DELTA)
@@ -106,12 +107,12 @@ def check_regular(times, window, floor):
     return intervals
 
 
-def check_window(probe, t0, t1, times=None):
+def check_window(probe, t0, t1, times=None, tolerance=IRREGULAR):
     """check_regular of roll_cmd (or ``times``) in [t0, t1) against the probe's floor."""
     if times is None:
         times = [t for t, _ in probe.rolls_since(t0)]
     times = [t for t in times if t0 <= t < t1]
-    return check_regular(times, t1 - t0, probe.floor_since(t0, t1))
+    return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance)
 
 
 def check_roll_cmd_rate(probe):

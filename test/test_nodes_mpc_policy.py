@@ -246,3 +246,51 @@ def test_failed_solver_rebuild_is_reverted_while_the_ticks_go_on(ros, tmp_path):
     finally:
         node.stop()
         probe.close()
+
+
+def _fly_trigger(tmp_path, trigger, feed_rate):
+    """Feed a lone mpc node guidance at feed_rate for 3 s, then none for 2 s."""
+    namespace = f'{NAMESPACE}_{trigger}'
+    probe = Probe(namespace, floor_period=checks.DELTA)
+    record = tmp_path / f'{trigger}.csv'
+    node = RosProcess('mpc', namespace, {'mpc.trigger': trigger, 'record_file': str(record)},
+                      log_dir=tmp_path)
+    try:
+        end = time.monotonic() + 60.0
+        while len(probe.roll) < 10 and time.monotonic() < end:
+            _feed(probe, _Output(d=4.0, eta2=0.0), 0.5, rate=feed_rate)
+        t0 = time.monotonic()
+        _feed(probe, _Output(d=4.0, eta2=0.0), 3.0, rate=feed_rate)
+        t1 = time.monotonic()
+        time.sleep(2.0)                                         # no guidance: the watchdog
+        t2 = time.monotonic()
+        status = probe.wait_for(lambda: probe.last_status('mpc', t2), 3.0)
+    finally:
+        node.stop()
+        probe.close()
+    # one command per period while guidance comes faster than the MPC's rate (on the
+    # guidance trigger up to its period off delta), and on the timer or watchdog after
+    checks.check_window(probe, t0 + 0.5, t1, tolerance=checks.IRREGULAR + (
+        1.0 / feed_rate if trigger == 'guidance' else 0.0))
+    checks.check_window(probe, t1 + 0.5, t2)
+    import csv
+    with open(record, newline='') as handle:
+        rows = [r for r in csv.DictReader(handle) if r['law'] in ('mpc', 'guidance')]
+    ages = sorted(float(r['input_age']) for r in rows)
+    return diag_values(status), ages[len(ages) // 2]
+
+
+def test_guidance_trigger_answers_each_period_s_first_guidance_and_the_watchdog_the_rest(
+        ros, tmp_path):
+    """mpc.trigger guidance: a command right after fresh guidance, one per period."""
+    feed = 50.0   # [Hz] guidance rate: on the timer the state is up to 20 ms older
+    values, age_guidance = _fly_trigger(tmp_path, 'guidance', feed)
+    assert values['trigger'] == 'guidance' and int(values['watchdog_ticks']) >= 30, values
+    # while guidance flowed the watchdog was idle: it sent the no-guidance phase's only
+    watchdog_sent = int(values['watchdog_ticks']) - int(values['ticks_without_guidance'])
+    assert watchdog_sent <= 0.6 * int(values['published']), values
+    values, age_timer = _fly_trigger(tmp_path, 'timer', feed)
+    assert values['trigger'] == 'timer' and int(values['watchdog_ticks']) == 0
+    # ticked by the guidance itself, the state is as old as its delivery; on the timer a
+    # quarter of the feed period older at the median (half on average), on any machine
+    assert age_guidance < age_timer - 0.25 / feed, (age_guidance, age_timer)

@@ -15,61 +15,18 @@
 """
 ``mpc``: the MPC on a timer of period delta = ``mpc.sample_period``; one roll_cmd per tick.
 
-Each tick takes the newest accepted ``guidance`` message and, by its age (tick time
-minus the stamp of the kite state it came from):
-
-* **no guidance yet**: publishes nothing; WARN in diagnostics.
-* **fresh** (age <= ``mpc.state_timeout``): runs the core ``MpcController.step`` with the
-  budget ``mpc.solve_budget``, the path's curvature at Q and the law's a_s from the
-  message (so that u = 0 is the published K_GL); if the core accepted the MPC answer it
-  publishes ``MpcResult.roll``, otherwise (notes §1.6, reasons late / solver_failed /
-  infeasible / not_better / non_finite / exception) the guidance node's K_GL from the
-  message: the guidance law evaluated on the sphere at the geometric eta
-  (``MpcResult.guidance_roll`` is the same value computed from a_s; their difference
-  is ``guidance_roll_difference_max_window`` in diagnostics).
-  The core step returns by the deadline tick + budget whatever the solver does (its
-  own solver thread; a late answer is never used, reason ``late``, and a solver still
-  busy from an earlier tick gives ``late`` at once), so every tick publishes on time;
-  a step that returns more than 1 ms after the deadline anyway is counted as a
-  ``step_overrun`` in diagnostics. With ``mpc.publish_at_deadline`` (default) the command
-  goes out AT tick + budget even when the step returned earlier: a constant
-  computational delay and a constant publication phase (low jitter) rather than one
-  that varies with the solve time.
-* **stale** (age > state_timeout), e.g. the plant, the guidance node or the link is
-  down: for ``mpc.stale_hold`` more seconds the last guidance roll K_GL is held (the
-  guidance law's last command: no jump for a short drop-out), then the kite is made to
-  LOITER: a constant roll of magnitude ``mpc.stale_roll`` in the direction it was
-  turning. A constant roll flies a small circle of radius m / (1/2 rho A C_L sin psi)
-  (eq. 1; 25 m at 7.5 deg for the shipped kite) around where the kite is, so it stays
-  in the wind window until the state comes back and the (globally attracting) guidance
-  law recaptures the path. Wings level (``mpc.stale_roll`` = 0) flies a great circle
-  instead, which from the lower half of the figure-of-eight reaches the ground within
-  seconds: the three-process test saw the plant clamp at beta = 0 and the loop never
-  recover. ERROR in diagnostics while stale; ``law`` is ``hold`` then ``loiter``
-  (``level`` if stale_roll = 0), reason ``stale``. Fresh guidance ends it at once; the
-  MPC warm start is reset first.
-
-Run-time changes of the OCP (mpc.horizon, mpc.intervals, mpc.solver, ... , kite.*,
-guidance.lookahead) are APPLIED SAFELY: the new values are checked at once (an invalid
-one is refused with the reason), then a new MpcController is built on a thread of its
-own while the ticks go on with the old one; it is swapped in atomically when built, and
-the old one is closed once its last solve has finished. If the build fails the change
-is reverted (ERROR log, ``solver_rebuild_failures`` in diagnostics). A second rebuild
-while one is under way is refused. mpc.solve_budget, mpc.state_timeout,
-mpc.stale_hold and mpc.publish_at_deadline apply at once; mpc.sample_period and
-record_file are read-only.
-
-A guidance message whose K_GL lies outside +-kite.psi_max is rejected (``out_of_range``,
-counted like the other malformed inputs): what goes out on a fallback or a hold is K_GL
-itself, and roll_cmd must stay within +-psi_max whatever the sender does.
-
-Fault injection (tests only): a broken solver or broken ticks, switched on by environment
-variables alone (``kite_mpc.nodes.fault_injection``); ERROR at start and WARN with
-``fault_injection`` / ``tick_fault`` in /diagnostics while on.
+A lifecycle node (commands only while active). Each tick takes the newest ``guidance``:
+fresh, it runs the core ``MpcController.step`` within ``mpc.solve_budget`` and sends its
+answer (the MPC's, or K_GL on a fallback); stale, the stale policy (hold, then loiter:
+``stale_policy``). The command goes out at tick + budget (``mpc.publish_at_deadline``,
+from a thread of its own) or as soon as the step returned. Composed of small pieces:
+``DecisionOutputs`` (mpc_prediction, mpc_decision), ``TickRecorder`` (record_file),
+``fault_injection`` (tests only). Parameter changes are validated on set and applied
+after (a rebuild of the OCP runs on a thread and is swapped in, or reverted).
+Details: docs/design.md, "The nodes at run time".
 """
 
-from collections import Counter, deque
-import csv
+from collections import Counter
 from dataclasses import dataclass, fields
 import math
 import queue
@@ -90,19 +47,17 @@ from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
-from kite_mpc.nodes import runtime
+from kite_mpc.nodes import recorder, runtime
+from kite_mpc.nodes.stale_policy import (is_stale, LAW_HOLD, LAW_LEVEL, LAW_LOITER,
+                                         stale_command)
 
-#: columns of the per-tick CSV (record_file); the first 15 are what evaluation reads.
-RECORD_COLUMNS = ('time', 'phi', 'beta', 'd', 'eta', 'eta2', 'region', 'K_GL', 'roll_cmd',
-                  'law', 'reason', 'solve_time', 'objective', 'baseline_objective', 'speed',
-                  'step_time', 'stamp', 'input_age', 'latency', 'tick_time', 'publish_time',
-                  'guidance_roll', 'iterations')
+#: columns of the per-tick CSV (record_file)
+RECORD_COLUMNS = recorder.COLUMNS
 
 #: node-side reason, in addition to the core's FallbackReason values.
 REASON_STALE = 'stale'       # the newest guidance is older than mpc.state_timeout
 #: [s] a step returning later than this after its deadline counts as a tick overrun.
 OVERRUN_TOLERANCE = 1e-3
-LAW_HOLD, LAW_LOITER, LAW_LEVEL = 'hold', 'loiter', 'level'
 #: [-] relative slack of the |K_GL| <= kite.psi_max check of guidance messages.
 ROLL_BOUND_SLACK = 1e-9
 
@@ -224,9 +179,7 @@ class MpcNode(LifecycleNode):
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
-        self._record = None
-        self._states = deque(maxlen=128)      # (stamp_ns, phi, beta) for the record
-        self._pending_rows = deque()          # ticks waiting for their kite_state
+        self._record = None                   # TickRecorder of record_file
         if self._settings.record_file:
             self._open_record(self._settings.record_file)
             # created before the guidance subscription: taken first when both are ready
@@ -235,8 +188,12 @@ class MpcNode(LifecycleNode):
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS,
                                  callback_group=input_group)
         self._deadline = _DeadlinePublisher(self._send, self.get_logger())
-        self._timer = self.create_timer(self._settings.sample_period, self._on_tick,
+        self._period_done = True              # trigger guidance: this period's tick ran
+        self._watchdog_ticks = 0
+        self._tick_group = tick_group
+        self._timer = self.create_timer(self._settings.sample_period, self._on_timer,
                                         callback_group=tick_group)
+        self._watchdog = self._watchdog_start = None   # trigger guidance (_on_timer)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self._pending_rebuild = None          # (values, changed, previous) of an accepted set
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
@@ -404,11 +361,9 @@ class MpcNode(LifecycleNode):
 
     def _open_record(self, path):
         try:
-            handle = open(path, 'w', newline='', buffering=1)
+            self._record = recorder.TickRecorder(path, self._settings.sample_period)
         except OSError as exc:
             raise params.ParameterError('record_file', f'cannot write {path!r}: {exc}') from exc
-        self._record = (handle, csv.writer(handle))
-        self._record[1].writerow(RECORD_COLUMNS)
 
     def add_tick_listener(self, listener):
         """Call ``listener(tick)`` after every tick that published (from the timer thread)."""
@@ -429,15 +384,54 @@ class MpcNode(LifecycleNode):
             return
         self._health.accepted += 1
         self._latest = sample
+        if self._settings.trigger == 'guidance' and not self._period_done and self._active:
+            self._period_done = True     # the period's first fresh guidance ticks now
+            self._on_tick()
 
     def _on_state(self, msg):
         try:
             s = msgs.parse_kite_state(msg)
         except msgs.Rejected:
             return   # counted by the guidance node; the record just lacks phi, beta
-        self._states.append((s.stamp_ns, s.phi, s.beta))
+        self._record.add_state(s.stamp_ns, s.phi, s.beta)
 
     # -- the tick ----------------------------------------------------------------------------
+    def _on_timer(self):
+        """Tick (trigger timer), or open the period for the first fresh guidance."""
+        if self._settings.trigger == 'timer':
+            self._on_tick()
+            return
+        self._period_done = False
+        if self._watchdog is None and self._watchdog_start is None:
+            # the watchdog runs mpc.trigger_window after this timer's grid point
+            delta, window = self._settings.sample_period, self._settings.trigger_window
+            delay = self._timer.time_until_next_call() * 1e-9 - delta + window
+            if delay < 1e-3:
+                delay += delta
+            self._watchdog_start = self.create_timer(delay, self._start_watchdog,
+                                                     callback_group=self._tick_group)
+
+    def _start_watchdog(self):
+        """Trigger guidance: start the periodic watchdog (this is its first call)."""
+        self.destroy_timer(self._watchdog_start)
+        self._watchdog_start = None
+        self._watchdog = self.create_timer(self._settings.sample_period, self._on_watchdog,
+                                           callback_group=self._tick_group)
+        self._on_watchdog()
+
+    def _on_watchdog(self):
+        """Trigger guidance: tick now if no fresh guidance came within the window."""
+        delta, window = self._settings.sample_period, self._settings.trigger_window
+        # still mpc.trigger_window after the period timer? (a stall may have shifted it)
+        until = self._timer.time_until_next_call() * 1e-9
+        if abs((until - (delta - window) + 0.5 * delta) % delta - 0.5 * delta) > 2e-3:
+            self.destroy_timer(self._watchdog)
+            self._watchdog = None                # re-armed by the next period timer
+        if not self._period_done:
+            self._period_done = True
+            self._watchdog_ticks += 1
+            self._on_tick()
+
     def _on_tick(self):
         t_tick = time.monotonic()
         now_ns = self.get_clock().now().nanoseconds
@@ -456,7 +450,7 @@ class MpcNode(LifecycleNode):
         deadline = t_tick + settings.solve_budget     # [s, monotonic] of this tick
         age = (now_ns - sample.stamp_ns) * 1e-9
         result = None
-        if age > settings.state_timeout:
+        if is_stale(age, settings.state_timeout):
             roll, law, reason = self._stale_command(sample, age, settings)
         else:
             if self._stale_since is not None:
@@ -495,11 +489,9 @@ class MpcNode(LifecycleNode):
                 f'guidance stale: newest is {age:.3f} s old (> mpc.state_timeout '
                 f'{settings.state_timeout:g} s): holding K_GL for {settings.stale_hold:g} s, '
                 f'then loitering with roll {settings.stale_roll:g} rad')
-        if age <= settings.state_timeout + settings.stale_hold:
-            return sample.K_GL, LAW_HOLD, REASON_STALE
-        if settings.stale_roll == 0.0:
-            return 0.0, LAW_LEVEL, REASON_STALE
-        return math.copysign(settings.stale_roll, sample.K_GL), LAW_LOITER, REASON_STALE
+        roll, law = stale_command(sample.K_GL, age, settings.state_timeout, settings.stale_hold,
+                                  settings.stale_roll)
+        return roll, law, REASON_STALE
 
     def _solve(self, sample, deadline):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
@@ -547,36 +539,9 @@ class MpcNode(LifecycleNode):
         self._last_tick = tick
         self._outputs.publish(tick, self._controller.ocp.step)
         if self._record is not None:
-            self._write_record(tick)
+            self._record.add_tick(tick)
         for listener in self._listeners:
             listener(tick)
-
-    def _write_record(self, tick: Tick, final=False):
-        """Queue the tick's row; write the rows whose kite state (phi, beta) has arrived."""
-        self._pending_rows.append(tick)
-        while self._pending_rows:
-            first = self._pending_rows[0]
-            stamp = first.sample.stamp_ns
-            where = next(((p, b) for st, p, b in reversed(self._states) if st == stamp), None)
-            # a state never seen within two ticks (or at the end) is written without it
-            if where is None and not final and tick.time - first.time < 2.5 * \
-                    self._settings.sample_period:
-                break
-            self._pending_rows.popleft()
-            self._write_row(first, where or (math.nan, math.nan))
-
-    def _write_row(self, tick: Tick, where):
-        s, r = tick.sample, tick.result
-
-        def num(name):
-            return float(getattr(r, name)) if r is not None else math.nan
-        self._record[1].writerow([
-            f'{tick.time:.6f}', where[0], where[1], s.d, s.eta, s.eta2, s.region, s.K_GL,
-            tick.roll, tick.law, tick.reason, num('solve_time'), num('objective'),
-            num('baseline_objective'), s.speed, num('step_time'), f'{s.stamp_ns * 1e-9:.6f}',
-            f'{tick.input_age:.6f}', f'{tick.latency:.6f}', f'{tick.tick_time:.6f}',
-            f'{tick.publish_time:.6f}', num('guidance_roll'),
-            int(r.iterations) if r is not None else -1])
 
     def take_status(self):
         """Return (ticks, mpc ticks, cross-track RMS [m]) since the last call, and reset."""
@@ -622,6 +587,7 @@ class MpcNode(LifecycleNode):
             'accelerator_fallback': '; '.join(f'{d.parameter}: {d.reason}' for d in
                                               getattr(controller, 'degraded', ())) or 'none',
             'lifecycle_state': self._lifecycle, 'inactive_ticks': self._inactive_ticks,
+            'trigger': self._settings.trigger, 'watchdog_ticks': self._watchdog_ticks,
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]
@@ -680,12 +646,7 @@ class MpcNode(LifecycleNode):
         if controller is not None:
             controller.close()
         if self._record is not None:
-            while self._pending_rows:
-                tick = self._pending_rows.popleft()
-                stamp = tick.sample.stamp_ns
-                where = next(((p, b) for st, p, b in self._states if st == stamp), None)
-                self._write_row(tick, where or (math.nan, math.nan))
-            self._record[0].close()
+            self._record.close()
             self._record = None
 
 

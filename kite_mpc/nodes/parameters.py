@@ -237,6 +237,15 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.publish_at_deadline', bool, '-',
          'publish every command at tick + mpc.solve_budget (constant delay and phase) '
          'instead of as soon as the step returns', change=LIVE),
+    Spec('mpc.trigger', str, '-',
+         'what starts a tick: timer (every sample_period) or guidance (the first fresh '
+         'guidance after each timer period, the timer then only a watchdog that sends '
+         'when none came: lowest latency, interval jitter up to the guidance period)',
+         choices=('timer', 'guidance'), change=START),
+    Spec('mpc.trigger_window', float, 's',
+         'trigger guidance: the tick waits this long into each period for fresh guidance, '
+         'then the watchdog ticks with the newest (must be < mpc.sample_period)', 0.001, 10.0,
+         change=START),
     Spec('mpc.state_timeout', float, 's',
          'newest guidance older than this (by its state stamp) is stale', 0.001, 60.0,
          change=LIVE),
@@ -329,6 +338,12 @@ def check_values(values: Mapping[str, object]) -> None:
                 'mpc.solve_budget',
                 f"{values['mpc.solve_budget']!r} s must be shorter than mpc.sample_period "
                 f"({values['mpc.sample_period']!r} s): the tick must publish within its period")
+    if 'mpc.trigger_window' in values and 'mpc.sample_period' in values:
+        if values['mpc.trigger_window'] >= values['mpc.sample_period']:
+            raise ParameterError(
+                'mpc.trigger_window',
+                f"{values['mpc.trigger_window']!r} s must be shorter than mpc.sample_period "
+                f"({values['mpc.sample_period']!r} s): one command per period")
     if 'mpc.stale_roll' in values and 'kite.psi_max' in values:
         if values['mpc.stale_roll'] > values['kite.psi_max']:
             raise ParameterError('mpc.stale_roll', f"{values['mpc.stale_roll']!r} rad exceeds "
@@ -388,6 +403,7 @@ NOT_PARAMETERS = {
     'MpcParams': {'switch_interval': 'process-wide GIL switch interval: every kite_mpc '
                                      'process sets it (runtime.SWITCH_INTERVAL)'},
     'KiteParams': {},
+    'EstimatorParams': {},
 }
 
 #: core field -> parameter name where they differ from '<group>.<field>'.
@@ -403,7 +419,6 @@ def kite_params(values):
     return _build(KiteParams, values, 'kite.')
 
 
-    'EstimatorParams': {},
 def resolve_data_file(name: str) -> str:
     """Return ``name`` as given if it exists, else the file of that name in share config."""
     if not name or os.path.isabs(name) or os.path.exists(name):
@@ -430,6 +445,12 @@ def guidance_params(values):
     return _build(GuidanceParams, values, 'guidance.')
 
 
+def estimator_params(values):
+    """Return the core EstimatorParams from the estimator.* parameters."""
+    from kite_mpc.estimator import EstimatorParams
+    return _build(EstimatorParams, values, 'estimator.')
+
+
 def plant_params(values):
     """Return the core PlantParams from the plant.* parameters and kite.tether_length."""
     from kite_mpc.plant import PlantParams
@@ -445,12 +466,6 @@ def mpc_params(values):
 @dataclass(frozen=True)
 class InputSettings:
     """How a node screens the messages it receives."""
-def estimator_params(values):
-    """Return the core EstimatorParams from the estimator.* parameters."""
-    from kite_mpc.estimator import EstimatorParams
-    return _build(EstimatorParams, values, 'estimator.')
-
-
 
     max_future_stamp: float   # [s] newest acceptable stamp ahead of the local clock
 
@@ -466,6 +481,8 @@ class MpcNodeSettings:
     stale_roll: float         # [rad] loiter roll magnitude (0 = wings level)
     publish_at_deadline: bool  # [-] publish at tick + solve_budget, not when ready
     record_file: str          # [-] CSV path, '' = off
+    trigger: str = 'timer'    # [-] timer | guidance (see mpc.trigger)
+    trigger_window: float = 0.03  # [s] trigger guidance: wait for guidance this long
 
 
 @dataclass(frozen=True)
@@ -484,14 +501,16 @@ def input_settings(values) -> InputSettings:
 
 def mpc_node_settings(values) -> MpcNodeSettings:
     """Return the MpcNodeSettings from the mpc.* timing parameters and record_file."""
-    check_values({k: values[k] for k in ('mpc.solve_budget', 'mpc.sample_period')})
+    check_values({k: values[k] for k in ('mpc.solve_budget', 'mpc.sample_period',
+                                         'mpc.trigger_window')})
     return MpcNodeSettings(sample_period=values['mpc.sample_period'],
                            solve_budget=values['mpc.solve_budget'],
                            state_timeout=values['mpc.state_timeout'],
                            stale_hold=values['mpc.stale_hold'],
                            stale_roll=values['mpc.stale_roll'],
                            publish_at_deadline=values['mpc.publish_at_deadline'],
-                           record_file=values['record_file'])
+                           record_file=values['record_file'], trigger=values['mpc.trigger'],
+                           trigger_window=values['mpc.trigger_window'])
 
 
 def visual_settings(values) -> VisualSettings:
