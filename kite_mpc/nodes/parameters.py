@@ -193,9 +193,9 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
          1e-12, 10.0),
     Spec('mpc.smoothing', float, '-', 'half-width of the C1 corners of the saturations in the '
-         'solver (notes §1.9)', 0.0, 1.0),
+         'solver (notes §1.9)', 1e-4, 0.99),
     Spec('mpc.terminal_margin', float, '-', 'tightening of x(T) in S1 inside the solver',
-         0.0, 1.0),
+         0.0, 0.49),
     Spec('mpc.terminal_tolerance', float, 'rad', 'accept |eta(T)| <= eta_bar(T) + this',
          0.0, 1.0),
     Spec('mpc.bound_tolerance', float, '-', 'accept |a_s + u| <= (1 + this) abar per node',
