@@ -65,9 +65,9 @@
       intervals: 20                 # [-] N
       rk4_substeps: 1               # [-] RK4 steps per interval
       solver: fatrop                # [-] fatrop | ipopt | sqpmethod
-      cost: lyapunov                # [-] lyapunov | quadratic | strict_lyapunov
-      cost_epsilon: 0.5             # [-] eps of V_eps (strict_lyapunov), in [0, 1]
-      cost_control_weight: 0.0      # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
+      cost: strict_lyapunov         # [-] lyapunov | quadratic | strict_lyapunov
+      cost_epsilon: 0.75            # [-] eps of V_eps (strict_lyapunov), in [0, 1]
+      cost_control_weight: 0.03     # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
       max_iterations: 50            # [-] solver iteration limit
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)

@@ -120,8 +120,8 @@ class MpcParams:
     solver: str = 'fatrop'             # [-] 'fatrop' | 'ipopt' | 'sqpmethod' (qrqp)
     cost: str = 'lyapunov'             # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
     #                                    'strict_lyapunov' (G = V_eps, L = -dV_eps/dt, notes §5)
-    cost_epsilon: float = 0.5          # [-] eps of V_eps (strict_lyapunov), in [0, 1]
-    cost_control_weight: float = 0.0   # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
+    cost_epsilon: float = 0.75         # [-] eps of V_eps (strict_lyapunov), in [0, 1]
+    cost_control_weight: float = 0.03  # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
     guidance_saturation: str = 'published'  # [-] K_GL in S2/S3 the model assumes
     #                                    (local_model.SATURATIONS; the guidance law's own)
     max_iterations: int = 50           # [-] solver iteration limit

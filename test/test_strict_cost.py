@@ -71,7 +71,7 @@ def test_strict_decay_is_minus_dv_eps_dt_along_k_gl(L0):
 
 
 @pytest.mark.parametrize('L0', [8.0, 12.0, 20.0])
-@pytest.mark.parametrize('eps', [0.25, 0.5, 1.0])
+@pytest.mark.parametrize('eps', [0.25, 0.5, 0.75, 1.0])
 def test_decrease_condition_holds_on_a_dense_s1_grid(L0, eps):
     # G = V_eps, L = L_eps, kappa = K_GL (straight path): dG/dt + L = 0 <= 0 on S1, L > 0
     # and V_eps > 0 away from the origin (401 x 401 points, |d| <= 20 L0)
@@ -215,7 +215,7 @@ def test_controller_reports_whether_its_pair_is_certified(strict_controller):
 def test_control_weight_leaves_k_gl_and_its_objective_unchanged():
     # (v^3 / L0) w (u / abar)^2 vanishes at u = 0: the u = 0 rollout (acceptance (d)'s
     # baseline) and the decrease condition under K_GL are those of L_eps alone
-    plain = KiteOcp(replace(MpcParams(), cost='strict_lyapunov'))
+    plain = KiteOcp(replace(MpcParams(), cost='strict_lyapunov', cost_control_weight=0.0))
     weighted = KiteOcp(replace(MpcParams(), cost='strict_lyapunov', cost_control_weight=2.0))
     par = plain.parameters(V, 12.0, LIFT, KITE.mass, KITE.psi_max)
     x0 = np.array([6.0, 0.2])
