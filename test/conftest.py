@@ -55,7 +55,7 @@ _NODE_TEST_INTERVALS = (20, 12)
 
 #: tries of an integration test: real processes on a shared 2-vCPU VM are stalled now and
 #: then (up to ~0.26 s seen); a real regression fails every try, a stall does not repeat
-INTEGRATION_RERUNS = 2
+INTEGRATION_RERUNS = 1
 
 
 def pytest_collection_modifyitems(config, items):

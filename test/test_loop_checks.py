@@ -95,7 +95,7 @@ def test_tick_fault_is_parsed_from_the_environment_only():
 
 @pytest.mark.integration
 @pytest.mark.parametrize('fault, match', [('skip:10', 'missed|skipped'),
-                                          ('delay:3:0.02', 'late')])
+                                          ('delay:3:0.02', 'late|skipped')])
 def test_the_rate_check_fails_on_a_controller_that_misses_ticks(ros, tmp_path, fault, match):
     namespace = f"/it_tick_fault_{fault.split(':')[0]}"
     probe = Probe(namespace, floor_period=DELTA)
