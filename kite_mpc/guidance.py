@@ -50,7 +50,7 @@ from kite_mpc.path import _cross, local_basis, PathTracker
 class GuidanceParams:
     """Tuning of the guidance law."""
 
-    lookahead: float = 15.0           # [m] L0: distance of R ahead of Q along the path
+    lookahead: float = 20.0           # [m] L0: distance of R ahead of Q along the path
     reacquire_distance: float = 10.0  # [m] |d| beyond which the projection searches globally
     min_speed: float = 1.0            # [m/s] below it the law is not evaluated (v -> 0 guard)
     saturation: str = 'published'     # [-] S2/S3: 'published' +-psi_max (eq. 7) | 'continuous'

@@ -118,7 +118,7 @@ class MpcParams:
     intervals: int = 20                # [-] N, shooting intervals (h = T / N)
     rk4_substeps: int = 1              # [-] RK4 steps per interval
     solver: str = 'fatrop'             # [-] 'fatrop' | 'ipopt' | 'sqpmethod' (qrqp)
-    cost: str = 'lyapunov'             # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
+    cost: str = 'strict_lyapunov'      # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
     #                                    'strict_lyapunov' (G = V_eps, L = -dV_eps/dt, notes §5)
     cost_epsilon: float = 0.75         # [-] eps of V_eps (strict_lyapunov), in [0, 1]
     cost_control_weight: float = 0.03  # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
@@ -128,10 +128,10 @@ class MpcParams:
     tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
     barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
     smoothing: float = 0.05            # [-] half-width of the C1 corners in the solver
-    terminal_margin: float = 0.01      # [-] tightening of x(T) in S1 inside the solver
-    terminal_tolerance: float = 0.0    # [rad] accept |eta(T)| <= eta_bar(T) + this
-    bound_tolerance: float = 0.02      # [-] accept |a_s + u| <= (1 + this) abar per node
-    jit: bool = False                  # [-] compile the NLP to C (cached on disk)
+    terminal_margin: float = 0.0       # [-] tightening of x(T) in S1 inside the solver
+    terminal_tolerance: float = 1e-3   # [rad] accept |eta(T)| <= eta_bar(T) + this
+    bound_tolerance: float = 0.05      # [-] accept |a_s + u| <= (1 + this) abar per node
+    jit: bool = True                   # [-] compile the NLP to C (cached on disk)
     jit_compiler: str = 'gcc'          # [-] C compiler for jit
     jit_flags: str = '-O1'             # [-] compiler flags for jit, space separated (cache key)
     cache_dir: str = ''                # [-] compiled-code cache ('' = ~/.cache/kite_mpc)
@@ -140,8 +140,8 @@ class MpcParams:
     switch_interval: float = 1e-4      # [s] sys.setswitchinterval set by the controller
     spin_wait: float = 2e-3            # [s] poll for the answer this long, then block (and the
     #                                    native worker's spin when armed, see kite_mpc.handoff)
-    native_handoff: bool = False       # [-] solve in a worker that never leaves C (handoff.py)
-    generated_solver: bool = False     # [-] fatrop + jit: the whole solver as generated C code
+    native_handoff: bool = True        # [-] solve in a worker that never leaves C (handoff.py)
+    generated_solver: bool = True      # [-] fatrop + jit: the whole solver as generated C code
     wake_ahead: bool = True            # [-] native worker: awake around the next periodic step
     weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
     weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2

@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 
 KITE = lm.KiteParams()
-GP = GuidanceParams()
+GP = GuidanceParams(lookahead=15.0)   # the L0 these property tests were designed for
 L0 = GP.lookahead
 R = 200.0
 EIGHT = make_path(PathParams(), R)

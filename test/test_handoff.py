@@ -160,7 +160,8 @@ def test_stop_ends_an_armed_or_sleeping_worker(jobs, cache):
 @pytest.mark.parametrize('code', ['plugin', 'generated'])
 def test_native_and_python_hand_offs_give_the_same_steps(code):
     """The same closed loop through both workers: bit for bit the same commands."""
-    solver = {'plugin': {}, 'generated': dict(jit=True, generated_solver=True)}[code]
+    solver = {'plugin': dict(generated_solver=False),
+              'generated': dict(jit=True, generated_solver=True)}[code]
 
     def fly(native):
         prm = replace(MpcParams(), intervals=10, native_handoff=native, **solver)

@@ -32,12 +32,12 @@ KITE = lm.KiteParams()
 L0 = 20.0            # [m] config/kite_mpc.yaml
 DELTA = 0.05         # [s]
 BUDGET = 2.0         # [s] generous: only the deadline tests are about time
-PARAMS = MpcParams()
+PARAMS = replace(MpcParams(), cost='lyapunov')   # the shipped MPC with the paper's cost pair
 
 
 @pytest.fixture(scope='module')
 def controller():
-    """Return the default MpcController (fatrop, no JIT), built once for the module."""
+    """Return the shipped MpcController with the paper's cost, built once for the module."""
     ctrl = MpcController(PARAMS, KITE, L0, DELTA)
     yield ctrl
     ctrl.close()
@@ -300,8 +300,8 @@ def test_hung_solver_is_late_and_the_next_steps_still_answer_in_time():
 
 
 def test_late_answer_of_the_real_solver_is_read_out_by_the_next_step_as_its_warm_start():
-    # the worker runs only ocp.run; the caller loads and unloads the solver's buffers
-    ctrl = MpcController(PARAMS, KITE, L0, DELTA)
+    # the Python worker runs only ocp.run; the caller loads and unloads the solver's buffers
+    ctrl = MpcController(replace(PARAMS, native_handoff=False), KITE, L0, DELTA)
     ocp, loaded = ctrl.ocp, []
     real_run, real_load = ocp.run, ocp.load
     ocp.run = lambda: (time.sleep(0.1), real_run())

@@ -227,3 +227,45 @@ def test_shipped_path_is_flyable_by_the_shipped_kite(shipped):
     from kite_mpc.path import check_flyable, make_path
     path = make_path(params.path_params(shipped), shipped['kite.tether_length'])
     check_flyable(path, params.kite_params(shipped))
+
+
+_CORE = [('kite_mpc.local_model', 'KiteParams', 'kite.'), ('kite_mpc.path', 'PathParams', 'path.'),
+         ('kite_mpc.guidance', 'GuidanceParams', 'guidance.'),
+         ('kite_mpc.plant', 'PlantParams', 'plant.'), ('kite_mpc.mpc', 'MpcParams', 'mpc.'),
+         ('kite_mpc.estimator', 'EstimatorParams', 'estimator.')]
+
+
+def _core_fields(module, cls, prefix):
+    """Yield (field, parameter name) of a core dataclass that are ROS parameters."""
+    import importlib
+    klass = getattr(importlib.import_module(module), cls)
+    rename = params.RENAMES.get(cls, {})
+    for f in fields(klass):
+        if f.name not in params.NOT_PARAMETERS.get(cls, {}):
+            yield klass, f, rename.get(f.name, prefix + f.name)
+
+
+@pytest.mark.parametrize('module, cls, prefix', _CORE)
+def test_core_defaults_are_the_shipped_yaml(shipped, module, cls, prefix):
+    """One source of defaults: a core object built with no arguments flies what ships."""
+    differ = {name: (f.default, shipped[name]) for klass, f, name in
+              _core_fields(module, cls, prefix) if f.default != shipped[name]}
+    assert not differ, f'{cls} defaults differ from config/kite_mpc.yaml: {differ}'
+
+
+@pytest.mark.parametrize('module, cls, prefix', _CORE)
+def test_every_value_of_the_range_table_is_accepted_by_the_core(shipped, module, cls, prefix):
+    """One range table: the core accepts each parameter's declared bounds (and choices)."""
+    from dataclasses import replace
+    for klass, f, name in _core_fields(module, cls, prefix):
+        spec = params.SPEC_BY_NAME[name]
+        base = klass(**{g.name: shipped[n] for _, g, n in _core_fields(module, cls, prefix)
+                        if n in shipped})
+        values = [v for v in (spec.low, spec.high) if v is not None] + list(spec.choices)
+        for value in values:
+            value = spec.kind(value)
+            try:
+                replace(base, **{f.name: value})
+            except ValueError as exc:
+                pytest.fail(f'{name} = {value!r} is in the range table but {cls} refuses it: '
+                            f'{exc}')

@@ -40,8 +40,8 @@ WIDTH = MpcParams().smoothing
 
 @pytest.fixture(scope='module')
 def ocp():
-    """Return the default OCP (fatrop, no JIT), built once for the module."""
-    return KiteOcp(MpcParams())
+    """Return the shipped OCP with the paper's cost pair, built once for the module."""
+    return KiteOcp(replace(MpcParams(), cost='lyapunov'))
 
 
 def grid(n_d=41, n_eta=181, speeds=(12.0, 25.0, 38.0), lookaheads=(8.0, 20.0, 60.0)):
@@ -430,7 +430,7 @@ def test_compiled_solver_is_cached_on_disk_and_matches_the_interpreted_one(
         tmp_path, monkeypatch):
     # short compile: a 2-interval problem at -O0
     prm = replace(MpcParams(), intervals=2, horizon=0.4, jit=True, jit_flags='-O0',
-                  cache_dir=str(tmp_path))
+                  cache_dir=str(tmp_path), generated_solver=False)   # CasADi's plugin + jit
     # the build never changes the process-wide cwd (a node's other threads share it)
     cwd, calls = os.getcwd(), []
     monkeypatch.setattr(os, 'chdir', lambda path: calls.append(path))
@@ -466,7 +466,7 @@ def test_compiled_solver_is_cached_on_disk_and_matches_the_interpreted_one(
 
 def test_missing_compiler_degrades_to_plain_casadi_and_says_why(tmp_path):
     prm = replace(MpcParams(), intervals=2, jit=True, jit_compiler='no-such-cc',
-                  cache_dir=str(tmp_path))
+                  cache_dir=str(tmp_path), generated_solver=False)
     ocp = KiteOcp(prm)
     (item,) = ocp.degraded
     assert item.parameter == 'mpc.jit' and 'no-such-cc' in item.reason, item
@@ -551,7 +551,8 @@ def test_generated_code_laid_out_otherwise_degrades_to_the_plugin(tmp_path, monk
 
 
 def test_generated_solver_is_fatrop_with_jit_only():
-    assert KiteOcp(replace(MpcParams(), intervals=2, generated_solver=True)).solver_code \
+    assert KiteOcp(replace(MpcParams(), intervals=2, jit=False,
+                           generated_solver=True)).solver_code \
         == 'plugin'                                   # interpreted: CasADi's plugin
     assert KiteOcp(replace(MpcParams(), intervals=2, solver='ipopt',
                            generated_solver=True)).solver_code == 'plugin'

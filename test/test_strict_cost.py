@@ -180,7 +180,7 @@ def test_strict_mpc_never_worse_than_k_gl_by_its_own_cost(strict_controller):
 
 def test_strict_mpc_closes_an_offset_faster_than_the_papers_cost(strict_controller):
     # eta2 = 0, d = 2 m: the paper's L vanishes, L_eps does not
-    paper = MpcController(MpcParams(), KITE, 12.0, 0.05)
+    paper = MpcController(replace(MpcParams(), cost='lyapunov'), KITE, 12.0, 0.05)
     try:
         out = {}
         for name, ctrl in (('paper', paper), ('strict', strict_controller)):

@@ -27,7 +27,7 @@ The system configuration (:class:`Setup`) is read from the package's
 judges what ``ros2 run kite_mpc controller`` flies.
 """
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 import functools
 import math
 import os
@@ -90,58 +90,40 @@ def default_config_file():
     return str(candidate) if candidate.is_file() else ''
 
 
-def _yaml_sections(config_file):
-    if not config_file:
-        return {}
-    import yaml
-    with open(config_file, 'r', encoding='utf-8') as handle:
-        doc = yaml.safe_load(handle) or {}
-    section = doc.get('/**', {}).get('ros__parameters', {}) if isinstance(doc, dict) else {}
-    return section if isinstance(section, dict) else {}
-
-
-def _fill(cls, values, **extra):
-    """Build dataclass ``cls`` from the keys of ``values`` that are its fields."""
-    names = {f.name: f for f in fields(cls)}
-    kwargs = {k: v for k, v in (values or {}).items() if k in names}
-    for k, v in list(kwargs.items()):
-        default = names[k].default
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-            kwargs[k] = float(v)
-    kwargs.update(extra)
-    return cls(**kwargs)
-
-
 def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                command_delay=0.0):
     """
     Return the :class:`Setup` of ``config_file`` (default: the nodes' kite_mpc.yaml).
 
-    Sections kite, path, guidance, plant and mpc fill KiteParams, PathParams,
-    GuidanceParams, PlantParams (fidelity 'paper') and MpcParams field by field;
+    Read by the nodes' loader (``kite_mpc.nodes.parameters``): the shipped YAML, then what
+    ``config_file`` sets; sections kite, path, guidance, plant, mpc and estimator fill the
+    core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then).
     ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s] see :class:`Setup`.
     """
-    config_file = default_config_file() if config_file is None else config_file
-    sec = _yaml_sections(config_file)
-    kite = _fill(KiteParams, sec.get('kite'))
-    tether = float(sec.get('kite', {}).get('tether_length', PlantParams.tether_length))
-    path = _fill(PathParams, sec.get('path'))
-    guidance = _fill(GuidanceParams, sec.get('guidance'))
-    plant = _fill(PlantParams, sec.get('plant'), tether_length=tether, fidelity='paper')
+    from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
+    shipped = default_config_file()
+    config_file = shipped if config_file is None else config_file
+    # a partial config changes only what it names: the rest is the shipped YAML
+    values = params.load_yaml_values(shipped) if shipped else {}
+    if config_file and config_file != shipped:
+        values.update(params.load_yaml_values(config_file))
+    kite = params.kite_params(values)
+    path = params.path_params(values)
+    guidance = params.guidance_params(values)
+    plant = replace(params.plant_params(values), fidelity='paper')
+    tether = plant.tether_length
     realistic = replace(plant, fidelity='realistic')
-    mpc_yaml = dict(sec.get('mpc', {}))
     try:
-        from kite_mpc.mpc import MpcParams
-        mpc = _fill(MpcParams, mpc_yaml, guidance_saturation=guidance.saturation)
+        mpc = params.mpc_params(values)
     except ImportError:
         mpc = None
-    sample_period = float(mpc_yaml.get('sample_period', 0.05))
+    sample_period = float(values.get('mpc.sample_period', 0.05))
     if budget is None:
-        budget = float(mpc_yaml.get('solve_budget', getattr(mpc, 'solve_budget', 0.03)))
-    estimator = _fill(EstimatorParams, sec.get('estimator'))
+        budget = float(values.get('mpc.solve_budget', getattr(mpc, 'solve_budget', 0.03)))
+    estimator = params.estimator_params(values)
     return Setup(kite=kite, tether_length=tether, path=path, guidance=guidance, plant=plant,
                  realistic=realistic, mpc=mpc, sample_period=sample_period,
                  budget=float(budget),
