@@ -401,6 +401,11 @@ class MpcNode(LifecycleNode):
         if self._settings.trigger == 'timer':
             self._on_tick()
             return
+        if not self._period_done and self._active:
+            # the closing period got no command (its watchdog was late or re-aligned under
+            # a stall): send it now, before the next period opens
+            self._watchdog_ticks += 1
+            self._on_tick()
         self._period_done = False
         if self._watchdog is None and self._watchdog_start is None:
             # the watchdog runs mpc.trigger_window after this timer's grid point
