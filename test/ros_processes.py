@@ -273,67 +273,36 @@ class Probe:
             time.sleep(period)
         return predicate()
 
+    def _service(self, node, service):
+        """Return the full name of ``service`` of ``<namespace>/<node>``."""
+        return f"{self.namespace.rstrip('/')}/{node}/{service}"
+
     def set_parameters(self, node, values, timeout=20.0, atomically=False):
         """Set parameters of ``<namespace>/<node>``; return [(successful, reason)]."""
         from rcl_interfaces.srv import SetParameters, SetParametersAtomically
         from rclpy.parameter import Parameter
         srv, name = ((SetParametersAtomically, 'set_parameters_atomically') if atomically
                      else (SetParameters, 'set_parameters'))
-        client = self.node.create_client(srv, f"{self.namespace.rstrip('/')}/{node}/{name}")
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'no parameter service of {node}')
-            request = srv.Request(
-                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-            future = client.call_async(request)
-            end = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.02)
-            if not future.done():
-                raise TimeoutError(f'set_parameters of {node} did not answer')
-            answer = future.result()
-            results = [answer.result] if atomically else answer.results
-            return [(r.successful, r.reason) for r in results]
-        finally:
-            self.node.destroy_client(client)
+        request = srv.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        answer = self._call(srv, self._service(node, name), request, timeout)
+        results = [answer.result] if atomically else answer.results
+        return [(r.successful, r.reason) for r in results]
 
     def get_parameters(self, node, names, timeout=20.0):
         """Return {name: value} of parameters of ``<namespace>/<node>``."""
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
-        client = self.node.create_client(
-            GetParameters, f"{self.namespace.rstrip('/')}/{node}/get_parameters")
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'no parameter service of {node}')
-            future = client.call_async(GetParameters.Request(names=list(names)))
-            end = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.02)
-            if not future.done():
-                raise TimeoutError(f'get_parameters of {node} did not answer')
-            return {n: parameter_value_to_python(v)
-                    for n, v in zip(names, future.result().values)}
-        finally:
-            self.node.destroy_client(client)
+        answer = self._call(GetParameters, self._service(node, 'get_parameters'),
+                            GetParameters.Request(names=list(names)), timeout)
+        return {n: parameter_value_to_python(v) for n, v in zip(names, answer.values)}
 
     def describe_parameters(self, node, names, timeout=20.0):
         """Return the ParameterDescriptors of ``names`` served by ``<namespace>/<node>``."""
         from rcl_interfaces.srv import DescribeParameters
-        client = self.node.create_client(
-            DescribeParameters, f"{self.namespace.rstrip('/')}/{node}/describe_parameters")
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'no parameter service of {node}')
-            future = client.call_async(DescribeParameters.Request(names=list(names)))
-            end = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < end:
-                time.sleep(0.02)
-            if not future.done():
-                raise TimeoutError(f'describe_parameters of {node} did not answer')
-            return {d.name: d for d in future.result().descriptors}
-        finally:
-            self.node.destroy_client(client)
+        answer = self._call(DescribeParameters, self._service(node, 'describe_parameters'),
+                            DescribeParameters.Request(names=list(names)), timeout)
+        return {d.name: d for d in answer.descriptors}
 
     def stop_floor(self):
         """Stop the floor timer (what it sent so far stays recorded)."""
@@ -362,14 +331,14 @@ class Probe:
         from lifecycle_msgs.srv import ChangeState
         request = ChangeState.Request()
         request.transition.id = getattr(Transition, f'TRANSITION_{transition.upper()}')
-        return self._call(ChangeState, f"{self.namespace.rstrip('/')}/{node}/change_state",
-                          request, timeout).success
+        return self._call(ChangeState, self._service(node, 'change_state'), request,
+                          timeout).success
 
     def lifecycle_state(self, node, timeout=10.0):
         """Return the label of the lifecycle state of ``node`` ('active', 'inactive', ...)."""
         from lifecycle_msgs.srv import GetState
-        return self._call(GetState, f"{self.namespace.rstrip('/')}/{node}/get_state",
-                          GetState.Request(), timeout).current_state.label
+        return self._call(GetState, self._service(node, 'get_state'), GetState.Request(),
+                          timeout).current_state.label
 
     def arm(self, node='mpc'):
         """Configure and activate a lifecycle node (what a real kite's operator does)."""

@@ -53,11 +53,30 @@ def test_controller_runs_for_run_duration_then_exits_0(ros, tmp_path):
     assert len(record.read_text().splitlines()) > 1
 
 
-def test_controller_with_an_external_kite_steers_the_state_it_is_given(ros):
-    """external_kite: no plant in the process; it follows the kite_state published here."""
+def _drive_external_kite(probe, qos, commands=20, timeout=60.0):
+    """
+    Be the kite driver: publish kite_state with ``qos`` until ``commands`` roll_cmd came.
+
+    The kite crosses the figure-of-eight's centre 5 deg above it, flying east; return its
+    elevation [rad].
+    """
     import math
     import time
 
+    from kite_mpc.nodes import messages as msgs
+    clock = probe.node.get_clock()
+    publisher = probe.node.create_publisher(msgs.JointState, 'kite_state', qos)
+    phi, beta, phi_dot = 0.0, math.radians(31.0), 25.0 / (200.0 * math.cos(0.54))
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and len(probe.roll) < commands:
+        publisher.publish(msgs.kite_state_message(clock.now().nanoseconds, phi, beta,
+                                                  phi_dot, 0.0))
+        time.sleep(0.02)
+    return beta
+
+
+def test_controller_with_an_external_kite_steers_the_state_it_is_given(ros):
+    """external_kite: no plant in the process; it follows the kite_state published here."""
     from ros_processes import Probe, RosProcess
 
     from kite_mpc.nodes import messages as msgs
@@ -66,16 +85,7 @@ def test_controller_with_an_external_kite_steers_the_state_it_is_given(ros):
     process = RosProcess('controller', namespace, {'external_kite': True})
     try:
         probe.arm()   # an external kite is armed explicitly (lifecycle)
-        clock = probe.node.get_clock()
-        publisher = probe.node.create_publisher(msgs.JointState, 'kite_state',
-                                                msgs.CONTROL_QOS)
-        # a kite crossing the figure-of-eight's centre, 5 deg above it, flying east
-        phi, beta, phi_dot = 0.0, math.radians(31.0), 25.0 / (200.0 * math.cos(0.54))
-        end = time.monotonic() + 60.0
-        while time.monotonic() < end and len(probe.roll) < 20:
-            publisher.publish(msgs.kite_state_message(clock.now().nanoseconds, phi, beta,
-                                                      phi_dot, 0.0))
-            time.sleep(0.02)
+        beta = _drive_external_kite(probe, msgs.CONTROL_QOS)
         assert len(probe.roll) >= 20, process.output()
         assert not probe.states or all(abs(s.beta - beta) < 1e-12 for _, s in probe.states), \
             'a plant is running although the kite is external'
@@ -119,27 +129,14 @@ def test_accelerators_that_cannot_be_made_ready_leave_the_controller_flying(ros,
 
 def test_a_best_effort_kite_driver_is_heard(ros):
     """A driver publishing kite_state with qos_profile_sensor_data gets roll_cmd back."""
-    import math
-    import time
-
     from rclpy.qos import qos_profile_sensor_data
     from ros_processes import Probe, RosProcess
-
-    from kite_mpc.nodes import messages as msgs
     namespace = '/it_best_effort'
     probe = Probe(namespace)
     process = RosProcess('controller', namespace, {'external_kite': True})
     try:
         probe.arm()   # an external kite is armed explicitly (lifecycle)
-        clock = probe.node.get_clock()
-        publisher = probe.node.create_publisher(msgs.JointState, 'kite_state',
-                                                qos_profile_sensor_data)
-        phi, beta, phi_dot = 0.0, math.radians(31.0), 25.0 / (200.0 * math.cos(0.54))
-        end = time.monotonic() + 60.0
-        while time.monotonic() < end and len(probe.roll) < 20:
-            publisher.publish(msgs.kite_state_message(clock.now().nanoseconds, phi, beta,
-                                                      phi_dot, 0.0))
-            time.sleep(0.02)
+        _drive_external_kite(probe, qos_profile_sensor_data)
         assert len(probe.roll) >= 20, process.output()[-3000:]
         assert probe.guidance and abs(probe.guidance[-1][1].d) > 5.0
         assert 'incompatible QoS' not in process.output()
