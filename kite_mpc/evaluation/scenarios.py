@@ -66,7 +66,7 @@ class Setup:
     fixed_l1: float = 30.0            # [m] L1 of the fixed-L1 guidance
     command_delay: float = 0.0        # [s] from the sample to the command taking effect
     #                                   (0: the paper's sampled-data loop; the ROS mpc
-    #                                   node publishes at tick + budget)
+    #                                   node publishes when accepted, ~17 ms after the state)
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
