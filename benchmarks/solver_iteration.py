@@ -51,7 +51,8 @@ def time_functions(ctrl, prm, calls=3000):
     The functions are taken from CasADi's plugin on the same compiled NLP (a generated
     solver has them inside its own C code, the same code, not callable one by one).
     """
-    from kite_mpc.ocp import _Buffered, KiteOcp
+    from kite_mpc.ocp import KiteOcp
+    from kite_mpc.solvers import Buffered as _Buffered
     ocp, out = ctrl.ocp, {}
     plugin = ocp if ocp.solver_code == 'plugin' else KiteOcp(replace(prm,
                                                                      generated_solver=False))

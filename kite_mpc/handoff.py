@@ -30,11 +30,11 @@ per interval; ``wake_ahead``): an arm that finds it spinning costs the caller no
 call (the futex wake of a sleeping worker took 25-100 us of every step here,
 ``benchmarks/step_phases.py``).
 
-The evaluation is ``casadi::_function_buffer_eval`` (the C++ function behind
-``Function.buffer()``'s trigger), looked up in the libcasadi the casadi extension has
-loaded, on the buffer's own pointer: the same call as the trigger, without Python.
-The C++ source ships with the package and is compiled once with the configured
-compiler into the compiled-code cache (``ocp.compile_cached``), never inside a tick.
+The evaluation is CasADi's own buffer evaluation, looked up in the libcasadi already
+loaded (:func:`kite_mpc.casadi_internals.function_buffer_eval`, the one use of a CasADi
+internal here), on the buffer's own pointer: the same call as the trigger, without
+Python.  The C++ source ships with the package and is compiled once with the configured
+compiler into the compiled-code cache (:mod:`kite_mpc.codegen`), never inside a tick.
 Only one job is in flight at a time; a job still running when the caller gives up keeps
 the worker busy until it ends (``busy``), exactly like the Python worker.
 """
@@ -43,14 +43,11 @@ import ctypes
 from pathlib import Path
 import threading
 
-import casadi.casadi as _casadi_module
-
-from kite_mpc.ocp import compile_cached
+from kite_mpc import casadi_internals
+from kite_mpc.codegen import compile_cached
 
 #: the shipped source of the worker
 SOURCE = Path(__file__).with_name('handoff.cpp')
-#: casadi::_function_buffer_eval(void*), Itanium C++ ABI (gcc, clang)
-EVAL_SYMBOL = '_ZN6casadi21_function_buffer_evalEPv'
 #: states of handoff.cpp
 IDLE, ARMED, JOB, RUNNING, DONE, STOP = range(6)
 
@@ -94,25 +91,6 @@ def load_library(cache_dir, compiler, flags):
         return _LIBRARIES[lib_path]
 
 
-def function_buffer_eval():
-    """Return the address of casadi::_function_buffer_eval in the loaded libcasadi."""
-    # dlsym on the extension's handle searches the libraries it depends on: this is the
-    # libcasadi already in the process, never a second copy of it
-    ext = ctypes.CDLL(_casadi_module._casadi.__file__)
-    try:
-        return ctypes.cast(getattr(ext, EVAL_SYMBOL), ctypes.c_void_p).value
-    except AttributeError as exc:
-        raise RuntimeError(f'native hand-off: {EVAL_SYMBOL} not found in libcasadi; '
-                           'set native_handoff false') from exc
-
-
-def buffer_address(function_buffer):
-    """Return the C pointer of a casadi.FunctionBuffer (what the trigger passes on)."""
-    get = ctypes.pythonapi.PyCapsule_GetPointer
-    get.argtypes, get.restype = [ctypes.py_object, ctypes.c_char_p], ctypes.c_void_p
-    return get(function_buffer._self(), None)
-
-
 class NativeHandoff:
     """
     A worker thread that runs ``eval(buffer)`` in C, one job at a time.
@@ -153,7 +131,8 @@ class NativeHandoff:
         running when the owner is dropped never writes into freed memory.
         """
         lib = load_library(cache_dir, compiler, flags)
-        return cls(lib, function_buffer_eval(), buffer_address(function_buffer), arm_spin,
+        return cls(lib, casadi_internals.function_buffer_eval(),
+                   casadi_internals.buffer_address(function_buffer), arm_spin,
                    keep=(function_buffer, keep), wake_ahead=wake_ahead)
 
     def arm(self):

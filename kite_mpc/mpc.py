@@ -47,45 +47,15 @@ the steps that passed).  ``__init__`` lowers ``sys.setswitchinterval`` (process-
 from dataclasses import dataclass
 import enum
 import math
-import os
-import queue
 import sys
 import threading
 import time
 
 import numpy as np
 
-from kite_mpc import local_model as lm
-from kite_mpc.ocp import (chord_terms, COSTS, Degraded, degraded_reason, KiteOcp,
-                          model_guidance_accel, OcpRequest, SOLVERS)
-
-
-#: gives the CPU (and the GIL) away for a moment
-_yield = getattr(os, 'sched_yield', lambda: time.sleep(0.0))
-
-
-def roll_from_accel(accel, lift, mass, psi_max):
-    """
-    Return psi = arcsin(m a / F_lift) within [-psi_max, psi_max] (eqs. 1, 3), for floats.
-
-    ``local_model.roll_from_accel`` for floats, bit for bit (numpy's sin and arcsin, the
-    clip in plain Python: it runs twice per tick, the array version costs ~40 us); a NaN
-    acceleration gives -psi_max there and here alike.
-    """
-    s = float(np.sin(psi_max))
-    r = mass * accel / lift
-    return float(np.arcsin(min(s, max(-s, r)) if r == r else -s))
-
-
-def wrap_angle(a):
-    """
-    Return ``local_model.wrap_angle`` of one float, bit for bit, without numpy.
-
-    Python's float ``%`` and numpy's ``mod`` are the same operation (fmod, then the
-    divisor's sign); one numpy call on a scalar costs more than the whole of this.
-    """
-    w = (a + math.pi) % (2.0 * math.pi) - math.pi
-    return math.pi if w == -math.pi else w
+from kite_mpc import local_model as lm, workers
+from kite_mpc.local_model import roll_from_accel, wrap_angle
+from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, SOLVERS
 
 
 class FallbackReason(str, enum.Enum):
@@ -197,157 +167,6 @@ class MpcResult:
     controls: np.ndarray            # [m/s^2] (N,) u of what went out (zeros for guidance)
 
 
-class _JobRecord:
-    """What the caller keeps of one solve handed to a worker (either kind of worker)."""
-
-    __slots__ = ('request', 'step_index', 'epoch', 'collect', 'raw', 'solution', 'error',
-                 'solve_time')
-
-    def __init__(self, request, step_index, epoch, collect):
-        self.request = request
-        self.step_index = step_index
-        self.epoch = epoch
-        self.collect = collect      # raw answer -> OcpSolution, run by the caller
-        self.raw = None
-        self.solution = None
-        self.error = None
-        self.solve_time = math.nan
-
-
-class _Job(_JobRecord):
-    """
-    One solve handed to the worker thread.
-
-    The worker calls ``run()`` only; the caller turns its return value into the
-    OcpSolution with ``collect(raw)`` once the job is finished (:meth:`MpcController._harvest`),
-    so that the worker does no Python work the caller would wait for.  ``_signal`` is a
-    plain lock held from creation until the worker is done: the caller first polls
-    ``finished`` (yielding the CPU, not holding the GIL) for up to ``spin`` seconds, then
-    blocks on the lock; a blocked thread on an idle virtual CPU can take 0.1-1 ms to wake.
-    """
-
-    __slots__ = ('run', 'finished', '_signal')
-
-    def __init__(self, request, step_index, epoch, run, collect):
-        super().__init__(request, step_index, epoch, collect)
-        self.run = run
-        self.finished = False
-        self._signal = threading.Lock()
-        self._signal.acquire()
-
-    def finish(self):
-        """Mark the job done and wake the waiting caller (worker thread)."""
-        self.finished = True
-        self._signal.release()
-
-    def wait(self, timeout, spin=0.0):
-        """Return True if the job is done within ``timeout`` [s] (caller thread)."""
-        start = now = time.perf_counter()
-        end = start + min(spin, timeout)
-        while not self.finished and now < end:
-            _yield()                 # releases the GIL: the worker's last lines need it
-            now = time.perf_counter()
-        if self.finished:
-            return True
-        remaining = start + timeout - now
-        if remaining > 0.0:
-            return self._signal.acquire(timeout=remaining) or self.finished
-        return self._signal.acquire(blocking=False) or self.finished
-
-
-class _NativeJob(_JobRecord):
-    """
-    One solve handed to the native worker (:class:`kite_mpc.handoff.NativeHandoff`).
-
-    The interface of :class:`_Job`; ``finished``, ``solve_time`` and ``error`` come from
-    the worker's state, which describes this job until the next one is submitted (only
-    after this one has been harvested).
-    """
-
-    __slots__ = ('_handoff', '_done')
-
-    def __init__(self, request, step_index, epoch, handoff, collect):
-        super().__init__(request, step_index, epoch, collect)
-        self._handoff = handoff
-        self._done = False
-
-    @property
-    def finished(self):
-        """Return True once the worker is done with this job."""
-        if not self._done and not self._handoff.busy:
-            self.finish()
-        return self._done
-
-    def finish(self, error=None):
-        """Record the worker's timing and outcome of this job (or ``error``)."""
-        start, end, raised = self._handoff.last()
-        self.solve_time = end - start
-        if error is None and raised:
-            error = RuntimeError('the solver raised a C++ exception (native hand-off)')
-        self.error = error
-        self._done = True
-
-    def wait(self, timeout, spin=0.0):
-        """Return True if the job is done within ``timeout`` [s] (caller thread)."""
-        if self.finished:
-            return True
-        self._handoff.wait(timeout, spin)    # in C, without the GIL
-        return self.finished
-
-
-class _NativeWorker:
-    """The solver thread in C (kite_mpc.handoff): armed at the start of every step."""
-
-    def __init__(self, ocp, params):
-        from kite_mpc.handoff import NativeHandoff   # compiles the worker on a cache miss
-        self.handoff = NativeHandoff.for_buffer(
-            ocp.solve_buffer, params.spin_wait, ocp.cache_dir, params.jit_compiler,
-            params.jit_flags, keep=ocp, wake_ahead=params.wake_ahead)
-
-    def arm(self):
-        self.handoff.arm()
-
-    def submit(self, job):
-        if not self.handoff.submit():          # never: a step submits only when idle
-            job.finish(RuntimeError('native hand-off refused the job (worker busy)'))
-
-    def stop(self):
-        self.handoff.stop(timeout=0.0)
-
-    def join(self, timeout=None):
-        self.handoff.stop(timeout)
-
-
-class _Worker(threading.Thread):
-    """The solver thread: takes jobs one at a time, never more than one in flight."""
-
-    def __init__(self):
-        super().__init__(name='kite_mpc_solver', daemon=True)
-        self._jobs = queue.SimpleQueue()
-
-    def arm(self):
-        """Nothing to prepare: the thread wakes when the job comes."""
-
-    def submit(self, job):
-        self._jobs.put(job)
-
-    def stop(self):
-        self._jobs.put(None)
-
-    def run(self):
-        while True:
-            job = self._jobs.get()
-            if job is None:
-                return
-            t = time.perf_counter()
-            try:
-                job.raw = job.run()
-            except BaseException as exc:   # noqa: B902 - reported to the caller as EXCEPTION
-                job.error = exc
-            job.solve_time = time.perf_counter() - t
-            job.finish()
-
-
 class MpcController:
     """
     The MPC step: guidance baseline, warm-started solve within a budget, acceptance.
@@ -371,15 +190,8 @@ class MpcController:
         self._solve_fn = solve_fn
         #: accelerators asked for that could not be made ready (the portable path runs)
         self.degraded = list(self.ocp.degraded)
-        self._worker = None
-        if solve_fn is None and params.native_handoff:
-            try:
-                self._worker = _NativeWorker(self.ocp, params)
-            except Exception as exc:   # noqa: B902 - any failure: the Python worker
-                self.degraded.append(Degraded('mpc.native_handoff', degraded_reason(exc)))
-        if self._worker is None:
-            self._worker = _Worker()
-            self._worker.start()
+        self._worker, degraded = workers.start_worker(self.ocp, params, native=solve_fn is None)
+        self.degraded += degraded
         self._zeros = np.zeros(self.intervals)
         self._lock = threading.Lock()
         self._job = None                 # the last job handed to the worker, until harvested
@@ -399,7 +211,7 @@ class MpcController:
     @property
     def handoff(self):
         """Return how solves reach the worker: 'native' (kite_mpc.handoff) or 'python'."""
-        return 'native' if isinstance(self._worker, _NativeWorker) else 'python'
+        return self._worker.kind
 
     @property
     def solver_code(self):
@@ -498,9 +310,9 @@ class MpcController:
         if not usable_path:
             kappa = self._zeros        # for the fallback's prediction only
         # the model's K_GL at x0 (eq. 11 at the curved eta) and the offset to the law's
-        a_model = model_guidance_accel(x0[0], x0[1], speed, L0, lift, kite.mass, kite.psi_max,
-                                       chord_terms(kappa[0] * L0),
-                                       self.params.guidance_saturation)
+        a_model = lm.guidance_accel(float(x0[0]), float(x0[1]), speed, L0, lift, kite.mass,
+                                    kite.psi_max, self.params.guidance_saturation,
+                                    lm.chord_terms(float(kappa[0]) * L0))
         accel_g, offset = a_model, 0.0
         if guidance_accel is not None:
             accel_g = guidance_accel
@@ -554,18 +366,13 @@ class MpcController:
         return self._accept(job, x0, par, baseline, roll_g, fallback, t0)
 
     def _submit(self, request, step_index, epoch):
-        """Hand one solve to the worker; the worker only runs C code (see _Job)."""
+        """Hand one solve to the worker; the worker only runs C code (kite_mpc.workers)."""
         if self._solve_fn is None:
-            ocp = self.ocp
-            ocp.load(request)       # the buffers are free: the last job was harvested
-            if isinstance(self._worker, _NativeWorker):
-                job = _NativeJob(request, step_index, epoch, self._worker.handoff,
-                                 lambda raw: ocp.unload())
-            else:
-                job = _Job(request, step_index, epoch, ocp.run, lambda raw: ocp.unload())
+            self.ocp.load(request)  # the buffers are free: the last job was harvested
+            job = self._worker.job(request, step_index, epoch, self.ocp)
         else:
             fn = self._solve_fn
-            job = _Job(request, step_index, epoch, lambda: fn(request), lambda raw: raw)
+            job = workers.Job(request, step_index, epoch, lambda: fn(request), lambda raw: raw)
         self._job = job
         self._worker.submit(job)
         return job
@@ -667,7 +474,7 @@ class MpcController:
             if guidance_accel is not None:
                 accel = float(guidance_accel)
             else:
-                accel = float(lm.guidance_accel(float(d), float(lm.wrap_angle(eta2)),
+                accel = float(lm.guidance_accel(float(d), float(wrap_angle(float(eta2))),
                                                 float(speed), self.lookahead, float(lift),
                                                 kite.mass, kite.psi_max,
                                                 self.params.guidance_saturation))

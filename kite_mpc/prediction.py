@@ -17,15 +17,14 @@ Where the kite will be: the MPC's predicted (d, eta2) over the horizon put on th
 
 The OCP predicts the cross-track distance d and the heading error eta2 relative to a
 path point that moves along the path; its arc length advances at the Frenet rate
-ds/dt = v cos(eta2) / (1 - kappa d) (kappa > 0 turning left, d > 0 left of the path).
+ds/dt = v cos(eta2) / (1 - kappa d) (``local_model.frenet_rate``, as in the OCP).
 Each predicted point is the path point at that arc length offset by d along the normal
 geodesic (SpherePath.offset_point). Used for ``mpc_prediction`` (rviz, Foxglove, bags).
 """
 
 import numpy as np
 
-#: smallest 1 - kappa d used in the Frenet rate (a point far inside a tight turn)
-_MIN_FRENET_SCALE = 0.2
+from kite_mpc.local_model import frenet_rate
 
 
 def predicted_positions(path, s_q, predicted, speed, step, curvature=0.0):
@@ -45,7 +44,7 @@ def predicted_positions(path, s_q, predicted, speed, step, curvature=0.0):
     kappa = np.broadcast_to(np.asarray(curvature, dtype=float).reshape(-1), (x.shape[0] - 1,)) \
         if x.shape[0] > 1 else np.zeros(0)
     kappa = np.append(kappa, kappa[-1:]) if kappa.size else np.zeros(1)
-    rate = speed * np.cos(eta2) / np.maximum(_MIN_FRENET_SCALE, 1.0 - kappa * d)
+    rate = frenet_rate(d, eta2, speed, kappa)                 # the OCP's s'
     s = s_q + np.concatenate([[0.0], np.cumsum(0.5 * (rate[:-1] + rate[1:]) * step)])
     phi, beta, _ = path.offset_point(np.mod(s, path.length), d)
     return np.asarray(phi, dtype=float), np.asarray(beta, dtype=float)

@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 
 from kite_mpc.handoff import ARMED, DONE, IDLE, load_library, NativeHandoff, RUNNING
-from kite_mpc.mpc import _NativeJob, FallbackReason, MpcController, MpcParams
-from kite_mpc.ocp import compile_cached
+from kite_mpc.codegen import compile_cached
+from kite_mpc.mpc import FallbackReason, MpcController, MpcParams
+from kite_mpc.workers import NativeJob as _NativeJob
 from test_mpc import BUDGET, closed_loop, DELTA, KITE, L0, wait_until_idle
 
 
@@ -167,7 +168,7 @@ def test_native_and_python_hand_offs_give_the_same_steps(code):
         prm = replace(MpcParams(), intervals=10, native_handoff=native, **solver)
         ctrl = MpcController(prm, KITE, L0, DELTA)
         try:
-            assert ctrl._worker.__class__.__name__ == ('_NativeWorker' if native else '_Worker')
+            assert ctrl.handoff == ('native' if native else 'python')
             assert ctrl.solver_code == code
             return closed_loop(ctrl, 25, d=30.0, eta2=0.7)[0]
         finally:
@@ -231,8 +232,8 @@ def test_without_its_source_the_native_hand_off_degrades(tmp_path, monkeypatch):
 
 
 def test_with_a_casadi_it_does_not_know_the_native_hand_off_degrades(tmp_path, monkeypatch):
-    from kite_mpc import handoff
-    monkeypatch.setattr(handoff, 'EVAL_SYMBOL', '_ZN6casadi_no_such_symbolEPv')
+    from kite_mpc import casadi_internals
+    monkeypatch.setattr(casadi_internals, 'EVAL_SYMBOL', '_ZN6casadi_no_such_symbolEPv')
     prm = replace(MpcParams(), intervals=5, native_handoff=True, cache_dir=str(tmp_path))
     (item,) = _degraded_flies(prm)
     assert 'not found in libcasadi' in item.reason

@@ -26,7 +26,8 @@ from test_ocp import flyable_curvature, numpy_rollout
 
 from kite_mpc import local_model as lm
 from kite_mpc.mpc import FallbackReason, MpcController, MpcParams
-from kite_mpc.ocp import chord_terms, model_guidance_accel, OcpSolution
+from kite_mpc.local_model import chord_terms
+from kite_mpc.ocp import OcpSolution
 
 KITE = lm.KiteParams()
 L0 = 20.0            # [m] config/kite_mpc.yaml
@@ -162,8 +163,8 @@ def random_curved_steps(controller, n, seed, profile=False):
     published = np.empty(n)
     results = []
     for i in range(n):
-        model = model_guidance_accel(d[i], float(lm.wrap_angle(eta2[i])), v[i], L0, lift[i],
-                                     KITE.mass, KITE.psi_max, chord_terms(kappa[i, 0] * L0))
+        model = lm.guidance_accel(d[i], float(lm.wrap_angle(eta2[i])), v[i], L0, lift[i],
+                                  KITE.mass, KITE.psi_max, chord=chord_terms(kappa[i, 0] * L0))
         # the sphere's law differs from the circle model by a residual (here up to 0.2 abar)
         published[i] = np.clip(model + rng.uniform(-0.2, 0.2) * abar[i], -abar[i], abar[i])
         controller.reset()
@@ -185,9 +186,9 @@ def test_guidance_roll_and_fallback_are_the_published_k_gl_on_curved_paths(contr
         # u = 0 at x0 is the published K_GL: the first interval of the baseline applies it
         x0 = np.array([d[i], lm.wrap_angle(eta2[i])])
         par = controller.ocp.parameters(v[i], L0, lift[i], KITE.mass, KITE.psi_max, kappa[i],
-                                        published[i] - model_guidance_accel(
+                                        published[i] - lm.guidance_accel(
                                             x0[0], x0[1], v[i], L0, lift[i], KITE.mass,
-                                            KITE.psi_max, chord_terms(kappa[i, 0] * L0)))
+                                            KITE.psi_max, chord=chord_terms(kappa[i, 0] * L0)))
         base = controller.ocp.evaluate(x0, np.zeros(controller.intervals), par)
         assert base.objective == r.baseline_objective
         assert base.accel == pytest.approx(published[i], abs=1e-12 * abs(published[i]) + 1e-12)
@@ -207,9 +208,9 @@ def test_accepted_command_never_worse_than_guidance_on_curved_paths(controller, 
     # independent re-evaluation with test_ocp's numpy Frenet model
     lift = KITE.lift_force(v)
     x0 = np.stack([d, lm.wrap_angle(eta2)], axis=1)
-    offset = np.array([published[i] - model_guidance_accel(
+    offset = np.array([published[i] - lm.guidance_accel(
         x0[i, 0], x0[i, 1], v[i], L0, lift[i], KITE.mass, KITE.psi_max,
-        chord_terms(kappa[i, 0] * L0)) for i in range(d.size)])
+        chord=chord_terms(kappa[i, 0] * L0)) for i in range(d.size)])
     controls = np.stack([r.controls for r in results])
     h, M = controller.ocp.step, PARAMS.rk4_substeps
     _, J_np = numpy_rollout(x0, controls, v, L0, h, M, kappa, offset)
@@ -330,7 +331,7 @@ def test_late_answer_of_the_real_solver_is_read_out_by_the_next_step_as_its_warm
 @pytest.mark.wallclock     # wall-clock bounds: a host stall can break one try
 @pytest.mark.parametrize('spin', [0.0, 0.005, 1.0])
 def test_waiting_for_the_worker_spins_then_blocks_and_never_overruns_the_timeout(spin):
-    from kite_mpc.mpc import _Job
+    from kite_mpc.workers import Job as _Job
     job = _Job(None, 1, 1, None, None)
     t = time.perf_counter()
     assert not job.wait(0.03, spin)                          # nobody finishes it
@@ -536,30 +537,34 @@ def test_controller_lowers_the_switch_interval(controller):
 
 
 def test_scalar_roll_and_model_accel_equal_the_numpy_law_on_random_states():
-    # the per-tick float versions (eqs. 1, 3, 11) are local_model's formulas, bit for bit
-    from kite_mpc.mpc import roll_from_accel
+    # the per-tick float forms (eqs. 1, 3, 11) are the array forms' numbers, bit for bit
+    from kite_mpc.local_model import roll_from_accel
     rng = np.random.default_rng(21)
+
+    def arr(x):
+        return np.array([x])
     for _ in range(2000):
         v = rng.uniform(5.0, 40.0)
         lift = KITE.lift_force(v)
         d, eta2 = rng.uniform(-5.0, 5.0) * L0, rng.uniform(-4.0, 4.0)
         a = rng.uniform(-2.0, 2.0) * lm.accel_bound(lift, KITE.mass, KITE.psi_max)
         assert roll_from_accel(a, lift, KITE.mass, KITE.psi_max) == float(
-            lm.roll_from_accel(a, lift, KITE.mass, KITE.psi_max))
-        assert model_guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max) == float(
-            lm.guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max))
+            lm.roll_from_accel(arr(a), arr(lift), KITE.mass, KITE.psi_max)[0])
+        assert lm.guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max) == float(
+            lm.guidance_accel(arr(d), arr(eta2), arr(v), L0, arr(lift), KITE.mass,
+                              KITE.psi_max)[0])
     assert roll_from_accel(math.nan, 1.0, 1.0, 0.3) == float(
-        lm.roll_from_accel(math.nan, 1.0, 1.0, 0.3))
+        lm.roll_from_accel(arr(math.nan), arr(1.0), 1.0, 0.3)[0])
 
 
 def test_scalar_wrap_angle_is_the_numpy_one_bit_for_bit():
-    from kite_mpc.mpc import wrap_angle
+    from kite_mpc.local_model import wrap_angle
     rng = np.random.default_rng(22)
     edges = [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, 1e-300,
              -1e-300, 1e6, -1e6, math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0)]
     for a in edges + list(rng.uniform(-50.0, 50.0, 5000)):
         w = wrap_angle(float(a))
-        assert w == float(lm.wrap_angle(a)) and -math.pi < w <= math.pi, a
+        assert w == float(lm.wrap_angle(np.array([a]))[0]) and -math.pi < w <= math.pi, a
 
 
 def test_scalar_and_array_curvature_give_the_same_step(controller):

@@ -26,9 +26,9 @@ import pytest
 from kite_mpc import local_model as lm
 from kite_mpc.guidance import GuidanceLaw, GuidanceParams
 from kite_mpc.mpc import MpcParams
-from kite_mpc.ocp import (chord_terms, exact_guidance_accel, FRENET_FLOOR, FRENET_WIDTH,
-                          KiteOcp, model_guidance_accel, OcpRequest, smooth_clip1,
-                          smooth_max0, terminal_set_residuals)
+from kite_mpc.local_model import (chord_terms, FRENET_FLOOR, FRENET_WIDTH, smooth_clip1,
+                                  smooth_max0, terminal_set_residuals)
+from kite_mpc.ocp import KiteOcp, OcpRequest
 from kite_mpc.path import (from_cartesian, kite_turn_radius_min, make_path, PathParams,
                            to_cartesian, write_csv_table)
 from kite_mpc.plant import KitePlant, PlantParams
@@ -65,8 +65,8 @@ def params_matrix(v, L):
 def test_exact_accel_is_the_guidance_law_of_local_model():
     d, eta2, v, L = grid()
     x, p = ca.SX.sym('x', 2), ca.SX.sym('p', 5)
-    f = ca.Function('a', [x, p], [exact_guidance_accel(x[0], x[1], p[0], p[1], p[2], p[3],
-                                                       p[4])]).map(d.size)
+    f = ca.Function('a', [x, p], [lm.guidance_accel(x[0], x[1], p[0], p[1], p[2], p[3],
+                                                    p[4])]).map(d.size)
     got = np.asarray(f(np.stack([d, eta2]), params_matrix(v, L))).ravel()
     want = lm.guidance_accel(d, eta2, v, L, KITE.lift_force(v), KITE.mass, KITE.psi_max)
     eta = lm.eta_from_eta2(d, eta2, L)
@@ -144,7 +144,7 @@ def test_guidance_law_meets_decrease_condition_9_with_equality_in_S1():
     x, p = ca.SX.sym('x', 2), ca.SX.sym('p', 5)
     v, L = p[0], p[1]
     V = lm.lyapunov(x[0], x[1], v, L)
-    a = exact_guidance_accel(x[0], x[1], v, L, p[2], p[3], p[4])
+    a = lm.guidance_accel(x[0], x[1], v, L, p[2], p[3], p[4])
     f = ca.vertcat(v * ca.sin(x[1]), -a / v)                             # eq. (12), u = 0
     lhs = ca.jtimes(V, x, f) + lm.running_cost(x[0], x[1], v, L)
     d, eta2, vv, LL = grid(n_d=21, n_eta=91)
@@ -282,11 +282,13 @@ def test_straight_path_without_offset_is_the_papers_model_expression_by_expressi
     np.testing.assert_array_equal(f[0], v * np.sin(eta2))
     np.testing.assert_array_equal(f_solver[1], -(smooth + u) / v)
     np.testing.assert_array_equal(f[1], -np.clip(exact + u, -abar, abar) / v)
-    # and the numpy law: model_guidance_accel on a straight path is local_model's eq. (11)
+    # and the per-tick (float) form of eq. (11) on a straight path is the numpy one
     for i in range(0, d.size, 97):
-        assert model_guidance_accel(d[i], eta2[i], v[i], L[i], KITE.lift_force(v[i]),
-                                    KITE.mass, KITE.psi_max) == lm.guidance_accel(
-            d[i], eta2[i], v[i], L[i], KITE.lift_force(v[i]), KITE.mass, KITE.psi_max)
+        assert lm.guidance_accel(float(d[i]), float(eta2[i]), float(v[i]), float(L[i]),
+                                 float(KITE.lift_force(v[i])), KITE.mass,
+                                 KITE.psi_max) == lm.guidance_accel(
+            d[i:i + 1], eta2[i:i + 1], v[i:i + 1], L[i:i + 1], KITE.lift_force(v[i:i + 1]),
+            KITE.mass, KITE.psi_max)[0]
 
 
 def test_offset_makes_u0_at_x0_the_published_guidance_accel(ocp):
@@ -297,8 +299,8 @@ def test_offset_makes_u0_at_x0_the_published_guidance_accel(ocp):
         abar = lm.accel_bound(lift, KITE.mass, KITE.psi_max)
         d, eta2 = rng.uniform(-2.0, 2.0) * L0, rng.uniform(-3.0, 3.0)
         published = rng.uniform(-1.0, 1.0) * abar          # what a law on the sphere says
-        model = model_guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max,
-                                     chord_terms(kappa * L0))
+        model = lm.guidance_accel(d, eta2, v, L0, lift, KITE.mass, KITE.psi_max,
+                                  chord=chord_terms(kappa * L0))
         ev = ocp.evaluate(np.array([d, eta2]), np.zeros(ocp.intervals), ocp.parameters(
             v, L0, lift, KITE.mass, KITE.psi_max, kappa, published - model))
         assert ev.accel == pytest.approx(published, rel=0, abs=1e-12 * abar)
@@ -352,8 +354,8 @@ def test_u0_rollout_on_a_circle_matches_the_sphere_guidance_law_better_than_stra
         x0 = np.array([g0.d[j], g0.eta2[j]])
         errors = {}
         for name, kappa in (('curved', g0.curvature[j]), ('no_curvature', 0.0)):
-            model = model_guidance_accel(x0[0], x0[1], v, L0, lift, KITE.mass, KITE.psi_max,
-                                         chord_terms(kappa * L0))
+            model = lm.guidance_accel(x0[0], x0[1], v, L0, lift, KITE.mass, KITE.psi_max,
+                                      chord=chord_terms(kappa * L0))
             for off_name, off in (('', g0.a_s[j] - model), ('_no_offset', 0.0)):
                 ev = ocp.evaluate(x0, np.zeros(ocp.intervals),
                                   ocp.parameters(v, L0, lift, KITE.mass, KITE.psi_max, kappa,
@@ -531,15 +533,15 @@ def test_generated_solver_reports_a_failed_solve_like_the_plugin(tmp_path):
 
 
 def test_generated_code_laid_out_otherwise_degrades_to_the_plugin(tmp_path, monkeypatch):
-    from kite_mpc import ocp as ocp_module
+    from kite_mpc import codegen
 
-    real = ocp_module._function_writer
+    real = codegen.function_writer
 
     def writer(fn):   # the whole solver's code in a layout this package does not know
         if fn.name() == 'kite_ocp':
             return lambda path: path.write_text('int kite_ocp_other_layout;\n')
         return real(fn)
-    monkeypatch.setattr(ocp_module, '_function_writer', writer)
+    monkeypatch.setattr(codegen, 'function_writer', writer)
     prm = replace(MpcParams(), intervals=2, jit=True, cache_dir=str(tmp_path),
                   generated_solver=True)
     ocp = KiteOcp(prm)

@@ -25,7 +25,8 @@ import math
 
 from kite_mpc import local_model as lm
 from kite_mpc.mpc import MpcController, MpcParams
-from kite_mpc.ocp import KiteOcp, smooth_strict_running_cost
+from kite_mpc.local_model import smooth_strict_running_cost
+from kite_mpc.ocp import KiteOcp
 import numpy as np
 import pytest
 
