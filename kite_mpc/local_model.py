@@ -91,13 +91,28 @@ def _wrap_scalar(a):
     return math.pi if w == -math.pi else w
 
 
+def _fmin_scalar(a, b):
+    """np.fmin of two floats: the smaller, NaN only if both are."""
+    return b if a != a else (a if b != b or a <= b else b)
+
+
+def _fmax_scalar(a, b):
+    """np.fmax of two floats: the larger, NaN only if both are."""
+    return b if a != a else (a if b != b or a >= b else b)
+
+
+def _sign_scalar(a):
+    """np.sign of a float."""
+    return a if a != a else (1.0 if a > 0.0 else (-1.0 if a < 0.0 else 0.0))
+
+
 class _Ops:
     """
     The elementary functions of the expressions, for one kind of argument.
 
-    'symbolic' (CasADi), 'array' (numpy) or 'scalar' (numpy's functions on floats with
-    Python branches: the per-tick form, several times faster than numpy's array
-    machinery on a scalar, and bit for bit the same numbers).
+    'symbolic' (CasADi), 'array' (numpy) or 'scalar' (floats: the per-tick form, several
+    times faster than numpy's array machinery on a scalar and bit for bit the same
+    numbers: numpy's transcendental functions, correctly rounded sqrt, Python branches).
     """
 
     def __init__(self, kind):
@@ -114,6 +129,8 @@ class _Ops:
             self.where = _ca.if_else
             self.wrap = lambda e: _ca.atan2(_ca.sin(e), _ca.cos(e))
         elif kind == 'scalar':
+            self.sqrt, self.fabs = math.sqrt, abs        # IEEE: the same numbers as numpy
+            self.fmin, self.fmax, self.sign = _fmin_scalar, _fmax_scalar, _sign_scalar
             self.where = lambda cond, a, b: a if cond else b
             self.wrap = _wrap_scalar
         else:
@@ -123,12 +140,14 @@ class _Ops:
 
 _SYMBOLIC = _Ops('symbolic') if _ca is not None else None
 _ARRAY, _SCALAR = _Ops('array'), _Ops('scalar')
+_NUMBER = (float, int)
 
 
 def _ops(*xs):
-    if all(isinstance(x, (float, int)) for x in xs):
-        return _SCALAR
-    return _SYMBOLIC if _is_symbolic(*xs) else _ARRAY
+    for x in xs:
+        if not isinstance(x, _NUMBER):
+            return _SYMBOLIC if _is_symbolic(*xs) else _ARRAY
+    return _SCALAR
 
 
 # --------------------------------------------------------------------------------------

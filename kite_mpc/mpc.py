@@ -80,6 +80,10 @@ _ENVELOPE = {
 }
 
 
+#: how much the solver does per tick (MpcParams.iteration_mode)
+ITERATION_MODES = ('converged', 'rti')
+
+
 @dataclass(frozen=True)
 class MpcParams:
     """Parameters of the MPC (OCP, solver, acceptance, deadline)."""
@@ -95,6 +99,10 @@ class MpcParams:
     guidance_saturation: str = 'published'  # [-] K_GL in S2/S3 the model assumes
     #                                    (local_model.SATURATIONS; the guidance law's own)
     max_iterations: int = 50           # [-] solver iteration limit
+    iteration_mode: str = 'converged'  # [-] 'converged' | 'rti': at most rti_iterations per
+    #                                    tick from the shifted previous solution, the iterate
+    #                                    used if it passes the exact checks (converged or not)
+    rti_iterations: int = 1            # [-] solver iterations per tick in 'rti' mode
     tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
     barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
     smoothing: float = 0.05            # [-] half-width of the C1 corners in the solver
@@ -131,6 +139,9 @@ class MpcParams:
             (self.guidance_saturation in lm.SATURATIONS,
              f'guidance_saturation must be one of {lm.SATURATIONS}'),
             (self.max_iterations >= 1, 'max_iterations must be >= 1'),
+            (self.iteration_mode in ITERATION_MODES,
+             f'iteration_mode must be one of {ITERATION_MODES}'),
+            (self.rti_iterations >= 1, 'rti_iterations must be >= 1'),
             (self.tolerance > 0.0 and self.barrier_init > 0.0,
              'tolerance and barrier_init must be > 0'),
             (0.0 < self.smoothing < 1.0, 'smoothing must be in (0, 1)'),
@@ -392,7 +403,7 @@ class MpcController:
         if (np.max(np.abs(ev.accel_ratio)) > 1.0 + prm.bound_tolerance
                 or not ev.terminal_in_s1(prm.terminal_tolerance)):
             return fallback(FallbackReason.INFEASIBLE, job.solve_time, iterations)
-        if not bool(sol.success):
+        if not bool(sol.success) and prm.iteration_mode != 'rti':
             return fallback(FallbackReason.SOLVER_FAILED, job.solve_time, iterations)
         if not ev.objective <= baseline.objective:
             return fallback(FallbackReason.NOT_BETTER, job.solve_time, iterations)
@@ -435,8 +446,11 @@ class MpcController:
             return
         par = job.request.parameters
         abar = float(par[2]) * math.sin(float(par[4])) / float(par[3])   # eq. 15 bound
-        # |u| <= 2 abar for any u in U: a larger (garbage) answer must not seed the next solve
-        if (bool(getattr(job.solution, 'success', False)) and np.all(np.isfinite(controls))
+        # |u| <= 2 abar for any u in U: a larger (garbage) answer must not seed the next solve;
+        # real-time iteration continues from its (unconverged) iterate
+        converged = bool(getattr(job.solution, 'success', False)) \
+            or self.params.iteration_mode == 'rti'
+        if (converged and np.all(np.isfinite(controls))
                 and np.max(np.abs(controls)) <= 2.0 * abar * (1.0 + self.params.bound_tolerance)):
             self._warm = (controls, job.step_index)
 

@@ -333,17 +333,19 @@ class KiteOcp:
 
     def _solver_options(self):
         prm = self.params
+        iterations = int(prm.rti_iterations if getattr(prm, 'iteration_mode', '') == 'rti'
+                         else prm.max_iterations)
         common = {'print_time': False, 'error_on_fail': False}
         if prm.solver == 'ipopt':
             return {**common, 'ipopt': {
-                'print_level': 0, 'sb': 'yes', 'max_iter': int(prm.max_iterations),
+                'print_level': 0, 'sb': 'yes', 'max_iter': iterations,
                 'tol': prm.tolerance, 'max_wall_time': prm.solver_wall_time,
                 'mu_init': prm.barrier_init}}
         if prm.solver == 'fatrop':
             return {**common, 'structure_detection': 'auto', 'equality': self._equality,
-                    'fatrop': {'print_level': 0, 'max_iter': int(prm.max_iterations),
+                    'fatrop': {'print_level': 0, 'max_iter': iterations,
                                'tolerance': prm.tolerance, 'mu_init': prm.barrier_init}}
-        return {**common, 'qpsol': 'qrqp', 'max_iter': int(prm.max_iterations),
+        return {**common, 'qpsol': 'qrqp', 'max_iter': iterations,
                 'print_header': False, 'print_iteration': False, 'print_status': False,
                 'tol_pr': prm.tolerance, 'tol_du': prm.tolerance,
                 'convexify_strategy': 'eigen-clip',

@@ -511,7 +511,8 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, sett
           f'Wall time: {result["wall_time"]:.0f} s  ',
           f'Seed: {seed}; delta = {setup.sample_period * 1e3:.0f} ms; MPC budget (deadline) '
           f'{setup.budget * 1e3:.0f} ms; L0 = {setup.lookahead:g} m; fixed L1 = '
-          f'{setup.fixed_l1:g} m; command delay {setup.command_delay * 1e3:g} ms; capture: '
+          f'{setup.fixed_l1:g} m; command delay {setup.command_delay * 1e3:g} ms '
+          f'({"compensated" if setup.compensate_delay else "not compensated"}); capture: '
           f'|d| < {setup.capture.d_cap:g} m and |eta2| < '
           f'{math.degrees(setup.capture.eta_cap):g} deg for {setup.capture.dwell:g} s; '
           f'steady state: t >= t_capture + {settle:g} s; K_GL in S2/S3: '
@@ -652,7 +653,11 @@ def build_parser():
     p.add_argument('--command-delay', type=float, default=0.0,
                    help='[s] delay from the sample to the command reaching the kite, for '
                         'every controller (default 0, the paper\'s sampled-data loop; the '
-                        'ROS mpc node publishes at tick + budget)')
+                        'ROS mpc node publishes when accepted, see docs/benchmarks.md)')
+    p.add_argument('--compensate', choices=('on', 'off'), default='off',
+                   help='delay compensation (kite_mpc.delay): every law sees the state '
+                        'predicted over --command-delay with the command in effect '
+                        '(default off)')
     p.add_argument('--config', default=None,
                    help='kite_mpc YAML (default: the installed config/kite_mpc.yaml)')
     p.add_argument('--jobs', type=int, default=sc.env_jobs(),
@@ -696,7 +701,8 @@ def main(argv=None):
         if not 0.0 <= args.command_delay:
             raise ValueError('--command-delay must be >= 0 [s]')
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
-                              command_delay=args.command_delay)
+                              command_delay=args.command_delay,
+                              compensate_delay=args.compensate == 'on')
         setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon,
                             estimator=None if args.estimator is None else args.estimator == 'on')
         if args.seeds < 1 or not args.settle >= 0.0:

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_mpc.delay import predict_measurement
 from kite_mpc.estimator import EstimatorParams, KiteEstimator
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
 from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
@@ -67,6 +68,8 @@ class Setup:
     command_delay: float = 0.0        # [s] from the sample to the command taking effect
     #                                   (0: the paper's sampled-data loop; the ROS mpc
     #                                   node publishes when accepted, ~17 ms after the state)
+    compensate_delay: bool = False    # [-] predict the state over command_delay with the
+    #                                   command in effect before every law sees it (delay.py)
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
@@ -91,7 +94,7 @@ def default_config_file():
 
 
 def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
-               command_delay=0.0):
+               command_delay=0.0, compensate_delay=False):
     """
     Return the :class:`Setup` of ``config_file`` (default: the nodes' kite_mpc.yaml).
 
@@ -101,7 +104,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then).
-    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s] see :class:`Setup`.
+    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay`` see
+    :class:`Setup`.
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
     shipped = default_config_file()
@@ -128,8 +132,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  realistic=realistic, mpc=mpc, sample_period=sample_period,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
-                 command_delay=float(command_delay), capture=capture or CaptureParams(),
-                 estimator=estimator)
+                 command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
+                 capture=capture or CaptureParams(), estimator=estimator)
 
 
 def override(setup, saturation=None, epsilon=None, estimator=None):
@@ -274,7 +278,11 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
     law = GuidanceLaw(path, setup.kite, setup.guidance, tether)
     noisy = pp.fidelity == 'realistic'
-    truth_law = GuidanceLaw(path, setup.kite, setup.guidance, tether) if noisy else None
+    lag = min(setup.command_delay, setup.sample_period)
+    compensate = setup.compensate_delay and lag > 0.0
+    # the true state's own law (metrics): the laws' input is noisy, or predicted ahead
+    truth_law = GuidanceLaw(path, setup.kite, setup.guidance, tether) \
+        if noisy or compensate else None
     controller.reset()
     delta = setup.sample_period
     ticks = int(round(scenario.duration / delta)) + 1
@@ -291,7 +299,13 @@ def simulate(setup, scenario, controller, seed=0, start=None):
         meas = plant.measure()
         if estimator is not None:    # both laws see the same estimate (issue 15 item 3)
             meas = estimator.update(meas)
-        g = law.compute(meas.phi, meas.beta, meas.phi_dot, meas.beta_dot)
+        seen = meas
+        if compensate:               # ... at the time the command will act (issue 17 item 3)
+            seen = predict_measurement(
+                meas, previous, lag, setup.kite, tether,
+                roll=meas.roll if estimator is not None else None,
+                roll_time_constant=setup.estimator.roll_time_constant if estimator else 0.0)
+        g = law.compute(seen.phi, seen.beta, seen.phi_dot, seen.beta_dot)
         geometry = None
         if getattr(controller, 'needs_geometry', False) and g.valid:
             geometry = PathGeometry.from_measurement(path, meas, g.s_q, g.d)
@@ -299,7 +313,7 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                           valid=bool(g.valid), reason=str(g.reason), geometry=geometry,
                           curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path)
         dec = controller.command(obs)
-        if noisy:
+        if truth_law is not None:
             true = plant.true_state()
             gt = truth_law.compute(true.phi, true.beta, true.phi_dot, true.beta_dot)
         else:
@@ -325,7 +339,6 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             if not gt.valid and bool(np.any(plant.at_edge)):
                 break
         if k + 1 < ticks:
-            lag = min(setup.command_delay, delta)
             if lag > 0.0:   # the previous command stays on until the new one arrives
                 plant.advance(previous, lag)
                 if estimator is not None:
