@@ -27,9 +27,12 @@ the discrete prediction and of the measurement function.
 
 The estimate is returned as a :class:`kite_mpc.plant.KiteMeasurement`, so the guidance
 law (and through it the MPC) takes it in place of the raw measurement: both laws see
-the same estimate, comparisons stay fair.  Pure numpy, no ROS.
+the same estimate, comparisons stay fair.  :class:`EstimatorStream` runs the filter on
+stamped measurements and the roll commands as they were sent (what the guidance node
+does): restarts after a gap or a divergence, counts what happened.  Pure numpy, no ROS.
 """
 
+from collections import Counter, deque
 from dataclasses import dataclass
 import math
 
@@ -83,6 +86,8 @@ class KiteEstimator:
         self.x = None
         self.P = None
         self.time = 0.0
+        self.nis = math.nan       # [-] normalised innovation squared of the last update
+        self.innovation = None    # its innovation (phi, beta [rad], v_east, v_north [m/s])
 
     # ------------------------------------------------------------------ model
     def _f(self, x, command):
@@ -150,6 +155,7 @@ class KiteEstimator:
         ve = r * math.cos(meas.beta) * meas.phi_dot
         vn = r * meas.beta_dot
         z = np.array([meas.phi, meas.beta, ve, vn])
+        self.nis = math.nan
         if not np.all(np.isfinite(z)):
             return self.estimate(meas)
         if self.x is None:
@@ -169,8 +175,10 @@ class KiteEstimator:
         H[3, _CHI], H[3, _V] = -x[_V] * math.sin(x[_CHI]), math.cos(x[_CHI])
         y = z - hx
         y[0] = _wrap(y[0])
+        self.innovation = y
         S = H @ self.P @ H.T + self._measurement_cov(x[_BETA])
         K = np.linalg.solve(S, H @ self.P).T            # P H^T S^-1 (S, P symmetric)
+        self.nis = float(y @ np.linalg.solve(S, y))     # chi-square, 4 dof, if consistent
         x = x + K @ y
         joseph = np.eye(_NX) - K @ H
         self.P = joseph @ self.P @ joseph.T + K @ self._measurement_cov(x[_BETA]) @ K.T
@@ -195,3 +203,116 @@ class KiteEstimator:
         if self.P is None:
             return np.full(_NX, math.nan)
         return np.sqrt(np.diag(self.P))
+
+
+#: [-] an update whose normalised innovation squared exceeds this (100 sigma) does not
+#: describe the kite the filter tracks (a jump of the source, a diverged filter): the
+#: filter restarts from that measurement.
+DIVERGED_NIS = 1e4
+
+
+class CommandHistory:
+    """The roll commands [rad] with the time [s] each took effect, for the prediction."""
+
+    def __init__(self, keep: float = 5.0):
+        self.keep = keep          # [s] older commands are dropped (one before stays)
+        self._items = deque()     # (time, roll), time not decreasing
+
+    def add(self, time: float, roll: float) -> None:
+        """Record that ``roll`` [rad] is in effect from ``time`` [s] on."""
+        if self._items and time < self._items[-1][0]:
+            time = self._items[-1][0]         # a clock that went back: keep the order
+        self._items.append((float(time), float(roll)))
+        while len(self._items) > 1 and self._items[1][0] < time - self.keep:
+            self._items.popleft()
+
+    def clear(self) -> None:
+        """Forget every command (the kite holds 0 until the next one)."""
+        self._items.clear()
+
+    def held(self, time: float) -> float:
+        """Return the command in effect at ``time`` [s] (0 before the first one)."""
+        roll = 0.0
+        for t, r in self._items:
+            if t > time:
+                break
+            roll = r
+        return roll
+
+    def segments(self, t0: float, t1: float):
+        """Return [(roll, duration)] covering (t0, t1] as the commands took effect."""
+        out, start, roll = [], t0, self.held(t0)
+        for t, r in self._items:
+            if t <= t0:
+                continue
+            if t >= t1:
+                break
+            out.append((roll, t - start))
+            start, roll = t, r
+        out.append((roll, t1 - start))
+        return [(r, d) for r, d in out if d > 0.0]
+
+
+class EstimatorStream:
+    """
+    :class:`KiteEstimator` on stamped measurements and the roll commands sent.
+
+    :meth:`step` predicts from the previous measurement's time to this one's with the
+    commands as they took effect (:class:`CommandHistory`), then fuses it.  A gap longer
+    than ``reset_gap`` [s] or an innovation beyond :data:`DIVERGED_NIS` restarts the filter
+    from the measurement; an older stamp than the last is not fused.  ``counts`` holds
+    how often each event happened.
+    """
+
+    START, GAP, DIVERGED, OUT_OF_ORDER = 'start', 'reset_gap', 'reset_diverged', 'out_of_order'
+
+    def __init__(self, params: EstimatorParams, kite, tether_length: float, reset_gap: float):
+        """Bind a new filter to a kite on a tether; ``reset_gap`` [s] as guidance.reset_gap."""
+        self.filter = KiteEstimator(params, kite, tether_length)
+        self.commands = CommandHistory()
+        self.reset_gap = float(reset_gap)
+        self.last_time = None     # [s] time of the last fused measurement
+        self.counts = Counter()   # event -> count; 'update' counts every fused measurement
+
+    def carry_over(self, previous: 'EstimatorStream') -> None:
+        """Continue from ``previous``'s estimate and commands (a run-time parameter change)."""
+        if previous.filter.x is not None and previous.filter.radius == self.filter.radius:
+            self.filter.x, self.filter.P = previous.filter.x.copy(), previous.filter.P.copy()
+            self.filter.time = previous.filter.time
+            self.last_time = previous.last_time
+        self.commands = previous.commands
+        self.counts = previous.counts
+
+    def command(self, time: float, roll: float) -> None:
+        """Record the roll command [rad] sent (taking effect) at ``time`` [s]."""
+        self.commands.add(time, roll)
+
+    def step(self, time: float, meas):
+        """Return (estimate as KiteMeasurement or None, event or None) for ``meas`` at ``time``."""
+        f = self.filter
+        event = None
+        if self.last_time is None or f.x is None:
+            event = self.START
+        elif time < self.last_time:
+            self.counts[self.OUT_OF_ORDER] += 1
+            return None, self.OUT_OF_ORDER
+        elif time - self.last_time > self.reset_gap:
+            event = self.GAP
+        else:
+            for roll, duration in self.commands.segments(self.last_time, time):
+                f.predict(roll, duration)
+        if event is not None:
+            f.reset()
+        estimate = f.update(meas)
+        if event is None and (f.nis > DIVERGED_NIS or not np.all(np.isfinite(f.x))
+                              or not np.all(np.isfinite(f.P))):
+            event = self.DIVERGED
+            f.reset()
+            estimate = f.update(meas)
+        if f.x is None:           # a non-finite first measurement: nothing to start from
+            return meas, event
+        self.last_time = float(time)
+        self.counts['update'] += 1
+        if event is not None:
+            self.counts[event] += 1
+        return estimate, event

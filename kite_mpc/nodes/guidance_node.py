@@ -21,12 +21,23 @@ stamp. A state for which the core reports no valid output (e.g. speed below
 guidance.min_speed) gives no guidance message: the MPC node then sees its input go stale
 and applies its stale policy; the reason is counted and logged here.
 
+With ``estimator.enabled`` the state goes through the EKF of :mod:`kite_mpc.estimator`
+first (issue 15 item 3): predicted from the previous state's stamp with the roll commands
+as they were sent (``roll_cmd``, subscribed best effort like the plant), then fused; the
+guidance law, and through the ``guidance`` message the MPC, work on that estimate, so
+both laws see the same state. The estimate is published on ``kite_state_estimate``
+(with its standard deviations). A gap longer than guidance.reset_gap or a diverged
+update restarts the filter from the measurement (logged, counted); stale, out-of-order
+and non-finite states are rejected before (logged, counted). Run-time changes of
+estimator.* rebuild the filter, which continues from its estimate.
+
 It owns the path, so it also publishes ``reference_path`` (transient local, again after
 every run-time change of path.*) and the kite's recent positions on ``kite_trail``, in
 frame ``ground``; both therefore also exist when the kite is external (no plant node).
 """
 
 from collections import Counter, deque
+import math
 import threading
 import time
 
@@ -35,6 +46,7 @@ from nav_msgs.msg import Path
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
 
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import messages as msgs
@@ -60,6 +72,21 @@ class GuidanceCore:
             raise params.ParameterError('path', str(exc)) from exc
 
 
+def make_estimator(values, previous=None):
+    """Return the EstimatorStream of ``values`` (None when estimator.enabled is false)."""
+    if not values['estimator.enabled']:
+        return None
+    from kite_mpc.estimator import EstimatorStream
+    try:
+        stream = EstimatorStream(params.estimator_params(values), params.kite_params(values),
+                                 values['kite.tether_length'], values['guidance.reset_gap'])
+    except (ValueError, TypeError) as exc:
+        raise params.ParameterError('estimator', str(exc)) from exc
+    if previous is not None:
+        stream.carry_over(previous)
+    return stream
+
+
 class GuidanceNode(Node):
     """Compute the guidance law on each kite state and publish its values."""
 
@@ -67,6 +94,12 @@ class GuidanceNode(Node):
         super().__init__('guidance', **kwargs)
         self._values = params.declare(self, params.GUIDANCE_NODE)
         self._core = GuidanceCore(self._values)
+        self._estimator = make_estimator(self._values)
+        self._estimator_std = None                # newest std of (phi, beta, chi, v, psi)
+        self._nis = diag.Window()                 # [-] normalised innovation squared
+        self._innovation = diag.Window()          # [m] position innovation (2-D)
+        self._commands = diag.InputHealth(self.get_logger(), 'roll_cmd')
+        self._last_command = 0.0                  # [rad] newest roll_cmd, also when off
         self._visual = params.visual_settings(self._values)
         self._input = params.input_settings(self._values)
         self._lock = threading.Lock()
@@ -89,7 +122,12 @@ class GuidanceNode(Node):
         self._trail_pub = self.create_publisher(Path, 'kite_trail', msgs.TRAIL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
+        self._estimate_pub = self.create_publisher(JointState, 'kite_state_estimate',
+                                                   msgs.CONTROL_QOS)
         self.create_subscription(JointState, 'kite_state', self._on_state,
+                                 msgs.EXTERNAL_INPUT_QOS, callback_group=group)
+        # the commands as sent (best effort, like the plant): the estimator's prediction
+        self.create_subscription(Float64, 'roll_cmd', self._on_roll_cmd,
                                  msgs.EXTERNAL_INPUT_QOS, callback_group=group)
         self.create_timer(self._visual.trail_period, self._on_trail)
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
@@ -98,7 +136,8 @@ class GuidanceNode(Node):
         self.get_logger().info(
             f"guidance law on {self.resolve_topic_name('kite_state')} -> "
             f"{self.resolve_topic_name('guidance')}; path '{self._values['path.shape']}' "
-            f'{self._core.path.length:.0f} m long')
+            f'{self._core.path.length:.0f} m long; state estimator '
+            + ('on (EKF, kite_state_estimate)' if self._estimator is not None else 'off'))
 
     # -- parameters ------------------------------------------------------------------------
     def _apply(self, values, changed):
@@ -111,6 +150,20 @@ class GuidanceNode(Node):
                                for n in changed)
             if path_changed:
                 self._publish_path()
+        if any(n.startswith(('estimator.', 'kite.')) or n == 'guidance.reset_gap'
+               for n in changed):
+            with self._lock:
+                previous = self._estimator
+            estimator = make_estimator(values, previous)   # ParameterError: refused
+            if estimator is not None and previous is None and self._commands.accepted:
+                estimator.command(self.get_clock().now().nanoseconds * 1e-9,
+                                  self._last_command)
+            with self._lock:
+                self._estimator = estimator
+            if (estimator is None) != (previous is None):
+                self.get_logger().info('state estimator ' + (
+                    'off: guidance uses the raw kite_state' if estimator is None
+                    else 'on: guidance uses the EKF estimate'))
         self._input = params.input_settings(values)
 
     # -- callbacks -------------------------------------------------------------------------
@@ -125,12 +178,16 @@ class GuidanceNode(Node):
             return
         self._states.accepted += 1
         with self._lock:
-            core = self._core
+            core, estimator = self._core, self._estimator
         gap = self._values['guidance.reset_gap']
         if previous_ns is not None and (s.stamp_ns - previous_ns) * 1e-9 > gap:
             core.law.reset()   # the kite may be anywhere now: project globally again
             self._resets += 1
         t0 = time.perf_counter()
+        if estimator is not None:
+            s = self._estimate(estimator, s, core.radius)
+            if s is None:
+                return
         out = core.law.compute(s.phi, s.beta, s.phi_dot, s.beta_dot)
         self._compute.add(time.perf_counter() - t0)
         self._recent.append((s.stamp_ns, s.phi, s.beta))
@@ -142,6 +199,52 @@ class GuidanceNode(Node):
             return
         self._pub.publish(msgs.guidance_message(s.stamp_ns, out))
         self._published += 1
+
+    def _on_roll_cmd(self, msg):
+        try:
+            roll = msgs.parse_roll(msg)
+        except msgs.Rejected as exc:
+            self._commands.reject(exc.code, exc.detail)
+            return
+        self._commands.accepted += 1
+        self._last_command = roll
+        with self._lock:
+            estimator = self._estimator
+        if estimator is not None:   # in effect from now on (the actuator applies it now)
+            estimator.command(self.get_clock().now().nanoseconds * 1e-9, roll)
+
+    def _estimate(self, estimator, s, radius):
+        """Return the KiteStateSample of the estimate of the accepted state ``s``, or None."""
+        from kite_mpc.plant import KiteMeasurement
+        t = s.stamp_ns * 1e-9
+        meas = KiteMeasurement(phi=s.phi, beta=s.beta, phi_dot=s.phi_dot, beta_dot=s.beta_dot,
+                               speed=math.nan, heading=math.nan, roll=math.nan, time=t,
+                               at_edge=False)
+        e, event = estimator.step(t, meas)
+        log = self.get_logger()
+        if event == estimator.GAP:
+            log.warning(f'state estimator restarted from the measurement: no kite_state for '
+                        f'more than guidance.reset_gap = {estimator.reset_gap:g} s')
+        elif event == estimator.DIVERGED:
+            log.warning('state estimator restarted from the measurement: the innovation '
+                        'was beyond 100 sigma (the kite jumped or the filter diverged)')
+        elif event == estimator.OUT_OF_ORDER:
+            log.warning('state estimator: a kite_state older than the last one was not used')
+            return None
+        elif event == estimator.START:
+            log.info('state estimator started from the first kite_state')
+        f = estimator.filter
+        if f.x is None:
+            return s
+        if math.isfinite(f.nis):
+            y = f.innovation
+            self._nis.add(f.nis)
+            self._innovation.add(math.hypot(y[0] * radius * math.cos(s.beta), y[1] * radius))
+        std = f.std()
+        self._estimator_std = std
+        self._estimate_pub.publish(msgs.full_state_message(s.stamp_ns, e, std))
+        return msgs.KiteStateSample(stamp_ns=s.stamp_ns, phi=e.phi, beta=e.beta,
+                                    phi_dot=e.phi_dot, beta_dot=e.beta_dot)
 
     def state_at(self, stamp_ns):
         """Return (phi, beta) of a recent accepted state with this stamp, or None."""
@@ -191,7 +294,42 @@ class GuidanceNode(Node):
                 level, text = diag.WARN, f'no valid guidance: {out.reason}'
         self._compute.reset()
         status = diag.status(f'{self.get_fully_qualified_name()}: guidance', level, text, values)
-        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(),
+                                          [status, self._estimator_status()]))
+
+    def _estimator_status(self):
+        """Return the DiagnosticStatus of the state estimator (on or off)."""
+        with self._lock:
+            estimator = self._estimator
+        values = {'enabled': estimator is not None, 'last_roll_cmd': self._last_command}
+        values.update(self._commands.values())
+        name = f'{self.get_fully_qualified_name()}: estimator'
+        if estimator is None:
+            return diag.status(name, diag.OK, 'off: guidance uses the raw kite_state', values)
+        counts = estimator.counts
+        radius = self._core.radius
+        values.update({'updates': counts['update'], 'starts': counts[estimator.START],
+                       'resets_gap': counts[estimator.GAP],
+                       'resets_diverged': counts[estimator.DIVERGED],
+                       'out_of_order': counts[estimator.OUT_OF_ORDER],
+                       'nis_mean_window': self._nis.mean, 'nis_expected': 4.0,
+                       'innovation_position_rms_window': self._innovation.rms})
+        std = self._estimator_std
+        x = estimator.filter.x
+        if std is not None and x is not None:
+            values.update({'std_position_east': float(std[0]) * radius * math.cos(float(x[1])),
+                           'std_position_north': float(std[1]) * radius,
+                           'std_heading': float(std[2]), 'std_speed': float(std[3]),
+                           'std_roll': float(std[4]), 'speed': float(x[3]),
+                           'roll': float(x[4])})
+        level, text = diag.OK, 'on: guidance uses the EKF estimate'
+        if counts['update'] == 0:
+            level, text = diag.WARN, 'on, no kite_state fused yet'
+        elif self._commands.accepted == 0:
+            level, text = diag.WARN, 'on, no roll_cmd received: the prediction assumes roll 0'
+        self._nis.reset()
+        self._innovation.reset()
+        return diag.status(name, level, text, values)
 
 
 def main(args=None):

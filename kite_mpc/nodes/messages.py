@@ -24,6 +24,14 @@ kite_state      sensor_msgs/JointState        name [azimuth, elevation], positio
                                               [phi, beta] rad, velocity
                                               [phi_dot, beta_dot] rad/s, stamp =
                                               measurement time
+kite_state_true sensor_msgs/JointState        name FULL_STATE_NAMES (kite_state's plus
+                                              heading, speed, roll), position [phi,
+                                              beta, chi, v, psi] rad, rad, rad, m/s, rad,
+                                              velocity [phi_dot, beta_dot, nan x 3],
+                                              effort empty: the simulated true state
+kite_state_     sensor_msgs/JointState        the same names and units: the estimate the
+estimate                                      guidance law used, effort = standard
+                                              deviation of each position (the filter's)
 guidance        sensor_msgs/JointState        name GUIDANCE_NAMES, position = values
                                               (m, rad, m/s^2, -, N, m, 1/m), stamp =
                                               the stamp of the state they come from
@@ -54,6 +62,9 @@ from std_msgs.msg import Float64
 
 FRAME = 'ground'
 STATE_NAMES = ('azimuth', 'elevation')
+#: kite_state_true and kite_state_estimate: kite_state's names first, so kite_state readers
+#: can read them too
+FULL_STATE_NAMES = STATE_NAMES + ('heading', 'speed', 'roll')
 GUIDANCE_NAMES = ('d', 'eta', 'eta2', 'L1', 'a_s', 'eta_bar', 'region', 'K_GL', 'speed',
                   'lift', 's_q', 'curvature')
 #: unit of each guidance value, for the README and `ros2 topic echo` readers.
@@ -182,6 +193,52 @@ def parse_kite_state(msg: JointState) -> KiteStateSample:
     return KiteStateSample(stamp_ns=stamp_to_ns(msg.header.stamp),
                            phi=v['azimuth'][0], beta=v['elevation'][0],
                            phi_dot=v['azimuth'][1], beta_dot=v['elevation'][1])
+
+
+@dataclass(frozen=True)
+class FullStateSample:
+    """One kite_state_true / kite_state_estimate message, checked."""
+
+    stamp_ns: int     # [ns] measurement time (ROS clock)
+    phi: float        # [rad] azimuth
+    beta: float       # [rad] elevation
+    phi_dot: float    # [rad/s]
+    beta_dot: float   # [rad/s]
+    heading: float    # [rad] chi, from local north towards east
+    speed: float      # [m/s]
+    roll: float       # [rad] actual roll psi
+    std: tuple        # standard deviations of (phi, beta, chi, v, psi), () if none
+
+
+def full_state_message(stamp_ns: int, m, std=None) -> JointState:
+    """Return the JointState of a KiteMeasurement ``m`` (``std``: 5 standard deviations)."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME
+    msg.name = list(FULL_STATE_NAMES)
+    msg.position = [float(m.phi), float(m.beta), float(m.heading), float(m.speed),
+                    float(m.roll)]
+    msg.velocity = [float(m.phi_dot), float(m.beta_dot)] + [math.nan] * 3
+    if std is not None:
+        msg.effort = [float(x) for x in std]
+    return msg
+
+
+def parse_full_state(msg: JointState) -> FullStateSample:
+    """Return the checked content of a kite_state_true / _estimate message or raise Rejected."""
+    v = _by_name(msg, STATE_NAMES, with_velocity=True)
+    w = {k: p for k, (p, _) in _by_name(msg, FULL_STATE_NAMES[2:], with_velocity=False).items()}
+    std = ()
+    if len(msg.effort):
+        if len(msg.effort) != len(msg.name):
+            raise Rejected('wrong_length', f'{len(msg.name)} names but {len(msg.effort)} '
+                                           'efforts')
+        index = {n: i for i, n in enumerate(msg.name)}
+        std = tuple(float(msg.effort[index[n]]) for n in FULL_STATE_NAMES)
+    return FullStateSample(stamp_ns=stamp_to_ns(msg.header.stamp), phi=v['azimuth'][0],
+                           beta=v['elevation'][0], phi_dot=v['azimuth'][1],
+                           beta_dot=v['elevation'][1], heading=w['heading'],
+                           speed=w['speed'], roll=w['roll'], std=std)
 
 
 def guidance_message(stamp_ns: int, out) -> JointState:

@@ -111,11 +111,13 @@ SPECS: Tuple[Spec, ...] = (
          '2 v^2 / L1 sin(eta_bar) (eq. 11), less than psi_max where eta_bar = pi/2; the mpc '
          'node models the same law', choices=('published', 'continuous'), change=START),
     Spec('guidance.reset_gap', float, 's',
-         'a gap between two kite states longer than this resets the path tracker',
+         'a gap between two kite states longer than this resets the path tracker (and '
+         'restarts the state estimator from the measurement)',
          0.01, 60.0, change=LIVE),
-    # -- state estimator (EstimatorParams; evaluation only, no node uses it yet) -------
+    # -- state estimator (EstimatorParams; guidance node and evaluation) -------------
     Spec('estimator.enabled', bool, '-', 'estimate the kite state (EKF on the sphere) from '
-         'the noisy measurement before guidance and MPC (both laws see the estimate)'),
+         'the noisy measurement in the guidance node, before guidance and MPC (both laws see '
+         'the estimate; published on kite_state_estimate)'),
     Spec('estimator.position_noise', float, 'm', 'std of the position measurement per axis',
          1e-4, 100.0),
     Spec('estimator.velocity_noise', float, 'm/s', 'std of the velocity measurement per axis',
@@ -290,7 +292,7 @@ KITE = ('kite.mass', 'kite.wing_area', 'kite.lift_coefficient', 'kite.air_densit
 
 #: parameters each node declares (a name ending in '.' selects a whole group).
 PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
-GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'input.',
+GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.', 'input.',
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')

@@ -17,7 +17,11 @@
 
 Every 1/``plant.publish_rate`` s it advances the plant by the wall time elapsed since
 the last tick with the newest roll command held (zero-order hold, like the actuator),
-then publishes the measurement on ``kite_state`` stamped with the time it was taken.
+then publishes the measurement on ``kite_state`` stamped with the time it was taken
+(with the seeded position and velocity noise of plant.position_noise / velocity_noise
+when plant.fidelity is realistic; exact on the paper plant), and the true state
+(azimuth, elevation, heading, speed, actual roll) with the same stamp on
+``kite_state_true``, the ground truth an estimate is judged against.
 Subscribes ``roll_cmd``; a bad command is rejected (counted, logged, not applied).
 Before the first command the roll is 0; with ``plant.wait_for_command`` (default) the
 kite does not move at all until then (its state is published, stamped now), so a run
@@ -71,6 +75,8 @@ class PlantNode(Node):
 
         group = MutuallyExclusiveCallbackGroup()
         self._state_pub = self.create_publisher(msgs.JointState, 'kite_state', msgs.CONTROL_QOS)
+        self._true_pub = self.create_publisher(msgs.JointState, 'kite_state_true',
+                                               msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self.create_subscription(Float64, 'roll_cmd', self._on_roll_cmd,
@@ -152,8 +158,10 @@ class PlantNode(Node):
     def _publish_state(self, stamp_ns):
         with self._lock:
             m = self._plant.measure()
+            true = self._plant.true_state()
         self._state_pub.publish(msgs.kite_state_message(stamp_ns, m.phi, m.beta,
                                                         m.phi_dot, m.beta_dot))
+        self._true_pub.publish(msgs.full_state_message(stamp_ns, true))
 
     def _on_diagnostics(self):
         with self._lock:
