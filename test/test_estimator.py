@@ -136,3 +136,104 @@ def test_evaluation_gives_every_controller_the_estimate():
         seen[on] = math.sqrt(np.nanmean((tr.d - tr.d_true) ** 2))
     assert seen[False] > 0.25                     # the raw 0.3 m noise
     assert seen[True] < 0.5 * seen[False]
+
+
+# ----------------------------------------------------- the stream the guidance node runs
+
+def test_command_history_splits_the_interval_where_commands_took_effect():
+    from kite_mpc.estimator import CommandHistory
+    h = CommandHistory()
+    assert h.segments(0.0, 0.02) == [(0.0, 0.02)]          # 0 before the first command
+    h.add(0.01, 0.1)
+    h.add(0.03, -0.2)
+    seg = h.segments(0.0, 0.04)
+    assert [r for r, _ in seg] == [0.0, 0.1, -0.2]
+    assert [d for _, d in seg] == pytest.approx([0.01, 0.02, 0.01])
+    assert h.segments(0.03, 0.05) == [(-0.2, pytest.approx(0.02))]
+    assert h.held(0.02) == 0.1 and h.held(1.0) == -0.2
+    h.add(10.0, 0.05)                                      # old ones go, the one before stays
+    assert h.held(9.0) == -0.2 and h.segments(9.0, 10.5)[-1] == (0.05, pytest.approx(0.5))
+
+
+def fly_stream(seed, duration=30.0, rate=50.0, period=0.05, lag=0.01):
+    """
+    Fly K_GL on the stream's estimate as the nodes run it.
+
+    States at ``rate`` [Hz], a roll command every ``period`` [s] taking effect ``lag`` [s]
+    after the state it answers; return (true, estimate, std) per state (N, 5).
+    """
+    from kite_mpc.estimator import EstimatorStream
+    plant = KitePlant(PlantParams(tether_length=R, fidelity='realistic', seed=seed), KITE)
+    phi, beta, chi = PATH.offset_point(np.array(0.0), np.array(5.0))
+    plant.reset(phi=float(phi), beta=float(beta), heading=float(chi))
+    law = GuidanceLaw(PATH, KITE, GuidanceParams(lookahead=15.0), R)
+    stream = EstimatorStream(EstimatorParams(enabled=True), KITE, R, reset_gap=0.5)
+    h, t, roll, next_cmd = 1.0 / rate, 0.0, 0.0, 0.0
+    true, estimate, std = [], [], []
+    pending = None
+    for _ in range(int(duration * rate)):
+        e, _ = stream.step(t, plant.measure())
+        s = plant.true_state()
+        true.append([s.phi, s.beta, s.heading, s.speed, s.roll])
+        estimate.append([e.phi, e.beta, e.heading, e.speed, e.roll])
+        std.append(stream.filter.std())
+        if t >= next_cmd - 1e-9:
+            pending = (t + lag, law.compute(e.phi, e.beta, e.phi_dot, e.beta_dot).roll)
+            next_cmd += period
+        if pending is not None and pending[0] < t + h:   # the command lands inside the step
+            plant.advance(roll, pending[0] - t)
+            roll = pending[1]
+            stream.command(pending[0], roll)
+            plant.advance(roll, t + h - pending[0])
+            pending = None
+        else:
+            plant.advance(roll, h)
+        t += h
+    return np.array(true), np.array(estimate), np.array(std)
+
+
+def test_stream_of_states_and_commands_is_consistent_on_the_realistic_kite():
+    true, est, std = fly_stream(seed=4)
+    e = errors(true, est)[100:]
+    z = e / std[100:]
+    for i in range(4):
+        assert np.mean(np.abs(z[:, i]) <= 3.0) >= 0.95, i
+        assert 0.2 < math.sqrt(np.mean(z[:, i] ** 2)) < 2.0, i
+    pos = np.hypot(e[:, 0] * R * np.cos(true[100:, 1]), e[:, 1] * R)
+    assert math.sqrt(np.mean(pos ** 2)) < 0.15       # the raw 2-D noise is 0.42 m
+
+
+def test_stream_restarts_after_a_gap_and_a_jump_and_skips_older_states():
+    from kite_mpc.estimator import EstimatorStream
+    plant = KitePlant(PlantParams(tether_length=R), KITE)
+    stream = EstimatorStream(EstimatorParams(enabled=True), KITE, R, reset_gap=0.5)
+    m = plant.measure()
+    assert stream.step(0.0, m)[1] == stream.START
+    plant.advance(0.0, 0.02)
+    e, event = stream.step(0.02, plant.measure())
+    assert event is None and math.isfinite(stream.filter.nis)
+    assert stream.step(0.01, plant.measure()) == (None, stream.OUT_OF_ORDER)
+    plant.advance(0.0, 1.0)
+    m = plant.measure()
+    e, event = stream.step(1.02, m)                   # 1 s without a state
+    assert event == stream.GAP and e.phi == m.phi and e.beta == m.beta
+    jumped = replace(m, phi=m.phi + 0.5)              # 100 m away: not this kite any more
+    e, event = stream.step(1.04, jumped)
+    assert event == stream.DIVERGED and e.phi == jumped.phi
+    assert stream.counts == {'start': 1, 'update': 4, 'out_of_order': 1, 'reset_gap': 1,
+                             'reset_diverged': 1}
+
+
+def test_stream_carries_its_estimate_over_a_parameter_change_on_the_same_tether():
+    from kite_mpc.estimator import EstimatorStream
+    plant = KitePlant(PlantParams(tether_length=R), KITE)
+    old = EstimatorStream(EstimatorParams(enabled=True), KITE, R, reset_gap=0.5)
+    old.step(0.0, plant.measure())
+    old.command(0.01, 0.1)
+    new = EstimatorStream(EstimatorParams(enabled=True, position_noise=1.0), KITE, R, 0.5)
+    new.carry_over(old)
+    np.testing.assert_array_equal(new.filter.x, old.filter.x)
+    assert new.last_time == 0.0 and new.commands.held(0.02) == 0.1
+    other = EstimatorStream(EstimatorParams(enabled=True), KITE, 2 * R, 0.5)
+    other.carry_over(old)                              # another sphere: start again
+    assert other.filter.x is None and other.last_time is None

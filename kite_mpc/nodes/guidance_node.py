@@ -281,7 +281,11 @@ class GuidanceNode(Node):
         values.update(self._states.values())
         for reason in sorted(self._invalid):
             values[f'invalid_{reason}'] = self._invalid[reason]
+        estimator, warning = self._estimator_values()
+        values.update(estimator)
         level, text = diag.OK, 'computing the guidance law'
+        if warning is not None:
+            level, text = diag.WARN, warning
         last = self._last
         if last is None:
             level, text = diag.WARN, 'no kite_state received yet'
@@ -294,42 +298,39 @@ class GuidanceNode(Node):
                 level, text = diag.WARN, f'no valid guidance: {out.reason}'
         self._compute.reset()
         status = diag.status(f'{self.get_fully_qualified_name()}: guidance', level, text, values)
-        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(),
-                                          [status, self._estimator_status()]))
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
 
-    def _estimator_status(self):
-        """Return the DiagnosticStatus of the state estimator (on or off)."""
+    def _estimator_values(self):
+        """Return the estimator's diagnostic values and a warning text (or None)."""
         with self._lock:
             estimator = self._estimator
-        values = {'enabled': estimator is not None, 'last_roll_cmd': self._last_command}
+        values = {'estimator': 'on' if estimator is not None else 'off',
+                  'last_roll_cmd': self._last_command}
         values.update(self._commands.values())
-        name = f'{self.get_fully_qualified_name()}: estimator'
         if estimator is None:
-            return diag.status(name, diag.OK, 'off: guidance uses the raw kite_state', values)
+            return values, None
         counts = estimator.counts
         radius = self._core.radius
-        values.update({'updates': counts['update'], 'starts': counts[estimator.START],
-                       'resets_gap': counts[estimator.GAP],
-                       'resets_diverged': counts[estimator.DIVERGED],
-                       'out_of_order': counts[estimator.OUT_OF_ORDER],
-                       'nis_mean_window': self._nis.mean, 'nis_expected': 4.0,
-                       'innovation_position_rms_window': self._innovation.rms})
-        std = self._estimator_std
-        x = estimator.filter.x
+        values.update({'estimator_updates': counts['update'],
+                       'estimator_starts': counts[estimator.START],
+                       'estimator_resets_gap': counts[estimator.GAP],
+                       'estimator_resets_diverged': counts[estimator.DIVERGED],
+                       'estimator_out_of_order': counts[estimator.OUT_OF_ORDER],
+                       'estimator_nis_mean_window': self._nis.mean,
+                       'estimator_innovation_rms_window': self._innovation.rms})
+        std, x = self._estimator_std, estimator.filter.x
         if std is not None and x is not None:
-            values.update({'std_position_east': float(std[0]) * radius * math.cos(float(x[1])),
-                           'std_position_north': float(std[1]) * radius,
-                           'std_heading': float(std[2]), 'std_speed': float(std[3]),
-                           'std_roll': float(std[4]), 'speed': float(x[3]),
-                           'roll': float(x[4])})
-        level, text = diag.OK, 'on: guidance uses the EKF estimate'
-        if counts['update'] == 0:
-            level, text = diag.WARN, 'on, no kite_state fused yet'
-        elif self._commands.accepted == 0:
-            level, text = diag.WARN, 'on, no roll_cmd received: the prediction assumes roll 0'
+            values.update({
+                'estimator_std_east': float(std[0]) * radius * math.cos(float(x[1])),
+                'estimator_std_north': float(std[1]) * radius,
+                'estimator_std_heading': float(std[2]), 'estimator_std_speed': float(std[3]),
+                'estimator_std_roll': float(std[4]), 'estimator_speed': float(x[3]),
+                'estimator_roll': float(x[4])})
         self._nis.reset()
         self._innovation.reset()
-        return diag.status(name, level, text, values)
+        if counts['update'] and not self._commands.accepted:
+            return values, 'estimator: no roll_cmd received, its prediction assumes roll 0'
+        return values, None
 
 
 def main(args=None):
