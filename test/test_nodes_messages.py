@@ -55,6 +55,19 @@ def test_kite_state_is_read_by_name_not_by_index():
     assert (s.phi, s.beta, s.phi_dot, s.beta_dot) == (0.1, 0.5, -0.02, 0.03)
 
 
+def test_true_and_estimated_state_round_trip_and_read_as_kite_state():
+    from kite_mpc.plant import KiteMeasurement
+    m = KiteMeasurement(phi=0.1, beta=0.5, phi_dot=-0.02, beta_dot=0.03, speed=25.0,
+                        heading=1.2, roll=-0.1, time=0.0, at_edge=False)
+    std = (1e-3, 2e-3, 0.01, 0.3, 0.02)
+    s = msgs.parse_full_state(msgs.full_state_message(7, m, std))
+    assert (s.stamp_ns, s.phi, s.beta, s.phi_dot, s.beta_dot) == (7, 0.1, 0.5, -0.02, 0.03)
+    assert (s.heading, s.speed, s.roll, s.std) == (1.2, 25.0, -0.1, std)
+    assert msgs.parse_full_state(msgs.full_state_message(7, m)).std == ()
+    k = msgs.parse_kite_state(msgs.full_state_message(7, m, std))   # a kite_state reader
+    assert (k.phi, k.beta, k.phi_dot, k.beta_dot) == (0.1, 0.5, -0.02, 0.03)
+
+
 def test_guidance_round_trip_keeps_every_value_and_the_state_stamp():
     g = msgs.parse_guidance(msgs.guidance_message(42, _Out()))
     assert g.stamp_ns == 42 and g.K_GL == -0.05 and g.region == 1 and g.d == 3.0
