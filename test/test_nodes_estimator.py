@@ -217,11 +217,21 @@ def test_gaps_out_of_order_and_non_finite_states_restart_or_skip_never_crash(ros
                 time.sleep(period)
         assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output()
         feed(1.0)
-        m = plant.measure()
-        for stamp_ns, phi in ((clock.now().nanoseconds - 500_000_000, m.phi),  # out of order
-                              (clock.now().nanoseconds, math.nan)):           # non-finite
-            pub.publish(msgs.kite_state_message(stamp_ns, phi, m.beta, m.phi_dot, m.beta_dot))
-            time.sleep(0.1)          # the subscription keeps one: let it take this one
+
+        def rejected(code):
+            status = probe.last_status('guidance', since=time.monotonic() - 0.25)
+            return status is not None and int(diag_values(status).get(
+                f'kite_state_rejected_{code}', 0)) >= 1
+        for code, offset, phi in (('out_of_order', -500_000_000, 0.0),
+                                  ('non_finite', 0, math.nan)):
+            for _ in range(10):     # best effort, keep last 1: until one is counted
+                m = plant.measure()
+                pub.publish(msgs.kite_state_message(clock.now().nanoseconds + offset,
+                                                    m.phi + phi, m.beta, m.phi_dot,
+                                                    m.beta_dot))
+                if probe.wait_for(lambda: rejected(code), 0.5):
+                    break
+            feed(0.1)
         feed(0.2)
         plant.advance(0.0, 1.0)
         time.sleep(1.0)              # a gap longer than guidance.reset_gap (0.5 s)
