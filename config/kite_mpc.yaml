@@ -28,6 +28,7 @@
       min_speed: 1.0                # [m/s] no guidance output below this speed
       reset_gap: 0.5                # [s] a longer gap between states resets the tracker
       saturation: published         # [-] K_GL in S2/S3: published (+-psi_max, eq. 7) | continuous
+      command_delay: 0.0            # [s] delay compensation: predict the state this far (0: off)
     estimator:
       enabled: false                # [-] estimate the state from the noisy measurement
       position_noise: 0.3           # [m] std of the position measurement per axis
@@ -69,6 +70,8 @@
       cost_epsilon: 0.75            # [-] eps of V_eps (strict_lyapunov), in [0, 1]
       cost_control_weight: 0.03     # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
       max_iterations: 50            # [-] solver iteration limit
+      iteration_mode: converged     # [-] converged | rti (rti_iterations per tick, iterate used)
+      rti_iterations: 1             # [-] solver iterations per tick in rti mode
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)
       smoothing: 0.05               # [-] half-width of the C1 corners in the solver

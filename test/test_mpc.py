@@ -25,9 +25,9 @@ import pytest
 from test_ocp import flyable_curvature, numpy_rollout
 
 from kite_mpc import local_model as lm
-from kite_mpc.mpc import FallbackReason, MpcController, MpcParams
 from kite_mpc.local_model import chord_terms
-from kite_mpc.ocp import OcpSolution
+from kite_mpc.mpc import FallbackReason, MpcController, MpcParams
+from kite_mpc.ocp import KiteOcp, OcpSolution
 
 KITE = lm.KiteParams()
 L0 = 20.0            # [m] config/kite_mpc.yaml
@@ -576,3 +576,44 @@ def test_scalar_and_array_curvature_give_the_same_step(controller):
     for r in out[1:]:
         assert (r.roll, r.law, r.iterations) == (out[0].roll, out[0].law, out[0].iterations)
         np.testing.assert_array_equal(r.controls, out[0].controls)
+
+
+def test_real_time_iteration_sends_a_checked_iterate_that_the_converged_mode_refuses():
+    # one solver iteration per tick: a cold hard state does not converge in one, so the
+    # converged mode falls back (SOLVER_FAILED) while rti sends the iterate if it passes
+    # the exact checks (a)-(d); ticks after it continue from it and converge on the way
+    shipped = MpcParams()
+    one = replace(shipped, max_iterations=1)
+    rti = replace(shipped, iteration_mode='rti', rti_iterations=1)
+    assert KiteOcp(rti)._solver_options()['fatrop']['max_iter'] == 1
+    lift = KITE.lift_force(25.0)
+    with MpcController(one, KITE, L0, DELTA) as a, MpcController(rti, KITE, L0, DELTA) as b:
+        states = [(15.0, 0.4), (-30.0, 1.0), (8.0, -0.6), (40.0, 2.0)]
+        refused = sent = 0
+        for d, eta2 in states:
+            a.reset()
+            b.reset()
+            ra, rb = a.step(d, eta2, 25.0, lift, BUDGET), b.step(d, eta2, 25.0, lift, BUDGET)
+            refused += ra.reason == FallbackReason.SOLVER_FAILED
+            assert rb.reason != FallbackReason.SOLVER_FAILED
+            if rb.law == 'mpc':
+                sent += 1
+                assert rb.iterations == ra.iterations and rb.objective <= rb.baseline_objective
+        assert refused >= 2 and sent >= 2, (refused, sent)
+        # a closed loop on the local model: every command sent still passes (d)
+        d, eta2 = 15.0, 0.4
+        b.reset()
+        for _ in range(40):
+            r = b.step(d, eta2, 25.0, lift, BUDGET)
+            assert r.law == 'guidance' or r.objective <= r.baseline_objective
+            for _ in range(10):
+                d += 0.005 * 25.0 * math.sin(eta2)
+                eta2 -= 0.005 * r.accel / 25.0
+        assert abs(d) < 15.0
+
+
+def test_iteration_mode_is_checked():
+    with pytest.raises(ValueError):
+        MpcParams(iteration_mode='sometimes')
+    with pytest.raises(ValueError):
+        MpcParams(rti_iterations=0)

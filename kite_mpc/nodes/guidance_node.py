@@ -61,7 +61,7 @@ class GuidanceCore:
         from kite_mpc.guidance import GuidanceLaw
         from kite_mpc.path import check_flyable, make_path
         self.radius = values['kite.tether_length']          # [m]
-        kite = params.kite_params(values)
+        self.kite = kite = params.kite_params(values)
         try:
             self.path = make_path(params.path_params(values), self.radius)
             check_flyable(self.path, kite)
@@ -188,6 +188,9 @@ class GuidanceNode(Node):
             s = self._estimate(estimator, s, core.radius)
             if s is None:
                 return
+        delay = self._values['guidance.command_delay']
+        if delay > 0.0:
+            s = self._ahead(s, delay, core, estimator)
         out = core.law.compute(s.phi, s.beta, s.phi_dot, s.beta_dot)
         self._compute.add(time.perf_counter() - t0)
         self._recent.append((s.stamp_ns, s.phi, s.beta))
@@ -245,6 +248,22 @@ class GuidanceNode(Node):
         self._estimate_pub.publish(msgs.full_state_message(s.stamp_ns, e, std))
         return msgs.KiteStateSample(stamp_ns=s.stamp_ns, phi=e.phi, beta=e.beta,
                                     phi_dot=e.phi_dot, beta_dot=e.beta_dot)
+
+    def _ahead(self, s, delay, core, estimator):
+        """Return the sample ``s`` predicted ``delay`` [s] ahead with the newest roll_cmd held."""
+        from kite_mpc.delay import predict_measurement
+        from kite_mpc.plant import KiteMeasurement
+        meas = KiteMeasurement(phi=s.phi, beta=s.beta, phi_dot=s.phi_dot, beta_dot=s.beta_dot,
+                               speed=math.nan, heading=math.nan, roll=math.nan,
+                               time=s.stamp_ns * 1e-9, at_edge=False)
+        roll, tau = None, 0.0
+        if estimator is not None and estimator.filter.x is not None:   # the actual roll
+            roll = float(estimator.filter.x[-1])
+            tau = estimator.filter.params.roll_time_constant
+        ahead = predict_measurement(meas, self._last_command, delay, core.kite, core.radius,
+                                    roll=roll, roll_time_constant=tau)
+        return msgs.KiteStateSample(stamp_ns=s.stamp_ns, phi=ahead.phi, beta=ahead.beta,
+                                    phi_dot=ahead.phi_dot, beta_dot=ahead.beta_dot)
 
     def state_at(self, stamp_ns):
         """Return (phi, beta) of a recent accepted state with this stamp, or None."""

@@ -114,6 +114,11 @@ SPECS: Tuple[Spec, ...] = (
          'a gap between two kite states longer than this resets the path tracker (and '
          'restarts the state estimator from the measurement)',
          0.01, 60.0, change=LIVE),
+    Spec('guidance.command_delay', float, 's',
+         'delay compensation: the (estimated) state is predicted this far ahead with the '
+         'newest roll_cmd held before the guidance law, and through the guidance message the '
+         'MPC, see it; set it to the measured state-to-command latency plus the actuator '
+         'delay (0: off)', 0.0, 0.5, change=LIVE),
     # -- state estimator (EstimatorParams; guidance node and evaluation) -------------
     Spec('estimator.enabled', bool, '-', 'estimate the kite state (EKF on the sphere) from '
          'the noisy measurement in the guidance node, before guidance and MPC (both laws see '
@@ -191,6 +196,12 @@ SPECS: Tuple[Spec, ...] = (
          'added to L_eps (mpc.cost strict_lyapunov): trades tracking for roll activity; zero '
          'under K_GL, so the decrease condition (9) is kept', 0.0, 1e3),
     Spec('mpc.max_iterations', int, '-', 'solver iteration limit', 1, 10000),
+    Spec('mpc.iteration_mode', str, '-', 'converged: solve to mpc.tolerance (at most '
+         'mpc.max_iterations); rti: real-time iteration, at most mpc.rti_iterations per tick '
+         'from the shifted previous solution, the iterate sent if it passes the exact checks '
+         '(a)-(d) whether converged or not', choices=('converged', 'rti')),
+    Spec('mpc.rti_iterations', int, '-', 'solver iterations per tick with mpc.iteration_mode '
+         'rti', 1, 100),
     Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
          1e-12, 10.0),
