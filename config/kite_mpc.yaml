@@ -72,6 +72,8 @@
       max_iterations: 50            # [-] solver iteration limit
       iteration_mode: converged     # [-] converged | rti (rti_iterations per tick, iterate used)
       rti_iterations: 1             # [-] solver iterations per tick in rti mode
+      roll_lag: 0.0                 # [s] roll lag of the OCP model (0: none, the paper's)
+      roll_rate_weight: 0.0         # [-] roll-rate cost weight (roll_lag > 0)
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)
       smoothing: 0.05               # [-] half-width of the C1 corners in the solver

@@ -103,6 +103,10 @@ class MpcParams:
     #                                    tick from the shifted previous solution, the iterate
     #                                    used if it passes the exact checks (converged or not)
     rti_iterations: int = 1            # [-] solver iterations per tick in 'rti' mode
+    roll_lag: float = 0.0              # [s] first-order roll lag of the model (0: none, the
+    #                                    paper's); the actual acceleration is a third state
+    roll_rate_weight: float = 0.0      # [-] w_r of (v^3 / L0) w_r ((command - a) / abar)^2,
+    #                                    the lagged roll's rate (roll_lag > 0 only)
     tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
     barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
     smoothing: float = 0.05            # [-] half-width of the C1 corners in the solver
@@ -142,6 +146,8 @@ class MpcParams:
             (self.iteration_mode in ITERATION_MODES,
              f'iteration_mode must be one of {ITERATION_MODES}'),
             (self.rti_iterations >= 1, 'rti_iterations must be >= 1'),
+            (self.roll_lag >= 0.0 and self.roll_rate_weight >= 0.0,
+             'roll_lag and roll_rate_weight must be >= 0'),
             (self.tolerance > 0.0 and self.barrier_init > 0.0,
              'tolerance and barrier_init must be > 0'),
             (0.0 < self.smoothing < 1.0, 'smoothing must be in (0, 1)'),
@@ -217,6 +223,7 @@ class MpcController:
             self._epoch = getattr(self, '_epoch', 0) + 1
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
+            self._roll = None            # (actual roll [rad], sent roll [rad], step index)
         # a job still in flight stays the worker's: steps fall back LATE until it is done
 
     @property
@@ -268,7 +275,7 @@ class MpcController:
     # -- the step ----------------------------------------------------------------------
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
-             guidance_accel=None) -> MpcResult:
+             guidance_accel=None, actual_roll=None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -278,13 +285,39 @@ class MpcController:
         [m/s^2]: the a_s the guidance law on the sphere published for this state (its
         K_GL); the model's a_offset makes u = 0 at x0 exactly that, and it is what
         goes out on a fallback.  None: the model's own a_s(x0) (a_offset = 0).
+        ``actual_roll`` [rad]: the kite's roll now, for the lag model (``roll_lag`` > 0);
+        None: from the commands this controller sent.
         """
         t0 = time.perf_counter()
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
-                return self._step(t0, d, eta2, speed, lift, budget, curvature, guidance_accel)
+                result = self._step(t0, d, eta2, speed, lift, budget, curvature,
+                                    guidance_accel, actual_roll)
         except Exception:   # never raises: the guidance law (or wings level) goes out
-            return self._emergency(t0, d, eta2, speed, lift, guidance_accel)
+            result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
+        if self._roll is not None:
+            self._roll = (self._roll[0], result.roll, self._roll[2])
+        return result
+
+    def _actual_accel(self, k, lift, roll_g, actual_roll):
+        """
+        Return the actual lateral acceleration [m/s^2] at step k for the lag model.
+
+        ``actual_roll`` [rad] when known (an estimate); else the commands this controller
+        sent, through the first-order lag (mpc.roll_lag) since the last step; the first
+        step assumes the roll settled on the guidance law's ``roll_g``.
+        """
+        kite, tau = self.kite, self.params.roll_lag
+        if actual_roll is not None and math.isfinite(actual_roll):
+            psi = float(actual_roll)
+        elif self._roll is None:
+            psi = roll_g
+        else:
+            was, sent, j = self._roll
+            psi = sent + (was - sent) * math.exp(-(k - j) * self.sample_period / tau)
+        psi = min(kite.psi_max, max(-kite.psi_max, psi))
+        self._roll = (psi, psi, k)
+        return lift * math.sin(psi) / kite.mass                  # eq. (1)
 
     def _curvatures(self, curvature):
         """Return (the N curvatures [1/m], max |kappa|); (None, nan) if not finite or misshapen."""
@@ -301,7 +334,7 @@ class MpcController:
             return None, math.nan
         return kappa, float(np.max(np.abs(kappa)))
 
-    def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel):
+    def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll):
         self._worker.arm()       # the native worker wakes while the request is prepared
         with self._lock:
             self._step_index += 1
@@ -334,6 +367,9 @@ class MpcController:
                 offset = 0.0
         par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset)
         roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
+        if self.ocp.nx > 2:            # the actual acceleration, lagging the commands
+            x0 = np.append(x0, self._actual_accel(
+                k, lift, roll_g if math.isfinite(roll_g) else 0.0, actual_roll))
         evaluate = self.ocp.evaluate
         baseline = None            # the u = 0 rollout
 
@@ -343,7 +379,8 @@ class MpcController:
                 roll=roll_g, law='guidance', reason=reason, guidance_roll=roll_g,
                 accel=accel_g, solve_time=solve_time, step_time=time.perf_counter() - t0,
                 objective=math.nan, baseline_objective=base.objective,
-                predicted=base.states, iterations=iterations, controls=self._zeros.copy())
+                predicted=base.states[:, :2], iterations=iterations,
+                controls=self._zeros.copy())
 
         if not (usable_path and self._plausible(x0, par) and math.isfinite(roll_g)):
             return fallback(FallbackReason.NON_FINITE)  # no solve on a non-physical input
@@ -413,7 +450,7 @@ class MpcController:
             roll=roll, law='mpc', reason=None, guidance_roll=roll_g, accel=ev.accel,
             solve_time=job.solve_time, step_time=time.perf_counter() - t0,
             objective=ev.objective, baseline_objective=baseline.objective,
-            predicted=ev.states, iterations=iterations, controls=controls)
+            predicted=ev.states[:, :2], iterations=iterations, controls=controls)
 
     def _plausible(self, x0, par):
         """Return True if the scaled NLP is well posed for this input (see _ENVELOPE)."""

@@ -135,6 +135,10 @@ class KiteOcp:
             raise ValueError(f'guidance_saturation must be one of {lm.SATURATIONS}')
         self.intervals = int(params.intervals)
         self.step = float(params.horizon) / self.intervals        # [s] h
+        #: [s] first-order roll lag of the model (0: the paper's, roll = command at once);
+        #: with a lag the state has a third component, the actual lateral acceleration
+        self.roll_lag = float(getattr(params, 'roll_lag', 0.0))
+        self.nx = _NX + (self.roll_lag > 0.0)
         self._cache = codegen.CodeCache(params.cache_dir, params.jit_compiler, params.jit_flags)
         self.cache_dir = self._cache.cache_dir
         self.compiled = self._cache.compiled      # libraries this instance had to compile
@@ -144,6 +148,14 @@ class KiteOcp:
         self._build_solver()
 
     # -- symbolic pieces ---------------------------------------------------------------
+
+    def _rate_cost(self, x, command, p):
+        """Return (v^3 / L0) w_r ((command - a) / abar)^2: the lagged roll's rate (0 without)."""
+        if self.nx == _NX or not self.params.roll_rate_weight > 0.0:
+            return 0.0
+        v, L0, F, m, psi = (p[i] for i in range(5))
+        return v ** 3 / L0 * self.params.roll_rate_weight \
+            * ((command - x[2]) / lm.accel_bound(F, m, psi)) ** 2
 
     def _running_cost(self, x, u, p, smooth=False):
         """Physical running cost L(x, u): eq. (14) (exact, or C1 for the solver) or quadratic."""
@@ -177,7 +189,7 @@ class KiteOcp:
         N, M, h = self.intervals, int(self.params.rk4_substeps), self.step
         p = ca.SX.sym('p', len(PARAMETERS))
         v, L0, F, m, psi = (p[i] for i in range(5))
-        x = ca.SX.sym('x', _NX)
+        x = ca.SX.sym('x', self.nx)
         u = ca.SX.sym('u')
         off, kap = ca.SX.sym('a_offset'), ca.SX.sym('kappa')
         abar = lm.accel_bound(F, m, psi)
@@ -203,17 +215,24 @@ class KiteOcp:
                                             sat, chord) + off
         turn = lm.frenet_turn_rate(x[0], x[1], v, kap)
         w = ca.fmin(abar, ca.fmax(-abar, a_model + u))          # a + u clipped to U
-        xdot = ca.vertcat(v * ca.sin(x[1]), -w / v - turn)       # eq. (12) on a curve
+        if self.nx == _NX:
+            xdot = ca.vertcat(v * ca.sin(x[1]), -w / v - turn)   # eq. (12) on a curve
+            f_solver = ca.vertcat(v * ca.sin(x[1]), -(a_smooth + u) / v - turn)
+        else:   # the kite turns with its actual acceleration x[2], which lags the command
+            tau = self.roll_lag
+            xdot = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn, (w - x[2]) / tau)
+            f_solver = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn,
+                                  (a_smooth + u - x[2]) / tau)
         #: f(x, u) of the evaluation (exact saturations) and of the solver (C1, U unclipped),
         #: and the model's a(x) in both, for tests and plots
         self.model = ca.Function(
-            'kite_model', [x, u, p, off, kap],
-            [xdot, ca.vertcat(v * ca.sin(x[1]), -(a_smooth + u) / v - turn), a_model, a_smooth],
+            'kite_model', [x, u, p, off, kap], [xdot, f_solver, a_model, a_smooth],
             ['x', 'u', 'p', 'a_offset', 'kappa'], ['f', 'f_solver', 'a', 'a_solver'])
-        f_exact = ca.Function('f_exact', [x, u, p, off, kap], [xdot, self._running_cost(x, u, p)])
+        f_exact = ca.Function('f_exact', [x, u, p, off, kap],
+                              [xdot, self._running_cost(x, u, p) + self._rate_cost(x, w, p)])
         a_fn = ca.Function('a_exact', [x, p, off, kap], [a_model])
 
-        x0 = ca.SX.sym('x0', _NX)
+        x0 = ca.SX.sym('x0', self.nx)
         U = ca.SX.sym('U', N)
         P = ca.SX.sym('P', OFFSET_INDEX + 1 + N)
         pk, a_off = P[:OFFSET_INDEX], P[OFFSET_INDEX]
@@ -232,7 +251,7 @@ class KiteOcp:
         eb_T = ca.asin(lm.sin_eta_bar(lm.l1_length(xk[0], L0), v, F, m, psi))
         ratio = ca.vertcat(*ratios)
         accel0 = abar * ca.fmin(1.0, ca.fmax(-1.0, ratio[0]))
-        # one flat output: [x (2 (N+1)), J, eta_T, eta_bar_T, ratio (N), accel0]
+        # one flat output: [x (nx (N+1)), J, eta_T, eta_bar_T, ratio (N), accel0]
         self._rollout_fn = ca.Function(
             'kite_rollout', [x0, U, P],
             [ca.vertcat(ca.vec(ca.horzcat(*xs)), J, eta_T, eb_T, ratio, accel0)],
@@ -260,15 +279,20 @@ class KiteOcp:
                   for k in range(N)]                         # per interval, not per stage
         c = ca.SX.sym('c', 7)
         rate_d, rate_eta2, q, off_s, turn, A, B = (c[i] for i in range(7))
-        xs = ca.SX.sym('xs', _NX)      # (d / L0, eta2)
+        nx = self.nx
+        xs = ca.SX.sym('xs', nx)       # (d / L0, eta2[, actual a / abar])
         us = ca.SX.sym('us')           # u / abar
         w_s = prm.smoothing
         half_pi = 0.5 * np.pi          # sin(psi_max) = 1 with lift = q, mass = 1: abar = q
         a_over_abar = lm.smooth_guidance_accel(xs[0], xs[1], 1.0, 1.0, q, 1.0, half_pi, w_s,
                                                self.saturation, (A, B)) / q + off_s
-        rhs = ca.vertcat(rate_d * ca.sin(xs[1]),                                    # eq. (12)
-                         -rate_eta2 * (a_over_abar + us)
-                         - rate_d * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn))
+        turning = rate_d * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
+        if nx == _NX:
+            rhs = ca.vertcat(rate_d * ca.sin(xs[1]),                                # eq. (12)
+                             -rate_eta2 * (a_over_abar + us) - turning)
+        else:                          # the actual acceleration lags the command
+            rhs = ca.vertcat(rate_d * ca.sin(xs[1]), -rate_eta2 * xs[2] - turning,
+                             (a_over_abar + us - xs[2]) / self.roll_lag)
         if prm.cost == 'lyapunov':
             stage = rate_d * lm.smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)    # L / v^2
         elif prm.cost == 'strict_lyapunov':                                        # L_eps / v^2
@@ -277,6 +301,8 @@ class KiteOcp:
                               + prm.cost_control_weight * us * us)
         else:
             stage = lm.quadratic_running_cost(xs[0], xs[1], us, 1.0, 1.0, prm)
+        if nx > _NX and prm.roll_rate_weight > 0.0:     # _rate_cost / v^2
+            stage = stage + rate_d * prm.roll_rate_weight * (a_over_abar + us - xs[2]) ** 2
         f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
         x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, c), xs, us, h, M)
         # One shooting interval: RK4 end state, cost integral, U residual (eq. 15) / abar.
@@ -287,7 +313,7 @@ class KiteOcp:
                                {'is_diff_in': [True, True, False]})   # c: parameters only
 
         w, g, lbg, ubg, eq = [], [], [], [], []
-        X = sym.sym('X0', _NX)
+        X = sym.sym('X0', nx)
         w.append(X)
         J = 0.0
         for k in range(N):
@@ -295,12 +321,12 @@ class KiteOcp:
             w.append(Uk)
             X_end, dJ, bound = interval(X, Uk, consts[k])
             J = J + dJ
-            Xn = sym.sym(f'X{k + 1}', _NX)
+            Xn = sym.sym(f'X{k + 1}', nx)
             w.append(Xn)
             g += [Xn - X_end]                        # gap closing, +1 on x_{k+1} (Fatrop)
-            lbg += [0.0, 0.0]
-            ubg += [0.0, 0.0]
-            eq += [True, True]
+            lbg += [0.0] * nx
+            ubg += [0.0] * nx
+            eq += [True] * nx
             g += [bound]                             # U at the start of each interval
             lbg += [-1.0]
             ubg += [1.0]
@@ -327,7 +353,7 @@ class KiteOcp:
         nw = self._nlp['x'].numel()
         self._lbx = np.full(nw, -np.inf)
         self._ubx = np.full(nw, np.inf)
-        iu = np.arange(N) * (_NX + _NU) + _NX          # indices of the controls in w
+        iu = np.arange(N) * (nx + _NU) + nx            # indices of the controls in w
         self._lbx[iu] = -2.0                           # |a_s| <= abar: |u| <= 2 abar
         self._ubx[iu] = 2.0
 
@@ -383,10 +409,11 @@ class KiteOcp:
         self._w_views = self._stage_views(self._out_w)
 
     def _stage_views(self, w):
-        """Return views (x_0..x_{N-1} (N, 2), u (N,), x_N (2,)) of a stage-ordered w."""
-        n = self.intervals * (_NX + _NU)
-        body = w[:n].reshape(self.intervals, _NX + _NU)    # rows (x_k, u_k)
-        return body[:, :_NX], body[:, _NX], w[n:]
+        """Return views (x_0..x_{N-1} (N, nx), u (N,), x_N (nx,)) of a stage-ordered w."""
+        nx = self.nx
+        n = self.intervals * (nx + _NU)
+        body = w[:n].reshape(self.intervals, nx + _NU)     # rows (x_k, u_k)
+        return body[:, :nx], body[:, nx], w[n:]
 
     # -- numeric interface -------------------------------------------------------------
 
@@ -415,8 +442,8 @@ class KiteOcp:
         buf.args[2][:] = parameters
         buf()
         r = buf.res[0]
-        n = 2 * (N + 1)
-        return Evaluation(states=r[:n].reshape(N + 1, _NX).copy(), objective=float(r[n]),
+        n = self.nx * (N + 1)
+        return Evaluation(states=r[:n].reshape(N + 1, self.nx).copy(), objective=float(r[n]),
                           eta_final=float(r[n + 1]), eta_bar_final=float(r[n + 2]),
                           accel_ratio=r[n + 3:n + 3 + N].copy(), accel=float(r[n + 3 + N]))
 
@@ -439,21 +466,23 @@ class KiteOcp:
         v, L0, lift, mass, psi_max = (float(x) for x in par[:OFFSET_INDEX])
         abar = lift * math.sin(psi_max) / mass                 # lm.accel_bound (eq. 15)
         A0, B0 = lm.chord_terms(float(par[OFFSET_INDEX + 1]) * L0)
-        xs = np.array(request.guess_states, dtype=float).reshape(N + 1, _NX)
+        xs = np.array(request.guess_states, dtype=float).reshape(N + 1, self.nx)
         xs[:, 0] /= L0
+        xs[:, _NX:] /= abar
         d0, e0 = float(request.x0[0]) / L0, float(request.x0[1])
         # The solver's a_s model needs eta(0) in (-pi, pi] (see lm.smooth_guidance_accel);
         # V, L and f are 2 pi-periodic in eta2, so shifting eta2 changes nothing else.
         eta0 = e0 + math.atan((d0 - A0) / B0)
         shift = math.remainder(eta0, 2.0 * math.pi) - eta0
         xs[:, 1] += shift
-        xs[0] = (d0, e0 + shift)
+        xs[0, :_NX] = (d0, e0 + shift)
+        xs[0, _NX:] = np.asarray(request.x0[_NX:], dtype=float) / abar
         w_x, w_u, w_xN = self._w0_views
         w_x[:] = xs[:N]
         w_xN[:] = xs[N]
         np.divide(request.guess_controls, abar, out=w_u)
         self._in_p[:] = par
-        self._in_lbx[:_NX] = self._in_ubx[:_NX] = xs[0]
+        self._in_lbx[:self.nx] = self._in_ubx[:self.nx] = xs[0]
         self._loaded = (v, L0, abar, shift)
 
     def run(self):
@@ -475,11 +504,12 @@ class KiteOcp:
         v, L0, abar, shift = self._loaded
         success, status, iterations = self.backend.outcome()
         w_x, w_u, w_xN = self._w_views
-        states = np.empty((N + 1, _NX))
+        states = np.empty((N + 1, self.nx))
         states[:N] = w_x
         states[N] = w_xN
         states[:, 0] *= L0
         states[:, 1] -= shift
+        states[:, _NX:] *= abar
         return OcpSolution(
             controls=w_u * abar, states=states,
             success=success, status=status, iterations=iterations,

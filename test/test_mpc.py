@@ -617,3 +617,32 @@ def test_iteration_mode_is_checked():
         MpcParams(iteration_mode='sometimes')
     with pytest.raises(ValueError):
         MpcParams(rti_iterations=0)
+
+
+def test_roll_lag_model_starts_from_the_roll_the_sent_commands_give():
+    prm = replace(MpcParams(), roll_lag=0.25, roll_rate_weight=0.1)
+    lift = KITE.lift_force(25.0)
+    with MpcController(prm, KITE, L0, DELTA) as ctrl:
+        assert ctrl.ocp.nx == 3
+        first = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET)
+        assert first.predicted.shape == (PARAMS.intervals + 1, 2)
+        # the first step assumes the roll settled on K_GL: as if that roll were measured
+        ctrl.reset()
+        told = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET, actual_roll=first.guidance_roll)
+        assert told.baseline_objective == pytest.approx(first.baseline_objective, rel=1e-12)
+        # a roll far from K_GL changes what the u = 0 rollout predicts
+        ctrl.reset()
+        other = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET, actual_roll=-KITE.psi_max)
+        assert other.baseline_objective != pytest.approx(first.baseline_objective, rel=1e-3)
+        # after commands are sent, the next step's actual roll is the lagged one: the
+        # baseline then matches the one told that roll explicitly
+        ctrl.reset()
+        r1 = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET, actual_roll=0.0)
+        r2 = ctrl.step(9.0, 0.25, 25.0, lift, BUDGET)
+        lagged = r1.roll * (1.0 - math.exp(-DELTA / 0.25))
+        ctrl.reset()
+        ctrl.step(10.0, 0.3, 25.0, lift, BUDGET, actual_roll=0.0)
+        r2_told = ctrl.step(9.0, 0.25, 25.0, lift, BUDGET, actual_roll=lagged)
+        assert r2.baseline_objective == pytest.approx(r2_told.baseline_objective, rel=1e-9)
+        for r in (first, told, other, r1, r2):
+            assert r.law == 'guidance' or r.objective <= r.baseline_objective

@@ -622,3 +622,47 @@ def test_generated_solver_loads_its_copy_elsewhere_when_the_cache_is_read_only(m
     ocp = KiteOcp(replace(MpcParams(), jit=True, generated_solver=True))
     req = next(iter(_requests(ocp, [(15.0, 0.4)], speeds=(25.0,))))
     assert ocp.solver_code == 'generated' and ocp.solve(req).success
+
+
+def test_roll_lag_rollout_is_rk4_of_the_lagged_model_and_the_solver_improves_on_it():
+    # mpc.roll_lag: the kite turns with its actual acceleration a (third state), which
+    # follows the command K_GL(x) + u with the time constant tau (written out here)
+    tau, w_r = 0.25, 0.2
+    prm = replace(MpcParams(), cost='lyapunov', roll_lag=tau, roll_rate_weight=w_r, jit=False)
+    ocp = KiteOcp(prm)
+    assert ocp.nx == 3 and KiteOcp(replace(prm, roll_lag=0.0)).nx == 2
+    v, h, N = 25.0, ocp.step, ocp.intervals
+    lift = KITE.lift_force(v)
+    abar = lm.accel_bound(lift, KITE.mass, KITE.psi_max)
+    par = ocp.parameters(v, L0, lift, KITE.mass, KITE.psi_max)
+    rng = np.random.default_rng(3)
+
+    def f(x, u):
+        d, e, a = x
+        w = float(np.clip(lm.guidance_accel(d, e, v, L0, lift, KITE.mass, KITE.psi_max) + u,
+                          -abar, abar))
+        cost = lm.running_cost(d, e, v, L0) + v ** 3 / L0 * w_r * ((w - a) / abar) ** 2
+        return np.array([v * math.sin(e), -a / v, (w - a) / tau]), cost
+    for _ in range(5):
+        x0 = np.array([rng.uniform(-30, 30), rng.uniform(-1.0, 1.0), rng.uniform(-1, 1) * abar])
+        u = rng.uniform(-0.3, 0.3, N) * abar
+        x, J, states = x0.copy(), 0.0, [x0]
+        for k in range(N):       # RK4, one step per interval (rk4_substeps 1)
+            k1, l1 = f(x, u[k])
+            k2, l2 = f(x + 0.5 * h * k1, u[k])
+            k3, l3 = f(x + 0.5 * h * k2, u[k])
+            k4, l4 = f(x + h * k3, u[k])
+            x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            J += h / 6.0 * (l1 + 2 * l2 + 2 * l3 + l4)
+            states.append(x)
+        J += lm.lyapunov(x[0], x[1], v, L0)
+        ev = ocp.evaluate(x0, u, par)
+        np.testing.assert_allclose(ev.states, np.array(states), rtol=1e-9, atol=1e-9)
+        assert ev.objective == pytest.approx(J, rel=1e-9)
+        # the solver, started from the u = 0 rollout, improves on it by the exact measure
+        base = ocp.evaluate(x0, np.zeros(N), par)
+        sol = ocp.solve(OcpRequest(x0, par, base.states, np.zeros(N)))
+        assert sol.states.shape == (N + 1, 3)
+        np.testing.assert_allclose(sol.states[0], x0, atol=1e-9)
+        if sol.success and ocp.evaluate(x0, sol.controls, par).terminal_in_s1(1e-3):
+            assert ocp.evaluate(x0, sol.controls, par).objective <= base.objective + 1e-9

@@ -202,6 +202,14 @@ SPECS: Tuple[Spec, ...] = (
          '(a)-(d) whether converged or not', choices=('converged', 'rti')),
     Spec('mpc.rti_iterations', int, '-', 'solver iterations per tick with mpc.iteration_mode '
          'rti', 1, 100),
+    Spec('mpc.roll_lag', float, 's', "first-order roll lag of the OCP's model: the kite turns "
+         'with its actual lateral acceleration, a third state that follows the command with '
+         'this time constant, starting from the roll the sent commands give (0: the paper\'s '
+         'model, roll = command at once; the certificate (9) holds for that model only)',
+         0.0, 5.0),
+    Spec('mpc.roll_rate_weight', float, '-', 'w_r of the roll-rate cost (v^3 / L0) w_r ((command '
+         '- a) / abar)^2 added to L when mpc.roll_lag > 0 (zero when the roll has caught up)',
+         0.0, 1e3),
     Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
          1e-12, 10.0),
