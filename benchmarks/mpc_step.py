@@ -44,7 +44,8 @@ Every configuration starts from the shipped parameters: ``config/kite_mpc.yaml``
 (``--params-file``) read through ``kite_mpc.nodes.parameters`` (``mpc.*`` into
 MpcParams, ``kite.*``, ``guidance.lookahead``, ``mpc.sample_period`` and, as the step
 budget, ``mpc.solve_budget``); only the solver, the jit flag, the solver code and the
-hand-off vary per row (``--set`` overrides further fields).  The values used are printed.
+hand-off and ``+rti`` (``iteration_mode`` rti: real-time iteration) vary per row (``--set``
+overrides further fields).  The values used are printed.
 
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
 Numbers measured while other processes share the cores are noisy.  By default the steps
@@ -188,24 +189,27 @@ def summarize(timed):
 
 
 def config_label(prm):
-    """Return the configuration name of MpcParams: solver[+jit][+gen][+native]."""
+    """Return the configuration name of MpcParams: solver[+jit][+gen][+native][+rti]."""
     generated = prm.generated_solver and prm.jit and prm.solver == 'fatrop'
     return (prm.solver + ('+jit' if prm.jit else '') + ('+gen' if generated else '')
-            + ('+native' if prm.native_handoff else ''))
+            + ('+native' if prm.native_handoff else '')
+            + ('+rti' if prm.iteration_mode == 'rti' else ''))
 
 
 def configurations(names, defaults):
-    """Yield (label, MpcParams) for 'solver[+jit][+gen][+native]' names."""
+    """Yield (label, MpcParams) for 'solver[+jit][+gen][+native][+rti]' names."""
     for name in names:
         solver, *flags = name.split('+')
-        unknown = set(flags) - {'jit', 'gen', 'native'}
+        unknown = set(flags) - {'jit', 'gen', 'native', 'rti'}
         if unknown:
-            raise SystemExit(f'{name}: unknown flag(s) {sorted(unknown)} (jit, gen, native)')
+            raise SystemExit(f'{name}: unknown flag(s) {sorted(unknown)} '
+                             '(jit, gen, native, rti)')
         if 'gen' in flags and not (solver == 'fatrop' and 'jit' in flags):
             raise SystemExit(f'{name}: +gen (the generated solver) needs fatrop+jit')
         yield name, replace(defaults, solver=solver, jit='jit' in flags,
                             generated_solver='gen' in flags,
-                            native_handoff='native' in flags)
+                            native_handoff='native' in flags,
+                            iteration_mode='rti' if 'rti' in flags else 'converged')
 
 
 def override(prm, items):
