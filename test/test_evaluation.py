@@ -427,10 +427,10 @@ def test_tuned_comparison_picks_the_best_l0_and_flies_the_mpc_on_top_of_it(setup
     # K_GL on the paper-plant eight at L0 = 8 and 20 m: the smaller L0 tracks tighter
     # (the measurement), so it is the best; the MPC flies at 20 m (the config's)
     # and at 8 m; the realistic eight over 2 seeds gives a spread; J at the stated 20 m.
-    from kite_mpc.evaluation import cli
-    tuned = cli.tuned_comparison(setup, ['eight_paper', 'eight_realistic'],
-                                 ['guidance', 'mpc_strict'], [8.0], seeds=2, jobs=1,
-                                 duration=14.0)
+    from kite_mpc.evaluation import tuned as tu
+    tuned = tu.tuned_comparison(setup, ['eight_paper', 'eight_realistic'],
+                                ['guidance', 'mpc_strict'], [8.0], seeds=2, jobs=1,
+                                duration=14.0)
     assert tuned['stated_l0'] == setup.lookahead == 20.0
     assert tuned['best']['eight_paper'] == 8.0
     rows = {(r['scenario'], r['controller'], r['lookahead']): r for r in tuned['rows']}
@@ -448,7 +448,7 @@ def test_tuned_comparison_picks_the_best_l0_and_flies_the_mpc_on_top_of_it(setup
         assert math.isfinite(r['objective'])
         if key[1] == 'mpc_strict':
             assert r['mpc_share'] > 0.9
-    text = cli.tuned_markdown(tuned)
+    text = tu.tuned_markdown(tuned)
     assert '| eight_paper | guidance (best) | 8 |' in text
     assert '± ' in text
 
@@ -479,7 +479,7 @@ def test_cli_rejects_unknown_scenarios_and_controllers(tmp_path, capsys):
 def test_progress_bar_reaches_the_total():
     import io
 
-    from kite_mpc.evaluation.cli import Progress
+    from kite_mpc.evaluation.runner import Progress
     stream = io.StringIO()
     bar = Progress(40, stream)
     for _ in range(40):
@@ -490,12 +490,12 @@ def test_progress_bar_reaches_the_total():
 
 
 def test_markdown_table_marks_what_does_not_apply():
-    from kite_mpc.evaluation import cli
-    row = {k: math.nan for k, _, _ in cli.TABLE_COLUMNS}
+    from kite_mpc.evaluation import tables
+    row = {k: math.nan for k, _, _ in tables.TABLE_COLUMNS}
     row.update(scenario='s', controller='guidance', objective=12.345, fallbacks='-',
                capture_time=2.0)
     never = dict(row, controller='fixed_l1', capture_time=math.nan)
-    lines = cli.markdown_table([row, never]).splitlines()
+    lines = tables.markdown_table([row, never]).splitlines()
     assert lines[2].startswith('| s | guidance | 12.3 | - | 2.00 | - |')
     assert lines[3].startswith('| s | fixed_l1 | - | - | never | - |')
 
