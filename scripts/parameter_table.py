@@ -33,7 +33,8 @@ def _value(value):
 def table() -> str:
     """Return the Markdown table of every ROS parameter."""
     sys.path.insert(0, str(ROOT))
-    from kite_mpc.nodes.parameters import load_yaml_values, SPECS
+    from kite_mpc.nodes.parameter_table import SPECS
+    from kite_mpc.nodes.parameters import load_yaml_values
     values = load_yaml_values(str(ROOT / 'config' / 'kite_mpc.yaml'))
     lines = ['| parameter | default | unit | range | run-time change | meaning |',
              '|---|---|---|---|---|---|']

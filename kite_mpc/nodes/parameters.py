@@ -13,34 +13,25 @@
 # limitations under the License.
 
 """
-Every ROS parameter of kite_mpc: name, type, unit, range, meaning, run-time policy.
+Declare kite_mpc's ROS parameters on a node and turn them into the core's dataclasses.
 
-This is the ONE place where ROS parameters are declared (with a ParameterDescriptor:
-description, FloatingPointRange / IntegerRange, read_only) and turned into the core's
-frozen dataclasses. The values themselves live in ``config/kite_mpc.yaml`` (the single
-source of defaults): a node declares its parameters statically typed and without a
-default, so a parameter missing from the YAML stops the node with its name.
-
-Run-time changes (``ros2 param set``) follow ``Spec.change``:
-
-* ``start``   read-only: the value is used only at start (timer periods, initial state);
-  rclpy refuses the change with "read-only".
-* ``live``    applied at once (budgets, timeouts).
-* ``rebuild`` the node rebuilds the core object it feeds (path, guidance law, plant, MPC
-  solver) from a copy of all its values, off the MPC timer's thread, and swaps it in
-  atomically only if the whole build succeeds; otherwise the change is refused with
-  the build's error as the reason and the old object keeps running.
-
-This module imports rclpy only inside the functions that need it, so the tables and the
-conversions can be used (and tested) without a ROS context.
+The ONE place where parameters are declared (a ParameterDescriptor from the range table
+:mod:`kite_mpc.nodes.parameter_table`, re-exported here), checked, loaded from the YAML
+and converted; the values live in ``config/kite_mpc.yaml`` (the single source of
+defaults): a node declares its parameters typed and without a default, so a parameter
+missing from the YAML stops the node with its name. rclpy is imported only inside the
+functions that need it, so the rest can be used (and tested) without a ROS context.
 """
 
 from dataclasses import dataclass, fields
 import math
 import os
-from typing import Dict, Iterable, Mapping, Optional, Tuple
+from typing import Dict, Iterable, Mapping
 
-START, LIVE, REBUILD = 'start', 'live', 'rebuild'
+# the range table; its names are re-exported (params.SPECS, params.MPC_NODE, ...)
+from kite_mpc.nodes.parameter_table import (  # noqa: F401
+    CONTROLLER_NODE, GUIDANCE_NODE, KITE, LIVE, MPC_NODE, PLANT_NODE, REBUILD, select, Spec,
+    SPEC_BY_NAME, SPECS, START)
 
 
 class ParameterError(ValueError):
@@ -50,276 +41,6 @@ class ParameterError(ValueError):
         super().__init__(f"parameter '{name}': {reason}")
         self.name = name
         self.reason = reason
-
-
-@dataclass(frozen=True)
-class Spec:
-    """Declaration of one ROS parameter."""
-
-    name: str                       # [-] dotted ROS name, e.g. 'mpc.horizon'
-    kind: type                      # [-] float, int, bool or str
-    unit: str                       # [-] unit shown in the description ('-' if none)
-    description: str                # [-] what the value means
-    low: Optional[float] = None     # [unit] inclusive lower bound (numbers)
-    high: Optional[float] = None    # [unit] inclusive upper bound (numbers)
-    choices: Tuple[str, ...] = ()   # [-] allowed strings (empty: any string)
-    change: str = REBUILD           # [-] run-time policy: START, LIVE or REBUILD
-
-    def text(self) -> str:
-        """Return the ParameterDescriptor description: meaning, unit, run-time policy."""
-        extra = {START: 'read-only after start', LIVE: 'applied at once',
-                 REBUILD: 'rebuilds the affected core object, swapped in if valid'}[self.change]
-        choice = f"; one of {', '.join(self.choices)}" if self.choices else ''
-        return f'{self.description} [{self.unit}]{choice} ({extra})'
-
-
-_DEG = math.pi / 180.0
-
-SPECS: Tuple[Spec, ...] = (
-    # -- kite (KiteParams) -----------------------------------------------------------
-    Spec('kite.mass', float, 'kg', 'kite + bridle mass m', 0.5, 1000.0),
-    Spec('kite.wing_area', float, 'm^2', 'projected wing area A', 0.1, 1000.0),
-    Spec('kite.lift_coefficient', float, '-', 'lift coefficient C_L', 0.05, 3.0),
-    Spec('kite.air_density', float, 'kg/m^3', 'air density rho', 0.3, 1.6),
-    Spec('kite.psi_max', float, 'rad', 'largest roll command psi_max (eq. 1)',
-         0.5 * _DEG, 80.0 * _DEG),
-    Spec('kite.tether_length', float, 'm', 'tether length r = radius of the sphere',
-         5.0, 5000.0),
-    # -- path (PathParams) -----------------------------------------------------------
-    Spec('path.shape', str, '-', 'reference path shape (great_circle: for tests)',
-         choices=('lemniscate', 'ellipse', 'great_circle', 'csv')),
-    Spec('path.center_azimuth', float, 'rad', 'azimuth phi of the path centre',
-         -math.pi / 2, math.pi / 2),
-    Spec('path.center_elevation', float, 'rad', 'elevation beta of the path centre',
-         0.0, 89.0 * _DEG),
-    Spec('path.width', float, 'rad', 'azimuth extent of the path', 0.5 * _DEG, math.pi),
-    Spec('path.height', float, 'rad', 'elevation extent of the path', 0.5 * _DEG, math.pi / 2),
-    Spec('path.clockwise', bool, '-', 'direction of travel seen from the ground station'),
-    Spec('path.csv_file', str, '-',
-         "table of (phi, beta) points when shape is 'csv'; relative names are looked up "
-         'in the working directory, then in share/kite_mpc/config'),
-    Spec('path.samples', int, '-', 'points used to discretise the path', 16, 100000),
-    # -- guidance law (GuidanceParams) -----------------------------------------------
-    Spec('guidance.lookahead', float, 'm', 'look-ahead distance L0 (section 2.3)', 0.1, 1000.0),
-    Spec('guidance.reacquire_distance', float, 'm',
-         'cross-track distance beyond which the projection onto the path is searched '
-         'globally again', 0.1, 100000.0),
-    Spec('guidance.min_speed', float, 'm/s', 'below this speed the guidance output is invalid',
-         0.0, 100.0),
-    Spec('guidance.saturation', str, '-',
-         'K_GL in S2/S3: published = +-psi_max (eq. 7); continuous = the S1-boundary roll '
-         '2 v^2 / L1 sin(eta_bar) (eq. 11), less than psi_max where eta_bar = pi/2; the mpc '
-         'node models the same law', choices=('published', 'continuous'), change=START),
-    Spec('guidance.reset_gap', float, 's',
-         'a gap between two kite states longer than this resets the path tracker (and '
-         'restarts the state estimator from the measurement)',
-         0.01, 60.0, change=LIVE),
-    Spec('guidance.command_delay', float, 's',
-         'delay compensation: the (estimated) state is predicted this far ahead with the '
-         'newest roll_cmd held before the guidance law, and through the guidance message the '
-         'MPC, see it; set it to the measured state-to-command latency plus the actuator '
-         'delay (0: off)', 0.0, 0.5, change=LIVE),
-    # -- state estimator (EstimatorParams; guidance node and evaluation) -------------
-    Spec('estimator.enabled', bool, '-', 'estimate the kite state (EKF on the sphere) from '
-         'the noisy measurement in the guidance node, before guidance and MPC (both laws see '
-         'the estimate; published on kite_state_estimate)'),
-    Spec('estimator.position_noise', float, 'm', 'std of the position measurement per axis',
-         1e-4, 100.0),
-    Spec('estimator.velocity_noise', float, 'm/s', 'std of the velocity measurement per axis',
-         1e-4, 100.0),
-    Spec('estimator.heading_noise', float, 'rad/sqrt(s)',
-         'random walk of the heading (turns the model does not explain)', 0.0, 10.0),
-    Spec('estimator.speed_noise', float, 'm/(s sqrt(s))',
-         'random walk of the speed (wind window, gusts)', 0.0, 100.0),
-    Spec('estimator.roll_noise', float, 'rad/sqrt(s)', 'random walk of the actual roll',
-         0.0, 10.0),
-    Spec('estimator.roll_time_constant', float, 's',
-         'first-order roll lag of the kite in the filter model (0: roll = command)', 0.0, 10.0),
-    Spec('estimator.substeps', int, '-', 'RK4 steps per prediction', 1, 100),
-    # -- plant simulator (PlantParams) -----------------------------------------------
-    Spec('plant.fidelity', str, '-', "plant model: the paper's kinematics or a realistic kite",
-         choices=('paper', 'realistic')),
-    Spec('plant.speed', float, 'm/s', "constant kite speed ('paper')", 0.5, 150.0),
-    Spec('plant.wind_speed', float, 'm/s', "mean wind speed v_w ('realistic')", 0.1, 60.0),
-    Spec('plant.glide_ratio', float, '-', "glide ratio E = L/D of kite + tether ('realistic')",
-         0.5, 50.0),
-    Spec('plant.reel_out_factor', float, '-', "reel-out speed / wind speed f ('realistic')",
-         0.0, 0.9),
-    Spec('plant.min_speed', float, 'm/s', "floor of the kite speed ('realistic')", 0.1, 100.0),
-    Spec('plant.roll_time_constant', float, 's', "first-order roll lag ('realistic')",
-         0.001, 10.0),
-    Spec('plant.gust_intensity', float, '-', "std of the wind speed / mean - 1 ('realistic')",
-         0.0, 1.0),
-    Spec('plant.gust_time_constant', float, 's', "gust correlation time ('realistic')",
-         0.01, 600.0),
-    Spec('plant.position_noise', float, 'm', "measurement noise std per axis ('realistic')",
-         0.0, 100.0),
-    Spec('plant.velocity_noise', float, 'm/s', "measurement noise std per axis ('realistic')",
-         0.0, 100.0),
-    Spec('plant.seed', int, '-', 'random seed of gusts and noise', 0, 2 ** 31 - 1),
-    Spec('plant.step_size', float, 's', 'largest fixed RK4 step of the plant', 1e-5, 0.1),
-    Spec('plant.min_elevation', float, 'rad', 'lower clamp of beta (the ground)', 0.0,
-         80.0 * _DEG),
-    Spec('plant.max_elevation', float, 'rad', 'upper clamp of beta (below the zenith)',
-         1.0 * _DEG, 89.9 * _DEG),
-    Spec('plant.initial_azimuth', float, 'rad', 'azimuth phi at start', -math.pi / 2,
-         math.pi / 2, change=START),
-    Spec('plant.initial_elevation', float, 'rad', 'elevation beta at start', 0.0, 89.0 * _DEG,
-         change=START),
-    Spec('plant.initial_heading', float, 'rad',
-         'heading chi at start, from local north (up) towards east (+phi)',
-         -math.pi, math.pi, change=START),
-    Spec('plant.wait_for_command', bool, '-',
-         'hold the simulated kite at its initial state until the first roll_cmd arrives '
-         '(runs start the same whatever order the processes come up in)', change=START),
-    Spec('plant.publish_rate', float, 'Hz', 'rate of kite_state (plant integration timer)',
-         1.0, 1000.0, change=START),
-    Spec('plant.real_time_factor', float, '-',
-         'with use_sim_time: simulated seconds per wall-clock second (the plant publishes '
-         '/clock); ignored on wall-clock time', 0.05, 20.0, change=START),
-    Spec('plant.clock_step', float, 's',
-         'with use_sim_time: simulated time between two /clock messages', 1e-3, 0.1,
-         change=START),
-    # -- MPC (MpcParams) -------------------------------------------------------------
-    Spec('mpc.horizon', float, 's', 'prediction horizon T', 0.05, 60.0),
-    Spec('mpc.intervals', int, '-', 'shooting intervals N over the horizon', 1, 500),
-    Spec('mpc.rk4_substeps', int, '-', 'RK4 steps per interval', 1, 50),
-    Spec('mpc.solver', str, '-', 'NLP solver (sqpmethod uses qrqp)',
-         choices=('fatrop', 'ipopt', 'sqpmethod')),
-    Spec('mpc.cost', str, '-', 'OCP cost: lyapunov (G = V, L = -Vdot, eq. 14), quadratic, or '
-         'strict_lyapunov (G = V_eps, L = -dV_eps/dt along K_GL: sees d, keeps eq. 9)',
-         choices=('lyapunov', 'quadratic', 'strict_lyapunov')),
-    Spec('mpc.cost_epsilon', float, '-', 'eps of the strict Lyapunov function V_eps (cross '
-         'term eps rho sin(eta2) / sqrt(1 + rho^2), rho = d / L0); mpc.cost strict_lyapunov',
-         0.0, 1.0),
-    Spec('mpc.cost_control_weight', float, '-', 'w of the effort term (v^3 / L0) w (u / abar)^2 '
-         'added to L_eps (mpc.cost strict_lyapunov): trades tracking for roll activity; zero '
-         'under K_GL, so the decrease condition (9) is kept', 0.0, 1e3),
-    Spec('mpc.max_iterations', int, '-', 'solver iteration limit', 1, 10000),
-    Spec('mpc.iteration_mode', str, '-', 'converged: solve to mpc.tolerance (at most '
-         'mpc.max_iterations); rti: real-time iteration, at most mpc.rti_iterations per tick '
-         'from the shifted previous solution, the iterate sent if it passes the exact checks '
-         '(a)-(d) whether converged or not', choices=('converged', 'rti')),
-    Spec('mpc.rti_iterations', int, '-', 'solver iterations per tick with mpc.iteration_mode '
-         'rti', 1, 100),
-    Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
-    Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
-         1e-12, 10.0),
-    Spec('mpc.smoothing', float, '-', 'half-width of the C1 corners of the saturations in the '
-         'solver (notes §1.9)', 1e-4, 0.99),
-    Spec('mpc.terminal_margin', float, '-', 'tightening of x(T) in S1 inside the solver',
-         0.0, 0.49),
-    Spec('mpc.terminal_tolerance', float, 'rad', 'accept |eta(T)| <= eta_bar(T) + this',
-         0.0, 1.0),
-    Spec('mpc.bound_tolerance', float, '-', 'accept |a_s + u| <= (1 + this) abar per node',
-         0.0, 1.0),
-    Spec('mpc.jit', bool, '-', 'compile the NLP to C (cached on disk)'),
-    Spec('mpc.jit_compiler', str, '-', 'C compiler for mpc.jit'),
-    Spec('mpc.jit_flags', str, '-', 'compiler flags for mpc.jit, space separated'),
-    Spec('mpc.cache_dir', str, '-', "compiled-code cache ('' = ~/.cache/kite_mpc)"),
-    Spec('mpc.solver_wall_time', float, 's', 'Ipopt max_wall_time (other solvers: '
-         'mpc.max_iterations)', 1e-4, 60.0),
-    Spec('mpc.acceptance_reserve', float, 's', 'part of the budget kept for the acceptance '
-         'check', 0.0, 1.0),
-    Spec('mpc.spin_wait', float, 's', "poll for the solver's answer this long (yielding the "
-         'CPU), then block until the budget ends: a blocked thread can take 0.1-1 ms to wake; '
-         'also how long an armed native worker waits spinning for its job', 0.0, 1.0),
-    Spec('mpc.native_handoff', bool, '-', 'solve in a worker thread that never leaves C '
-         '(compiled once with mpc.jit_compiler, cached): armed at the start of a step, it '
-         'takes the solve without waking up or taking the GIL; false: a Python thread'),
-    Spec('mpc.wake_ahead', bool, '-', 'with mpc.native_handoff: the worker also wakes by '
-         'itself half of mpc.spin_wait before the next periodic step is due and spins until half '
-         'of it after, so that the step finds it awake (no futex wake); false: it sleeps until '
-         'the step arms it'),
-    Spec('mpc.generated_solver', bool, '-', 'with mpc.solver fatrop and mpc.jit: compile the '
-         "whole solver from CasADi's generated C code (Fatrop called from C, cached) instead "
-         "of CasADi's Fatrop plugin calling the compiled NLP functions; no effect otherwise"),
-    Spec('mpc.weight_distance', float, '1/s', 'quadratic cost weight of (d / L0)^2', 0.0, 1e6),
-    Spec('mpc.weight_heading', float, '1/s', 'quadratic cost weight of (2 sin(eta2 / 2))^2',
-         0.0, 1e6),
-    Spec('mpc.weight_control', float, '1/s', 'quadratic cost weight of (u / abar)^2', 0.0, 1e6),
-    Spec('mpc.terminal_weight_distance', float, '-', 'quadratic terminal weight of (d / L0)^2',
-         0.0, 1e6),
-    Spec('mpc.terminal_weight_heading', float, '-',
-         'quadratic terminal weight of (2 sin(eta2 / 2))^2', 0.0, 1e6),
-    Spec('mpc.sample_period', float, 's', 'MPC period delta: one roll_cmd per period',
-         0.005, 10.0, change=START),
-    Spec('mpc.solve_budget', float, 's',
-         'time allowed to the solver per tick (must be < mpc.sample_period); a later '
-         'answer is discarded and the guidance command goes out', 1e-6, 10.0, change=LIVE),
-    Spec('mpc.publish_at_deadline', bool, '-',
-         'publish every command at tick + mpc.solve_budget (constant delay and phase) '
-         'instead of as soon as the step returns', change=LIVE),
-    Spec('mpc.trigger', str, '-',
-         'what starts a tick: timer (every sample_period) or guidance (the first fresh '
-         'guidance after each timer period, the timer then only a watchdog that sends '
-         'when none came: lowest latency, interval jitter up to the guidance period)',
-         choices=('timer', 'guidance'), change=START),
-    Spec('mpc.trigger_window', float, 's',
-         'trigger guidance: the tick waits this long into each period for fresh guidance, '
-         'then the watchdog ticks with the newest (must be < mpc.sample_period)', 0.001, 10.0,
-         change=START),
-    Spec('mpc.state_timeout', float, 's',
-         'newest guidance older than this (by its state stamp) is stale', 0.001, 60.0,
-         change=LIVE),
-    Spec('mpc.stale_hold', float, 's',
-         'when stale: hold the last guidance roll K_GL this long, then loiter', 0.0, 60.0,
-         change=LIVE),
-    Spec('mpc.stale_roll', float, 'rad',
-         'when stale after the hold: constant roll of this size in the last turn direction '
-         '(a loiter circle; 0 = wings level); at most kite.psi_max', 0.0, 80.0 * _DEG,
-         change=LIVE),
-    Spec('record_file', str, '-',
-         "CSV with one row per MPC tick ('' = no recording)", change=START),
-    Spec('autostart', bool, '-',
-         'mpc node (a lifecycle node): configure and activate itself at start (simulation); '
-         'false: start unconfigured and command roll_cmd only once configured and activated '
-         'through its change_state service (ros2 lifecycle set); the controller with '
-         'external_kite never activates itself', change=START),
-    # -- every node ------------------------------------------------------------------
-    Spec('input.max_future_stamp', float, 's',
-         'a message stamped further than this in the future is rejected', 0.0, 10.0,
-         change=LIVE),
-    Spec('diagnostics.period', float, 's', 'period of /diagnostics', 0.05, 60.0, change=START),
-    Spec('visual.path_points', int, '-', 'poses in reference_path', 2, 10000, change=START),
-    Spec('visual.trail_length', int, '-', 'poses kept in kite_trail', 1, 10000, change=START),
-    Spec('visual.trail_period', float, 's', 'period of kite_trail (and of its samples)',
-         0.01, 60.0, change=START),
-    # -- controller executable -------------------------------------------------------
-    Spec('external_kite', bool, '-',
-         'true: control an external kite (no simulated plant in the controller)',
-         change=START),
-    Spec('run_duration', float, 's', 'controller exits (code 0) after this time; 0 = run '
-         'until stopped', 0.0, 1e7, change=START),
-    Spec('status_period', float, 's', 'period of the controller status line', 0.1, 3600.0,
-         change=START),
-)
-
-SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
-
-#: the parameters of the core KiteParams.
-KITE = ('kite.mass', 'kite.wing_area', 'kite.lift_coefficient', 'kite.air_density',
-        'kite.psi_max')
-
-#: parameters each node declares (a name ending in '.' selects a whole group).
-PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
-GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.', 'input.',
-                        'diagnostics.', 'visual.')
-MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
-                   'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
-CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
-
-
-def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:
-    """Return the specs named by ``selectors`` (exact names or 'group.' prefixes), in order."""
-    selectors = tuple(selectors)
-    chosen = [s for s in SPECS
-              if any(s.name == k or (k.endswith('.') and s.name.startswith(k))
-                     for k in selectors)]
-    for k in selectors:
-        if not k.endswith('.') and k not in SPEC_BY_NAME:
-            raise KeyError(f'no parameter spec {k!r}')
-    return tuple(chosen)
 
 
 def check_value(spec: Spec, value) -> None:
