@@ -23,7 +23,7 @@ parameter changes at run time.
 
 import time
 
-from ros_processes import Probe, RosProcess
+from ros_processes import diag_values, Probe, RosProcess
 
 NAMESPACE = '/it_delay'
 DELAY = 0.04        # [s]
@@ -50,8 +50,8 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
     kite = params.kite_params(values)
     path = make_path(params.path_params(values), radius)
     probe = Probe(NAMESPACE)
-    node = RosProcess('guidance', NAMESPACE, {'guidance.command_delay': DELAY},
-                      log_dir=tmp_path)
+    node = RosProcess('guidance', NAMESPACE, {'guidance.command_delay': DELAY,
+                                               'diagnostics.period': 0.2}, log_dir=tmp_path)
     try:
         state_pub = probe.node.create_publisher(JointState, 'kite_state', msgs.CONTROL_QOS)
         roll_pub = probe.node.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
@@ -94,7 +94,16 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
                 n += 1
             return n, err_ahead, err_raw
 
-        feed(0.5)                    # the node hears roll_cmd before its states count
+        def heard():                 # the node has roll_cmd before its states count
+            status = probe.last_status('guidance')
+            return status is not None and int(diag_values(status).get(
+                'roll_cmd_accepted', 0)) > 0
+        for _ in range(50):
+            feed(0.2)
+            if heard():
+                break
+        assert heard(), node.output()
+        feed(0.2)
         t0 = time.monotonic()
         feed(1.0)
         n, err_ahead, err_raw = compare(t0)
