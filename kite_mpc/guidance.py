@@ -43,7 +43,7 @@ import math
 import numpy as np
 
 from kite_mpc import local_model as lm
-from kite_mpc.path import _cross, local_basis, PathTracker
+from kite_mpc.path import _cross, _cross3, local_basis, PathTracker
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,14 @@ class GuidanceLaw:
     def compute(self, phi, beta, phi_dot, beta_dot) -> GuidanceOutput:
         """Evaluate K_GL at angles [rad] and rates [rad/s]; never raises, never NaN."""
         scalar = all(np.ndim(x) == 0 for x in (phi, beta, phi_dot, beta_dot))
+        if scalar:
+            try:
+                out = self._compute_scalar(float(phi), float(beta), float(phi_dot),
+                                           float(beta_dot))
+            except Exception:   # noqa: B902 - the array path below reports it
+                out = None
+            if out is not None:
+                return out
         try:
             arrays = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, dtype=float))
                                            for x in (phi, beta, phi_dot, beta_dot)))
@@ -131,6 +139,52 @@ class GuidanceLaw:
         if scalar:
             out = {k: (v[0].item() if isinstance(v, np.ndarray) else v) for k, v in out.items()}
         return GuidanceOutput(**out)
+
+    def _compute_scalar(self, phi, beta, phi_dot, beta_dot):
+        """
+        Return compute() for one kite in flight on Python floats, or None.
+
+        The same formulas as _compute for the common case (finite state in the domain,
+        speed >= min_speed, the tracker continuing its Q); None otherwise, before any
+        state changed, and _compute answers.
+        """
+        kite, L0, r = self.kite, self.params.lookahead, self.radius
+        if not (math.isfinite(phi) and math.isfinite(beta) and math.isfinite(phi_dot)
+                and math.isfinite(beta_dot) and 0.0 < beta < 0.5 * math.pi):
+            return None
+        sp, cp, sb, cb = math.sin(phi), math.cos(phi), math.sin(beta), math.cos(beta)
+        ve, vn = r * cb * phi_dot, r * beta_dot
+        speed = math.hypot(ve, vn)
+        if not (math.isfinite(speed) and speed >= self.params.min_speed):
+            return None
+        proj = self.tracker._project_local(phi, beta, None)
+        if proj is None:
+            return None
+        k = proj.k_xyz.tolist()
+        # vel = east ve + north vn, east = (-sp, cp, 0), north = (-sb cp, -sb sp, cb)
+        vel = (-sp * ve + -sb * cp * vn, cp * ve + -sb * sp * vn, 0.0 * ve + cb * vn)
+        t_k = _tangential3(proj.t_xyz.tolist(), k)
+        l1_dir = _tangential3(proj.r_xyz.tolist(), k)
+        eta2 = _signed_angle3(t_k, vel, k)
+        eta = _signed_angle3(l1_dir, vel, k)
+        d = proj.d
+        lift = kite.lift_force(speed)
+        L1 = float(lm.l1_length(d, L0))
+        eb = float(lm.eta_bar(L1, speed, lift, kite.mass, kite.psi_max))
+        eta2_law = eta - math.atan(d / L0)      # see _compute
+        a_s = float(lm.guidance_accel(d, eta2_law, speed, L0, lift, kite.mass, kite.psi_max,
+                                      self.params.saturation))
+        roll = float(lm.roll_from_accel(a_s, lift, kite.mass, kite.psi_max))
+        values = dict(d=d, eta=eta, eta2=eta2, L1=L1, a_s=a_s, eta_bar=eb, roll=roll,
+                      speed=speed, lift=lift, s_q=proj.s_q, phi_q=proj.phi_q,
+                      beta_q=proj.beta_q, phi_r=proj.phi_r, beta_r=proj.beta_r,
+                      curvature=proj.curvature)
+        if not all(math.isfinite(v) for v in values.values()):
+            out = {key: 0.0 for key in _FIELDS}
+            out.update(region=0, valid=False, reason='internal_error: non-finite result')
+            return GuidanceOutput(**out)
+        region = int(lm.region(eta, eb))
+        return GuidanceOutput(valid=True, reason='', region=region, **values)
 
     def _compute(self, phi, beta, phi_dot, beta_dot):
         kite, L0, r = self.kite, self.params.lookahead, self.radius
@@ -258,6 +312,22 @@ def _invalid(shape, reason):
     out['valid'] = np.zeros(shape, dtype=bool)
     out['reason'] = np.full(shape, reason, dtype=object)
     return out
+
+
+def _tangential3(x, k):
+    """Return _tangential for one vector pair (sequences of 3 floats), as a tuple."""
+    c = x[0] * k[0] + x[1] * k[1] + x[2] * k[2]
+    t = (x[0] - c * k[0], x[1] - c * k[1], x[2] - c * k[2])
+    n = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+    n = n if n > 0.0 else 1.0
+    return (t[0] / n, t[1] / n, t[2] / n)
+
+
+def _signed_angle3(a, b, k):
+    """Return _signed_angle for one triple of 3-vectors (sequences of floats)."""
+    c = _cross3(a, b)
+    return math.atan2(c[0] * k[0] + c[1] * k[1] + c[2] * k[2],
+                      a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
 
 
 def _tangential(x, k):

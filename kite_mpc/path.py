@@ -144,6 +144,11 @@ def _cross(a, b):
     return out
 
 
+def _cross3(a, b):
+    """Cross product of two 3-sequences of floats, as a tuple."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
 def _unit(a):
     n = np.linalg.norm(a, axis=-1, keepdims=True)
     return a / np.where(n > 0.0, n, 1.0)
@@ -172,6 +177,7 @@ class _PeriodicSpline:
         k = np.arange(self.n)
         lam = (4.0 + 2.0 * np.cos(2.0 * np.pi * k / self.n)) / 6.0
         self.m = np.real(np.fft.ifft(np.fft.fft(rhs, axis=0) / lam[:, None], axis=0))
+        self._lists = None       # y, m as nested lists (scalar())
 
     def __call__(self, x, order=2):
         """Return (value, first, second derivative), each shaped x.shape + (columns,)."""
@@ -187,6 +193,28 @@ class _PeriodicSpline:
         val = s * y0 + t * y1 + h * h / 6.0 * ((s ** 3 - s) * m0 + (t ** 3 - t) * m1)
         d1 = (y1 - y0) / h + h / 6.0 * (-(3.0 * s * s - 1.0) * m0 + (3.0 * t * t - 1.0) * m1)
         d2 = s * m0 + t * m1
+        return val, d1, d2
+
+    def scalar(self, x):
+        """Return (value, first, second derivative) at one float x, as lists of floats."""
+        if self._lists is None:
+            self._lists = (self.y.tolist(), self.m.tolist())
+        ys, ms = self._lists
+        h = self.h
+        u = (x % self.period) / h
+        i = math.floor(u)
+        t = u - i
+        i %= self.n
+        j = (i + 1) % self.n
+        y0, y1, m0, m1 = ys[i], ys[j], ms[i], ms[j]
+        s = 1.0 - t
+        c = h * h / 6.0
+        a, b = s ** 3 - s, t ** 3 - t
+        e, f = -(3.0 * s * s - 1.0), 3.0 * t * t - 1.0
+        g = h / 6.0
+        val = [s * y0[c_] + t * y1[c_] + c * (a * m0[c_] + b * m1[c_]) for c_ in (0, 1)]
+        d1 = [(y1[c_] - y0[c_]) / h + g * (e * m0[c_] + f * m1[c_]) for c_ in (0, 1)]
+        d2 = [s * m0[c_] + t * m1[c_] for c_ in (0, 1)]
         return val, d1, d2
 
 
@@ -265,6 +293,7 @@ class SpherePath:
         self.knot_s = np.arange(len(phi_knots)) * self._spline.h
         self.knot_xyz = to_cartesian(phi_knots, beta_knots)  # unit vectors
         self._r_min = None
+        self._knot_list = None      # knot_xyz as a list (the scalar fast path)
 
     # ---------------------------------------------------------------- evaluation
     def _spline_eval(self, s):
@@ -301,6 +330,76 @@ class SpherePath:
         ddp[..., 1] = cp * east - sb * sp * north + sp * radial_phi - p[..., 1] * dbeta ** 2
         ddp[..., 2] = cb * north - p[..., 2] * dbeta ** 2
         return p, dp, ddp
+
+    # ------------------------------------------- one float s (the guidance node's path)
+    # The same formulas as _spline_eval, _eval and frame on Python floats: a call on one
+    # kite costs microseconds instead of numpy's per-call overhead. Equal to the array
+    # versions up to rounding (test_path.py: the scalar fast path).
+    def _eval_scalar(self, s):
+        """Return (p, p', p'', phi, beta, phi', beta') at one float s; vectors as tuples."""
+        (phi, beta), (dphi, dbeta), (ddphi, ddbeta) = self._spline.scalar(s)
+        if self._winding:
+            w = (phi + self._phi_rate * (s % self.length) + math.pi) % (2.0 * math.pi) - math.pi
+            phi = math.pi if w == -math.pi else w
+            dphi += self._phi_rate
+        sp, cp, sb, cb = math.sin(phi), math.cos(phi), math.sin(beta), math.cos(beta)
+        p = (cb * cp, cb * sp, sb)
+        a = cb * dphi
+        dp = (-sp * a - sb * cp * dbeta, cp * a - sb * sp * dbeta, cb * dbeta)
+        east = cb * ddphi - 2.0 * sb * dphi * dbeta
+        north = ddbeta
+        radial_phi = -cb * dphi * dphi
+        db2 = dbeta ** 2
+        ddp = (-sp * east - sb * cp * north + cp * radial_phi - p[0] * db2,
+               cp * east - sb * sp * north + sp * radial_phi - p[1] * db2,
+               cb * north - p[2] * db2)
+        return p, dp, ddp, phi, beta, dphi, dbeta
+
+    def _frame_scalar(self, s):
+        """Return (phi, beta, p, t, east, north, curvature) at one float s (see frame)."""
+        p, dp, ddp, phi, beta, dphi, dbeta = self._eval_scalar(s)
+        r = self.radius
+        east = r * math.cos(beta) * dphi
+        north = r * dbeta
+        speed = math.hypot(east, north)
+        scale = speed / r
+        t = (dp[0] / scale, dp[1] / scale, dp[2] / scale)
+        c = _cross3(dp, ddp)
+        curvature = r ** 2 * (p[0] * c[0] + p[1] * c[1] + p[2] * c[2]) / speed ** 3
+        return phi, beta, p, t, east / speed, north / speed, curvature
+
+    def _refine_scalar(self, k, s, iterations=3):
+        """Return _refine(k, s) for one unit vector k (a tuple) and one float s."""
+        h = self._spline.h
+        for _ in range(iterations):
+            _, dp, ddp, _, _, _, _ = self._eval_scalar(s)
+            g1 = k[0] * dp[0] + k[1] * dp[1] + k[2] * dp[2]
+            g2 = k[0] * ddp[0] + k[1] * ddp[1] + k[2] * ddp[2]
+            step = -g1 / g2 if g2 < 0.0 else math.copysign(h, g1) if g1 else 0.0
+            s = s + min(h, max(-h, step))
+        return s % self.length
+
+    def _local_candidate_scalar(self, k, s_prev, window):
+        """Return local_candidate(k, s_prev, window) for one kite: (s, found)."""
+        if self._knot_list is None:
+            self._knot_list = self.knot_xyz.tolist()
+        knots, n, h = self._knot_list, len(self.knot_s), self._spline.h
+        w = int(min(n // 2 - 1, max(2, math.ceil(window / h))))
+        i0 = round(s_prev / h)
+        g = {}
+
+        def dot(o):   # k . p at the knot offset o from i0
+            if o not in g:
+                x = knots[(i0 + o) % n]
+                g[o] = k[0] * x[0] + k[1] * x[1] + k[2] * x[2]
+            return g[o]
+        # the nearest interior local maximum; on a tie of |offset| the one behind (argmin)
+        for m in range(w):
+            for o in ((0,) if m == 0 else (-m, m)):
+                c = dot(o)
+                if c >= dot(o - 1) and c > dot(o + 1):
+                    return self._refine_scalar(k, float(self.knot_s[(i0 + o) % n])), True
+        return self._refine_scalar(k, float(self.knot_s[(i0 - w) % n])), False
 
     def frame(self, s):
         """
@@ -663,6 +762,10 @@ class PathTracker:
         active: optional boolean mask; where False the state is not updated.
         """
         scalar = np.ndim(phi) == 0 and np.ndim(beta) == 0
+        if scalar and (active is None or np.ndim(active) == 0 and active):
+            out = self._project_local(float(phi), float(beta), lookahead)
+            if out is not None:
+                return out
         phi = np.atleast_1d(np.asarray(phi, dtype=float))
         beta = np.atleast_1d(np.asarray(beta, dtype=float))
         phi, beta = np.broadcast_arrays(phi, beta)
@@ -711,6 +814,39 @@ class PathTracker:
             out = {key: (val[0] if key.endswith('_xyz') else val[0].item())
                    for key, val in out.items()}
         return Projection(**out)
+
+    def _project_local(self, phi, beta, lookahead):
+        """
+        Return project() for one kite that continues its previous Q, or None.
+
+        The local branch of project() on Python floats (the common case of a tracked
+        kite: no numpy overhead per call); None when it does not apply (first call,
+        after reset, several kites, no local candidate, |d| beyond reacquire_distance):
+        project() then takes its array path.
+        """
+        s_prev = self._s_prev
+        if s_prev is None or s_prev.shape != (1,) or not math.isfinite(s_prev[0]):
+            return None
+        path = self.path
+        cb = math.cos(beta)
+        k = (cb * math.cos(phi), cb * math.sin(phi), math.sin(beta))
+        s_q, found = path._local_candidate_scalar(k, float(s_prev[0]), self.window)
+        if not found:
+            return None
+        phi_q, beta_q, q, t, east, north, curvature = path._frame_scalar(s_q)
+        c = _cross3(q, t)
+        d = path.radius * math.atan2(k[0] * c[0] + k[1] * c[1] + k[2] * c[2],
+                                     k[0] * q[0] + k[1] * q[1] + k[2] * q[2])
+        if not abs(d) <= self.reacquire_distance:
+            return None
+        self._s_prev = np.array([s_q])
+        look = self.lookahead if lookahead is None else float(lookahead)
+        s_r = (s_q + look) % path.length
+        phi_r, beta_r, r, _, _, _, _ = path._frame_scalar(s_r)
+        return Projection(s_q=s_q, phi_q=phi_q, beta_q=beta_q, d=d, tangent_east=east,
+                          tangent_north=north, curvature=curvature, s_r=s_r, phi_r=phi_r,
+                          beta_r=beta_r, global_search=False, k_xyz=np.array(k),
+                          q_xyz=np.array(q), t_xyz=np.array(t), r_xyz=np.array(r))
 
     def _global(self, k, vel):
         """Choose among the local closest points as documented in the class."""

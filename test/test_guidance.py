@@ -522,3 +522,33 @@ def test_follows_the_shipped_ocp_like_path():
     late = rec['time'] >= 12.0
     assert np.all(np.abs(rec['d'][late]) < 1.0)
     assert np.all(np.abs(rec['eta2'][late]) < 0.05)
+
+
+def test_one_kite_takes_the_scalar_path_and_equals_the_array_path(monkeypatch):
+    # a kite weaving about the eight, with states the law refuses mixed in
+    s = np.arange(0.0, 1.5 * EIGHT.length, 0.9)
+    phi, beta, heading = EIGHT.offset_point(s, 8.0 * np.sin(s / 19.0))
+    speed = 25.0 + 5.0 * np.sin(s / 13.0)
+    heading = heading + 0.3 * np.sin(s / 11.0)
+    phi_dot = speed * np.sin(heading) / (R * np.cos(beta))
+    beta_dot = speed * np.cos(heading) / R
+    phi_dot[7::50], beta_dot[7::50] = 0.0, 0.0          # speed_too_low
+    beta[23::60] = -0.1                                  # outside_domain
+    phi[41::70] = math.nan                               # non_finite_input
+    array, scalar = GuidanceLaw(EIGHT, KITE, GP, R), GuidanceLaw(EIGHT, KITE, GP, R)
+    reference = [array.compute(*(x[i:i + 1] for x in (phi, beta, phi_dot, beta_dot)))
+                 for i in range(len(s))]
+    vectorised, calls = scalar._compute, []
+    monkeypatch.setattr(scalar, '_compute', lambda *a: calls.append(1) or vectorised(*a))
+    for i, ref in enumerate(reference):
+        out = scalar.compute(phi[i], beta[i], phi_dot[i], beta_dot[i])
+        assert (out.valid, out.reason, out.region) == (bool(ref.valid[0]), str(ref.reason[0]),
+                                                       int(ref.region[0])), i
+        for name in ('d', 'eta', 'eta2', 'L1', 'a_s', 'eta_bar', 'roll', 'speed', 'lift',
+                     's_q', 'phi_q', 'beta_q', 'phi_r', 'beta_r', 'curvature'):
+            value = getattr(out, name)
+            assert isinstance(value, float)
+            assert value == pytest.approx(float(getattr(ref, name)[0]), rel=1e-12, abs=1e-9), \
+                (i, name)
+    refused = np.sum([not r.valid[0] for r in reference])
+    assert refused >= 6 and len(calls) == refused + 1   # + the first (global) projection

@@ -21,8 +21,8 @@ from pathlib import Path
 from hypothesis import given, settings, strategies as st
 from kite_mpc.local_model import KiteParams
 from kite_mpc.path import (check_flyable, from_cartesian, kite_turn_radius_min, local_basis,
-                           make_path, PathParams, PathTracker, read_csv_table, to_cartesian,
-                           UnflyablePathError, write_csv_table)
+                           make_path, PathParams, PathTracker, Projection, read_csv_table,
+                           to_cartesian, UnflyablePathError, write_csv_table)
 import numpy as np
 import pytest
 
@@ -332,3 +332,27 @@ def test_unflyable_path_is_refused_with_both_radii_and_what_to_change():
 def test_path_below_the_horizon_is_refused():
     with pytest.raises(ValueError, match='kite domain'):
         make_path(PathParams(center_elevation=math.radians(5)), R)
+
+
+@pytest.mark.parametrize('path', [EIGHT, ELLIPSE, make_path(PathParams(shape='great_circle'), R)],
+                         ids=['eight', 'ellipse', 'great_circle'])
+def test_one_tracked_kite_takes_the_scalar_path_and_equals_the_array_path(path, monkeypatch):
+    # a kite weaving +-9 m about the path, twice round (through the eight's crossing)
+    s = np.arange(0.0, 2.0 * path.length, 0.7)
+    phi, beta, heading = path.offset_point(s, 9.0 * np.sin(s / 23.0))
+    he, hn = np.sin(heading + 0.2 * np.cos(s / 17.0)), np.cos(heading + 0.2 * np.cos(s / 17.0))
+    fields = Projection.__dataclass_fields__
+    array, scalar = PathTracker(path, 10.0, 15.0), PathTracker(path, 10.0, 15.0)
+    reference = [array.project(phi[i:i + 1], beta[i:i + 1], he[i:i + 1], hn[i:i + 1])
+                 for i in range(len(s))]
+    calls = []
+    vectorised = path.local_candidate
+    monkeypatch.setattr(path, 'local_candidate', lambda *a: calls.append(1) or vectorised(*a))
+    for i, ref in enumerate(reference):
+        out = scalar.project(phi[i], beta[i], he[i], hn[i])
+        assert isinstance(out.s_q, float) and out.global_search == (i == 0)
+        for name in fields:
+            tol = 1e-9 if name in ('s_q', 's_r', 'd') else 1e-12
+            assert np.allclose(getattr(out, name), np.asarray(getattr(ref, name))[0],
+                               rtol=0.0, atol=tol), (i, name)
+    assert len(calls) == 0      # after the first (global) call: the scalar path only
