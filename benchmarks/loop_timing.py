@@ -30,7 +30,9 @@ run ``--warmup`` s, then measures for ``--duration`` s (default 60):
 * **timer jitter**: the same from the times the MPC timer fired;
 * **missed**: periods without a command (expected count - received count);
 * **latency**: publication time - stamp of the kite state the command was computed
-  from (state-to-command, same clock on one host), p50 / p99 / max;
+  from (state-to-command, same clock on one host), p50 / p99 / max; and its stages:
+  stamp -> the guidance's arrival at the mpc node (plant, guidance node, two hops),
+  -> the tick (the wait for the timer), -> published (the step);
 * the share of MPC commands and the fallback reasons.
 
 A bare ``time.sleep`` loop of period delta in this process is measured first as the
@@ -157,11 +159,18 @@ def measure(helpers, kind, duration, warmup, delta, folder, extra=None, watch=Fa
     laws = Counter(r['law'] for r in rows)
     reasons = Counter(r['reason'] for r in rows if r['reason'])
     step = [float(r['step_time']) for r in rows if r['step_time'] not in ('', 'nan')]
+    # the latency's stages (records of a build without received_time: the whole wait)
+    arrived = [float(r.get('received_time') or 'nan') for r in rows]
+    stamp = [float(r['stamp']) for r in rows]
+    stages = {'to_node': [x - s for x, s in zip(arrived, stamp) if x == x],
+              'to_tick': [t - x for x, t in zip(arrived, fired) if x == x],
+              'to_publish': [p - t for p, t in zip(published, fired)]}
     return {
         'topology': kind, 'exit_codes': codes, 'expected': int(round(duration / delta)),
         'count': len(received), 'receive_jitter': jitter(received, delta),
         'publish_jitter': jitter(published, delta), 'timer_jitter': jitter(fired, delta),
         'latency': stats(latency), 'step_time': stats(step),
+        **{k: stats(v) for k, v in stages.items()},
         'mpc_share': laws['mpc'] / max(1, len(rows)), 'fallbacks': dict(reasons),
         'timer_stalls': _stall_lines(fired, delta, watcher),
     }
@@ -191,6 +200,9 @@ def report(results, delta):
                        ('publish_jitter', 'jitter, published'),
                        ('timer_jitter', 'jitter, timer fired'),
                        ('latency', 'state -> command'),
+                       ('to_node', '  stamp -> mpc node'),
+                       ('to_tick', '  -> tick'),
+                       ('to_publish', '  -> published'),
                        ('step_time', 'MPC step time')):
         print(f'{label:22s}' + ''.join(f'{_ms(r[key]):>34s}' if key in r else f'{"":>34s}'
                                        for r in results))

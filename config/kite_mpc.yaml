@@ -93,8 +93,9 @@
       sample_period: 0.05           # [s] delta: one roll_cmd per period
       solve_budget: 0.02            # [s] step time per tick (< sample_period)
       publish_at_deadline: false    # [-] publish at tick + solve_budget (constant delay)
-      trigger: timer                # [-] timer | guidance (tick on fresh guidance, timer = watchdog)
+      trigger: timer                # [-] timer | locked (phase after the guidance) | guidance (tick on it)
       trigger_window: 0.03          # [s] trigger guidance: wait this long for guidance per period
+      lock_margin: 0.002            # [s] trigger locked: tick this long after fresh guidance
       state_timeout: 0.25           # [s] guidance older than this is stale
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)

@@ -294,3 +294,50 @@ def test_guidance_trigger_answers_each_period_s_first_guidance_and_the_watchdog_
     # ticked by the guidance itself, the state is as old as its delivery; on the timer a
     # quarter of the feed period older at the median (half on average), on any machine
     assert age_guidance < age_timer - 0.25 / feed, (age_guidance, age_timer)
+
+
+def _grid_feed(probe, out, duration, rate, phase=0.0):
+    """Publish guidance stamped now on the wall-clock grid of 1 / rate, offset by phase [s]."""
+    clock = probe.node.get_clock()
+    period = 1.0 / rate
+    t = (math.floor(time.time() / period) + 1.0) * period + phase
+    end = time.time() + duration
+    while t < end:
+        time.sleep(max(0.0, t - time.time()))
+        probe.guidance_pub.publish(msgs.guidance_message(clock.now().nanoseconds, out))
+        t += period
+
+
+def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path):
+    """mpc.trigger locked: the timer's phase follows 50 Hz guidance, its intervals stay delta."""
+    namespace = f'{NAMESPACE}_locked'
+    probe = Probe(namespace, floor_period=checks.DELTA)
+    record = tmp_path / 'locked.csv'
+    margin, out = _SHIPPED['mpc.lock_margin'], _Output(d=4.0, eta2=0.0)
+    node = RosProcess('mpc', namespace, {'mpc.trigger': 'locked', 'record_file': str(record)},
+                      log_dir=tmp_path)
+    try:
+        end = time.monotonic() + 60.0
+        while len(probe.roll) < 10 and time.monotonic() < end:
+            _grid_feed(probe, out, 0.5, 50.0)
+        _grid_feed(probe, out, 2.5, 50.0)            # locks (checked once a second)
+        t0, t0_wall = time.monotonic(), time.time()
+        _grid_feed(probe, out, 5.5, 50.0, phase=0.005)   # half the pattern later: re-locks
+        t1, t1_wall = time.monotonic(), time.time()
+        status = probe.wait_for(lambda: probe.last_status('mpc', t1), 3.0)
+    finally:
+        node.stop()
+        probe.close()
+    # the one shifted interval is within the timer's tolerance: regular throughout
+    checks.check_window(probe, t0, t1)
+    values = diag_values(status)
+    assert values['phase_lock'] == 'locked' and int(values['phase_shifts']) >= 1, values
+    assert abs(float(values['phase_lag']) - margin) < 1e-3, values
+    import csv
+    with open(record, newline='') as handle:
+        rows = [r for r in csv.DictReader(handle)
+                if t0_wall + 3.0 <= float(r['tick_time']) < t1_wall]
+    lag = [float(r['tick_time']) - float(r['received_time']) for r in rows]
+    # each tick margin after a guidance: the newest is margin or margin + 10 ms old
+    near = [abs(math.remainder(x - margin, 0.01)) < 2e-3 for x in lag]
+    assert len(rows) >= 30 and sum(near) >= 0.7 * len(rows), sorted(lag)

@@ -47,6 +47,7 @@ from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
+from kite_mpc.nodes.phase_lock import PhaseLock
 from kite_mpc.nodes import recorder, runtime
 from kite_mpc.nodes.stale_policy import (is_stale, LAW_HOLD, LAW_LEVEL, LAW_LOITER,
                                          stale_command)
@@ -60,6 +61,8 @@ REASON_STALE = 'stale'       # the newest guidance is older than mpc.state_timeo
 OVERRUN_TOLERANCE = 1e-3
 #: [-] relative slack of the |K_GL| <= kite.psi_max check of guidance messages.
 ROLL_BOUND_SLACK = 1e-9
+#: trigger locked: the phase is checked every this many ticks
+LOCK_EVERY = 20
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,7 @@ class Tick:
     input_age: float           # [s] tick time - stamp of the state used
     latency: float             # [s] publication - stamp of the state used
     result: object = None      # core MpcResult (None when no step ran)
+    received_time: float = math.nan   # [s] ROS time the guidance used arrived here
 
 
 def _ocp_parameter_names():
@@ -146,6 +150,7 @@ class MpcNode(LifecycleNode):
             s.name for s in params.select(('path.',))}
         self._needs_reset = False
         self._latest: Optional[msgs.GuidanceSample] = None
+        self._received = (None, 0)             # (stamp, ROS time [ns]) of its arrival
         self._gate = msgs.StampGate()
         self._health = diag.InputHealth(self.get_logger(), 'guidance')
         self._t0_ns = self.get_clock().now().nanoseconds
@@ -194,6 +199,11 @@ class MpcNode(LifecycleNode):
         self._timer = self.create_timer(self._settings.sample_period, self._on_timer,
                                         callback_group=tick_group)
         self._watchdog = self._watchdog_start = None   # trigger guidance (_on_timer)
+        self._phase = (PhaseLock(self._settings.sample_period, self._settings.lock_margin)
+                       if self._settings.trigger == 'locked' else None)
+        self._shift_timer = None                       # trigger locked: a pending shift
+        self._lock_ticks = self._phase_shifts = 0
+        self._closed = False
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self._pending_rebuild = None          # (values, changed, previous) of an accepted set
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
@@ -384,6 +394,9 @@ class MpcNode(LifecycleNode):
             return
         self._health.accepted += 1
         self._latest = sample
+        self._received = (sample.stamp_ns, now_ns)
+        if self._phase is not None:
+            self._phase.add(now_ns)
         if self._settings.trigger == 'guidance' and not self._period_done and self._active:
             self._period_done = True     # the period's first fresh guidance ticks now
             self._on_tick()
@@ -397,9 +410,15 @@ class MpcNode(LifecycleNode):
 
     # -- the tick ----------------------------------------------------------------------------
     def _on_timer(self):
-        """Tick (trigger timer), or open the period for the first fresh guidance."""
-        if self._settings.trigger == 'timer':
+        """Tick (trigger timer, locked), or open the period for the first fresh guidance."""
+        if self._settings.trigger in ('timer', 'locked'):
+            if self._phase is not None:
+                until = self._timer.time_until_next_call()
+                if until is not None:
+                    self._phase.tick(self._settings.sample_period - until * 1e-9)
             self._on_tick()
+            if self._phase is not None:
+                self._relock()
             return
         if not self._period_done and self._active:
             # the closing period got no command (its watchdog was late or re-aligned under
@@ -415,6 +434,37 @@ class MpcNode(LifecycleNode):
                 delay += delta
             self._watchdog_start = self.create_timer(delay, self._start_watchdog,
                                                      callback_group=self._tick_group)
+
+    def _relock(self):
+        """Trigger locked: move the timer's phase to follow the guidance, once per second."""
+        self._lock_ticks += 1
+        if self._shift_timer is not None or self._lock_ticks % LOCK_EVERY:
+            return
+        until = self._timer.time_until_next_call()
+        if until is None:
+            return
+        shift = self._phase.shift(self.get_clock().now().nanoseconds + until)
+        if shift is None:
+            return
+        # the next tick goes to the new phase; the timer restarts from there (the one
+        # shortened or lengthened interval is the only irregular one), from the shift
+        # timer's callback, which runs as late as the ticks do
+        delay = until * 1e-9 + shift - self._phase.lateness
+        if delay < 1e-3:
+            return     # the earlier tick would be now: try again next time
+        self._timer.cancel()
+        self._shift_timer = self.create_timer(delay, self._on_shifted,
+                                              callback_group=self._tick_group)
+
+    def _on_shifted(self):
+        """Trigger locked: the first tick of the new phase; the timer runs on from here."""
+        self.destroy_timer(self._shift_timer)
+        self._shift_timer = None
+        if self._closed:
+            return
+        self._timer.reset()
+        self._phase_shifts += 1
+        self._on_tick()
 
     def _start_watchdog(self):
         """Trigger guidance: start the periodic watchdog (this is its first call)."""
@@ -464,7 +514,9 @@ class MpcNode(LifecycleNode):
                     'stale: MPC resumes')
                 self._stale_since = None
             roll, law, reason, result = self._solve(sample, deadline)
-        send = (roll, law, reason, result, sample, age, now_ns)
+        stamp, received_ns = self._received
+        received = received_ns * 1e-9 if stamp == sample.stamp_ns else math.nan
+        send = (roll, law, reason, result, sample, age, now_ns, received)
         if settings.publish_at_deadline and deadline > time.monotonic():
             # constant phase: out at tick + budget, from a thread of its own, so that the
             # executor goes on with the node's other callbacks (inputs, /clock) meanwhile
@@ -472,7 +524,7 @@ class MpcNode(LifecycleNode):
         else:
             self._send(*send)
 
-    def _send(self, roll, law, reason, result, sample, age, now_ns):
+    def _send(self, roll, law, reason, result, sample, age, now_ns, received=math.nan):
         """Publish the tick's command (unless deactivated meanwhile) and account for it."""
         if self._tick_fault is not None and not self._tick_fault.before_publish():
             return    # injected: this tick sends nothing (tests of the timing checks)
@@ -483,7 +535,8 @@ class MpcNode(LifecycleNode):
         tick = Tick(time=(published_ns - self._t0_ns) * 1e-9, tick_time=now_ns * 1e-9,
                     publish_time=published_ns * 1e-9, sample=sample, roll=roll, law=law,
                     reason=reason, input_age=age,
-                    latency=(published_ns - sample.stamp_ns) * 1e-9, result=result)
+                    latency=(published_ns - sample.stamp_ns) * 1e-9, result=result,
+                    received_time=received)
         self._account(tick)
 
     def _stale_command(self, sample, age, settings):
@@ -593,6 +646,9 @@ class MpcNode(LifecycleNode):
                                               getattr(controller, 'degraded', ())) or 'none',
             'lifecycle_state': self._lifecycle, 'inactive_ticks': self._inactive_ticks,
             'trigger': self._settings.trigger, 'watchdog_ticks': self._watchdog_ticks,
+            'phase_lock': self._phase.status if self._phase else 'off',
+            'phase_lag': self._phase.lag if self._phase else math.nan,
+            'phase_shifts': self._phase_shifts,
         }
         for reason in sorted(self._reasons):
             values[f'fallback_{reason}'] = self._reasons[reason]
@@ -643,6 +699,7 @@ class MpcNode(LifecycleNode):
 
     def close(self):
         """Stop the timer, close the controller and the record."""
+        self._closed = True
         self._timer.cancel()
         self._deadline.stop()
         self._active = False

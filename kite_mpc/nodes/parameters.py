@@ -238,10 +238,16 @@ SPECS: Tuple[Spec, ...] = (
          'publish every command at tick + mpc.solve_budget (constant delay and phase) '
          'instead of as soon as the step returns', change=LIVE),
     Spec('mpc.trigger', str, '-',
-         'what starts a tick: timer (every sample_period) or guidance (the first fresh '
+         'what starts a tick: timer (every sample_period), locked (the timer with its phase '
+         'locked mpc.lock_margin after the arrival of fresh guidance, when the rates are '
+         'commensurate; intervals stay regular) or guidance (the first fresh '
          'guidance after each timer period, the timer then only a watchdog that sends '
          'when none came: lowest latency, interval jitter up to the guidance period)',
-         choices=('timer', 'guidance'), change=START),
+         choices=('timer', 'locked', 'guidance'), change=START),
+    Spec('mpc.lock_margin', float, 's',
+         'trigger locked: the ticks come this long after the typical arrival of fresh '
+         'guidance (its spread must fit; must be < mpc.sample_period)', 0.0, 10.0,
+         change=START),
     Spec('mpc.trigger_window', float, 's',
          'trigger guidance: the tick waits this long into each period for fresh guidance, '
          'then the watchdog ticks with the newest (must be < mpc.sample_period)', 0.001, 10.0,
@@ -344,6 +350,12 @@ def check_values(values: Mapping[str, object]) -> None:
                 'mpc.trigger_window',
                 f"{values['mpc.trigger_window']!r} s must be shorter than mpc.sample_period "
                 f"({values['mpc.sample_period']!r} s): one command per period")
+    if 'mpc.lock_margin' in values and 'mpc.sample_period' in values:
+        if values['mpc.lock_margin'] >= values['mpc.sample_period']:
+            raise ParameterError(
+                'mpc.lock_margin',
+                f"{values['mpc.lock_margin']!r} s must be shorter than mpc.sample_period "
+                f"({values['mpc.sample_period']!r} s)")
     if 'mpc.stale_roll' in values and 'kite.psi_max' in values:
         if values['mpc.stale_roll'] > values['kite.psi_max']:
             raise ParameterError('mpc.stale_roll', f"{values['mpc.stale_roll']!r} rad exceeds "
@@ -483,6 +495,7 @@ class MpcNodeSettings:
     record_file: str          # [-] CSV path, '' = off
     trigger: str = 'timer'    # [-] timer | guidance (see mpc.trigger)
     trigger_window: float = 0.03  # [s] trigger guidance: wait for guidance this long
+    lock_margin: float = 0.002    # [s] trigger locked: tick this long after the arrival
 
 
 @dataclass(frozen=True)
@@ -502,7 +515,7 @@ def input_settings(values) -> InputSettings:
 def mpc_node_settings(values) -> MpcNodeSettings:
     """Return the MpcNodeSettings from the mpc.* timing parameters and record_file."""
     check_values({k: values[k] for k in ('mpc.solve_budget', 'mpc.sample_period',
-                                         'mpc.trigger_window')})
+                                         'mpc.trigger_window', 'mpc.lock_margin')})
     return MpcNodeSettings(sample_period=values['mpc.sample_period'],
                            solve_budget=values['mpc.solve_budget'],
                            state_timeout=values['mpc.state_timeout'],
@@ -510,7 +523,8 @@ def mpc_node_settings(values) -> MpcNodeSettings:
                            stale_roll=values['mpc.stale_roll'],
                            publish_at_deadline=values['mpc.publish_at_deadline'],
                            record_file=values['record_file'], trigger=values['mpc.trigger'],
-                           trigger_window=values['mpc.trigger_window'])
+                           trigger_window=values['mpc.trigger_window'],
+                           lock_margin=values['mpc.lock_margin'])
 
 
 def visual_settings(values) -> VisualSettings:

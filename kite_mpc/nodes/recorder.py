@@ -28,7 +28,7 @@ import math
 COLUMNS = ('time', 'phi', 'beta', 'd', 'eta', 'eta2', 'region', 'K_GL', 'roll_cmd',
            'law', 'reason', 'solve_time', 'objective', 'baseline_objective', 'speed',
            'step_time', 'stamp', 'input_age', 'latency', 'tick_time', 'publish_time',
-           'guidance_roll', 'iterations')
+           'guidance_roll', 'iterations', 'received_time')
 #: [-] sample periods a row waits for its kite state before it is written without it
 WAIT_TICKS = 2.5
 
@@ -85,4 +85,4 @@ class TickRecorder:
             num('baseline_objective'), s.speed, num('step_time'), f'{s.stamp_ns * 1e-9:.6f}',
             f'{tick.input_age:.6f}', f'{tick.latency:.6f}', f'{tick.tick_time:.6f}',
             f'{tick.publish_time:.6f}', num('guidance_roll'),
-            int(r.iterations) if r is not None else -1])
+            int(r.iterations) if r is not None else -1, f'{tick.received_time:.6f}'])

@@ -1,0 +1,106 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``mpc.trigger: locked``: where the MPC's tick grid goes so that ticks follow the guidance.
+
+The timer keeps its period delta (one command every period, regular intervals); only its
+phase is chosen: ``mpc.lock_margin`` after the typical arrival of fresh guidance. When the
+guidance period T and delta are commensurate (n delta = m T, n <= MAX_RATIO), the arrivals'
+phases relative to the grid repeat every g = delta / m; the grid is put margin after them
+modulo g (at 50 Hz guidance and delta = 50 ms: g = 10 ms, the ticks see the state 0 and
+10 ms after its arrival in turn, instead of at a random phase of 0-20 ms). Not
+commensurate, too irregular or too few arrivals: no shift (the plain timer).
+Pure logic on times (ns); the mpc node applies the shifts (mpc_node.py).
+"""
+
+from collections import deque
+import math
+
+import numpy as np
+
+#: largest n of n delta = m T tried
+MAX_RATIO = 8
+#: [-] |n delta / T - m| below this counts as commensurate
+RATIO_TOLERANCE = 0.02
+#: [-] share of arrival intervals within 25 % of their median needed to lock
+REGULAR_SHARE = 0.8
+#: [-] fewest arrivals to lock on
+MIN_ARRIVALS = 16
+
+
+class PhaseLock:
+    """The shift of a tick grid of ``period`` [s] that puts ticks ``margin`` [s] after arrivals."""
+
+    def __init__(self, period, margin, window=64, deadband=5e-4):
+        """Keep the last ``window`` arrivals; shifts below ``deadband`` [s] are not made."""
+        self.period, self.margin, self.deadband = float(period), float(margin), float(deadband)
+        self._arrivals = deque(maxlen=int(window))
+        self._late = deque(maxlen=20)     # [s] how late the timer's callbacks ran
+        self.status = 'no guidance yet'   # or locked, irregular, incommensurate ...
+        self.lag = math.nan               # [s] typical arrival -> tick, modulo the pattern
+        self.stream_period = math.nan     # [s] median interval of the arrivals
+
+    def add(self, arrival_ns):
+        """Note the arrival of fresh guidance at ``arrival_ns`` [ns]."""
+        self._arrivals.append(int(arrival_ns))
+
+    def tick(self, lateness):
+        """Note how late [s] after its grid point the timer's callback ran this time."""
+        self._late.append(float(lateness))
+
+    @property
+    def lateness(self):
+        """Return the timer's typical lateness [s] (median of the recent ticks; 0 if none)."""
+        return float(np.median(self._late)) if self._late else 0.0
+
+    def shift(self, next_tick_ns):
+        """
+        Return the shift [s] of the grid through ``next_tick_ns`` (> 0 later), or None.
+
+        The ticks run ``lateness`` after their grid points: that is where they are
+        placed margin after the arrivals.
+
+        None: no shift is needed (within the deadband) or none can be chosen (too few
+        arrivals, irregular, not commensurate with the period); ``status`` says which.
+        """
+        a = np.asarray(self._arrivals, dtype=np.int64)
+        if a.size < MIN_ARRIVALS:
+            self.status = f'waiting for guidance ({a.size} of {MIN_ARRIVALS} arrivals)'
+            return None
+        intervals = np.diff(a) * 1e-9
+        t = float(np.median(intervals))
+        self.stream_period = t
+        if not t > 0.0 or np.mean(np.abs(intervals - t) <= 0.25 * t) < REGULAR_SHARE:
+            self.status = 'irregular guidance'
+            return None
+        for n in range(1, MAX_RATIO + 1):
+            m = round(n * self.period / t)
+            if m >= 1 and abs(n * self.period / t - m) < RATIO_TOLERANCE:
+                break
+        else:
+            self.status = f'guidance period {t * 1e3:.1f} ms not commensurate with delta'
+            return None
+        g = self.period / m                           # [s] the arrivals' pattern modulo
+        tick = next_tick_ns + int(self.lateness * 1e9)
+        x = np.mod((tick - a) * 1e-9, g)              # arrival -> next tick, modulo g
+        angle = 2.0 * np.pi * x / g
+        centre = math.atan2(np.mean(np.sin(angle)), np.mean(np.cos(angle))) * g / (2 * np.pi)
+        deviation = np.mod(x - centre + 0.5 * g, g) - 0.5 * g
+        self.lag = float(np.mod(centre + np.median(deviation), g))
+        error = math.remainder(self.lag - self.margin, g)   # > 0: the tick comes too late
+        self.status = 'locked'
+        if abs(error) < self.deadband:
+            return None
+        return -error

@@ -1,0 +1,101 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""mpc.trigger locked: the shift of the tick grid that puts the ticks after the guidance."""
+
+import math
+
+from kite_mpc.nodes.phase_lock import PhaseLock
+import numpy as np
+import pytest
+
+DELTA = 0.05
+NS = 1_000_000_000
+
+
+def _arrivals(period, phase, n=64, jitter=0.0, late_every=0, seed=0):
+    rng = np.random.default_rng(seed)
+    t = 100.0 + phase + np.arange(n) * period + rng.uniform(0.0, jitter, n)
+    if late_every:
+        t[::late_every] += 0.4 * period      # a stalled delivery now and then
+    return (t * NS).astype(np.int64)
+
+
+def _lock(arrivals, margin=0.002):
+    lock = PhaseLock(DELTA, margin)
+    for a in arrivals:
+        lock.add(a)
+    return lock
+
+
+def _lags(arrivals, ticks):
+    """Return, per tick, the time since the newest arrival before it [s]."""
+    i = np.searchsorted(arrivals, ticks) - 1
+    return (ticks - arrivals[i]) * 1e-9
+
+
+@pytest.mark.parametrize('period, pattern', [(0.02, 0.01), (0.05, 0.05), (0.01, 0.01),
+                                             (0.025, 0.025), (0.1 / 3, 0.05 / 3)])
+@pytest.mark.parametrize('phase', [0.0, 0.0031, 0.0077, 0.0149])
+def test_the_shifted_grid_ticks_margin_after_the_arrivals(period, pattern, phase):
+    arrivals = _arrivals(period, phase, jitter=0.0003)
+    grid = int((arrivals[-1] * 1e-9 + 0.013) * NS)        # the next tick of some grid
+    lock = _lock(arrivals)
+    shift = lock.shift(grid)
+    assert lock.status == 'locked' and lock.stream_period == pytest.approx(period, abs=5e-4)
+    grid += int(round((shift or 0.0) * NS))
+    assert abs(shift or 0.0) <= 0.5 * pattern + 1e-9
+    # on the new grid every tick's newest guidance is margin (+ a multiple of the
+    # pattern) old, and the grid needs no further shift
+    ticks = grid - np.arange(1, 20)[::-1] * int(DELTA * NS)
+    lag = np.mod(_lags(arrivals, ticks) - 0.002, pattern)
+    assert np.all((lag < 0.0006) | (lag > pattern - 0.0006)), lag
+    assert lock.shift(grid) is None and lock.lag == pytest.approx(0.002, abs=6e-4)
+
+
+def test_at_50_hz_guidance_the_ticks_see_fresh_and_10_ms_old_guidance_in_turn():
+    arrivals = _arrivals(0.02, 0.0123, jitter=0.0003)
+    grid = int((arrivals[-1] * 1e-9 + 0.001) * NS)
+    grid += int(round(_lock(arrivals).shift(grid) * NS))
+    lags = _lags(arrivals, grid - np.arange(1, 21)[::-1] * int(DELTA * NS))
+    assert np.allclose(np.sort(lags)[:10], 0.002, atol=6e-4)
+    assert np.allclose(np.sort(lags)[10:], 0.012, atol=6e-4)
+
+
+def test_stalled_deliveries_do_not_move_the_lock():
+    clean, stalled = _arrivals(0.02, 0.004), _arrivals(0.02, 0.004, late_every=16)
+    grid = int(101.0 * NS)
+    assert _lock(stalled).shift(grid) == pytest.approx(_lock(clean).shift(grid), abs=3e-4)
+
+
+@pytest.mark.parametrize('arrivals, status', [
+    (_arrivals(0.0237, 0.0), 'not commensurate'),
+    (_arrivals(0.02, 0.0)[:10], 'waiting'),
+    (np.sort(_arrivals(0.02, 0.0, jitter=0.03)), 'irregular'),
+])
+def test_no_shift_without_a_lockable_stream(arrivals, status):
+    lock = _lock(arrivals)
+    assert lock.shift(int(101.0 * NS)) is None and status in lock.status
+
+
+def test_the_ticks_lateness_is_taken_into_account():
+    arrivals = _arrivals(0.02, 0.004)
+    grid = int(101.0 * NS)
+    on_time, late = _lock(arrivals), _lock(arrivals)
+    for _ in range(20):
+        late.tick(0.0015)
+    assert late.lateness == pytest.approx(0.0015)
+    # callbacks 1.5 ms after the grid point: the grid goes 1.5 ms earlier (modulo 10 ms)
+    moved = late.shift(grid) - on_time.shift(grid)
+    assert math.remainder(moved + 0.0015, 0.01) == pytest.approx(0.0, abs=1e-9)
