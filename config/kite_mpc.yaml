@@ -112,3 +112,4 @@
     external_kite: false            # [-] controller: no simulated plant
     run_duration: 0.0               # [s] controller: exit after this time, 0 = never
     status_period: 5.0              # [s] controller: status line period
+    executor: single_threaded       # [-] controller: single_threaded | events (experimental)

@@ -26,6 +26,8 @@ MutuallyExclusiveCallbackGroup of its own, and the solve runs on the MPC's worke
 (CasADi releases the GIL while it solves). The ``controller`` node holds the process's
 own parameters (external_kite, run_duration, status_period) and logs one status line
 every status_period: tick rate, share of MPC commands, cross-track RMS.
+``executor``: ``events`` spins the nodes with rclpy's experimental EventsExecutor (C++)
+instead, which hands a message from one node's thread to the next faster.
 ``run_duration`` > 0 ends the run with exit code 0 after that time; Ctrl-C and SIGTERM
 end it cleanly with exit code 0 too.
 """
@@ -47,6 +49,7 @@ class ControllerNode(Node):
         self._values = params.declare(self, params.CONTROLLER_NODE)
         self._stop = stop_event
         self.external_kite = self._values['external_kite']
+        self.executor_kind = self._values['executor']     # read by runtime.run
         self._mpc = None
         self._status_period = self._values['status_period']
         self.create_timer(self._status_period, self._on_status)

@@ -286,6 +286,11 @@ SPECS: Tuple[Spec, ...] = (
          'until stopped', 0.0, 1e7, change=START),
     Spec('status_period', float, 's', 'period of the controller status line', 0.1, 3600.0,
          change=START),
+    Spec('executor', str, '-',
+         "controller: what spins each node on its thread: rclpy's SingleThreadedExecutor "
+         "(single_threaded) or its experimental C++ EventsExecutor (events: faster "
+         'hand-over between the nodes)', choices=('single_threaded', 'events'),
+         change=START),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -300,7 +305,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'input.',
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
-CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
+CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor')
 
 
 def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:

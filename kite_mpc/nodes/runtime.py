@@ -64,6 +64,14 @@ def with_default_params(argv):
 SWITCH_INTERVAL = 1e-4
 
 
+def make_executor(kind='single_threaded'):
+    """Return a new executor: SingleThreadedExecutor, or the EventsExecutor for 'events'."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def _spin(executor, stop, logger):
     """Spin one node's executor until ``stop``; a failing callback is logged, not fatal."""
     while not stop.is_set():
@@ -84,7 +92,9 @@ def run(make_nodes, args=None, name='kite_mpc'):
     callbacks never wait for another node's (the MPC tick does not wait for the plant
     or the guidance law). rclpy 7.1's MultiThreadedExecutor was measured here to
     re-dispatch queued callbacks in a busy loop (30 % of a core, stalls of 0.6 s for a
-    50 ms timer), so it is not used. ``make_nodes`` returns a list of nodes; it may set
+    50 ms timer), so it is not used. The first node's ``executor_kind`` ('events': rclpy's
+    experimental EventsExecutor, see make_executor) chooses the executors of all.
+    ``make_nodes`` returns a list of nodes; it may set
     ``stop_event`` to end the run (``run_duration``). Returns the process exit code.
     """
     sys.setswitchinterval(SWITCH_INTERVAL)
@@ -102,8 +112,9 @@ def run(make_nodes, args=None, name='kite_mpc'):
         except ParameterError as exc:
             logger.fatal(f'cannot start: {exc}')
             return EXIT_BAD_PARAMETER
+        kind = getattr(nodes[0], 'executor_kind', 'single_threaded') if nodes else ''
         for node in nodes:
-            executor = SingleThreadedExecutor()
+            executor = make_executor(kind)
             executor.add_node(node)
             executors.append(executor)
             thread = threading.Thread(target=_spin, args=(executor, stop, logger),
