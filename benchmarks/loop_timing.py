@@ -80,9 +80,9 @@ def stats(values):
     values = np.asarray(values, dtype=float)
     if values.size == 0:
         nan = float('nan')
-        return {'p50': nan, 'p90': nan, 'p99': nan, 'max': nan, 'le_1ms': nan}
+        return {'p50': nan, 'p90': nan, 'p99': nan, 'mean': nan, 'max': nan, 'le_1ms': nan}
     p50, p90, p99 = np.percentile(values, [50, 90, 99])
-    return {'p50': float(p50), 'p90': float(p90), 'p99': float(p99),
+    return {'p50': float(p50), 'p90': float(p90), 'p99': float(p99), 'mean': float(values.mean()),
             'max': float(values.max()), 'le_1ms': float(np.mean(values <= 1e-3))}
 
 
@@ -206,6 +206,9 @@ def report(results, delta):
                        ('step_time', 'MPC step time')):
         print(f'{label:22s}' + ''.join(f'{_ms(r[key]):>34s}' if key in r else f'{"":>34s}'
                                        for r in results))
+    print(f"{'  (mean)':22s}" + ''.join(
+        f"{r['latency']['mean'] * 1e3:>34.2f}" if 'latency' in r else f'{"":>34s}'
+        for r in results))
     print(f"{'commands / expected':22s}" + ''.join(
         f"{r['count']:>27d} / {r['expected']:<4d}" for r in results))
     print(f"{'MPC share':22s}" + ''.join(

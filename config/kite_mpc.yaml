@@ -93,7 +93,7 @@
       sample_period: 0.05           # [s] delta: one roll_cmd per period
       solve_budget: 0.02            # [s] step time per tick (< sample_period)
       publish_at_deadline: false    # [-] publish at tick + solve_budget (constant delay)
-      trigger: timer                # [-] timer | locked (phase after the guidance) | guidance (tick on it)
+      trigger: locked               # [-] timer | locked (phase after the guidance) | guidance (tick on it)
       trigger_window: 0.03          # [s] trigger guidance: wait this long for guidance per period
       lock_margin: 0.002            # [s] trigger locked: tick this long after fresh guidance
       state_timeout: 0.25           # [s] guidance older than this is stale
@@ -112,4 +112,4 @@
     external_kite: false            # [-] controller: no simulated plant
     run_duration: 0.0               # [s] controller: exit after this time, 0 = never
     status_period: 5.0              # [s] controller: status line period
-    executor: single_threaded       # [-] controller: single_threaded | events (experimental)
+    executor: events                # [-] controller: events | single_threaded

@@ -135,3 +135,27 @@ def test_sigint_ends_the_controller_with_exit_code_0_and_a_complete_record(loop)
     laws = {r['law'] for r in rows}
     assert 'mpc' in laws and laws <= {'mpc', 'guidance', 'hold', 'loiter'}
     assert all(r['phi'] != 'nan' for r in rows[-20:]), 'record lacks the kite position'
+
+
+def test_events_executor_and_locked_trigger_run_the_same_loop(ros, tmp_path):
+    """With executor events and mpc.trigger locked: regular commands, capture, clean exit."""
+    namespace = NAMESPACE + '_events'
+    record = tmp_path / 'ticks.csv'
+    probe = Probe(namespace, floor_period=checks.DELTA)
+    topology = Topology('controller', namespace,
+                        dict(checks.OFFSET_PARAMS, record_file=str(record), executor='events',
+                             **{'mpc.trigger': 'locked'}), log_dir=tmp_path)
+    try:
+        checks.check_captures_from_offset(probe, record)
+        checks.check_roll_cmd_rate(probe)
+        _, values, _ = checks.mpc_status(probe)
+        assert values['phase_lock'] == 'locked', values
+        assert topology.process('controller').stop(signal.SIGINT, timeout=15.0) == 0
+    finally:
+        topology.stop(signal.SIGKILL)
+        probe.close()
+    with open(record, newline='') as handle:
+        rows = list(csv.DictReader(handle))[-40:]
+    # the newest guidance arrived before each tick, and margin or 10 ms + margin before
+    lag = [float(r['tick_time']) - float(r['received_time']) for r in rows]
+    assert all(0.0 <= x < 0.03 for x in lag), lag

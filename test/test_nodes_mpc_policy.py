@@ -331,8 +331,9 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
     # the one shifted interval is within the timer's tolerance: regular throughout
     checks.check_window(probe, t0, t1)
     values = diag_values(status)
-    assert values['phase_lock'] == 'locked' and int(values['phase_shifts']) >= 1, values
-    assert abs(float(values['phase_lag']) - margin) < 1e-3, values
+    phase = {k: v for k, v in values.items() if k.startswith(('phase', 'trigger'))}
+    assert values['phase_lock'] == 'locked' and int(values['phase_shifts']) >= 1, phase
+    assert abs(float(values['phase_lag']) - margin) < 1e-3, phase
     import csv
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle)

@@ -498,7 +498,7 @@ class MpcNodeSettings:
     stale_roll: float         # [rad] loiter roll magnitude (0 = wings level)
     publish_at_deadline: bool  # [-] publish at tick + solve_budget, not when ready
     record_file: str          # [-] CSV path, '' = off
-    trigger: str = 'timer'    # [-] timer | guidance (see mpc.trigger)
+    trigger: str = 'locked'   # [-] timer | locked | guidance (see mpc.trigger)
     trigger_window: float = 0.03  # [s] trigger guidance: wait for guidance this long
     lock_margin: float = 0.002    # [s] trigger locked: tick this long after the arrival
 

@@ -35,7 +35,7 @@ MAX_RATIO = 8
 #: [-] |n delta / T - m| below this counts as commensurate
 RATIO_TOLERANCE = 0.02
 #: [-] share of arrival intervals within 25 % of their median needed to lock
-REGULAR_SHARE = 0.8
+REGULAR_SHARE = 0.5
 #: [-] fewest arrivals to lock on
 MIN_ARRIVALS = 16
 
