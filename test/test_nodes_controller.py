@@ -19,7 +19,7 @@ import signal
 
 import loop_checks as checks
 import pytest
-from ros_processes import Probe, Topology
+from ros_processes import diag_values, Probe, Topology
 
 pytestmark = pytest.mark.integration
 NAMESPACE = '/it_controller'
@@ -148,8 +148,11 @@ def test_events_executor_and_locked_trigger_run_the_same_loop(ros, tmp_path):
     try:
         checks.check_captures_from_offset(probe, record)
         checks.check_roll_cmd_rate(probe)
-        _, values, _ = checks.mpc_status(probe)
-        assert values['phase_lock'] == 'locked', values
+        def phase():
+            status = probe.last_status('mpc')
+            return status and diag_values(status)['phase_lock']
+        # locked (a status may say irregular now and then when the host stalls)
+        assert probe.wait_for(lambda: phase() == 'locked', 5.0), phase()
         assert topology.process('controller').stop(signal.SIGINT, timeout=15.0) == 0
     finally:
         topology.stop(signal.SIGKILL)

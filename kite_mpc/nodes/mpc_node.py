@@ -201,9 +201,8 @@ class MpcNode(LifecycleNode):
         self._watchdog = self._watchdog_start = None   # trigger guidance (_on_timer)
         self._phase = (PhaseLock(self._settings.sample_period, self._settings.lock_margin)
                        if self._settings.trigger == 'locked' else None)
-        self._shift_timer = None                       # trigger locked: a pending shift
+        self._shifting = False                         # trigger locked: period changed
         self._lock_ticks = self._phase_shifts = 0
-        self._closed = False
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self._pending_rebuild = None          # (values, changed, previous) of an accepted set
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
@@ -412,7 +411,12 @@ class MpcNode(LifecycleNode):
     def _on_timer(self):
         """Tick (trigger timer, locked), or open the period for the first fresh guidance."""
         if self._settings.trigger in ('timer', 'locked'):
-            if self._phase is not None:
+            if self._shifting:
+                # this call set the shifted next call time: back to delta from here on
+                self._timer.timer_period_ns = int(round(self._settings.sample_period * 1e9))
+                self._shifting = False
+                self._phase_shifts += 1
+            elif self._phase is not None:
                 until = self._timer.time_until_next_call()
                 if until is not None:
                     self._phase.tick(self._settings.sample_period - until * 1e-9)
@@ -438,7 +442,7 @@ class MpcNode(LifecycleNode):
     def _relock(self):
         """Trigger locked: move the timer's phase to follow the guidance, once per second."""
         self._lock_ticks += 1
-        if self._shift_timer is not None or self._lock_ticks % LOCK_EVERY:
+        if self._shifting or self._lock_ticks % LOCK_EVERY:
             return
         until = self._timer.time_until_next_call()
         if until is None:
@@ -446,25 +450,11 @@ class MpcNode(LifecycleNode):
         shift = self._phase.shift(self.get_clock().now().nanoseconds + until)
         if shift is None:
             return
-        # the next tick goes to the new phase; the timer restarts from there (the one
-        # shortened or lengthened interval is the only irregular one), from the shift
-        # timer's callback, which runs as late as the ticks do
-        delay = until * 1e-9 + shift - self._phase.lateness
-        if delay < 1e-3:
-            return     # the earlier tick would be now: try again next time
-        self._timer.cancel()
-        self._shift_timer = self.create_timer(delay, self._on_shifted,
-                                              callback_group=self._tick_group)
-
-    def _on_shifted(self):
-        """Trigger locked: the first tick of the new phase; the timer runs on from here."""
-        self.destroy_timer(self._shift_timer)
-        self._shift_timer = None
-        if self._closed:
-            return
-        self._timer.reset()
-        self._phase_shifts += 1
-        self._on_tick()
+        # no new timer: the next call stays where it is, the one after comes delta + shift
+        # later (rcl adds the period when a call fires), then delta again (_on_timer). The
+        # one lengthened or shortened interval is the only irregular one.
+        self._timer.timer_period_ns = int(round((self._settings.sample_period + shift) * 1e9))
+        self._shifting = True
 
     def _start_watchdog(self):
         """Trigger guidance: start the periodic watchdog (this is its first call)."""
@@ -699,7 +689,6 @@ class MpcNode(LifecycleNode):
 
     def close(self):
         """Stop the timer, close the controller and the record."""
-        self._closed = True
         self._timer.cancel()
         self._deadline.stop()
         self._active = False
