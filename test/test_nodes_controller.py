@@ -148,6 +148,7 @@ def test_events_executor_and_locked_trigger_run_the_same_loop(ros, tmp_path):
     try:
         checks.check_captures_from_offset(probe, record)
         checks.check_roll_cmd_rate(probe)
+
         def phase():
             status = probe.last_status('mpc')
             return status and diag_values(status)['phase_lock']
