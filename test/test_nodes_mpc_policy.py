@@ -333,7 +333,7 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
     values = diag_values(status)
     phase = {k: v for k, v in values.items() if k.startswith(('phase', 'trigger'))}
     assert values['phase_lock'] == 'locked' and int(values['phase_shifts']) >= 1, phase
-    assert abs(float(values['phase_lag']) - margin) < 1e-3, phase
+    assert abs(float(values['phase_lag']) - margin) < 1.5e-3, phase
     import csv
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle)

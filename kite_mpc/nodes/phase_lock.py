@@ -43,7 +43,7 @@ MIN_ARRIVALS = 16
 class PhaseLock:
     """The shift of a tick grid of ``period`` [s] that puts ticks ``margin`` [s] after arrivals."""
 
-    def __init__(self, period, margin, window=64, deadband=5e-4):
+    def __init__(self, period, margin, window=64, deadband=1e-3):
         """Keep the last ``window`` arrivals; shifts below ``deadband`` [s] are not made."""
         self.period, self.margin, self.deadband = float(period), float(margin), float(deadband)
         self._arrivals = deque(maxlen=int(window))
