@@ -99,3 +99,13 @@ def test_the_ticks_lateness_is_taken_into_account():
     # callbacks 1.5 ms after the grid point: the grid goes 1.5 ms earlier (modulo 10 ms)
     moved = late.shift(grid) - on_time.shift(grid)
     assert math.remainder(moved + 0.0015, 0.01) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_delivery_delay_with_a_pattern_or_a_lost_message_does_not_bias_the_period():
+    arrivals = _arrivals(0.02, 0.004)
+    arrivals += np.tile(np.array([0, 400, 800, 1200, 0]) * 1000, 13)[:arrivals.size]  # [ns]
+    arrivals = np.delete(arrivals, 30)                      # and one message lost
+    lock = _lock(arrivals)
+    assert np.median(np.diff(arrivals)) * 1e-9 == pytest.approx(0.0204)   # biased
+    assert lock.shift(int(101.0 * NS)) is not None or lock.status == 'locked'
+    assert lock.status == 'locked' and lock.stream_period == pytest.approx(0.02, abs=5e-5)
