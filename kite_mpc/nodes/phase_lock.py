@@ -81,15 +81,14 @@ class PhaseLock:
             return None
         intervals = np.diff(a) * 1e-9
         t = float(np.median(intervals))
-        if not t > 0.0 or np.mean(np.abs(intervals - t) <= 0.25 * t) < REGULAR_SHARE:
+        regular = np.abs(intervals - t) <= 0.25 * t
+        if not t > 0.0 or np.mean(regular) < REGULAR_SHARE:
             self.status = 'irregular guidance'
             return None
         # the median is biased when the delivery delay has a pattern (it does when the
-        # nodes share a process): the slope of the arrival times over their period count
-        # (a lost message's interval counts twice) is not
-        index = np.concatenate([[0.0], np.cumsum(np.maximum(1.0, np.rint(intervals / t)))])
-        x, y = index - index.mean(), (a - a[0]) * 1e-9
-        t = float(np.dot(x, y - y.mean()) / np.dot(x, x))     # least-squares slope
+        # nodes share a process); the mean of the regular intervals is not (a late message
+        # makes a long and a short interval, both in or both out; a lost one is left out)
+        t = float(np.mean(intervals[regular]))
         self.stream_period = t
         for n in range(1, MAX_RATIO + 1):
             m = round(n * self.period / t)
