@@ -50,8 +50,9 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
     kite = params.kite_params(values)
     path = make_path(params.path_params(values), radius)
     probe = Probe(NAMESPACE)
-    node = RosProcess('guidance', NAMESPACE, {'guidance.command_delay': DELAY,
-                                               'diagnostics.period': 0.2}, log_dir=tmp_path)
+    node = RosProcess('guidance', NAMESPACE,
+                      {'guidance.command_delay': DELAY, 'diagnostics.period': 0.2},
+                      log_dir=tmp_path)
     try:
         state_pub = probe.node.create_publisher(JointState, 'kite_state', msgs.CONTROL_QOS)
         roll_pub = probe.node.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)

@@ -242,10 +242,16 @@ SPECS: Tuple[Spec, ...] = (
          'publish every command at tick + mpc.solve_budget (constant delay and phase) '
          'instead of as soon as the step returns', change=LIVE),
     Spec('mpc.trigger', str, '-',
-         'what starts a tick: timer (every sample_period) or guidance (the first fresh '
+         'what starts a tick: timer (every sample_period), locked (the timer with its phase '
+         'locked mpc.lock_margin after the arrival of fresh guidance, when the rates are '
+         'commensurate; intervals stay regular) or guidance (the first fresh '
          'guidance after each timer period, the timer then only a watchdog that sends '
          'when none came: lowest latency, interval jitter up to the guidance period)',
-         choices=('timer', 'guidance'), change=START),
+         choices=('timer', 'locked', 'guidance'), change=START),
+    Spec('mpc.lock_margin', float, 's',
+         'trigger locked: the ticks come this long after the typical arrival of fresh '
+         'guidance (its spread must fit; must be < mpc.sample_period)', 0.0, 10.0,
+         change=START),
     Spec('mpc.trigger_window', float, 's',
          'trigger guidance: the tick waits this long into each period for fresh guidance, '
          'then the watchdog ticks with the newest (must be < mpc.sample_period)', 0.001, 10.0,
@@ -284,6 +290,11 @@ SPECS: Tuple[Spec, ...] = (
          'until stopped', 0.0, 1e7, change=START),
     Spec('status_period', float, 's', 'period of the controller status line', 0.1, 3600.0,
          change=START),
+    Spec('executor', str, '-',
+         "controller: what spins each node on its thread: rclpy's SingleThreadedExecutor "
+         "(single_threaded) or its experimental C++ EventsExecutor (events: faster "
+         'hand-over between the nodes)', choices=('single_threaded', 'events'),
+         change=START),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -298,7 +309,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.'
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
-CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period')
+CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor')
 
 
 def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:

@@ -78,6 +78,12 @@ def check_values(values: Mapping[str, object]) -> None:
                 'mpc.trigger_window',
                 f"{values['mpc.trigger_window']!r} s must be shorter than mpc.sample_period "
                 f"({values['mpc.sample_period']!r} s): one command per period")
+    if 'mpc.lock_margin' in values and 'mpc.sample_period' in values:
+        if values['mpc.lock_margin'] >= values['mpc.sample_period']:
+            raise ParameterError(
+                'mpc.lock_margin',
+                f"{values['mpc.lock_margin']!r} s must be shorter than mpc.sample_period "
+                f"({values['mpc.sample_period']!r} s)")
     if 'mpc.stale_roll' in values and 'kite.psi_max' in values:
         if values['mpc.stale_roll'] > values['kite.psi_max']:
             raise ParameterError('mpc.stale_roll', f"{values['mpc.stale_roll']!r} rad exceeds "
@@ -215,8 +221,9 @@ class MpcNodeSettings:
     stale_roll: float         # [rad] loiter roll magnitude (0 = wings level)
     publish_at_deadline: bool  # [-] publish at tick + solve_budget, not when ready
     record_file: str          # [-] CSV path, '' = off
-    trigger: str = 'timer'    # [-] timer | guidance (see mpc.trigger)
+    trigger: str = 'locked'   # [-] timer | locked | guidance (see mpc.trigger)
     trigger_window: float = 0.03  # [s] trigger guidance: wait for guidance this long
+    lock_margin: float = 0.002    # [s] trigger locked: tick this long after the arrival
 
 
 @dataclass(frozen=True)
@@ -236,7 +243,7 @@ def input_settings(values) -> InputSettings:
 def mpc_node_settings(values) -> MpcNodeSettings:
     """Return the MpcNodeSettings from the mpc.* timing parameters and record_file."""
     check_values({k: values[k] for k in ('mpc.solve_budget', 'mpc.sample_period',
-                                         'mpc.trigger_window')})
+                                         'mpc.trigger_window', 'mpc.lock_margin')})
     return MpcNodeSettings(sample_period=values['mpc.sample_period'],
                            solve_budget=values['mpc.solve_budget'],
                            state_timeout=values['mpc.state_timeout'],
@@ -244,7 +251,8 @@ def mpc_node_settings(values) -> MpcNodeSettings:
                            stale_roll=values['mpc.stale_roll'],
                            publish_at_deadline=values['mpc.publish_at_deadline'],
                            record_file=values['record_file'], trigger=values['mpc.trigger'],
-                           trigger_window=values['mpc.trigger_window'])
+                           trigger_window=values['mpc.trigger_window'],
+                           lock_margin=values['mpc.lock_margin'])
 
 
 def visual_settings(values) -> VisualSettings:
