@@ -20,7 +20,7 @@ From the kite's (phi, beta, phi_dot, beta_dot) and the path it computes, with th
 conventions of :mod:`kite_mpc.local_model`:
 
 * the closest point Q and the signed cross-track distance d (crossing-guarded
-  projection, :class:`kite_mpc.path.PathTracker`);
+  projection, :class:`kite_mpc.tracking.PathTracker`);
 * ``eta2``: the angle from the path tangent at Q (carried to the kite along the
   geodesic QK, i.e. the direction parallel to the path) to the velocity;
 * ``eta``: the angle from L1 -- the direction of the geodesic from the kite to the
@@ -43,7 +43,8 @@ import math
 import numpy as np
 
 from kite_mpc import local_model as lm
-from kite_mpc.path import _cross, _cross3, local_basis, PathTracker
+from kite_mpc.sphere import _cross, _cross3, local_basis
+from kite_mpc.tracking import PathTracker
 
 
 @dataclass(frozen=True)

@@ -14,25 +14,9 @@
 
 
 """
-The path on the sphere, its arc-length table, and the projection of the kite onto it.
+The path on the sphere and its arc-length table (the projection onto it: kite_mpc.tracking).
 
-Frames and angles (used by the plant, the guidance law and the nodes alike):
-
-* Ground frame at the ground station: x downwind, y to the LEFT of an observer
-  looking downwind, z up (REP 103). The kite on a tether of length r sits at
-  ``r (cos(beta) cos(phi), cos(beta) sin(phi), sin(beta))``: azimuth ``phi`` is a yaw
-  about z from the downwind direction (positive to the left seen from the ground
-  station), elevation ``beta`` is measured up from the ground. See
-  :func:`to_cartesian`. The kite's domain is ``0 < beta < pi/2``.
-* Local tangent plane at the kite: ``east`` = e_phi (direction of increasing phi),
-  ``north`` = e_beta (towards the zenith), outward normal n = e_phi x e_beta. A chart
-  plot with phi to the right and beta up is therefore the view from OUTSIDE the
-  sphere (from downwind, looking back at the ground station); the ground station
-  sees it mirrored left-right.
-* Metric (design notes §3): ``ds^2 = r^2 (cos(beta)^2 dphi^2 + dbeta^2)``; every
-  length here (arc length s, d, L0, curvature radii) is metres on the sphere.
-* Signs follow :mod:`kite_mpc.local_model`: d > 0 when the kite is to the LEFT of
-  the direction of travel seen from outside the sphere (left = n x t).
+Frames, angles and the metric: :mod:`kite_mpc.sphere`.
 
 A path is a closed curve parameterised by arc length s in [0, length), s growing in
 the direction of travel, stored as a periodic cubic spline of (phi(s), beta(s)) on a
@@ -46,6 +30,9 @@ import os
 import numpy as np
 
 from kite_mpc.local_model import wrap_angle
+from kite_mpc.path_table import _is_clockwise, read_csv_table, write_csv_table  # noqa: F401
+from kite_mpc.sphere import (_cross, _cross3, _dot, _unit, from_cartesian, heading_of,
+                             local_basis, to_cartesian)
 
 SHAPES = ('lemniscate', 'ellipse', 'great_circle', 'csv')
 
@@ -99,64 +86,6 @@ class PathParams:
 
 class UnflyablePathError(ValueError):
     """The path bends more tightly than the kite can turn."""
-
-
-# --------------------------------------------------------------------------- geometry
-
-
-def to_cartesian(phi, beta, radius=1.0):
-    """Return the position [m] (x downwind, y left, z up) of (phi, beta) at ``radius``."""
-    phi = np.asarray(phi, dtype=float)
-    beta = np.asarray(beta, dtype=float)
-    cb = np.cos(beta)
-    return radius * np.stack([cb * np.cos(phi), cb * np.sin(phi), np.sin(beta)], axis=-1)
-
-
-def from_cartesian(xyz):
-    """Return (phi, beta) [rad] of a position (any length > 0) in the ground frame."""
-    xyz = np.asarray(xyz, dtype=float)
-    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
-    return np.arctan2(y, x), np.arctan2(z, np.hypot(x, y))
-
-
-def local_basis(phi, beta):
-    """Return the unit vectors (east = e_phi, north = e_beta, n outward) at (phi, beta)."""
-    phi = np.asarray(phi, dtype=float)
-    beta = np.asarray(beta, dtype=float)
-    sp, cp, sb, cb = np.sin(phi), np.cos(phi), np.sin(beta), np.cos(beta)
-    zero = np.zeros_like(phi + beta)
-    east = np.stack([-sp + zero, cp + zero, zero], axis=-1)
-    north = np.stack([-sb * cp, -sb * sp, cb + zero], axis=-1)
-    normal = np.stack([cb * cp, cb * sp, sb + zero], axis=-1)
-    return east, north, normal
-
-
-def _dot(a, b):
-    return np.einsum('...i,...i->...', a, b)
-
-
-def _cross(a, b):
-    """Cross product of (..., 3) arrays (cheaper than np.cross for small arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
-def _cross3(a, b):
-    """Cross product of two 3-sequences of floats, as a tuple."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _unit(a):
-    n = np.linalg.norm(a, axis=-1, keepdims=True)
-    return a / np.where(n > 0.0, n, 1.0)
-
-
-def heading_of(east, north):
-    """Return the heading [rad] of a tangent vector: angle from north towards east."""
-    return np.arctan2(east, north)
 
 
 # ----------------------------------------------------------------- periodic spline
@@ -547,80 +476,6 @@ class SpherePath:
 # ---------------------------------------------------------------------- CSV tables
 
 
-def read_csv_table(csv_file):
-    """
-    Read a (phi, beta) table; return (phi, beta) arrays [rad].
-
-    Format: lines starting with ``#`` are comments; the first other line is a header
-    naming the columns ``phi_deg,beta_deg`` or ``phi_rad,beta_rad``; then one point
-    per line, in the order of travel. The curve is closed (a last point equal to the
-    first is dropped). Raise ValueError with the file and line on bad input.
-    """
-    phis, betas = [], []
-    scale = None
-    with open(csv_file, 'r', encoding='utf-8') as handle:
-        for lineno, line in enumerate(handle, 1):
-            text = line.strip()
-            if not text or text.startswith('#'):
-                continue
-            cells = [c.strip() for c in text.split(',')]
-            if scale is None:
-                header = [c.lower() for c in cells]
-                if header[:2] == ['phi_deg', 'beta_deg']:
-                    scale = math.pi / 180.0
-                elif header[:2] == ['phi_rad', 'beta_rad']:
-                    scale = 1.0
-                else:
-                    raise ValueError(
-                        f'{csv_file}:{lineno}: header must be "phi_deg,beta_deg" or '
-                        f'"phi_rad,beta_rad", got {text!r}')
-                continue
-            try:
-                phi, beta = float(cells[0]), float(cells[1])
-            except (IndexError, ValueError):
-                raise ValueError(f'{csv_file}:{lineno}: expected two numbers, got {text!r}')
-            if not (math.isfinite(phi) and math.isfinite(beta)):
-                raise ValueError(f'{csv_file}:{lineno}: non-finite value in {text!r}')
-            phis.append(phi * scale)
-            betas.append(beta * scale)
-    if scale is None:
-        raise ValueError(f'{csv_file}: empty table (no header)')
-    phi, beta = np.array(phis), np.array(betas)
-    if len(phi) > 1 and phi[0] == phi[-1] and beta[0] == beta[-1]:
-        phi, beta = phi[:-1], beta[:-1]
-    # drop repeated consecutive points (zero-length segments)
-    keep = np.ones(len(phi), dtype=bool)
-    keep[1:] = (np.diff(phi) != 0.0) | (np.diff(beta) != 0.0)
-    phi, beta = phi[keep], beta[keep]
-    if len(phi) < 8:
-        raise ValueError(f'{csv_file}: a closed path needs at least 8 distinct points, '
-                         f'got {len(phi)}')
-    return phi, beta
-
-
-def write_csv_table(csv_file, phi, beta, comment=''):
-    """Write (phi, beta) [rad] as a ``phi_deg,beta_deg`` table readable by read_csv_table."""
-    with open(csv_file, 'w', encoding='utf-8') as handle:
-        for line in comment.splitlines():
-            handle.write(f'# {line}\n')
-        handle.write('phi_deg,beta_deg\n')
-        for p, b in zip(np.degrees(phi), np.degrees(beta)):
-            handle.write(f'{p:.8f},{b:.8f}\n')
-
-
-def _is_clockwise(phi, beta):
-    """Return True if a closed (phi, beta) polygon runs clockwise seen from the ground station."""
-    # ground-station view: screen x = -phi, screen y = beta. Use the lobe on the
-    # screen's right (phi < median), which for an eight and an ellipse alike runs
-    # clockwise exactly when the whole path is "clockwise" in the sense of PathParams.
-    x = -(phi - np.median(phi))
-    y = beta - np.mean(beta)
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    right = (x > 0.0) & (x1 > 0.0)
-    area = 0.5 * np.sum(np.where(right, x * y1 - x1 * y, 0.0))
-    return area < 0.0
-
-
 def _csv_shape_function(params):
     phi, beta = read_csv_table(params.csv_file)
     if _is_clockwise(phi, beta) != params.clockwise:
@@ -686,183 +541,3 @@ def check_flyable(path, kite, margin=FLYABLE_MARGIN):
             f'psi_max={math.degrees(kite.psi_max):.1f} deg), and the margin {margin} '
             f'needs {margin * r_kite:.1f} m. Make the path larger (increase height, '
             f'decrease width of a figure-of-eight), lengthen the tether, or raise psi_max.')
-
-
-# --------------------------------------------------------------------- the tracker
-
-
-@dataclass(frozen=True)
-class Projection:
-    """
-    Kite position relative to the path (floats, or arrays shaped like the input).
-
-    Vectors ``*_xyz`` are unit vectors in the ground frame, shape (..., 3).
-    """
-
-    s_q: object              # [m] arc length of the closest point Q
-    phi_q: object            # [rad] azimuth of Q
-    beta_q: object           # [rad] elevation of Q
-    d: object                # [m] signed cross-track distance, > 0 left of travel
-    tangent_east: object     # [-] unit tangent at Q, east component
-    tangent_north: object    # [-] unit tangent at Q, north component
-    curvature: object        # [1/m] geodesic curvature at Q, > 0 turning left
-    s_r: object              # [m] arc length of the reference point R = Q + L0
-    phi_r: object            # [rad] azimuth of R
-    beta_r: object           # [rad] elevation of R
-    global_search: object    # [-] True where the global search chose Q this call
-    k_xyz: object            # [-] kite position
-    q_xyz: object            # [-] Q
-    t_xyz: object            # [-] tangent at Q
-    r_xyz: object            # [-] R
-
-
-class PathTracker:
-    """
-    Stateful projection of one kite (or an array of kites) with the crossing guard.
-
-    Each call first follows the local closest point that continues the previous Q
-    (the local maximum of k . p nearest in arc length, at most ``window`` away;
-    default max(2 reacquire_distance, length / 20), at most length / 4: more than Q
-    moves between two calls at any control rate above a few Hz).
-    It keeps that branch while |d| <= ``reacquire_distance`` even where another
-    branch is closer, so at the figure-of-eight crossing the signs of d and eta do
-    not flip. Otherwise (first call, after reset, or lost) it searches globally: all
-    local closest points within ``reacquire_distance`` of the nearest one are
-    candidates, and the one whose tangent needs the smallest heading change is
-    taken (the nearest one if no heading is given). Choose ``reacquire_distance``
-    below the path's smallest radius of curvature, where the local closest point is
-    unique and moves continuously.
-    """
-
-    def __init__(self, path, reacquire_distance: float, lookahead: float = 0.0,
-                 window: float = None):
-        """Set up for ``path``; lookahead [m] places R; window [m], see project()."""
-        if not reacquire_distance > 0.0:
-            raise ValueError('reacquire_distance must be > 0 [m]')
-        self.path = path
-        self.reacquire_distance = float(reacquire_distance)
-        self.lookahead = float(lookahead)
-        if window is None:
-            window = min(0.25 * path.length, max(2.0 * reacquire_distance, 0.05 * path.length))
-        self.window = float(window)
-        self._s_prev = None
-
-    def reset(self):
-        """Forget the previous closest point: the next call searches globally."""
-        self._s_prev = None
-
-    def project(self, phi, beta, heading_east=None, heading_north=None, lookahead=None,
-                active=None):
-        """
-        Project the kite at (phi, beta) [rad]; return a Projection.
-
-        heading_east/north: the kite's velocity (any scale) in the local tangent
-        plane, used to prefer the branch needing the smaller heading change.
-        lookahead [m]: distance of R ahead of Q (default: the tracker's).
-        active: optional boolean mask; where False the state is not updated.
-        """
-        scalar = np.ndim(phi) == 0 and np.ndim(beta) == 0
-        if scalar and (active is None or np.ndim(active) == 0 and active):
-            out = self._project_local(float(phi), float(beta), lookahead)
-            if out is not None:
-                return out
-        phi = np.atleast_1d(np.asarray(phi, dtype=float))
-        beta = np.atleast_1d(np.asarray(beta, dtype=float))
-        phi, beta = np.broadcast_arrays(phi, beta)
-        shape = phi.shape
-        k = to_cartesian(phi, beta)
-        if heading_east is not None and heading_north is not None:
-            east, north, _ = local_basis(phi, beta)
-            he = np.broadcast_to(np.asarray(heading_east, dtype=float), shape)
-            hn = np.broadcast_to(np.asarray(heading_north, dtype=float), shape)
-            vel = east * he[..., None] + north * hn[..., None]
-        else:
-            vel = None
-        active = np.ones(shape, dtype=bool) if active is None else \
-            np.broadcast_to(np.asarray(active, dtype=bool), shape)
-        if self._s_prev is None or self._s_prev.shape != shape:
-            self._s_prev = np.full(shape, np.nan)
-        s_prev = self._s_prev
-        path = self.path
-
-        have_prev = np.isfinite(s_prev)
-        s_q = np.zeros(shape)
-        use_local = np.zeros(shape, dtype=bool)
-        if np.any(have_prev):
-            s_l, found = path.local_candidate(k[have_prev], s_prev[have_prev], self.window)
-            near = found & (np.abs(path.signed_distance(k[have_prev], s_l))
-                            <= self.reacquire_distance)
-            s_q[have_prev] = s_l
-            use_local[have_prev] = near
-        need_global = ~use_local
-        if np.any(need_global):
-            s_q[need_global] = self._global(k[need_global],
-                                            None if vel is None else vel[need_global])
-        self._s_prev = np.where(active, s_q, s_prev)
-
-        look = self.lookahead if lookahead is None else float(lookahead)
-        fq = path.frame(s_q)
-        q, t = fq['p'], fq['t']
-        d = path.radius * np.arctan2(_dot(k, _cross(q, t)), _dot(k, q))
-        s_r = np.mod(s_q + look, path.length)
-        fr = path.frame(s_r)
-        out = dict(s_q=s_q, phi_q=fq['phi'], beta_q=fq['beta'], d=d, tangent_east=fq['east'],
-                   tangent_north=fq['north'], curvature=fq['curvature'], s_r=s_r,
-                   phi_r=fr['phi'], beta_r=fr['beta'], global_search=need_global, k_xyz=k,
-                   q_xyz=q, t_xyz=t, r_xyz=fr['p'])
-        if scalar:
-            out = {key: (val[0] if key.endswith('_xyz') else val[0].item())
-                   for key, val in out.items()}
-        return Projection(**out)
-
-    def _project_local(self, phi, beta, lookahead):
-        """
-        Return project() for one kite that continues its previous Q, or None.
-
-        The local branch of project() on Python floats (the common case of a tracked
-        kite: no numpy overhead per call); None when it does not apply (first call,
-        after reset, several kites, no local candidate, |d| beyond reacquire_distance):
-        project() then takes its array path.
-        """
-        s_prev = self._s_prev
-        if s_prev is None or s_prev.shape != (1,) or not math.isfinite(s_prev[0]):
-            return None
-        path = self.path
-        cb = math.cos(beta)
-        k = (cb * math.cos(phi), cb * math.sin(phi), math.sin(beta))
-        s_q, found = path._local_candidate_scalar(k, float(s_prev[0]), self.window)
-        if not found:
-            return None
-        phi_q, beta_q, q, t, east, north, curvature = path._frame_scalar(s_q)
-        c = _cross3(q, t)
-        d = path.radius * math.atan2(k[0] * c[0] + k[1] * c[1] + k[2] * c[2],
-                                     k[0] * q[0] + k[1] * q[1] + k[2] * q[2])
-        if not abs(d) <= self.reacquire_distance:
-            return None
-        self._s_prev = np.array([s_q])
-        look = self.lookahead if lookahead is None else float(lookahead)
-        s_r = (s_q + look) % path.length
-        phi_r, beta_r, r, _, _, _, _ = path._frame_scalar(s_r)
-        return Projection(s_q=s_q, phi_q=phi_q, beta_q=beta_q, d=d, tangent_east=east,
-                          tangent_north=north, curvature=curvature, s_r=s_r, phi_r=phi_r,
-                          beta_r=beta_r, global_search=False, k_xyz=np.array(k),
-                          q_xyz=np.array(q), t_xyz=np.array(t), r_xyz=np.array(r))
-
-    def _global(self, k, vel):
-        """Choose among the local closest points as documented in the class."""
-        path = self.path
-        cand = path.closest_candidates(k)                       # (..., c)
-        dist = np.abs(path.signed_distance(k[..., None, :], cand))
-        admissible = dist <= np.min(dist, axis=-1, keepdims=True) + self.reacquire_distance
-        if vel is None:
-            cost = dist
-        else:
-            t = path.tangent_xyz(cand)
-            kk = k[..., None, :]
-            t = _unit(t - _dot(t, kk)[..., None] * kk)          # carried to the kite
-            v = vel[..., None, :]
-            change = np.arctan2(np.linalg.norm(_cross(v, t), axis=-1), _dot(v, t))
-            cost = change + 1e-6 * dist
-        cost = np.where(admissible, cost, np.inf)
-        i = np.argmin(cost, axis=-1)
-        return np.take_along_axis(cand, i[..., None], axis=-1)[..., 0]

@@ -28,9 +28,9 @@ from hypothesis import assume, given, settings, strategies as st
 from kite_mpc import local_model as lm
 from kite_mpc.guidance import (GuidanceLaw, GuidanceParams, invariant_level,
                                s1_boundary_rate, s1_exit_distance)
-from kite_mpc.path import (from_cartesian, local_basis, make_path, PathParams, PathTracker,
-                           to_cartesian)
+from kite_mpc.path import (from_cartesian, local_basis, make_path, PathParams, to_cartesian)
 from kite_mpc.plant import KitePlant, PlantParams, simulate_guidance
+from kite_mpc.tracking import PathTracker
 import numpy as np
 import pytest
 

@@ -216,7 +216,17 @@ def test_gaps_out_of_order_and_non_finite_states_restart_or_skip_never_crash(ros
                 plant.advance(0.0, period)
                 time.sleep(period)
         assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output()
-        feed(1.0)
+
+        def accepted():              # the node's side of the discovery may come later
+            status = probe.last_status('guidance')
+            return status is not None and int(diag_values(status).get(
+                'kite_state_accepted', 0)) >= 10
+        for _ in range(50):
+            feed(0.2)
+            if accepted():
+                break
+        assert accepted(), node.output()
+        feed(0.5)
 
         def rejected(code):
             status = probe.last_status('guidance', since=time.monotonic() - 0.25)

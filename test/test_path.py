@@ -21,8 +21,9 @@ from pathlib import Path
 from hypothesis import given, settings, strategies as st
 from kite_mpc.local_model import KiteParams
 from kite_mpc.path import (check_flyable, from_cartesian, kite_turn_radius_min, local_basis,
-                           make_path, PathParams, PathTracker, Projection, read_csv_table,
-                           to_cartesian, UnflyablePathError, write_csv_table)
+                           make_path, PathParams, read_csv_table, to_cartesian, UnflyablePathError,
+                           write_csv_table)
+from kite_mpc.tracking import PathTracker, Projection
 import numpy as np
 import pytest
 

@@ -21,18 +21,16 @@ answer (the MPC's, or K_GL on a fallback); stale, the stale policy (hold, then l
 ``stale_policy``). The command goes out at tick + budget (``mpc.publish_at_deadline``,
 from a thread of its own) or as soon as the step returned. Composed of small pieces:
 ``DecisionOutputs`` (mpc_prediction, mpc_decision), ``TickRecorder`` (record_file),
+``TickStats`` and ``DeadlinePublisher`` (tick_stats), ``PhaseLock`` (mpc.trigger locked),
 ``fault_injection`` (tests only). Parameter changes are validated on set and applied
 after (a rebuild of the OCP runs on a thread and is swapped in, or reverted).
 Details: docs/design.md, "The nodes at run time".
 """
 
-from collections import Counter
-from dataclasses import dataclass, fields
+from dataclasses import fields
 import math
-import queue
 import threading
 import time
-import traceback
 from typing import Optional
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -49,8 +47,8 @@ from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.phase_lock import PhaseLock
 from kite_mpc.nodes import recorder, runtime
-from kite_mpc.nodes.stale_policy import (is_stale, LAW_HOLD, LAW_LEVEL, LAW_LOITER,
-                                         stale_command)
+from kite_mpc.nodes.stale_policy import is_stale, stale_command
+from kite_mpc.nodes.tick_stats import DeadlinePublisher, Tick, TickStats
 
 #: columns of the per-tick CSV (record_file)
 RECORD_COLUMNS = recorder.COLUMNS
@@ -65,60 +63,9 @@ ROLL_BOUND_SLACK = 1e-9
 LOCK_EVERY = 20
 
 
-@dataclass(frozen=True)
-class Tick:
-    """What one MPC tick did (for the record, the status line and tests)."""
-
-    time: float                # [s] publication, since the node started
-    tick_time: float           # [s] ROS time of the timer tick (since the epoch)
-    publish_time: float        # [s] ROS time of the publication (since the epoch)
-    sample: msgs.GuidanceSample
-    roll: float                # [rad] published roll_cmd
-    law: str                   # [-] mpc, guidance, hold or level
-    reason: str                # [-] '' when the MPC command went out
-    input_age: float           # [s] tick time - stamp of the state used
-    latency: float             # [s] publication - stamp of the state used
-    result: object = None      # core MpcResult (None when no step ran)
-    received_time: float = math.nan   # [s] ROS time the guidance used arrived here
-
-
 def _ocp_parameter_names():
     from kite_mpc.mpc import MpcParams
     return {'mpc.' + f.name for f in fields(MpcParams)}
-
-
-class _DeadlinePublisher:
-    """A thread that calls ``send(*args)`` at each submitted deadline, in order."""
-
-    def __init__(self, send, logger):
-        self._send, self._logger = send, logger
-        self._jobs = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name='mpc_deadline', daemon=True)
-        self._thread.start()
-
-    def submit(self, deadline, args):
-        """Call send(*args) at ``deadline`` [s, time.monotonic]."""
-        self._jobs.put((deadline, args))
-
-    def stop(self, timeout=1.0):
-        """Send what is queued, then end the thread."""
-        self._jobs.put(None)
-        self._thread.join(timeout)
-
-    def _run(self):
-        while True:
-            job = self._jobs.get()
-            if job is None:
-                return
-            deadline, args = job
-            wait = deadline - time.monotonic()
-            if wait > 0.0:
-                time.sleep(wait)
-            try:
-                self._send(*args)
-            except Exception:   # noqa: B902 - logged; the next tick publishes again
-                self._logger.error('publishing the command failed:\n' + traceback.format_exc(),
-                                   throttle_duration_sec=5.0)
 
 
 class MpcNode(LifecycleNode):
@@ -158,24 +105,13 @@ class MpcNode(LifecycleNode):
         # totals since start
         self._ticks = 0
         self._idle_ticks = 0                  # ticks before the first guidance
-        self._laws = Counter()
-        self._reasons = Counter()
+        self._stats = TickStats()             # counts since start, /diagnostics windows
         self._rebuilds = 0
         self._rebuild_failures = 0
         self._building = False                # a rebuild thread is running
         self._reverting = False               # set_parameters of a failed rebuild's revert
-        # diagnostics window
-        self._w_solve, self._w_step = diag.Window(), diag.Window()
-        self._w_age, self._w_jitter = diag.Window(), diag.Window()
-        self._w_latency, self._w_overrun = diag.Window(), diag.Window()
-        self._overruns = 0                    # steps that returned after the deadline
-        self._w_kgl_diff = diag.Window()
-        self._w_misses = 0
         self._last_tick_ns = None
         self._last_tick: Optional[Tick] = None
-        # status window (controller line)
-        self._s_ticks, self._s_mpc, self._s_d = 0, 0, diag.Window()
-        self._s_lock = threading.Lock()
         self._listeners = []
 
         tick_group = MutuallyExclusiveCallbackGroup()   # the timer keeps time on its own
@@ -192,7 +128,7 @@ class MpcNode(LifecycleNode):
                                      msgs.EXTERNAL_HISTORY_QOS, callback_group=input_group)
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS,
                                  callback_group=input_group)
-        self._deadline = _DeadlinePublisher(self._send, self.get_logger())
+        self._deadline = DeadlinePublisher(self._send, self.get_logger())
         self._period_done = True              # trigger guidance: this period's tick ran
         self._watchdog_ticks = 0
         self._tick_group = tick_group
@@ -482,7 +418,8 @@ class MpcNode(LifecycleNode):
         now_ns = self.get_clock().now().nanoseconds
         settings = self._settings
         if self._last_tick_ns is not None:
-            self._w_jitter.add(abs((now_ns - self._last_tick_ns) * 1e-9 - settings.sample_period))
+            self._stats.jitter.add(abs((now_ns - self._last_tick_ns) * 1e-9
+                                       - settings.sample_period))
         self._last_tick_ns = now_ns
         self._ticks += 1
         if not self._active:     # unconfigured or inactive: not armed, nothing goes out
@@ -557,8 +494,7 @@ class MpcNode(LifecycleNode):
                                  curvature=sample.curvature, guidance_accel=sample.a_s)
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
-            self._overruns += 1
-            self._w_overrun.add(overrun)
+            self._stats.overran(overrun)
         reason = '' if result.reason is None else str(getattr(result.reason, 'value',
                                                               result.reason))
         if result.law == 'mpc':
@@ -568,22 +504,7 @@ class MpcNode(LifecycleNode):
         return sample.K_GL, 'guidance', reason, result
 
     def _account(self, tick: Tick):
-        self._laws[tick.law] += 1
-        if tick.reason:
-            self._reasons[tick.reason] += 1
-        if tick.reason == 'late':
-            self._w_misses += 1
-        self._w_age.add(tick.input_age)
-        self._w_latency.add(tick.latency)
-        r = tick.result
-        if r is not None:
-            self._w_solve.add(float(r.solve_time))
-            self._w_step.add(float(r.step_time))
-            self._w_kgl_diff.add(abs(float(r.guidance_roll) - tick.sample.K_GL))
-        with self._s_lock:
-            self._s_ticks += 1
-            self._s_mpc += tick.law == 'mpc'
-            self._s_d.add(tick.sample.d)
+        self._stats.account(tick)
         self._last_tick = tick
         self._outputs.publish(tick, self._controller.ocp.step)
         if self._record is not None:
@@ -593,39 +514,21 @@ class MpcNode(LifecycleNode):
 
     def take_status(self):
         """Return (ticks, mpc ticks, cross-track RMS [m]) since the last call, and reset."""
-        with self._s_lock:
-            out = (self._s_ticks, self._s_mpc, self._s_d.rms)
-            self._s_ticks, self._s_mpc = 0, 0
-            self._s_d.reset()
-        return out
+        return self._stats.take_status()
 
     @property
     def reasons(self):
         """Return the counts of each fallback reason since start."""
-        return dict(self._reasons)
+        return dict(self._stats.reasons)
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_diagnostics(self):
         now_ns = self.get_clock().now().nanoseconds
         tick = self._last_tick
-        published = sum(self._laws.values())
-        misses = self._reasons['late']
+        stats = self._stats
         controller = self._controller
         values = {
-            'ticks': self._ticks, 'published': published, 'ticks_without_guidance':
-            self._idle_ticks, 'mpc_commands': self._laws['mpc'],
-            'guidance_commands': self._laws['guidance'], 'hold_commands': self._laws[LAW_HOLD],
-            'loiter_commands': self._laws[LAW_LOITER] + self._laws[LAW_LEVEL],
-            'mpc_share': self._laws['mpc'] / published if published else math.nan,
-            'deadline_misses': misses, 'deadline_misses_window': self._w_misses,
-            'solve_time_mean_window': self._w_solve.mean,
-            'solve_time_max_window': self._w_solve.max,
-            'step_time_max_window': self._w_step.max,
-            'input_age_mean_window': self._w_age.mean, 'input_age_max_window': self._w_age.max,
-            'latency_max_window': self._w_latency.max,
-            'tick_jitter_max_window': self._w_jitter.max,
-            'step_overruns': self._overruns, 'step_overrun_max_window': self._w_overrun.max,
-            'guidance_roll_difference_max_window': self._w_kgl_diff.max,
+            'ticks': self._ticks, 'ticks_without_guidance': self._idle_ticks, **stats.values(),
             'solve_budget': self._settings.solve_budget, 'solver_rebuilds': self._rebuilds,
             'solver_rebuild_failures': self._rebuild_failures,
             'solver_rebuilding': self._building,
@@ -640,8 +543,6 @@ class MpcNode(LifecycleNode):
             'phase_lag': self._phase.lag if self._phase else math.nan,
             'phase_shifts': self._phase_shifts,
         }
-        for reason in sorted(self._reasons):
-            values[f'fallback_{reason}'] = self._reasons[reason]
         values.update(self._health.values())
         values['fault_injection'] = self._fault_mode or 'off'
         values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'
@@ -661,9 +562,9 @@ class MpcNode(LifecycleNode):
                          self._settings.stale_hold else
                          f'loitering (roll {self._settings.stale_roll:g} rad)')
                 level, text = diag.ERROR, f'guidance stale ({age:.2f} s old): {phase}'
-            elif self._w_misses:
+            elif stats.misses:
                 level = diag.WARN
-                text = (f'{self._w_misses} deadline misses in the last period '
+                text = (f'{stats.misses} deadline misses in the last period '
                         f'(budget {self._settings.solve_budget * 1e3:.1f} ms): guidance '
                         'command sent instead')
             else:
@@ -680,10 +581,7 @@ class MpcNode(LifecycleNode):
         if self._tick_fault is not None:
             level = max(level, diag.WARN)
             text = f'FAULT INJECTION {self._tick_fault.label}: {text}'
-        for w in (self._w_solve, self._w_step, self._w_age, self._w_jitter, self._w_kgl_diff,
-                  self._w_latency, self._w_overrun):
-            w.reset()
-        self._w_misses = 0
+        stats.reset_window()
         status = diag.status(f'{self.get_fully_qualified_name()}: mpc', level, text, values)
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
 
