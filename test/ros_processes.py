@@ -199,8 +199,14 @@ class Probe:
                               if floor_period is not None else None)
 
     def _spin(self):
+        from rclpy._rclpy_pybind11 import InvalidHandle
         while not self._stop.is_set():
-            self._executor.spin_once(timeout_sec=0.05)
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except InvalidHandle:
+                # a test destroyed a publisher, subscription or client of the probe while
+                # the wait set held it: the next spin_once builds the wait set without it
+                continue
 
     def _received(self, info):
         """Return the middleware's reception time of a sample [s, monotonic]."""
