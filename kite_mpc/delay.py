@@ -17,7 +17,7 @@ Delay compensation (issue 17 item 3): the state predicted to when the command wi
 
 A command computed from a state sampled at t reaches the kite at t + delay; until then the
 command in effect keeps flying it.  :func:`predict_measurement` integrates the plant's
-kinematics on the sphere (``plant.kinematics``, eq. 1 for the turn) over the delay with
+kinematics on the sphere (``estimator.predict_state``, the EKF's model) over the delay with
 that command held and the speed constant, so the guidance law, and through it the MPC
 (its x0, its u = 0 and its fallback), answer the state the command will meet.  The roll
 follows the command at once, or with the first-order lag ``roll_time_constant`` from
@@ -26,7 +26,10 @@ the actual roll when that is known (an estimate).  Pure numpy, no ROS.
 
 import math
 
-from kite_mpc.plant import kinematics, KiteMeasurement
+import numpy as np
+
+from kite_mpc.estimator import predict_state
+from kite_mpc.plant import KiteMeasurement
 
 
 def predict_measurement(meas, command, delay, kite, radius, roll=None, roll_time_constant=0.0,
@@ -52,22 +55,9 @@ def predict_measurement(meas, command, delay, kite, radius, roll=None, roll_time
     command = min(psi_max, max(-psi_max, float(command)))
     tau = float(roll_time_constant)
     psi = float(roll) if (roll is not None and tau > 0.0 and math.isfinite(roll)) else command
-    lift = kite.lift_force(v)
-
-    def f(x):
-        dphi, dbeta, dchi = kinematics(x[1], x[2], x[3], v, r, lift, kite.mass)
-        return (dphi, dbeta, dchi, (command - x[3]) / tau if tau > 0.0 else 0.0)
-
-    x = (phi, beta, math.atan2(ve, vn), psi)
-    h = float(delay) / int(substeps)
-    for _ in range(int(substeps)):
-        k1 = f(x)
-        k2 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k1)))
-        k3 = f(tuple(a + 0.5 * h * b for a, b in zip(x, k2)))
-        k4 = f(tuple(a + h * b for a, b in zip(x, k3)))
-        x = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
-    phi, beta, chi, psi = (float(a) for a in x)
+    x = predict_state(np.array([phi, beta, math.atan2(ve, vn), v, psi]), command,
+                      float(delay), kite, r, tau, int(substeps))
+    phi, beta, chi, _, psi = (float(a) for a in x)
     phi = (phi + math.pi) % (2.0 * math.pi) - math.pi
     return KiteMeasurement(phi=phi, beta=beta, phi_dot=v * math.sin(chi) / (r * math.cos(beta)),
                            beta_dot=v * math.cos(chi) / r, speed=v, heading=chi, roll=psi,

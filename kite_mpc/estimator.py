@@ -71,6 +71,38 @@ def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def predict_state(x, command, duration, kite, radius, roll_time_constant, substeps):
+    """
+    Return the state ``x`` = (phi, beta, chi, v, psi) ``duration`` [s] later (RK4).
+
+    The plant's kinematics on the sphere (``plant.kinematics``) with the roll command
+    [rad] held and the speed constant; the roll follows the command with the first-order
+    lag ``roll_time_constant`` [s] (0: at once), clipped to +-psi_max.  The model of the
+    filter's prediction and of the delay compensation (:mod:`kite_mpc.delay`).
+    """
+    tau = roll_time_constant
+
+    def f(x):
+        v = max(x[_V], 0.1)
+        psi = x[_PSI] if tau > 0.0 else command
+        dphi, dbeta, dchi = kinematics(x[_BETA], x[_CHI], psi, v, radius, kite.lift_force(v),
+                                       kite.mass)
+        return np.array([dphi, dbeta, dchi, 0.0, (command - x[_PSI]) / tau if tau > 0.0
+                         else 0.0])
+
+    h = duration / substeps
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if tau <= 0.0:
+        x[_PSI] = command
+    x[_PSI] = min(kite.psi_max, max(-kite.psi_max, x[_PSI]))
+    return x
+
+
 class KiteEstimator:
     """EKF over (phi, beta, chi, v, psi) for one kite on a sphere of radius ``tether_length``."""
 
@@ -90,31 +122,10 @@ class KiteEstimator:
         self.innovation = None    # its innovation (phi, beta [rad], v_east, v_north [m/s])
 
     # ------------------------------------------------------------------ model
-    def _f(self, x, command):
-        """Return dx/dt of the state ``x`` with roll command ``command`` held."""
-        kite, tau = self.kite, self.params.roll_time_constant
-        v = max(x[_V], 0.1)
-        psi = x[_PSI] if tau > 0.0 else command
-        dphi, dbeta, dchi = kinematics(x[_BETA], x[_CHI], psi, v, self.radius,
-                                       kite.lift_force(v), kite.mass)
-        dpsi = (command - x[_PSI]) / tau if tau > 0.0 else 0.0
-        return np.array([dphi, dbeta, dchi, 0.0, dpsi])
-
     def _step(self, x, command, duration):
         """Return the RK4 prediction of ``x`` over ``duration`` [s]."""
-        n = self.params.substeps
-        h = duration / n
-        for _ in range(n):
-            k1 = self._f(x, command)
-            k2 = self._f(x + 0.5 * h * k1, command)
-            k3 = self._f(x + 0.5 * h * k2, command)
-            k4 = self._f(x + h * k3, command)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        if self.params.roll_time_constant <= 0.0:
-            x[_PSI] = command
-        psi_max = self.kite.psi_max
-        x[_PSI] = min(psi_max, max(-psi_max, x[_PSI]))
-        return x
+        return predict_state(x, command, duration, self.kite, self.radius,
+                             self.params.roll_time_constant, self.params.substeps)
 
     def _h(self, x):
         """Return the measurement (phi, beta, v_east, v_north) of the state ``x``."""

@@ -87,6 +87,14 @@ def make_estimator(values, previous=None):
     return stream
 
 
+def _measurement(s):
+    """Return the core KiteMeasurement of a checked kite_state sample (unmeasured: NaN)."""
+    from kite_mpc.plant import KiteMeasurement
+    return KiteMeasurement(phi=s.phi, beta=s.beta, phi_dot=s.phi_dot, beta_dot=s.beta_dot,
+                           speed=math.nan, heading=math.nan, roll=math.nan,
+                           time=s.stamp_ns * 1e-9, at_edge=False)
+
+
 class GuidanceNode(Node):
     """Compute the guidance law on each kite state and publish its values."""
 
@@ -218,11 +226,8 @@ class GuidanceNode(Node):
 
     def _estimate(self, estimator, s, radius):
         """Return the KiteStateSample of the estimate of the accepted state ``s``, or None."""
-        from kite_mpc.plant import KiteMeasurement
         t = s.stamp_ns * 1e-9
-        meas = KiteMeasurement(phi=s.phi, beta=s.beta, phi_dot=s.phi_dot, beta_dot=s.beta_dot,
-                               speed=math.nan, heading=math.nan, roll=math.nan, time=t,
-                               at_edge=False)
+        meas = _measurement(s)
         e, event = estimator.step(t, meas)
         log = self.get_logger()
         if event == estimator.GAP:
@@ -252,10 +257,7 @@ class GuidanceNode(Node):
     def _ahead(self, s, delay, core, estimator):
         """Return the sample ``s`` predicted ``delay`` [s] ahead with the newest roll_cmd held."""
         from kite_mpc.delay import predict_measurement
-        from kite_mpc.plant import KiteMeasurement
-        meas = KiteMeasurement(phi=s.phi, beta=s.beta, phi_dot=s.phi_dot, beta_dot=s.beta_dot,
-                               speed=math.nan, heading=math.nan, roll=math.nan,
-                               time=s.stamp_ns * 1e-9, at_edge=False)
+        meas = _measurement(s)
         roll, tau = None, 0.0
         if estimator is not None and estimator.filter.x is not None:   # the actual roll
             roll = float(estimator.filter.x[-1])
