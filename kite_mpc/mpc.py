@@ -408,6 +408,8 @@ class MpcController:
             baseline = evaluate(x0, self._zeros, par)
         if not job.wait(deadline - time.perf_counter(), self.params.spin_wait):
             return fallback(FallbackReason.LATE)
+        if job.end_time > deadline:     # done by now, but after the deadline (a stalled
+            return fallback(FallbackReason.LATE)   # caller): harvested by the next step
         self._harvest(job)
         if not math.isfinite(baseline.objective):
             return fallback(FallbackReason.NON_FINITE)

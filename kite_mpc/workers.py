@@ -41,7 +41,7 @@ class JobRecord:
     """What the caller keeps of one solve handed to a worker (either kind of worker)."""
 
     __slots__ = ('request', 'step_index', 'epoch', 'collect', 'raw', 'solution', 'error',
-                 'solve_time')
+                 'solve_time', 'end_time')
 
     def __init__(self, request, step_index, epoch, collect):
         self.request = request
@@ -52,6 +52,7 @@ class JobRecord:
         self.solution = None
         self.error = None
         self.solve_time = math.nan
+        self.end_time = math.nan    # [s] time.perf_counter() when the solve ended
 
 
 class Job(JobRecord):
@@ -121,7 +122,7 @@ class NativeJob(JobRecord):
     def finish(self, error=None):
         """Record the worker's timing and outcome of this job (or ``error``)."""
         start, end, raised = self._handoff.last()
-        self.solve_time = end - start
+        self.solve_time, self.end_time = end - start, end
         if error is None and raised:
             error = RuntimeError('the solver raised a C++ exception (native hand-off)')
         self.error = error
@@ -196,7 +197,8 @@ class PythonWorker(threading.Thread):
                 job.raw = job.run()
             except BaseException as exc:   # noqa: B902 - reported to the caller as EXCEPTION
                 job.error = exc
-            job.solve_time = time.perf_counter() - t
+            job.end_time = time.perf_counter()
+            job.solve_time = job.end_time - t
             job.finish()
 
 

@@ -26,7 +26,7 @@ import pytest
 from kite_mpc.handoff import ARMED, DONE, IDLE, load_library, NativeHandoff, RUNNING
 from kite_mpc.codegen import compile_cached
 from kite_mpc.mpc import FallbackReason, MpcController, MpcParams
-from kite_mpc.workers import NativeJob as _NativeJob
+from kite_mpc.workers import Job as _Job, NativeJob as _NativeJob
 from test_mpc import BUDGET, closed_loop, DELTA, KITE, L0, wait_until_idle
 
 
@@ -201,6 +201,36 @@ def test_late_native_answer_falls_back_late_and_warm_starts_the_next_step():
         assert r2.law == 'mpc', r2.reason
         assert len(loaded) == n + 2 and not np.array_equal(loaded[-1].guess_controls,
                                                            np.zeros(ctrl.intervals))
+    finally:
+        ctrl.close()
+
+
+@pytest.mark.parametrize('native', [True, False])
+def test_an_answer_that_ended_after_the_deadline_is_late_when_a_stalled_caller_finds_it(
+        native, monkeypatch):
+    job_class = _NativeJob if native else _Job
+    real_wait = job_class.wait
+
+    def stalled_wait(job, timeout, spin=0.0):
+        time.sleep(max(0.0, timeout) + 0.03)   # the caller's thread stalls past the
+        return real_wait(job, 0.0, 0.0)        # deadline; the solve ends meanwhile
+
+    monkeypatch.setattr(job_class, 'wait', stalled_wait)
+    ctrl = MpcController(replace(MpcParams(), native_handoff=native), KITE, L0, DELTA)
+    assert ctrl.handoff == ('native' if native else 'python')
+    ocp, loaded = ctrl.ocp, []
+    real_load = ocp.load
+    ocp.load = lambda request: (loaded.append(request), real_load(request))
+    lift = KITE.lift_force(25.0)
+    try:
+        for _ in range(20):      # a host stall before the hand-off makes a try not count
+            ctrl.reset()
+            n = len(loaded)
+            r = ctrl.step(10.0, 0.2, 25.0, lift, ctrl.params.acceptance_reserve + 3e-4)
+            if len(loaded) == n + 1:
+                break
+        assert len(loaded) == n + 1 and ctrl._job.finished       # seen after it ended
+        assert r.reason is FallbackReason.LATE and r.law == 'guidance'
     finally:
         ctrl.close()
 

@@ -109,3 +109,27 @@ def test_a_delivery_delay_with_a_pattern_or_a_lost_message_does_not_bias_the_per
     assert np.median(np.diff(arrivals)) * 1e-9 == pytest.approx(0.0204)   # biased
     assert lock.shift(int(101.0 * NS)) is not None or lock.status == 'locked'
     assert lock.status == 'locked' and lock.stream_period == pytest.approx(0.02, abs=5e-5)
+
+
+def _loaded(period, n=64, seed=0):
+    """
+    Return the arrivals of a feed on an exact grid through a loaded machine.
+
+    Delays of a few ms, and stalls of 30-60 ms after which the held messages come at once.
+    """
+    rng = np.random.default_rng(seed)
+    t = 100.0 + np.arange(n) * period + rng.exponential(0.002, n)
+    for start in rng.choice(n - 4, 4, replace=False):
+        end = t[start] + rng.uniform(0.03, 0.06)
+        held = (t >= t[start]) & (t < end)
+        t[held] = end + rng.uniform(0.0, 0.0005, held.sum())
+    return (np.sort(t) * NS).astype(np.int64)
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_a_regular_feed_through_a_loaded_machine_still_locks_at_its_period(seed):
+    # delays and stalls make long intervals and bursts of short ones, not a slower feed
+    lock = _lock(_loaded(0.02, seed=seed))
+    lock.shift(int(101.5 * NS))
+    assert lock.status == 'locked', lock.status
+    assert lock.stream_period == pytest.approx(0.02, rel=3e-3)

@@ -34,10 +34,44 @@ import numpy as np
 MAX_RATIO = 8
 #: [-] |n delta / T - m| below this counts as commensurate
 RATIO_TOLERANCE = 0.02
-#: [-] share of arrival intervals within 25 % of their median needed to lock
+#: [-] share of arrival intervals within 25 % of their median, and of arrivals within a
+#: quarter period of the fitted grid, needed to lock
 REGULAR_SHARE = 0.5
 #: [-] fewest arrivals to lock on
 MIN_ARRIVALS = 16
+
+
+def _stream_period(arrivals):
+    """
+    Return the period [s] of the stream that sent ``arrivals`` [ns], or None if irregular.
+
+    Each arrival is given its index on the sender's grid: the next one's, except after an
+    interval of two or more median intervals not followed by a burst (messages were lost
+    there, not held up). The period is the slope of a line through (index, arrival),
+    fitted through the arrivals within a quarter period of the line before (starting
+    from the median slope of pairs half the window apart). Delays and
+    stalls of the receiving machine thus do not read as a slower sender (the mean of the
+    intervals near the median does: a stall makes one long interval and a burst of short
+    ones).
+    """
+    intervals = np.diff(arrivals) * 1e-9
+    t = float(np.median(intervals))
+    if not t > 0.0 or np.mean(np.abs(intervals - t) <= 0.25 * t) < REGULAR_SHARE:
+        return None
+    steps = np.round(intervals / t)
+    burst_next = np.append(steps[1:] == 0.0, False)
+    lost = (steps >= 2.0) & ~burst_next
+    index = np.concatenate(([0.0], np.cumsum(np.where(lost, steps, 1.0))))
+    x = (arrivals - arrivals[0]) * 1e-9
+    h = x.size // 2                      # a start the stalls do not pull (Theil-Sen)
+    slope = float(np.median((x[h:2 * h] - x[:h]) / (index[h:2 * h] - index[:h])))
+    offset = float(np.median(x - slope * index))
+    for _ in range(3):
+        near = np.abs(x - (offset + slope * index)) <= 0.25 * t
+        if np.mean(near) < REGULAR_SHARE or np.ptp(index[near]) == 0.0:
+            return None
+        slope, offset = np.polyfit(index[near], x[near], 1)
+    return float(slope) if slope > 0.0 else None
 
 
 class PhaseLock:
@@ -79,16 +113,10 @@ class PhaseLock:
         if a.size < MIN_ARRIVALS:
             self.status = f'waiting for guidance ({a.size} of {MIN_ARRIVALS} arrivals)'
             return None
-        intervals = np.diff(a) * 1e-9
-        t = float(np.median(intervals))
-        regular = np.abs(intervals - t) <= 0.25 * t
-        if not t > 0.0 or np.mean(regular) < REGULAR_SHARE:
+        t = _stream_period(a)
+        if t is None:
             self.status = 'irregular guidance'
             return None
-        # the median is biased when the delivery delay has a pattern (it does when the
-        # nodes share a process); the mean of the regular intervals is not (a late message
-        # makes a long and a short interval, both in or both out; a lost one is left out)
-        t = float(np.mean(intervals[regular]))
         self.stream_period = t
         for n in range(1, MAX_RATIO + 1):
             m = round(n * self.period / t)
