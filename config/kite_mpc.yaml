@@ -74,6 +74,7 @@
       rti_iterations: 1             # [-] solver iterations per tick in rti mode
       roll_lag: 0.0                 # [s] roll lag of the OCP model (0: none, the paper's)
       roll_rate_weight: 0.0         # [-] roll-rate cost weight (roll_lag > 0)
+      command_rate_weight: 0.0      # [-] command-rate cost weight (step to the last command)
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)
       smoothing: 0.05               # [-] half-width of the C1 corners in the solver

@@ -107,6 +107,9 @@ class MpcParams:
     #                                    paper's); the actual acceleration is a third state
     roll_rate_weight: float = 0.0      # [-] w_r of (v^3 / L0) w_r ((command - a) / abar)^2,
     #                                    the lagged roll's rate (roll_lag > 0 only)
+    command_rate_weight: float = 0.0   # [-] w_c of (v^3 / L0) h w_c (step / abar)^2 per
+    #                                    interval, step = its command - the one before (the
+    #                                    first: - the last command sent)
     tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
     barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
     smoothing: float = 0.05            # [-] half-width of the C1 corners in the solver
@@ -146,8 +149,8 @@ class MpcParams:
             (self.iteration_mode in ITERATION_MODES,
              f'iteration_mode must be one of {ITERATION_MODES}'),
             (self.rti_iterations >= 1, 'rti_iterations must be >= 1'),
-            (self.roll_lag >= 0.0 and self.roll_rate_weight >= 0.0,
-             'roll_lag and roll_rate_weight must be >= 0'),
+            (min(self.roll_lag, self.roll_rate_weight, self.command_rate_weight) >= 0.0,
+             'roll_lag, roll_rate_weight and command_rate_weight must be >= 0'),
             (self.tolerance > 0.0 and self.barrier_init > 0.0,
              'tolerance and barrier_init must be > 0'),
             (0.0 < self.smoothing < 1.0, 'smoothing must be in (0, 1)'),
@@ -224,6 +227,7 @@ class MpcController:
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
             self._roll = None            # (actual roll [rad], sent roll [rad], step index)
+            self._sent = None            # roll [rad] of the last command this step returned
         # a job still in flight stays the worker's: steps fall back LATE until it is done
 
     @property
@@ -297,6 +301,7 @@ class MpcController:
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
         if self._roll is not None:
             self._roll = (self._roll[0], result.roll, self._roll[2])
+        self._sent = result.roll
         return result
 
     def _actual_accel(self, k, lift, roll_g, actual_roll):
@@ -367,9 +372,14 @@ class MpcController:
                 offset = 0.0
         par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset)
         roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
-        if self.ocp.nx > 2:            # the actual acceleration, lagging the commands
+        if self.ocp.roll_lag > 0.0:    # the actual acceleration, lagging the commands
             x0 = np.append(x0, self._actual_accel(
                 k, lift, roll_g if math.isfinite(roll_g) else 0.0, actual_roll))
+        if self.ocp.command_rate_weight > 0.0:   # the last command sent (first: K_GL's)
+            sent = self._sent if self._sent is not None and math.isfinite(self._sent) \
+                else roll_g
+            sent = min(kite.psi_max, max(-kite.psi_max, sent if math.isfinite(sent) else 0.0))
+            x0 = np.append(x0, lift * math.sin(sent) / kite.mass)             # eq. (1)
         evaluate = self.ocp.evaluate
         baseline = None            # the u = 0 rollout
 

@@ -138,7 +138,10 @@ class KiteOcp:
         #: [s] first-order roll lag of the model (0: the paper's, roll = command at once);
         #: with a lag the state has a third component, the actual lateral acceleration
         self.roll_lag = float(getattr(params, 'roll_lag', 0.0))
-        self.nx = _NX + (self.roll_lag > 0.0)
+        #: [-] w_c of the command-rate cost; > 0 adds a last state, the command [m/s^2] of
+        #: the interval before (at x0: the last command sent)
+        self.command_rate_weight = float(getattr(params, 'command_rate_weight', 0.0))
+        self.nx = _NX + (self.roll_lag > 0.0) + (self.command_rate_weight > 0.0)
         self._cache = codegen.CodeCache(params.cache_dir, params.jit_compiler, params.jit_flags)
         self.cache_dir = self._cache.cache_dir
         self.compiled = self._cache.compiled      # libraries this instance had to compile
@@ -151,11 +154,17 @@ class KiteOcp:
 
     def _rate_cost(self, x, command, p):
         """Return (v^3 / L0) w_r ((command - a) / abar)^2: the lagged roll's rate (0 without)."""
-        if self.nx == _NX or not self.params.roll_rate_weight > 0.0:
+        if not (self.roll_lag > 0.0 and self.params.roll_rate_weight > 0.0):
             return 0.0
         v, L0, F, m, psi = (p[i] for i in range(5))
         return v ** 3 / L0 * self.params.roll_rate_weight \
             * ((command - x[2]) / lm.accel_bound(F, m, psi)) ** 2
+
+    def _command_rate_cost(self, last, command, p, h):
+        """Return (v^3 / L0) h w_c ((command - last) / abar)^2: one interval's command step."""
+        v, L0, F, m, psi = (p[i] for i in range(5))
+        return v ** 3 / L0 * h * self.command_rate_weight \
+            * ((command - last) / lm.accel_bound(F, m, psi)) ** 2
 
     def _running_cost(self, x, u, p, smooth=False):
         """Physical running cost L(x, u): eq. (14) (exact, or C1 for the solver) or quadratic."""
@@ -215,7 +224,7 @@ class KiteOcp:
                                             sat, chord) + off
         turn = lm.frenet_turn_rate(x[0], x[1], v, kap)
         w = ca.fmin(abar, ca.fmax(-abar, a_model + u))          # a + u clipped to U
-        if self.nx == _NX:
+        if not self.roll_lag > 0.0:
             xdot = ca.vertcat(v * ca.sin(x[1]), -w / v - turn)   # eq. (12) on a curve
             f_solver = ca.vertcat(v * ca.sin(x[1]), -(a_smooth + u) / v - turn)
         else:   # the kite turns with its actual acceleration x[2], which lags the command
@@ -223,6 +232,8 @@ class KiteOcp:
             xdot = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn, (w - x[2]) / tau)
             f_solver = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn,
                                   (a_smooth + u - x[2]) / tau)
+        if self.command_rate_weight > 0.0:   # the last command: held within an interval
+            xdot, f_solver = ca.vertcat(xdot, 0.0), ca.vertcat(f_solver, 0.0)
         #: f(x, u) of the evaluation (exact saturations) and of the solver (C1, U unclipped),
         #: and the model's a(x) in both, for tests and plots
         self.model = ca.Function(
@@ -243,8 +254,13 @@ class KiteOcp:
         for k in range(N):
             kk = P[OFFSET_INDEX + 1 + k]
             ratios.append((a_fn(xk, pk, a_off, kk) + U[k]) / abar)
+            x_start = xk
             xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, pk, a_off, kk), xk, U[k], h, M)
             J = J + q
+            if self.command_rate_weight > 0.0:   # the command at the interval's start
+                command = abar * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
+                J = J + self._command_rate_cost(x_start[-1], command, pk, h)
+                xk = ca.vertcat(xk[:-1], command)
             xs.append(xk)
         J = J + self._terminal_cost(xk, pk)                     # eq. (8)
         eta_T = lm.eta_from_eta2(xk[0], xk[1], L0, lm.chord_terms(P[OFFSET_INDEX + N] * L0))
@@ -280,19 +296,21 @@ class KiteOcp:
         c = ca.SX.sym('c', 7)
         rate_d, rate_eta2, q, off_s, turn, A, B = (c[i] for i in range(7))
         nx = self.nx
-        xs = ca.SX.sym('xs', nx)       # (d / L0, eta2[, actual a / abar])
+        xs = ca.SX.sym('xs', nx)       # (d / L0, eta2[, actual a / abar][, last command / abar])
         us = ca.SX.sym('us')           # u / abar
         w_s = prm.smoothing
         half_pi = 0.5 * np.pi          # sin(psi_max) = 1 with lift = q, mass = 1: abar = q
         a_over_abar = lm.smooth_guidance_accel(xs[0], xs[1], 1.0, 1.0, q, 1.0, half_pi, w_s,
                                                self.saturation, (A, B)) / q + off_s
         turning = rate_d * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
-        if nx == _NX:
+        if not self.roll_lag > 0.0:
             rhs = ca.vertcat(rate_d * ca.sin(xs[1]),                                # eq. (12)
                              -rate_eta2 * (a_over_abar + us) - turning)
         else:                          # the actual acceleration lags the command
             rhs = ca.vertcat(rate_d * ca.sin(xs[1]), -rate_eta2 * xs[2] - turning,
                              (a_over_abar + us - xs[2]) / self.roll_lag)
+        if self.command_rate_weight > 0.0:
+            rhs = ca.vertcat(rhs, 0.0)  # the last command, held (replaced at the end)
         if prm.cost == 'lyapunov':
             stage = rate_d * lm.smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)    # L / v^2
         elif prm.cost == 'strict_lyapunov':                                        # L_eps / v^2
@@ -301,10 +319,14 @@ class KiteOcp:
                               + prm.cost_control_weight * us * us)
         else:
             stage = lm.quadratic_running_cost(xs[0], xs[1], us, 1.0, 1.0, prm)
-        if nx > _NX and prm.roll_rate_weight > 0.0:     # _rate_cost / v^2
+        if self.roll_lag > 0.0 and prm.roll_rate_weight > 0.0:     # _rate_cost / v^2
             stage = stage + rate_d * prm.roll_rate_weight * (a_over_abar + us - xs[2]) ** 2
         f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
         x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, c), xs, us, h, M)
+        if self.command_rate_weight > 0.0:   # _command_rate_cost / v^2; this interval's
+            step = a_over_abar + us - xs[nx - 1]          # command is the next one's last
+            dJ = dJ + rate_d * h * self.command_rate_weight * step * step
+            x_end = ca.vertcat(x_end[:nx - 1], a_over_abar + us)
         # One shooting interval: RK4 end state, cost integral, U residual (eq. 15) / abar.
         # SX (interpreted) inlines it into one flat expression graph, the fastest to
         # interpret; MX (jit) keeps N calls of one function, so the generated C code holds

@@ -646,3 +646,28 @@ def test_roll_lag_model_starts_from_the_roll_the_sent_commands_give():
         assert r2.baseline_objective == pytest.approx(r2_told.baseline_objective, rel=1e-9)
         for r in (first, told, other, r1, r2):
             assert r.law == 'guidance' or r.objective <= r.baseline_objective
+
+
+def test_command_rate_cost_starts_from_the_last_command_this_controller_returned():
+    prm = replace(MpcParams(), command_rate_weight=0.5)
+    lift = KITE.lift_force(25.0)
+    with MpcController(prm, KITE, L0, DELTA) as ctrl:
+        assert ctrl.ocp.nx == 3
+        # the first step has no last command: K_GL's, so the u = 0 rollout's first step
+        # costs nothing, and it equals the plain OCP's plus the later steps of K_GL
+        first = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET)
+        x = [10.0, 0.3, lift * math.sin(first.guidance_roll) / KITE.mass]
+        par = ctrl.ocp.parameters(25.0, L0, lift, KITE.mass, KITE.psi_max)
+        zeros = np.zeros(ctrl.intervals)
+        assert first.baseline_objective == pytest.approx(
+            ctrl.ocp.evaluate(np.array(x), zeros, par).objective, rel=1e-12)
+        # the next step starts from the command the first returned
+        second = ctrl.step(9.5, 0.28, 25.0, lift, BUDGET)
+        x = [9.5, 0.28, lift * math.sin(first.roll) / KITE.mass]
+        assert second.baseline_objective == pytest.approx(
+            ctrl.ocp.evaluate(np.array(x), zeros, par).objective, rel=1e-12)
+        assert first.law == 'mpc' and first.roll != pytest.approx(first.guidance_roll)
+        # reset forgets it
+        ctrl.reset()
+        again = ctrl.step(10.0, 0.3, 25.0, lift, BUDGET)
+        assert again.baseline_objective == pytest.approx(first.baseline_objective, rel=1e-12)

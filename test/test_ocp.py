@@ -666,3 +666,43 @@ def test_roll_lag_rollout_is_rk4_of_the_lagged_model_and_the_solver_improves_on_
         np.testing.assert_allclose(sol.states[0], x0, atol=1e-9)
         if sol.success and ocp.evaluate(x0, sol.controls, par).terminal_in_s1(1e-3):
             assert ocp.evaluate(x0, sol.controls, par).objective <= base.objective + 1e-9
+
+
+@pytest.mark.parametrize('tau', [0.0, 0.25])
+def test_command_rate_cost_prices_each_intervals_step_from_the_last_command(tau):
+    # mpc.command_rate_weight: a last state holds the command of the interval before (x0:
+    # the last command sent); each interval adds (v^3 / L0) h w_c ((command - last) / abar)^2
+    w_c = 0.5
+    prm = replace(MpcParams(), cost='lyapunov', roll_lag=tau, jit=False)
+    plain, ocp = KiteOcp(prm), KiteOcp(replace(prm, command_rate_weight=w_c))
+    assert ocp.nx == plain.nx + 1
+    v, h, N = 25.0, ocp.step, ocp.intervals
+    lift = KITE.lift_force(v)
+    abar = lm.accel_bound(lift, KITE.mass, KITE.psi_max)
+    par = ocp.parameters(v, L0, lift, KITE.mass, KITE.psi_max)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x0 = np.array([rng.uniform(-30, 30), rng.uniform(-1.0, 1.0)]
+                      + [rng.uniform(-1, 1) * abar] * (tau > 0))
+        last = rng.uniform(-1, 1) * abar
+        u = rng.uniform(-0.3, 0.3, N) * abar
+        ref, ev = plain.evaluate(x0, u, par), ocp.evaluate(np.append(x0, last), u, par)
+        np.testing.assert_allclose(ev.states[:, :-1], ref.states, rtol=1e-12, atol=1e-12)
+        commands = abar * np.clip(ref.accel_ratio, -1.0, 1.0)     # at the intervals' starts
+        np.testing.assert_allclose(ev.states[1:, -1], commands, rtol=1e-12, atol=1e-12)
+        steps = np.diff(np.concatenate(([last], commands)))
+        extra = v ** 3 / L0 * h * w_c * np.sum((steps / abar) ** 2)
+        assert ev.objective == pytest.approx(ref.objective + extra, rel=1e-9)
+        # the solver sees the cost: from the u = 0 rollout it improves on it by the exact
+        # measure, and its first command steps less from the last one than the plain OCP's
+        base = ocp.evaluate(np.append(x0, last), np.zeros(N), par)
+        sol = ocp.solve(OcpRequest(np.append(x0, last), par, base.states, np.zeros(N)))
+        ref_sol = plain.solve(OcpRequest(x0, par, plain.evaluate(x0, np.zeros(N), par).states,
+                                         np.zeros(N)))
+        mine = ocp.evaluate(np.append(x0, last), sol.controls, par)
+        if sol.success and mine.terminal_in_s1(1e-3):
+            assert mine.objective <= base.objective + 1e-9
+            if ref_sol.success:
+                theirs = plain.evaluate(x0, ref_sol.controls, par)
+                first = abs(abar * np.clip(mine.accel_ratio[0], -1, 1) - last)
+                assert first <= abs(abar * np.clip(theirs.accel_ratio[0], -1, 1) - last) + 1e-6

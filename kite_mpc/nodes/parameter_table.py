@@ -193,6 +193,10 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.roll_rate_weight', float, '-', 'w_r of the roll-rate cost (v^3 / L0) w_r ((command '
          '- a) / abar)^2 added to L when mpc.roll_lag > 0 (zero when the roll has caught up)',
          0.0, 1e3),
+    Spec('mpc.command_rate_weight', float, '-', 'w_c of the command-rate cost (v^3 / L0) h w_c '
+         '(step / abar)^2 of each interval, step its command minus the one before (the first: '
+         'minus the last command sent); 0: none. Nonzero under K_GL, so the certificate (9) '
+         'holds only approximately', 0.0, 1e3),
     Spec('mpc.tolerance', float, '-', 'solver tolerance (scaled NLP)', 1e-12, 1.0),
     Spec('mpc.barrier_init', float, '-', 'initial barrier parameter (fatrop, ipopt)',
          1e-12, 10.0),
