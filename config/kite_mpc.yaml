@@ -58,7 +58,7 @@
       initial_elevation: 0.4537856055185257  # [rad] start position (26 deg)
       initial_heading: 1.1519173063162575  # [rad] start heading chi (66 deg from north)
       wait_for_command: true        # [-] frozen at the initial state until the first roll_cmd
-      publish_rate: 50.0            # [Hz] kite_state rate (plant timer)
+      publish_rate: 40.0            # [Hz] kite_state rate (plant timer; a multiple of 1/delta)
       real_time_factor: 1.0         # [-] use_sim_time only: sim seconds per wall second
       clock_step: 0.01              # [s] use_sim_time only: sim time between /clock messages
     mpc:
@@ -74,6 +74,8 @@
       rti_iterations: 1             # [-] solver iterations per tick in rti mode
       roll_lag: 0.0                 # [s] roll lag of the OCP model (0: none, the paper's)
       roll_rate_weight: 0.0         # [-] roll-rate cost weight (roll_lag > 0)
+      speed_model: held             # [-] held | wind_window (speed along the horizon)
+      reel_out_factor: 0.3333333333333333  # [-] f of the wind_window speed model
       command_rate_weight: 0.0      # [-] command-rate cost weight (step to the last command)
       tolerance: 0.001              # [-] solver tolerance (scaled NLP)
       barrier_init: 0.001           # [-] initial barrier parameter (fatrop, ipopt)

@@ -56,6 +56,7 @@ import numpy as np
 from kite_mpc import local_model as lm, workers
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, SOLVERS
+from kite_mpc.speed_profile import SPEED_MODELS
 
 
 class FallbackReason(str, enum.Enum):
@@ -107,6 +108,9 @@ class MpcParams:
     #                                    paper's); the actual acceleration is a third state
     roll_rate_weight: float = 0.0      # [-] w_r of (v^3 / L0) w_r ((command - a) / abar)^2,
     #                                    the lagged roll's rate (roll_lag > 0 only)
+    speed_model: str = 'held'          # [-] 'held' | 'wind_window': the speed along the
+    #                                    horizon (kite_mpc.speed_profile; given by the caller)
+    reel_out_factor: float = 1.0 / 3.0  # [-] f of the wind-window speed model
     command_rate_weight: float = 0.0   # [-] w_c of (v^3 / L0) h w_c (step / abar)^2 per
     #                                    interval, step = its command - the one before (the
     #                                    first: - the last command sent)
@@ -149,6 +153,8 @@ class MpcParams:
             (self.iteration_mode in ITERATION_MODES,
              f'iteration_mode must be one of {ITERATION_MODES}'),
             (self.rti_iterations >= 1, 'rti_iterations must be >= 1'),
+            (self.speed_model in SPEED_MODELS, f'speed_model must be one of {SPEED_MODELS}'),
+            (0.0 <= self.reel_out_factor < 1.0, 'reel_out_factor must be in [0, 1)'),
             (min(self.roll_lag, self.roll_rate_weight, self.command_rate_weight) >= 0.0,
              'roll_lag, roll_rate_weight and command_rate_weight must be >= 0'),
             (self.tolerance > 0.0 and self.barrier_init > 0.0,
@@ -279,7 +285,7 @@ class MpcController:
     # -- the step ----------------------------------------------------------------------
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
-             guidance_accel=None, actual_roll=None) -> MpcResult:
+             guidance_accel=None, actual_roll=None, speed_ahead=None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -290,13 +296,15 @@ class MpcController:
         K_GL); the model's a_offset makes u = 0 at x0 exactly that, and it is what
         goes out on a fallback.  None: the model's own a_s(x0) (a_offset = 0).
         ``actual_roll`` [rad]: the kite's roll now, for the lag model (``roll_lag`` > 0);
-        None: from the commands this controller sent.
+        None: from the commands this controller sent.  ``speed_ahead`` [m/s]: the speed
+        predicted for each shooting interval (N values, e.g. :mod:`kite_mpc.speed_profile`),
+        the lift going with its square; None: ``speed`` held over the horizon.
         """
         t0 = time.perf_counter()
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
                 result = self._step(t0, d, eta2, speed, lift, budget, curvature,
-                                    guidance_accel, actual_roll)
+                                    guidance_accel, actual_roll, speed_ahead)
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
         if self._roll is not None:
@@ -339,7 +347,20 @@ class MpcController:
             return None, math.nan
         return kappa, float(np.max(np.abs(kappa)))
 
-    def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll):
+    def _speed_ratios(self, speed_ahead, speed):
+        """Return the N speed ratios of ``speed_ahead`` [m/s] to ``speed``; None if unusable."""
+        if speed_ahead is None:
+            return 1.0
+        try:
+            ratio = np.array(speed_ahead, dtype=float).reshape(-1) / speed
+        except (TypeError, ValueError):
+            return None
+        if ratio.size != self.intervals or not np.all((ratio > 0.1) & (ratio < 10.0)):
+            return None          # NaN, <= 0 or absurd: not a speed of this kite
+        return ratio
+
+    def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll,
+              speed_ahead):
         self._worker.arm()       # the native worker wakes while the request is prepared
         with self._lock:
             self._step_index += 1
@@ -355,9 +376,11 @@ class MpcController:
         budget = budget if math.isfinite(budget) else 0.0
         x0 = np.array([d, wrap_angle(eta2)])
         kappa, max_kappa = self._curvatures(curvature)
-        usable_path = kappa is not None and max_kappa * L0 <= _ENVELOPE['turn_angle']
+        ratio = self._speed_ratios(speed_ahead, speed)
+        usable_path = (kappa is not None and max_kappa * L0 <= _ENVELOPE['turn_angle']
+                       and ratio is not None)
         if not usable_path:
-            kappa = self._zeros        # for the fallback's prediction only
+            kappa, ratio = self._zeros, 1.0     # for the fallback's prediction only
         # the model's K_GL at x0 (eq. 11 at the curved eta) and the offset to the law's
         a_model = lm.guidance_accel(float(x0[0]), float(x0[1]), speed, L0, lift, kite.mass,
                                     kite.psi_max, self.params.guidance_saturation,
@@ -370,7 +393,8 @@ class MpcController:
                 # only at eta = +-pi, where the law's sign jumps: the law and the model chose
                 # opposite turns; the model keeps its own (a constant offset would turn forever)
                 offset = 0.0
-        par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset)
+        par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset,
+                                  ratio)
         roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
         if self.ocp.roll_lag > 0.0:    # the actual acceleration, lagging the commands
             x0 = np.append(x0, self._actual_accel(

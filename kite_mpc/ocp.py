@@ -34,7 +34,8 @@ import numpy as np
 from kite_mpc import codegen, local_model as lm, solvers
 
 #: order of the kite/law parameters (units: m/s, m, N, kg, rad); the NLP parameter vector
-#: continues with the guidance-acceleration offset [m/s^2] and N curvatures [1/m]
+#: continues with the guidance-acceleration offset [m/s^2], N curvatures [1/m] and N speed
+#: ratios [-] (each interval's speed over the speed at x0; the lift goes with its square)
 PARAMETERS = ('speed', 'lookahead', 'lift', 'mass', 'psi_max')
 #: index of a_offset in the NLP parameter vector; the curvatures follow it
 OFFSET_INDEX = len(PARAMETERS)
@@ -245,28 +246,31 @@ class KiteOcp:
 
         x0 = ca.SX.sym('x0', self.nx)
         U = ca.SX.sym('U', N)
-        P = ca.SX.sym('P', OFFSET_INDEX + 1 + N)
-        pk, a_off = P[:OFFSET_INDEX], P[OFFSET_INDEX]
+        P = ca.SX.sym('P', OFFSET_INDEX + 1 + 2 * N)
+        a_off = P[OFFSET_INDEX]
         v, L0, F, m, psi = (P[i] for i in range(5))
         abar = lm.accel_bound(F, m, psi)
         xs, ratios, J = [x0], [], 0.0
         xk = x0
         for k in range(N):
-            kk = P[OFFSET_INDEX + 1 + k]
-            ratios.append((a_fn(xk, pk, a_off, kk) + U[k]) / abar)
+            kk, sk = P[OFFSET_INDEX + 1 + k], P[OFFSET_INDEX + 1 + N + k]
+            # interval k at its own speed v s_k: lift (and so abar, a_s, a_offset) ~ v^2
+            pk = ca.vertcat(v * sk, L0, F * sk ** 2, m, psi)
+            off_k = a_off * sk ** 2
+            ratios.append((a_fn(xk, pk, off_k, kk) + U[k]) / (abar * sk ** 2))
             x_start = xk
-            xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, pk, a_off, kk), xk, U[k], h, M)
+            xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, pk, off_k, kk), xk, U[k], h, M)
             J = J + q
             if self.command_rate_weight > 0.0:   # the command at the interval's start
-                command = abar * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
+                command = abar * sk ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
                 J = J + self._command_rate_cost(x_start[-1], command, pk, h)
                 xk = ca.vertcat(xk[:-1], command)
             xs.append(xk)
-        J = J + self._terminal_cost(xk, pk)                     # eq. (8)
+        J = J + self._terminal_cost(xk, pk)           # eq. (8), at the last interval's speed
         eta_T = lm.eta_from_eta2(xk[0], xk[1], L0, lm.chord_terms(P[OFFSET_INDEX + N] * L0))
         eb_T = ca.asin(lm.sin_eta_bar(lm.l1_length(xk[0], L0), v, F, m, psi))
         ratio = ca.vertcat(*ratios)
-        accel0 = abar * ca.fmin(1.0, ca.fmax(-1.0, ratio[0]))
+        accel0 = abar * P[OFFSET_INDEX + 1 + N] ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratio[0]))
         # one flat output: [x (nx (N+1)), J, eta_T, eta_bar_T, ratio (N), accel0]
         self._rollout_fn = ca.Function(
             'kite_rollout', [x0, U, P],
@@ -286,52 +290,57 @@ class KiteOcp:
         prm = self.params
         N, M, h = self.intervals, int(prm.rk4_substeps), self.step
         sym = ca.MX if prm.jit else ca.SX
-        p = sym.sym('p', OFFSET_INDEX + 1 + N)
+        p = sym.sym('p', OFFSET_INDEX + 1 + 2 * N)
         v, L0, F, m, psi = (p[i] for i in range(5))
         abar = lm.accel_bound(F, m, psi)
         base = [v / L0, abar / v, L0 * abar / (v * v), p[OFFSET_INDEX] / abar]
         chords = [lm.chord_terms(p[OFFSET_INDEX + 1 + k] * L0) for k in range(N)]
-        consts = [ca.vertcat(*base, p[OFFSET_INDEX + 1 + k] * L0, *chords[k])
+        consts = [ca.vertcat(*base, p[OFFSET_INDEX + 1 + k] * L0, *chords[k],
+                             p[OFFSET_INDEX + 1 + N + k])
                   for k in range(N)]                         # per interval, not per stage
-        c = ca.SX.sym('c', 7)
-        rate_d, rate_eta2, q, off_s, turn, A, B = (c[i] for i in range(7))
+        c = ca.SX.sym('c', 8)
+        rate_d, rate_eta2, q, off_s, turn, A, B, s = (c[i] for i in range(8))
         nx = self.nx
         xs = ca.SX.sym('xs', nx)       # (d / L0, eta2[, actual a / abar][, last command / abar])
         us = ca.SX.sym('us')           # u / abar
         w_s = prm.smoothing
         half_pi = 0.5 * np.pi          # sin(psi_max) = 1 with lift = q, mass = 1: abar = q
+        # the interval's speed is s v (s = 1: the speed at x0); a_s / abar does not depend
+        # on it (a_s and abar ~ v^2), the command a_s + u in units of x0's abar does
         a_over_abar = lm.smooth_guidance_accel(xs[0], xs[1], 1.0, 1.0, q, 1.0, half_pi, w_s,
                                                self.saturation, (A, B)) / q + off_s
-        turning = rate_d * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
+        command = s * s * a_over_abar + us
+        turning = rate_d * s * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
         if not self.roll_lag > 0.0:
-            rhs = ca.vertcat(rate_d * ca.sin(xs[1]),                                # eq. (12)
-                             -rate_eta2 * (a_over_abar + us) - turning)
+            rhs = ca.vertcat(rate_d * s * ca.sin(xs[1]),                            # eq. (12)
+                             -rate_eta2 / s * command - turning)
         else:                          # the actual acceleration lags the command
-            rhs = ca.vertcat(rate_d * ca.sin(xs[1]), -rate_eta2 * xs[2] - turning,
-                             (a_over_abar + us - xs[2]) / self.roll_lag)
+            rhs = ca.vertcat(rate_d * s * ca.sin(xs[1]), -rate_eta2 / s * xs[2] - turning,
+                             (command - xs[2]) / self.roll_lag)
         if self.command_rate_weight > 0.0:
             rhs = ca.vertcat(rhs, 0.0)  # the last command, held (replaced at the end)
+        # costs / v^2 of x0 (L ~ v^3, the (u / abar)^2 terms ~ v^3 / abar^2 ~ 1 / v)
         if prm.cost == 'lyapunov':
-            stage = rate_d * lm.smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)    # L / v^2
-        elif prm.cost == 'strict_lyapunov':                                        # L_eps / v^2
-            stage = rate_d * (lm.smooth_strict_running_cost(xs[0], xs[1], 1.0, 1.0,
-                                                            prm.cost_epsilon, w_s)
-                              + prm.cost_control_weight * us * us)
+            stage = rate_d * s ** 3 * lm.smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)
+        elif prm.cost == 'strict_lyapunov':
+            stage = rate_d * (s ** 3 * lm.smooth_strict_running_cost(xs[0], xs[1], 1.0, 1.0,
+                                                                     prm.cost_epsilon, w_s)
+                              + prm.cost_control_weight * us * us / s)
         else:
-            stage = lm.quadratic_running_cost(xs[0], xs[1], us, 1.0, 1.0, prm)
+            stage = lm.quadratic_running_cost(xs[0], xs[1], us / (s * s), 1.0, 1.0, prm)
         if self.roll_lag > 0.0 and prm.roll_rate_weight > 0.0:     # _rate_cost / v^2
-            stage = stage + rate_d * prm.roll_rate_weight * (a_over_abar + us - xs[2]) ** 2
+            stage = stage + rate_d * prm.roll_rate_weight * (command - xs[2]) ** 2 / s
         f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
         x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, c), xs, us, h, M)
         if self.command_rate_weight > 0.0:   # _command_rate_cost / v^2; this interval's
-            step = a_over_abar + us - xs[nx - 1]          # command is the next one's last
-            dJ = dJ + rate_d * h * self.command_rate_weight * step * step
-            x_end = ca.vertcat(x_end[:nx - 1], a_over_abar + us)
+            step = command - xs[nx - 1]                   # command is the next one's last
+            dJ = dJ + rate_d * h * self.command_rate_weight * step * step / s
+            x_end = ca.vertcat(x_end[:nx - 1], command)
         # One shooting interval: RK4 end state, cost integral, U residual (eq. 15) / abar.
         # SX (interpreted) inlines it into one flat expression graph, the fastest to
         # interpret; MX (jit) keeps N calls of one function, so the generated C code holds
         # its derivatives once: ~5x faster to compile and ~1.5x faster to run.
-        interval = ca.Function('kite_interval', [xs, us, c], [x_end, dJ, a_over_abar + us],
+        interval = ca.Function('kite_interval', [xs, us, c], [x_end, dJ, command / (s * s)],
                                {'is_diff_in': [True, True, False]})   # c: parameters only
 
         w, g, lbg, ubg, eq = [], [], [], [], []
@@ -354,10 +363,11 @@ class KiteOcp:
             ubg += [1.0]
             eq += [False]
             X = Xn
+        s_T = consts[-1][7]            # the terminal cost at the last interval's speed
         if prm.cost == 'lyapunov':
-            J = J + lm.lyapunov(X[0], X[1], 1.0, 1.0)                    # V / v^2
+            J = J + s_T ** 2 * lm.lyapunov(X[0], X[1], 1.0, 1.0)                 # V / v^2
         elif prm.cost == 'strict_lyapunov':
-            J = J + lm.strict_lyapunov(X[0], X[1], 1.0, 1.0, prm.cost_epsilon)   # V_eps / v^2
+            J = J + s_T ** 2 * lm.strict_lyapunov(X[0], X[1], 1.0, 1.0, prm.cost_epsilon)
         else:
             J = J + lm.quadratic_terminal_cost(X[0], X[1], 1.0, prm)
         # x(T) in S1 (eq. 13): cos(eta) >= 0 and |k sin(eta) / abar| <= 1
@@ -440,20 +450,26 @@ class KiteOcp:
     # -- numeric interface -------------------------------------------------------------
 
     def parameters(self, speed, lookahead, lift, mass, psi_max, curvature=0.0,
-                   accel_offset=0.0):
+                   accel_offset=0.0, speed_ratio=1.0):
         """
-        Return the NLP parameter vector: PARAMETERS, then a_offset, then N curvatures.
+        Return the NLP parameter vector: PARAMETERS, a_offset, N curvatures, N speed ratios.
 
         ``curvature`` [1/m] is one value (held over the horizon) or N (one per shooting
-        interval); ``accel_offset`` [m/s^2] is the model's a_offset (see the module doc).
+        interval); ``accel_offset`` [m/s^2] is the model's a_offset (see the module doc);
+        ``speed_ratio`` [-] each interval's speed over ``speed`` (one value or N; 1: the
+        speed held); an interval's lift is ``lift`` times its square.
         """
-        kappa = np.asarray(curvature, dtype=float)
-        if kappa.ndim == 0:
-            kappa = np.full(self.intervals, float(kappa))
-        elif kappa.shape != (self.intervals,):
-            raise ValueError(f'curvature must be one value or {self.intervals}, '
-                             f'got shape {kappa.shape}')
-        return np.concatenate([[speed, lookahead, lift, mass, psi_max, accel_offset], kappa])
+        def per_interval(value, name):
+            x = np.asarray(value, dtype=float)
+            if x.ndim == 0:
+                return np.full(self.intervals, float(x))
+            if x.shape != (self.intervals,):
+                raise ValueError(f'{name} must be one value or {self.intervals}, '
+                                 f'got shape {x.shape}')
+            return x
+        return np.concatenate([[speed, lookahead, lift, mass, psi_max, accel_offset],
+                               per_interval(curvature, 'curvature'),
+                               per_interval(speed_ratio, 'speed_ratio')])
 
     def evaluate(self, x0, controls, parameters):
         """Roll out ``controls`` [m/s^2] from ``x0`` with the exact model and cost."""

@@ -63,6 +63,8 @@ import math
 
 import numpy as np
 
+from kite_mpc.speed_profile import wind_window
+
 FIDELITIES = ('paper', 'realistic')
 
 
@@ -178,7 +180,7 @@ class KitePlant:
         p = self.params
         if not self.realistic:
             return np.full(np.shape(phi + beta + gust), p.speed) if np.ndim(phi) else p.speed
-        window = np.cos(beta) * np.cos(phi) - p.reel_out_factor
+        window = wind_window(phi, beta, p.reel_out_factor)
         return np.maximum(p.min_speed, p.glide_ratio * p.wind_speed * (1.0 + gust) * window)
 
     def _derivative(self, x, command, gust):

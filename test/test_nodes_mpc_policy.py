@@ -342,3 +342,46 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
     # each tick margin after a guidance: the newest is margin or margin + 10 ms old
     near = [abs(math.remainder(x - margin, 0.01)) < 2e-3 for x in lag]
     assert len(rows) >= 30 and sum(near) >= 0.7 * len(rows), sorted(lag)
+
+
+def test_wind_window_speed_model_gives_the_ocp_the_speed_along_the_path(ros, tmp_path):
+    """mpc.speed_model wind_window: the node's u = 0 rollout is the core's with the profile."""
+    import csv
+    from dataclasses import replace
+    from kite_mpc import speed_profile
+    from kite_mpc.mpc import MpcController
+    from kite_mpc.path import make_path
+    namespace = f'{NAMESPACE}_speed'
+    probe = Probe(namespace, floor_period=checks.DELTA)
+    record = tmp_path / 'speed.csv'
+    node = RosProcess('mpc', namespace, {'mpc.speed_model': 'wind_window',
+                                         'record_file': str(record)}, log_dir=tmp_path)
+    path = make_path(params.path_params(_SHIPPED), _SHIPPED['kite.tether_length'])
+    out = _Output(d=3.0, eta2=0.1)
+    out.s_q = 0.3 * path.length           # where the wind-window factor changes ahead
+    try:
+        end = time.monotonic() + 60.0
+        while len(probe.roll) < 10 and time.monotonic() < end:
+            _feed(probe, out, 0.5)
+        _feed(probe, out, 1.0)
+    finally:
+        node.stop()
+        probe.close()
+    with open(record, newline='') as handle:
+        rows = [r for r in csv.DictReader(handle) if r['law'] == 'mpc']
+    assert rows, node.output()
+    prm = replace(params.mpc_params(_SHIPPED), speed_model='wind_window')
+    kite = params.kite_params(_SHIPPED)
+    with MpcController(prm, kite, _SHIPPED['guidance.lookahead'],
+                       _SHIPPED['mpc.sample_period']) as ctrl:
+        speeds = speed_profile.interval_speeds(path, out.s_q, out.speed, ctrl.intervals,
+                                               ctrl.ocp.step, prm.reel_out_factor)
+        assert max(speeds) / min(speeds) > 1.05, speeds      # a profile, not a constant
+        mine = ctrl.step(out.d, out.eta2, out.speed, out.lift, 0.05, curvature=0.0,
+                         guidance_accel=out.a_s, speed_ahead=speeds)
+        ctrl.reset()
+        held = ctrl.step(out.d, out.eta2, out.speed, out.lift, 0.05, curvature=0.0,
+                         guidance_accel=out.a_s)
+    theirs = float(rows[-1]['baseline_objective'])
+    assert theirs == pytest.approx(mine.baseline_objective, rel=1e-6)
+    assert theirs != pytest.approx(held.baseline_objective, rel=1e-3)

@@ -706,3 +706,58 @@ def test_command_rate_cost_prices_each_intervals_step_from_the_last_command(tau)
                 theirs = plain.evaluate(x0, ref_sol.controls, par)
                 first = abs(abar * np.clip(mine.accel_ratio[0], -1, 1) - last)
                 assert first <= abs(abar * np.clip(theirs.accel_ratio[0], -1, 1) - last) + 1e-6
+
+
+def _terminal(ocp, x, par):
+    """Return G(x) of ``ocp`` (its objective over a horizon of ~0 length)."""
+    tiny = KiteOcp(replace(ocp.params, horizon=1e-9, intervals=1))
+    return tiny.evaluate(x, np.zeros(1), par).objective
+
+
+@pytest.mark.parametrize('tau, w_c', [(0.0, 0.0), (0.25, 0.3)])
+def test_a_speed_profile_flies_each_interval_at_its_speed_with_the_lift_of_that_speed(tau, w_c):
+    # mpc speed profile: interval k at v s_k with the lift F s_k^2 (F ~ v^2), the rest of
+    # the model unchanged; checked against one-interval rollouts at those speeds, and the
+    # solver's answer for a constant ratio equals the one at the scaled speed and lift
+    prm = replace(MpcParams(), cost='strict_lyapunov', roll_lag=tau, command_rate_weight=w_c,
+                  jit=False, tolerance=1e-9, max_iterations=200)
+    ocp = KiteOcp(prm)
+    N, v = ocp.intervals, 25.0
+    lift = KITE.lift_force(v)
+    ratio = np.linspace(1.0, 1.6, N)
+    one = KiteOcp(replace(prm, horizon=ocp.step, intervals=1))
+
+    def ocp_one_par(speed):         # a_offset (0.3 m/s^2 at v) goes with v^2 as well
+        return one.parameters(speed, L0, KITE.lift_force(speed), KITE.mass, KITE.psi_max,
+                              0.004, 0.3 * (speed / v) ** 2)
+    rng = np.random.default_rng(11)
+    abar = lm.accel_bound(lift, KITE.mass, KITE.psi_max)
+    for _ in range(3):
+        x0 = np.array([rng.uniform(-20, 20), rng.uniform(-0.8, 0.8)]
+                      + [rng.uniform(-0.5, 0.5) * abar] * ((tau > 0) + (w_c > 0)))
+        u = rng.uniform(-0.3, 0.3, N) * abar
+        ev = ocp.evaluate(x0, u, ocp.parameters(v, L0, lift, KITE.mass, KITE.psi_max, 0.004,
+                                                0.3, ratio))
+        x, J = x0, 0.0
+        for k in range(N):
+            step = one.evaluate(x, u[k:k + 1], ocp_one_par(v * ratio[k]))
+            np.testing.assert_allclose(ev.states[k + 1], step.states[1], rtol=1e-10,
+                                       atol=1e-10)
+            J += step.objective - (_terminal(one, step.states[1], ocp_one_par(v * ratio[k]))
+                                   if k < N - 1 else 0.0)
+            x = step.states[1]
+        assert ev.objective == pytest.approx(J, rel=1e-8)
+    # a constant ratio s: the same OCP as at speed v s with lift F s^2
+    s = 1.3
+    x0 = np.array([8.0, 0.3] + [0.2 * abar] * ((tau > 0) + (w_c > 0)))
+    scaled = ocp.parameters(v, L0, lift, KITE.mass, KITE.psi_max, 0.004, 0.3, s)
+    direct = ocp.parameters(v * s, L0, KITE.lift_force(v * s), KITE.mass, KITE.psi_max,
+                            0.004, 0.3 * s * s)
+    zeros = np.zeros(N)
+    a = ocp.solve(OcpRequest(x0, scaled, ocp.evaluate(x0, zeros, scaled).states, zeros))
+    b = ocp.solve(OcpRequest(x0, direct, ocp.evaluate(x0, zeros, direct).states, zeros))
+    assert a.success and b.success
+    assert ocp.evaluate(x0, zeros, scaled).objective == pytest.approx(
+        ocp.evaluate(x0, zeros, direct).objective, rel=1e-10)
+    assert a.objective == pytest.approx(b.objective, rel=1e-6)
+    np.testing.assert_allclose(a.controls, b.controls, atol=1e-4 * abar)

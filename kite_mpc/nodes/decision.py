@@ -59,6 +59,11 @@ class DecisionOutputs:
             raise params.ParameterError('path', str(exc)) from exc
         self._path, self._radius = path, radius
 
+    @property
+    def path(self):
+        """Return the SpherePath built from path.* and kite.tether_length."""
+        return self._path
+
     def publish(self, tick, step):
         """Publish the prediction and the decision of ``tick`` (``step`` [s]: the OCP's h)."""
         s, r = tick.sample, tick.result

@@ -40,6 +40,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from kite_mpc import speed_profile
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
@@ -478,6 +479,15 @@ class MpcNode(LifecycleNode):
                                   settings.stale_roll)
         return roll, law, REASON_STALE
 
+    def _speed_ahead(self, controller, sample):
+        """Return the speed of each shooting interval (mpc.speed_model wind_window), or None."""
+        prm = controller.params
+        if prm.speed_model != 'wind_window' or not math.isfinite(sample.s_q):
+            return None
+        return speed_profile.interval_speeds(self._outputs.path, sample.s_q, sample.speed,
+                                             controller.intervals, controller.ocp.step,
+                                             prm.reel_out_factor)
+
     def _solve(self, sample, deadline):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
         with self._lock:
@@ -491,7 +501,8 @@ class MpcNode(LifecycleNode):
         # is then exactly the K_GL the guidance node published
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
-                                 curvature=sample.curvature, guidance_accel=sample.a_s)
+                                 curvature=sample.curvature, guidance_accel=sample.a_s,
+                                 speed_ahead=self._speed_ahead(controller, sample))
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)

@@ -193,6 +193,12 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.roll_rate_weight', float, '-', 'w_r of the roll-rate cost (v^3 / L0) w_r ((command '
          '- a) / abar)^2 added to L when mpc.roll_lag > 0 (zero when the roll has caught up)',
          0.0, 1e3),
+    Spec('mpc.speed_model', str, '-', 'the speed along the horizon: held (the measured '
+         'speed) or wind_window (Loyd: the measured speed times the ratio of cos(beta) '
+         'cos(phi) - f where the path takes the kite to the same at Q; kite_mpc.speed_profile)',
+         choices=('held', 'wind_window')),
+    Spec('mpc.reel_out_factor', float, '-', 'f (reel-out speed / wind speed) of '
+         'mpc.speed_model wind_window', 0.0, 0.95),
     Spec('mpc.command_rate_weight', float, '-', 'w_c of the command-rate cost (v^3 / L0) h w_c '
          '(step / abar)^2 of each interval, step its command minus the one before (the first: '
          'minus the last command sent); 0: none. Nonzero under K_GL, so the certificate (9) '
