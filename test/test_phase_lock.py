@@ -133,3 +133,22 @@ def test_a_regular_feed_through_a_loaded_machine_still_locks_at_its_period(seed)
     lock.shift(int(101.5 * NS))
     assert lock.status == 'locked', lock.status
     assert lock.stream_period == pytest.approx(0.02, rel=3e-3)
+
+
+def test_with_the_shipped_rates_every_locked_tick_answers_fresh_guidance():
+    # the shipped kite state rate is a multiple of 1 / delta: the locked grid puts every
+    # tick margin after fresh guidance (at 50 Hz every other tick answers a state 10 ms
+    # older: state-to-command p50 17 ms instead of 8, docs/benchmarks.md)
+    from kite_mpc.nodes import parameters as params
+    shipped = params.load_yaml_values(params.default_params_file())
+    delta, margin = shipped['mpc.sample_period'], shipped['mpc.lock_margin']
+    rate = shipped['plant.publish_rate']
+    arrivals = _arrivals(1.0 / rate, 0.0071, jitter=0.0003)
+    lock = PhaseLock(delta, margin)
+    for a in arrivals:
+        lock.add(a)
+    grid = int((arrivals[-1] * 1e-9 + 0.001) * NS)
+    grid += int(round((lock.shift(grid) or 0.0) * NS))
+    assert lock.status == 'locked'
+    lags = _lags(arrivals, grid - np.arange(1, 21)[::-1] * int(delta * NS))
+    assert np.allclose(lags, margin, atol=1.3e-3), lags
