@@ -55,7 +55,7 @@ import numpy as np
 
 from kite_mpc import local_model as lm, workers
 from kite_mpc.local_model import roll_from_accel, wrap_angle
-from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, SOLVERS
+from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, OFFSET_INDEX, SOLVERS
 from kite_mpc.speed_profile import SPEED_MODELS
 
 
@@ -191,6 +191,13 @@ class MpcResult:
     predicted: np.ndarray           # [m, rad] (N+1, 2) predicted (d, eta2) of what went out
     iterations: int                 # [-] solver iterations (-1 if not run)
     controls: np.ndarray            # [m/s^2] (N,) u of what went out (zeros for guidance)
+    speeds: np.ndarray = None       # [m/s] (N,) each interval's speed in the prediction
+    #                                 (None: no prediction was made)
+
+
+def _interval_speeds(par, intervals):
+    """Return the (N,) speeds [m/s] of the shooting intervals in the NLP parameters ``par``."""
+    return float(par[0]) * np.asarray(par[OFFSET_INDEX + 1 + intervals:], dtype=float)
 
 
 class MpcController:
@@ -414,7 +421,7 @@ class MpcController:
                 accel=accel_g, solve_time=solve_time, step_time=time.perf_counter() - t0,
                 objective=math.nan, baseline_objective=base.objective,
                 predicted=base.states[:, :2], iterations=iterations,
-                controls=self._zeros.copy())
+                controls=self._zeros.copy(), speeds=_interval_speeds(par, self.intervals))
 
         if not (usable_path and self._plausible(x0, par) and math.isfinite(roll_g)):
             return fallback(FallbackReason.NON_FINITE)  # no solve on a non-physical input
@@ -486,7 +493,8 @@ class MpcController:
             roll=roll, law='mpc', reason=None, guidance_roll=roll_g, accel=ev.accel,
             solve_time=job.solve_time, step_time=time.perf_counter() - t0,
             objective=ev.objective, baseline_objective=baseline.objective,
-            predicted=ev.states[:, :2], iterations=iterations, controls=controls)
+            predicted=ev.states[:, :2], iterations=iterations, controls=controls,
+            speeds=_interval_speeds(par, self.intervals))
 
     def _plausible(self, x0, par):
         """Return True if the scaled NLP is well posed for this input (see _ENVELOPE)."""

@@ -32,19 +32,22 @@ def predicted_positions(path, s_q, predicted, speed, step, curvature=0.0):
     Return (phi, beta) [rad] arrays of the predicted kite positions, or two empty arrays.
 
     ``predicted``: (N+1, 2) of (d [m], eta2 [rad]) at the shooting nodes, ``step`` [s]
-    apart, starting at the path point of arc length ``s_q`` [m]; ``speed`` [m/s] as held
-    by the OCP; ``curvature`` [1/m] one value or N (one per interval).
+    apart, starting at the path point of arc length ``s_q`` [m]; ``speed`` [m/s] and
+    ``curvature`` [1/m] as the OCP had them: one value (held) or N (one per interval).
     Points that are not finite (no prediction) give empty arrays.
     """
     x = np.asarray(predicted, dtype=float)
     if x.ndim != 2 or x.shape[0] < 1 or x.shape[1] != 2 or not np.all(np.isfinite(x)) \
-            or not (np.isfinite(s_q) and np.isfinite(speed) and step > 0.0):
+            or not (np.isfinite(s_q) and np.all(np.isfinite(speed)) and step > 0.0):
         return np.empty(0), np.empty(0)
     d, eta2 = x[:, 0], x[:, 1]
-    kappa = np.broadcast_to(np.asarray(curvature, dtype=float).reshape(-1), (x.shape[0] - 1,)) \
-        if x.shape[0] > 1 else np.zeros(0)
-    kappa = np.append(kappa, kappa[-1:]) if kappa.size else np.zeros(1)
-    rate = frenet_rate(d, eta2, speed, kappa)                 # the OCP's s'
+
+    def per_node(value):           # one value per interval, the last one's at the end
+        if x.shape[0] == 1:
+            return np.asarray(value, dtype=float).reshape(-1)[:1]
+        v = np.broadcast_to(np.asarray(value, dtype=float).reshape(-1), (x.shape[0] - 1,))
+        return np.append(v, v[-1:])
+    rate = frenet_rate(d, eta2, per_node(speed), per_node(curvature))   # the OCP's s'
     s = s_q + np.concatenate([[0.0], np.cumsum(0.5 * (rate[:-1] + rate[1:]) * step)])
     phi, beta, _ = path.offset_point(np.mod(s, path.length), d)
     return np.asarray(phi, dtype=float), np.asarray(beta, dtype=float)

@@ -69,3 +69,18 @@ def test_no_finite_prediction_gives_an_empty_path():
                  (np.zeros((5, 3)), 25.0, 0.1)):
         phi, beta = predicted_positions(EIGHT, 0.0, *args)
         assert phi.size == 0 and beta.size == 0
+
+
+def test_each_interval_advances_at_its_own_speed():
+    # mpc.speed_model wind_window: the OCP flew interval k at speeds[k]; so does the picture
+    n, h = 20, 0.1
+    speeds = np.linspace(20.0, 30.0, n)
+    predicted = np.zeros((n + 1, 2))
+    phi, beta = predicted_positions(CIRCLE, 10.0, predicted, speeds, h)
+    steps = _geodesic(phi[:-1], beta[:-1], phi[1:], beta[1:])
+    # trapezoidal in the node speeds (the last interval's speed at the end)
+    nodes = np.append(speeds, speeds[-1])
+    np.testing.assert_allclose(steps, 0.5 * (nodes[:-1] + nodes[1:]) * h, rtol=1e-3)
+    held = predicted_positions(CIRCLE, 10.0, predicted, 25.0, h)
+    same = predicted_positions(CIRCLE, 10.0, predicted, np.full(n, 25.0), h)
+    np.testing.assert_allclose(np.array(same), np.array(held), atol=1e-12)

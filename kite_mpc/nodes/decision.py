@@ -69,7 +69,8 @@ class DecisionOutputs:
         s, r = tick.sample, tick.result
         stamp = msgs.ns_to_stamp(s.stamp_ns)
         if r is not None:
-            phi, beta = predicted_positions(self._path, s.s_q, r.predicted, s.speed, step,
+            speed = r.speeds if getattr(r, 'speeds', None) is not None else s.speed
+            phi, beta = predicted_positions(self._path, s.s_q, r.predicted, speed, step,
                                             s.curvature)
         else:
             phi, beta = (), ()
