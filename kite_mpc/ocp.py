@@ -387,7 +387,8 @@ class KiteOcp:
         self._ubx = np.full(nw, np.inf)
         iu = np.arange(N) * (nx + _NU) + nx            # indices of the controls in w
         self._lbx[iu] = -2.0                           # |a_s| <= abar: |u| <= 2 abar
-        self._ubx[iu] = 2.0
+        self._ubx[iu] = 2.0                            # (times s^2 of a speed profile: load)
+        self._iu = iu
 
     def _solver_options(self):
         prm = self.params
@@ -521,6 +522,8 @@ class KiteOcp:
         np.divide(request.guess_controls, abar, out=w_u)
         self._in_p[:] = par
         self._in_lbx[:self.nx] = self._in_ubx[:self.nx] = xs[0]
+        box = 2.0 * par[OFFSET_INDEX + 1 + N:] ** 2     # |u| <= 2 abar at each interval's speed
+        self._in_lbx[self._iu], self._in_ubx[self._iu] = -box, box
         self._loaded = (v, L0, abar, shift)
 
     def run(self):

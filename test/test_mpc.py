@@ -649,7 +649,7 @@ def test_roll_lag_model_starts_from_the_roll_the_sent_commands_give():
 
 
 def test_command_rate_cost_starts_from_the_last_command_this_controller_returned():
-    prm = replace(MpcParams(), command_rate_weight=0.5)
+    prm = replace(MpcParams(), command_rate_weight=0.5, jit=False)   # no compile needed
     lift = KITE.lift_force(25.0)
     with MpcController(prm, KITE, L0, DELTA) as ctrl:
         assert ctrl.ocp.nx == 3

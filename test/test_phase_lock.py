@@ -16,7 +16,7 @@
 
 import math
 
-from kite_mpc.nodes.phase_lock import PhaseLock
+from kite_mpc.nodes.phase_lock import MAX_STEP, PhaseLock
 import numpy as np
 import pytest
 
@@ -32,8 +32,9 @@ def _arrivals(period, phase, n=64, jitter=0.0, late_every=0, seed=0):
     return (t * NS).astype(np.int64)
 
 
-def _lock(arrivals, margin=0.002):
-    lock = PhaseLock(DELTA, margin)
+def _lock(arrivals, margin=0.002, max_step=math.inf):
+    """Return a PhaseLock fed ``arrivals`` (by default its shifts made at once)."""
+    lock = PhaseLock(DELTA, margin, max_step=max_step)
     for a in arrivals:
         lock.add(a)
     return lock
@@ -148,7 +149,34 @@ def test_with_the_shipped_rates_every_locked_tick_answers_fresh_guidance():
     for a in arrivals:
         lock.add(a)
     grid = int((arrivals[-1] * 1e-9 + 0.001) * NS)
-    grid += int(round((lock.shift(grid) or 0.0) * NS))
+    grid = _settle(lock, grid)
     assert lock.status == 'locked'
     lags = _lags(arrivals, grid - np.arange(1, 21)[::-1] * int(delta * NS))
     assert np.allclose(lags, margin, atol=1.3e-3), lags
+
+
+def _settle(lock, grid, calls=10):
+    """Apply ``lock``'s shifts to ``grid`` [ns] until it needs none; return the grid."""
+    for _ in range(calls):
+        shift = lock.shift(grid)
+        if shift is None:
+            return grid
+        assert abs(shift) <= lock.max_step + 1e-12
+        grid += int(round(shift * NS))
+    raise AssertionError(f'no lock after {calls} shifts')
+
+
+@pytest.mark.parametrize('period, ahead', [(0.025, 0.0145), (0.025, 0.0031), (0.05, 0.013),
+                                           (0.02, 0.0049)])
+def test_a_large_shift_is_made_in_steps_that_keep_every_interval_near_delta(period, ahead):
+    # a 40 Hz stream's pattern is 25 ms long: up to 12.5 ms to move, at most MAX_STEP at a
+    # time (no interval more than that off delta), to where the one-shot shift goes
+    arrivals = _arrivals(period, 0.0, jitter=0.0003)
+    grid = int((arrivals[-1] * 1e-9 + ahead) * NS)
+    once = _lock(arrivals).shift(grid) or 0.0
+    stepped = PhaseLock(DELTA, 0.002)
+    for a in arrivals:
+        stepped.add(a)
+    assert stepped.max_step == MAX_STEP
+    moved = (_settle(stepped, grid) - grid) * 1e-9
+    assert moved == pytest.approx(once, abs=1.1e-3)      # within the deadband

@@ -484,9 +484,15 @@ class MpcNode(LifecycleNode):
         prm = controller.params
         if prm.speed_model != 'wind_window' or not math.isfinite(sample.s_q):
             return None
-        return speed_profile.interval_speeds(self._outputs.path, sample.s_q, sample.speed,
-                                             controller.intervals, controller.ocp.step,
-                                             prm.reel_out_factor)
+        try:
+            return speed_profile.interval_speeds(self._outputs.path, sample.s_q, sample.speed,
+                                                 controller.intervals, controller.ocp.step,
+                                                 prm.reel_out_factor)
+        except (ArithmeticError, ValueError) as exc:   # the tick goes on with the speed held
+            self.get_logger().error(f'mpc.speed_model wind_window: no speed profile ({exc}); '
+                                    'this tick holds the measured speed',
+                                    throttle_duration_sec=5.0)
+            return None
 
     def _solve(self, sample, deadline):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""

@@ -20,8 +20,9 @@ phase is chosen: ``mpc.lock_margin`` after the typical arrival of fresh guidance
 guidance period T and delta are commensurate (n delta = m T, n <= MAX_RATIO), the arrivals'
 phases relative to the grid repeat every g = delta / m; the grid is put margin after them
 modulo g (at 50 Hz guidance and delta = 50 ms: g = 10 ms, the ticks see the state 0 and
-10 ms after its arrival in turn, instead of at a random phase of 0-20 ms). Not
-commensurate, too irregular or too few arrivals: no shift (the plain timer).
+10 ms after its arrival in turn, instead of at a random phase of 0-20 ms). A shift
+of more than MAX_STEP is made in steps, one a second, so no interval is further off delta.
+Not commensurate, too irregular or too few arrivals: no shift (the plain timer).
 Pure logic on times (ns); the mpc node applies the shifts (mpc_node.py).
 """
 
@@ -39,6 +40,10 @@ RATIO_TOLERANCE = 0.02
 REGULAR_SHARE = 0.5
 #: [-] fewest arrivals to lock on
 MIN_ARRIVALS = 16
+#: [s] largest shift made at once: a larger one is made in steps (one per call of
+#: shift), so no interval is more than this off delta (at 40 Hz guidance the pattern is
+#: 25 ms long and the shift needed up to 12.5 ms)
+MAX_STEP = 0.005
 
 
 def _stream_period(arrivals):
@@ -77,9 +82,10 @@ def _stream_period(arrivals):
 class PhaseLock:
     """The shift of a tick grid of ``period`` [s] that puts ticks ``margin`` [s] after arrivals."""
 
-    def __init__(self, period, margin, window=64, deadband=1e-3):
+    def __init__(self, period, margin, window=64, deadband=1e-3, max_step=MAX_STEP):
         """Keep the last ``window`` arrivals; shifts below ``deadband`` [s] are not made."""
         self.period, self.margin, self.deadband = float(period), float(margin), float(deadband)
+        self.max_step = float(max_step)
         self._arrivals = deque(maxlen=int(window))
         self._late = deque(maxlen=20)     # [s] how late the timer's callbacks ran
         self.status = 'no guidance yet'   # or locked, irregular, incommensurate ...
@@ -102,6 +108,8 @@ class PhaseLock:
     def shift(self, next_tick_ns):
         """
         Return the shift [s] of the grid through ``next_tick_ns`` (> 0 later), or None.
+
+        At most ``max_step`` in either direction: the rest follows at the next calls.
 
         The ticks run ``lateness`` after their grid points: that is where they are
         placed margin after the arrivals.
@@ -136,4 +144,4 @@ class PhaseLock:
         self.status = 'locked'
         if abs(error) < self.deadband:
             return None
-        return -error
+        return max(-self.max_step, min(self.max_step, -error))
