@@ -62,28 +62,22 @@ def check_value(spec: Spec, value) -> None:
         raise ParameterError(spec.name, f"{value!r} is not one of {', '.join(spec.choices)}")
 
 
+#: times that must fit in one MPC period, and why (check_values)
+_WITHIN_PERIOD = (('mpc.solve_budget', ': the tick must publish within its period'),
+                  ('mpc.trigger_window', ': one command per period'),
+                  ('mpc.lock_margin', ''))
+
+
 def check_values(values: Mapping[str, object]) -> None:
     """Check every value against its spec and the rules that tie parameters together."""
     for name, value in values.items():
         check_value(SPEC_BY_NAME[name], value)
-    if 'mpc.solve_budget' in values and 'mpc.sample_period' in values:
-        if values['mpc.solve_budget'] >= values['mpc.sample_period']:
-            raise ParameterError(
-                'mpc.solve_budget',
-                f"{values['mpc.solve_budget']!r} s must be shorter than mpc.sample_period "
-                f"({values['mpc.sample_period']!r} s): the tick must publish within its period")
-    if 'mpc.trigger_window' in values and 'mpc.sample_period' in values:
-        if values['mpc.trigger_window'] >= values['mpc.sample_period']:
-            raise ParameterError(
-                'mpc.trigger_window',
-                f"{values['mpc.trigger_window']!r} s must be shorter than mpc.sample_period "
-                f"({values['mpc.sample_period']!r} s): one command per period")
-    if 'mpc.lock_margin' in values and 'mpc.sample_period' in values:
-        if values['mpc.lock_margin'] >= values['mpc.sample_period']:
-            raise ParameterError(
-                'mpc.lock_margin',
-                f"{values['mpc.lock_margin']!r} s must be shorter than mpc.sample_period "
-                f"({values['mpc.sample_period']!r} s)")
+    for name, why in _WITHIN_PERIOD:
+        if name in values and 'mpc.sample_period' in values:
+            if values[name] >= values['mpc.sample_period']:
+                raise ParameterError(
+                    name, f"{values[name]!r} s must be shorter than mpc.sample_period "
+                          f"({values['mpc.sample_period']!r} s){why}")
     if 'mpc.stale_roll' in values and 'kite.psi_max' in values:
         if values['mpc.stale_roll'] > values['kite.psi_max']:
             raise ParameterError('mpc.stale_roll', f"{values['mpc.stale_roll']!r} rad exceeds "
