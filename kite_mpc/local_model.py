@@ -318,6 +318,12 @@ def roll_from_accel(accel, lift, mass, psi_max):
     return o.asin(o.fmin(s, o.fmax(-s, mass * accel / lift)))
 
 
+def accel_from_roll(roll, lift, mass, psi_max):
+    """Lateral acceleration a = F_lift sin(psi) / m, psi within [-psi_max, psi_max] (eq. 1)."""
+    o = _ops(roll, lift, psi_max)
+    return lift * o.sin(o.fmin(psi_max, o.fmax(-psi_max, roll))) / mass
+
+
 def guidance_roll(d, eta2, speed, L0, lift, mass, psi_max, saturation='published'):
     """Roll command [rad] of the guidance law K_GL(d, eta) (eq. 7; see guidance_accel)."""
     return roll_from_accel(guidance_accel(d, eta2, speed, L0, lift, mass, psi_max, saturation),

@@ -239,7 +239,7 @@ class MpcController:
             self._epoch = getattr(self, '_epoch', 0) + 1
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
-            self._roll = None            # (actual roll [rad], sent roll [rad], step index)
+            self._roll = None            # (actual roll [rad], step index) of the lag model
             self._sent = None            # roll [rad] of the last command this step returned
         # a job still in flight stays the worker's: steps fall back LATE until it is done
 
@@ -314,8 +314,6 @@ class MpcController:
                                     guidance_accel, actual_roll, speed_ahead)
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
-        if self._roll is not None:
-            self._roll = (self._roll[0], result.roll, self._roll[2])
         self._sent = result.roll
         return result
 
@@ -332,12 +330,13 @@ class MpcController:
             psi = float(actual_roll)
         elif self._roll is None:
             psi = roll_g
-        else:
-            was, sent, j = self._roll
+        else:             # a step that set _roll has returned a command since: _sent
+            was, j = self._roll
+            sent = self._sent
             psi = sent + (was - sent) * math.exp(-(k - j) * self.sample_period / tau)
         psi = min(kite.psi_max, max(-kite.psi_max, psi))
-        self._roll = (psi, psi, k)
-        return lift * math.sin(psi) / kite.mass                  # eq. (1)
+        self._roll = (psi, k)
+        return lm.accel_from_roll(psi, lift, kite.mass, kite.psi_max)
 
     def _curvatures(self, curvature):
         """Return (the N curvatures [1/m], max |kappa|); (None, nan) if not finite or misshapen."""
@@ -409,8 +408,8 @@ class MpcController:
         if self.ocp.command_rate_weight > 0.0:   # the last command sent (first: K_GL's)
             sent = self._sent if self._sent is not None and math.isfinite(self._sent) \
                 else roll_g
-            sent = min(kite.psi_max, max(-kite.psi_max, sent if math.isfinite(sent) else 0.0))
-            x0 = np.append(x0, lift * math.sin(sent) / kite.mass)             # eq. (1)
+            x0 = np.append(x0, lm.accel_from_roll(sent if math.isfinite(sent) else 0.0, lift,
+                                                  kite.mass, kite.psi_max))
         evaluate = self.ocp.evaluate
         baseline = None            # the u = 0 rollout
 

@@ -47,11 +47,14 @@ def speed_ahead(path, s_q, speed, times, reel_out_factor):
     again at the places so reached); ``speed`` [m/s] is the speed measured now.
     """
     times = np.asarray(times, dtype=float)
-    here = max(MIN_WINDOW, float(wind_window(*path.point(s_q), reel_out_factor)))
+
+    def window(s):
+        phi, beta = path.point(np.mod(s, path.length))
+        return np.maximum(MIN_WINDOW, wind_window(phi, beta, reel_out_factor))
+    here = float(window(s_q))
 
     def at(s):
-        phi, beta = path.point(np.mod(s, path.length))
-        return speed * np.maximum(MIN_WINDOW, wind_window(phi, beta, reel_out_factor)) / here
+        return speed * window(s) / here
     v = at(s_q + speed * times)
     t = np.concatenate(([0.0], times))
     vv = np.concatenate(([speed], v))
@@ -62,3 +65,17 @@ def speed_ahead(path, s_q, speed, times, reel_out_factor):
 def interval_speeds(path, s_q, speed, intervals, step, reel_out_factor):
     """Return the speed [m/s] at the midpoints of ``intervals`` intervals of ``step`` [s]."""
     return speed_ahead(path, s_q, speed, (np.arange(intervals) + 0.5) * step, reel_out_factor)
+
+
+def for_controller(controller, path, s_q, speed):
+    """
+    Return the speeds [m/s] of ``controller``'s shooting intervals, or None (speed held).
+
+    None unless its ``mpc.speed_model`` is wind_window and the path and Q (``s_q`` [m])
+    are known; ``controller`` an MpcController, ``speed`` [m/s] the measured speed.
+    """
+    prm = controller.params
+    if prm.speed_model != 'wind_window' or path is None or not np.isfinite(s_q):
+        return None
+    return interval_speeds(path, s_q, speed, controller.intervals, controller.ocp.step,
+                           prm.reel_out_factor)

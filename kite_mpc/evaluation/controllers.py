@@ -42,6 +42,7 @@ import time as _time
 
 import numpy as np
 
+from kite_mpc import speed_profile
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.path import local_basis, to_cartesian
 
@@ -159,7 +160,8 @@ class MpcAdapter:
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget,
                                curvature=self._curvature(obs),
                                guidance_accel=a_s if math.isfinite(a_s) else None,
-                               speed_ahead=self._speed_ahead(obs))
+                               speed_ahead=speed_profile.for_controller(
+                                   self._mpc, obs.path, obs.s_q, obs.speed))
         wall = _time.perf_counter() - start
         reason = '' if r.reason is None else getattr(r.reason, 'value', str(r.reason))
         step = getattr(r, 'step_time', math.nan)
@@ -169,15 +171,6 @@ class MpcAdapter:
                                         else wall),
                         objective=float(r.objective),
                         baseline_objective=float(r.baseline_objective))
-
-    def _speed_ahead(self, obs):
-        """Return the speed [m/s] of each shooting interval (mpc.speed_model), or None."""
-        if (self.params.speed_model != 'wind_window' or obs.path is None
-                or not math.isfinite(obs.s_q)):
-            return None
-        from kite_mpc.speed_profile import interval_speeds
-        return interval_speeds(obs.path, obs.s_q, obs.speed, self._mpc.intervals,
-                               self._mpc.ocp.step, self.params.reel_out_factor)
 
     def _curvature(self, obs):
         """Return the curvature [1/m] at Q, or its profile along the horizon."""

@@ -69,7 +69,7 @@ class DecisionOutputs:
         s, r = tick.sample, tick.result
         stamp = msgs.ns_to_stamp(s.stamp_ns)
         if r is not None:
-            speed = r.speeds if getattr(r, 'speeds', None) is not None else s.speed
+            speed = r.speeds if r.speeds is not None else s.speed
             phi, beta = predicted_positions(self._path, s.s_q, r.predicted, speed, step,
                                             s.curvature)
         else:

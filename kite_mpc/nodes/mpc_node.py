@@ -481,13 +481,9 @@ class MpcNode(LifecycleNode):
 
     def _speed_ahead(self, controller, sample):
         """Return the speed of each shooting interval (mpc.speed_model wind_window), or None."""
-        prm = controller.params
-        if prm.speed_model != 'wind_window' or not math.isfinite(sample.s_q):
-            return None
         try:
-            return speed_profile.interval_speeds(self._outputs.path, sample.s_q, sample.speed,
-                                                 controller.intervals, controller.ocp.step,
-                                                 prm.reel_out_factor)
+            return speed_profile.for_controller(controller, self._outputs.path, sample.s_q,
+                                                sample.speed)
         except (ArithmeticError, ValueError) as exc:   # the tick goes on with the speed held
             self.get_logger().error(f'mpc.speed_model wind_window: no speed profile ({exc}); '
                                     'this tick holds the measured speed',
