@@ -33,9 +33,9 @@
       enabled: false                # [-] estimate the state from the noisy measurement
       position_noise: 0.3           # [m] std of the position measurement per axis
       velocity_noise: 0.3           # [m/s] std of the velocity measurement per axis
-      heading_noise: 0.2            # [rad/sqrt(s)] random walk of the heading
+      heading_noise: 0.02           # [rad/sqrt(s)] random walk of the heading
       speed_noise: 3.0              # [m/s/sqrt(s)] random walk of the speed
-      roll_noise: 0.05              # [rad/sqrt(s)] random walk of the actual roll
+      roll_noise: 0.01              # [rad/sqrt(s)] random walk of the actual roll
       roll_time_constant: 0.25      # [s] roll lag in the filter model (0: roll = command)
       substeps: 2                   # [-] RK4 steps per prediction
     plant:

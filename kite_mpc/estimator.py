@@ -51,9 +51,9 @@ class EstimatorParams:
     enabled: bool = False              # [-] estimate the state before guidance and MPC
     position_noise: float = 0.3        # [m] std of the position measurement per axis
     velocity_noise: float = 0.3        # [m/s] std of the velocity measurement per axis
-    heading_noise: float = 0.2         # [rad/sqrt(s)] random walk of the heading (unmodelled)
+    heading_noise: float = 0.02        # [rad/sqrt(s)] random walk of the heading (unmodelled)
     speed_noise: float = 3.0           # [m/s/sqrt(s)] random walk of the speed (wind, gusts)
-    roll_noise: float = 0.05           # [rad/sqrt(s)] random walk of the actual roll
+    roll_noise: float = 0.01           # [rad/sqrt(s)] random walk of the actual roll
     roll_time_constant: float = 0.25   # [s] first-order roll lag of the kite (0: none)
     substeps: int = 2                  # [-] RK4 steps per prediction
 
