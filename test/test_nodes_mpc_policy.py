@@ -24,6 +24,7 @@ import math
 import time
 
 import loop_checks as checks
+import numpy as np
 import pytest
 from ros_processes import diag_level, diag_values, Probe, RosProcess
 
@@ -330,17 +331,23 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
         probe.close()
     # the one shifted interval is within the timer's tolerance: regular throughout
     checks.check_window(probe, t0, t1)
+    # how far off margin a tick may be: 1.5 ms, plus twice the bare timer's typical jitter
+    # in the same window (the lock places the tick, the machine's scheduling delays it),
+    # at most 3 ms: a tick at a random phase of the 10 ms pattern would be near on 60 %
+    floor = np.diff(np.sort(np.asarray(probe.floor_since(t0, t1), dtype=float)))
+    slack = min(3e-3, 1.5e-3 + 2.0 * float(np.median(np.abs(floor - checks.DELTA))))
     values = diag_values(status)
     phase = {k: v for k, v in values.items() if k.startswith(('phase', 'trigger'))}
+    phase['slack'] = slack
     assert values['phase_lock'] == 'locked' and int(values['phase_shifts']) >= 1, phase
-    assert abs(float(values['phase_lag']) - margin) < 1.5e-3, phase
+    assert abs(float(values['phase_lag']) - margin) < slack, phase
     import csv
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle)
                 if t0_wall + 3.0 <= float(r['tick_time']) < t1_wall]
     lag = [float(r['tick_time']) - float(r['received_time']) for r in rows]
     # each tick margin after a guidance: the newest is margin or margin + 10 ms old
-    near = [abs(math.remainder(x - margin, 0.01)) < 2e-3 for x in lag]
+    near = [abs(math.remainder(x - margin, 0.01)) < slack for x in lag]
     assert len(rows) >= 30 and sum(near) >= 0.7 * len(rows), sorted(lag)
 
 

@@ -102,6 +102,24 @@ def test_the_ticks_lateness_is_taken_into_account():
     assert math.remainder(moved + 0.0015, 0.01) == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_lag_error_within_the_scatter_of_the_ticks_lateness_is_not_chased():
+    # the ticks land 1.5 ms later after the arrivals than the margin asks: a timer whose
+    # lateness is steady shifts the grid; one whose lateness scatters by +-4 ms about the
+    # same median (a loaded machine) does not: scheduling moves every tick by more
+    arrivals = _arrivals(0.02, 0.0)
+    lateness = 0.003
+    grid = int((101.0 + 0.0035 - lateness) * NS)
+    steady, loaded = _lock(arrivals), _lock(arrivals)
+    for offset in np.tile([-0.004, 0.004], 10):
+        steady.tick(lateness)
+        loaded.tick(lateness + offset)
+    assert steady.lateness == loaded.lateness == pytest.approx(lateness)
+    assert steady.scatter == 0.0 and loaded.scatter == pytest.approx(0.008)
+    assert steady.shift(grid) == pytest.approx(-0.0015, abs=1e-4)
+    assert loaded.shift(grid) is None and loaded.status == 'locked'
+    assert loaded.lag == pytest.approx(steady.lag)
+
+
 def test_a_delivery_delay_with_a_pattern_or_a_lost_message_does_not_bias_the_period():
     arrivals = _arrivals(0.02, 0.004)
     arrivals += np.tile(np.array([0, 400, 800, 1200, 0]) * 1000, 13)[:arrivals.size]  # [ns]

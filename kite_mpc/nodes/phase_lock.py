@@ -105,6 +105,20 @@ class PhaseLock:
         """Return the timer's typical lateness [s] (median of the recent ticks; 0 if none)."""
         return float(np.median(self._late)) if self._late else 0.0
 
+    @property
+    def scatter(self):
+        """
+        Return how far [s] the ticks' lateness scatters: twice its median absolute deviation.
+
+        An error of the lag smaller than this is the machine's scheduling, not the phase: no
+        shift is made for it (on a loaded machine the lock would chase the noise, each shift
+        an interval off delta).
+        """
+        if len(self._late) < 5:
+            return 0.0
+        late = np.asarray(self._late)
+        return 2.0 * float(np.median(np.abs(late - np.median(late))))
+
     def shift(self, next_tick_ns):
         """
         Return the shift [s] of the grid through ``next_tick_ns`` (> 0 later), or None.
@@ -114,8 +128,9 @@ class PhaseLock:
         The ticks run ``lateness`` after their grid points: that is where they are
         placed margin after the arrivals.
 
-        None: no shift is needed (within the deadband) or none can be chosen (too few
-        arrivals, irregular, not commensurate with the period); ``status`` says which.
+        None: no shift is needed (within the deadband or the lateness' scatter) or none can
+        be chosen (too few arrivals, irregular, not commensurate with the period);
+        ``status`` says which.
         """
         a = np.asarray(self._arrivals, dtype=np.int64)
         if a.size < MIN_ARRIVALS:
@@ -142,6 +157,6 @@ class PhaseLock:
         self.lag = float(np.mod(centre + np.median(deviation), g))
         error = math.remainder(self.lag - self.margin, g)   # > 0: the tick comes too late
         self.status = 'locked'
-        if abs(error) < self.deadband:
+        if abs(error) < max(self.deadband, self.scatter):
             return None
         return max(-self.max_step, min(self.max_step, -error))
