@@ -73,7 +73,18 @@ class _Output:
 
 
 def _feed(probe, out, duration, rate=50.0):
-    """Publish guidance for ``out`` stamped now, at ``rate``, for ``duration`` seconds."""
+    """
+    Publish guidance for ``out`` stamped now, at ``rate``, for ``duration`` seconds.
+
+    On the wall clock's grid of 1 / rate, as a kite driver's timer does (a loop that sleeps
+    1 / rate after each message runs slower, by how long the publication and the wake-up
+    took, and drifts against the MPC's grid: the locked trigger would follow the drift).
+    """
+    _grid_feed(probe, out, duration, rate)
+
+
+def _drifting_feed(probe, out, duration, rate):
+    """Publish guidance for ``out`` every 1 / rate of sleep: its phase drifts over the grid."""
     clock = probe.node.get_clock()
     end = time.monotonic() + duration
     while time.monotonic() < end:
@@ -259,9 +270,9 @@ def _fly_trigger(tmp_path, trigger, feed_rate):
     try:
         end = time.monotonic() + 60.0
         while len(probe.roll) < 10 and time.monotonic() < end:
-            _feed(probe, _Output(d=4.0, eta2=0.0), 0.5, rate=feed_rate)
-        t0 = time.monotonic()
-        _feed(probe, _Output(d=4.0, eta2=0.0), 3.0, rate=feed_rate)
+            _drifting_feed(probe, _Output(d=4.0, eta2=0.0), 0.5, feed_rate)
+        t0 = time.monotonic()    # every phase of the feed against the MPC's grid in turn
+        _drifting_feed(probe, _Output(d=4.0, eta2=0.0), 3.0, feed_rate)
         t1 = time.monotonic()
         time.sleep(2.0)                                         # no guidance: the watchdog
         t2 = time.monotonic()
