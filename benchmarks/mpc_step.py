@@ -236,7 +236,8 @@ def main(argv=None):
     ap.add_argument('--loop-steps', type=int, default=200, help='steps per closed loop')
     ap.add_argument('--states', type=int, default=500, help='random states per configuration')
     ap.add_argument('--params-file', default=str(PARAMS_FILE),
-                    help='kite_mpc YAML the configuration comes from (the shipped one)')
+                    help='kite_mpc YAML the configuration comes from (the shipped one; a '
+                         'partial file such as config/realistic_kite.yaml over it)')
     ap.add_argument('--budget', type=float, default=None,
                     help='[s] step budget (default: mpc.solve_budget of the parameters file)')
     ap.add_argument('--cost', default=None, help='lyapunov | quadratic (default: file)')
@@ -258,7 +259,9 @@ def main(argv=None):
         args.intervals, args.loops, args.loop_steps, args.states = '20', 2, 100, 100
     global LOOKAHEAD, SAMPLE_PERIOD, PACED
     PACED = args.paced
-    values = load_yaml_values(args.params_file)
+    values = load_yaml_values(PARAMS_FILE)   # a partial file changes only what it names
+    if Path(args.params_file).resolve() != PARAMS_FILE:
+        values.update(load_yaml_values(args.params_file))
     kite = kite_params(values)
     LOOKAHEAD = float(values['guidance.lookahead'])
     SAMPLE_PERIOD = float(values['mpc.sample_period'])
