@@ -108,9 +108,20 @@ def check_regular(times, window, floor, tolerance=IRREGULAR):
 
 
 def check_window(probe, t0, t1, times=None, tolerance=IRREGULAR):
-    """check_regular of roll_cmd (or ``times``) in [t0, t1) against the probe's floor."""
+    """
+    check_regular of roll_cmd (or ``times``) in [t0, t1) against the probe's floor.
+
+    Where the floor started (or stopped) ticking inside the window, only the part it
+    covers is judged: what the machine did before it ran is not known.
+    """
     if times is None:
         times = [t for t, _ in probe.rolls_since(t0)]
+    floor, window = probe.floor_since(t0, t1), t1 - t0
+    if floor:
+        t0 = max(t0, floor[0] - DELTA) if floor[0] - t0 > 2.0 * DELTA else t0
+        t1 = min(t1, floor[-1] + DELTA) if t1 - floor[-1] > 2.0 * DELTA else t1
+        assert t1 - t0 >= 0.5 * window, \
+            f'the floor timer ticked over {t1 - t0:.2f} s of {window:.2f} s: the harness is broken'
     times = [t for t in times if t0 <= t < t1]
     return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance)
 

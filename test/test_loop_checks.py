@@ -22,6 +22,8 @@ stall the floor shares) and on the real ``controller`` with ticks skipped or del
 by the test hook KITE_MPC_TICK_FAULT (kite_mpc.nodes.fault_injection).
 """
 
+import math
+
 import loop_checks as checks
 import numpy as np
 import pytest
@@ -79,6 +81,37 @@ def test_more_than_one_command_per_period_fails():
 def test_a_floor_that_did_not_run_fails_as_a_broken_harness():
     with pytest.raises(AssertionError, match='harness'):
         checks.check_regular(_grid(), WINDOW, _grid()[:10])
+
+
+class _Probe:
+    """The two things check_window asks a Probe: roll_cmd and floor receive times."""
+
+    def __init__(self, rolls, floor):
+        self.rolls, self.floor = np.asarray(rolls), np.asarray(floor)
+
+    def rolls_since(self, t0):
+        return [(t, 0.0) for t in self.rolls if t >= t0]
+
+    def floor_since(self, t0, t1=math.inf):
+        return [t for t in self.floor if t0 <= t < t1]
+
+
+def test_a_window_is_judged_where_the_floor_ran():
+    # the floor starts 1.5 s into the window; late ticks of the node before that are not
+    # known to be the node's, so they are not judged: after, a skipped tick still is
+    floor = _grid(seed=2)
+    floor = floor[floor > 1.5]
+    node = _grid(seed=1)
+    stalled = node.copy()
+    stalled[1:28:2] += 0.015                    # every other tick of the first 1.4 s late
+    with pytest.raises(AssertionError):
+        checks.check_regular(stalled, WINDOW, floor)    # the whole window: fails
+    checks.check_window(_Probe(stalled, floor), 0.0, WINDOW)
+    skipping = np.delete(stalled, np.flatnonzero(stalled > 2.0)[::5])
+    with pytest.raises(AssertionError, match='missed|skipped'):
+        checks.check_window(_Probe(skipping, floor), 0.0, WINDOW)
+    with pytest.raises(AssertionError, match='harness'):   # a floor that ran too little
+        checks.check_window(_Probe(node, floor[floor > 0.6 * WINDOW]), 0.0, WINDOW)
 
 
 def test_tick_fault_is_parsed_from_the_environment_only():
