@@ -68,7 +68,7 @@ import numpy as np
 
 from kite_mpc import local_model as lm
 from kite_mpc.mpc import FallbackReason, MpcController
-from kite_mpc.nodes.parameters import kite_params, load_yaml_values, mpc_params
+from kite_mpc.nodes.parameters import kite_params, load_layered, mpc_params
 
 #: the shipped defaults (the file every node loads first)
 PARAMS_FILE = Path(__file__).resolve().parents[1] / 'config' / 'kite_mpc.yaml'
@@ -259,9 +259,7 @@ def main(argv=None):
         args.intervals, args.loops, args.loop_steps, args.states = '20', 2, 100, 100
     global LOOKAHEAD, SAMPLE_PERIOD, PACED
     PACED = args.paced
-    values = load_yaml_values(PARAMS_FILE)   # a partial file changes only what it names
-    if Path(args.params_file).resolve() != PARAMS_FILE:
-        values.update(load_yaml_values(args.params_file))
+    values = load_layered(str(PARAMS_FILE), args.params_file)   # a partial file over it
     kite = kite_params(values)
     LOOKAHEAD = float(values['guidance.lookahead'])
     SAMPLE_PERIOD = float(values['mpc.sample_period'])

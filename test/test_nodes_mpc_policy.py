@@ -72,15 +72,23 @@ class _Output:
         self.curvature = 0.0   # [1/m] the local model's straight path
 
 
-def _feed(probe, out, duration, rate=50.0):
+def _feed(probe, out, duration, rate=50.0, phase=0.0):
     """
     Publish guidance for ``out`` stamped now, at ``rate``, for ``duration`` seconds.
 
-    On the wall clock's grid of 1 / rate, as a kite driver's timer does (a loop that sleeps
-    1 / rate after each message runs slower, by how long the publication and the wake-up
-    took, and drifts against the MPC's grid: the locked trigger would follow the drift).
+    On the wall clock's grid of 1 / rate, offset by ``phase`` [s], as a kite driver's timer
+    does (a loop that sleeps 1 / rate after each message runs slower, by how long the
+    publication and the wake-up took, and drifts against the MPC's grid: the locked trigger
+    would follow the drift).
     """
-    _grid_feed(probe, out, duration, rate)
+    clock = probe.node.get_clock()
+    period = 1.0 / rate
+    t = (math.floor(time.time() / period) + 1.0) * period + phase
+    end = time.time() + duration
+    while t < end:
+        time.sleep(max(0.0, t - time.time()))
+        probe.guidance_pub.publish(msgs.guidance_message(clock.now().nanoseconds, out))
+        t += period
 
 
 def _drifting_feed(probe, out, duration, rate):
@@ -308,18 +316,6 @@ def test_guidance_trigger_answers_each_period_s_first_guidance_and_the_watchdog_
     assert age_guidance < age_timer - 0.25 / feed, (age_guidance, age_timer)
 
 
-def _grid_feed(probe, out, duration, rate, phase=0.0):
-    """Publish guidance stamped now on the wall-clock grid of 1 / rate, offset by phase [s]."""
-    clock = probe.node.get_clock()
-    period = 1.0 / rate
-    t = (math.floor(time.time() / period) + 1.0) * period + phase
-    end = time.time() + duration
-    while t < end:
-        time.sleep(max(0.0, t - time.time()))
-        probe.guidance_pub.publish(msgs.guidance_message(clock.now().nanoseconds, out))
-        t += period
-
-
 def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path):
     """mpc.trigger locked: the timer's phase follows 50 Hz guidance, its intervals stay delta."""
     namespace = f'{NAMESPACE}_locked'
@@ -331,10 +327,10 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
     try:
         end = time.monotonic() + 60.0
         while len(probe.roll) < 10 and time.monotonic() < end:
-            _grid_feed(probe, out, 0.5, 50.0)
-        _grid_feed(probe, out, 2.5, 50.0)            # locks (checked once a second)
+            _feed(probe, out, 0.5, 50.0)
+        _feed(probe, out, 2.5, 50.0)            # locks (checked once a second)
         t0, t0_wall = time.monotonic(), time.time()
-        _grid_feed(probe, out, 5.5, 50.0, phase=0.005)   # half the pattern later: re-locks
+        _feed(probe, out, 5.5, 50.0, phase=0.005)   # half the pattern later: re-locks
         t1, t1_wall = time.monotonic(), time.time()
         status = probe.wait_for(lambda: probe.last_status('mpc', t1), 3.0)
     finally:

@@ -108,12 +108,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     :class:`Setup`.
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
-    shipped = default_config_file()
-    config_file = shipped if config_file is None else config_file
     # a partial config changes only what it names: the rest is the shipped YAML
-    values = params.load_yaml_values(shipped) if shipped else {}
-    if config_file and config_file != shipped:
-        values.update(params.load_yaml_values(config_file))
+    values = params.load_layered(default_config_file(), config_file or '')
     kite = params.kite_params(values)
     path = params.path_params(values)
     guidance = params.guidance_params(values)

@@ -115,6 +115,19 @@ def load_yaml_values(path: str) -> Dict[str, object]:
 
 # -- conversion to the core dataclasses (the one place) --------------------------------
 
+def load_layered(base: str, overlay: str = '') -> Dict[str, object]:
+    """
+    Return the values of the YAML ``base``, then what ``overlay`` sets (if another file).
+
+    As the executables read a ``--params-file`` over the shipped kite_mpc.yaml: a partial
+    overlay such as config/realistic_kite.yaml changes only what it names.
+    """
+    values = load_yaml_values(base) if base else {}
+    if overlay and (not base or os.path.abspath(overlay) != os.path.abspath(base)):
+        values.update(load_yaml_values(overlay))
+    return values
+
+
 def _build(cls, values: Mapping[str, object], prefix: str, rename=None):
     """Construct ``cls`` from the parameters ``prefix + field`` (or ``rename[field]``)."""
     rename = rename or {}
