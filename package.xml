@@ -31,6 +31,13 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- CasADi >= 3.7 (releases the GIL during a solve): rosdep installs it with pip -->
   <exec_depend>casadi-pip</exec_depend>
+  <!-- campaigns on a distributed engine (evaluate --scheduler), progress bars -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- flight logs: MCAP bags with the ROS 2 profile (no rosdep key in rosdistro: pip) -->
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
 
   <!-- what the tests and benchmarks import besides the above -->
   <test_depend>ament_copyright</test_depend>
