@@ -2,10 +2,11 @@
 # Copyright 2026 kite_mpc developers
 # SPDX-License-Identifier: Apache-2.0
 """
-Print the README's parameter table from the one declaration table and the shipped YAML.
+Print the parameter table (docs/parameters.md) from the one declaration table and the shipped YAML.
 
-    python scripts/parameter_table.py      # Markdown, as in README.md
-test/test_readme.py checks that README.md holds exactly this output.
+    python scripts/parameter_table.py          # print the Markdown table
+    python scripts/parameter_table.py --write  # regenerate docs/parameters.md
+test/test_readme.py checks that docs/parameters.md holds exactly this output.
 """
 
 from pathlib import Path
@@ -45,5 +46,16 @@ def table() -> str:
     return '\n'.join(lines) + '\n'
 
 
+def write() -> None:
+    """Replace the table in docs/parameters.md by the current one."""
+    doc = ROOT / 'docs' / 'parameters.md'
+    text = doc.read_text(encoding='utf-8')
+    head = text[:text.index('| parameter | default |')]
+    doc.write_text(head + table(), encoding='utf-8')
+
+
 if __name__ == '__main__':
-    sys.stdout.write(table())
+    if sys.argv[1:] == ['--write']:
+        write()
+    else:
+        sys.stdout.write(table())

@@ -32,9 +32,11 @@ def _parameter_table():
     return module.table()
 
 
-def test_readme_parameter_table_is_the_declared_one():
-    # regenerate with: python scripts/parameter_table.py
-    assert _parameter_table() in README
+def test_parameter_table_is_the_declared_one():
+    # regenerate with: python scripts/parameter_table.py --write
+    doc = (ROOT / 'docs' / 'parameters.md').read_text(encoding='utf-8')
+    assert doc.endswith(_parameter_table())
+    assert '[docs/parameters.md](docs/parameters.md)' in README
 
 
 def test_readme_lists_every_executable():
