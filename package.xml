@@ -31,7 +31,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- CasADi >= 3.7 (releases the GIL during a solve): rosdep installs it with pip -->
   <exec_depend>casadi-pip</exec_depend>
-  <!-- campaigns on a distributed engine (evaluate --scheduler), progress bars -->
+  <!-- campaigns on a distributed engine (evaluate: a Dask scheduler), progress bars -->
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>

@@ -12,6 +12,7 @@
       lift_coefficient: 0.59        # [-] C_L
       air_density: 1.225            # [kg/m^3] ISA sea level
       psi_max: 0.2617993877991494   # [rad] largest roll command (15 deg)
+      roll_rate_max: 1.0            # [rad/s] steering actuator's rate limit (57 deg/s)
       tether_length: 200.0          # [m] radius of the sphere the kite flies on
     path:
       shape: lemniscate             # [-] lemniscate | ellipse | great_circle | csv
@@ -62,6 +63,7 @@
       real_time_factor: 1.0         # [-] use_sim_time only: sim seconds per wall second
       clock_step: 0.01              # [s] use_sim_time only: sim time between /clock messages
     mpc:
+      mode: auto                    # [-] guidance | mpc | auto (MPC under the model monitor)
       horizon: 2.0                  # [s] T
       intervals: 20                 # [-] N
       rk4_substeps: 1               # [-] RK4 steps per interval

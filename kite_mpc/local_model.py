@@ -71,6 +71,7 @@ class KiteParams:
     lift_coefficient: float = 0.59     # [-] C_L
     air_density: float = 1.225         # [kg/m^3] rho
     psi_max: float = math.radians(15)  # [rad] largest roll command
+    roll_rate_max: float = 1.0         # [rad/s] fastest the roll command may change (actuator)
 
     def lift_force(self, speed):
         """F_lift = 1/2 rho A C_L v^2 [N] at apparent speed ``speed`` [m/s]."""

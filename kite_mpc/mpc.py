@@ -83,12 +83,15 @@ _ENVELOPE = {
 
 #: how much the solver does per tick (MpcParams.iteration_mode)
 ITERATION_MODES = ('converged', 'rti')
+#: who commands: K_GL alone, the MPC whenever accepted, the MPC under the model monitor
+MODES = ('guidance', 'mpc', 'auto')
 
 
 @dataclass(frozen=True)
 class MpcParams:
     """Parameters of the MPC (OCP, solver, acceptance, deadline)."""
 
+    mode: str = 'auto'                 # [-] 'guidance' | 'mpc' | 'auto' (MODES)
     horizon: float = 2.0               # [s] T, prediction horizon
     intervals: int = 20                # [-] N, shooting intervals (h = T / N)
     rk4_substeps: int = 1              # [-] RK4 steps per interval
@@ -140,6 +143,7 @@ class MpcParams:
 
     def __post_init__(self):
         checks = [
+            (self.mode in MODES, f'mode must be one of {MODES}'),
             (self.horizon > 0.0, 'horizon must be > 0'),
             (self.intervals >= 1, 'intervals must be >= 1'),
             (self.rk4_substeps >= 1, 'rk4_substeps must be >= 1'),

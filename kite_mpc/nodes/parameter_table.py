@@ -66,6 +66,9 @@ SPECS: Tuple[Spec, ...] = (
     Spec('kite.air_density', float, 'kg/m^3', 'air density rho', 0.3, 1.6),
     Spec('kite.psi_max', float, 'rad', 'largest roll command psi_max (eq. 1)',
          0.5 * _DEG, 80.0 * _DEG),
+    Spec('kite.roll_rate_max', float, 'rad/s',
+         'fastest the roll command may change: the steering actuator\'s rate limit; every '
+         'command that goes out is limited to it', 0.01, 100.0),
     Spec('kite.tether_length', float, 'm', 'tether length r = radius of the sphere',
          5.0, 5000.0),
     # -- path (PathParams) -----------------------------------------------------------
@@ -245,6 +248,10 @@ SPECS: Tuple[Spec, ...] = (
          'quadratic terminal weight of (2 sin(eta2 / 2))^2', 0.0, 1e6),
     Spec('mpc.sample_period', float, 's', 'MPC period delta: one roll_cmd per period',
          0.005, 10.0, change=START),
+    Spec('mpc.mode', str, '-',
+         'which law commands: guidance (K_GL every tick), mpc (the MPC whenever it is '
+         'accepted) or auto (the MPC under the model-mismatch monitor)',
+         choices=('guidance', 'mpc', 'auto'), change=LIVE),
     Spec('mpc.solve_budget', float, 's',
          'time allowed to the solver per tick (must be < mpc.sample_period); a later '
          'answer is discarded and the guidance command goes out', 1e-6, 10.0, change=LIVE),
@@ -311,7 +318,7 @@ SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
 
 #: the parameters of the core KiteParams.
 KITE = ('kite.mass', 'kite.wing_area', 'kite.lift_coefficient', 'kite.air_density',
-        'kite.psi_max')
+        'kite.psi_max', 'kite.roll_rate_max')
 
 #: parameters each node declares (a name ending in '.' selects a whole group).
 PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
