@@ -40,7 +40,7 @@
       roll_time_constant: 0.25      # [s] roll lag in the filter model (0: roll = command)
       substeps: 2                   # [-] RK4 steps per prediction
     plant:
-      fidelity: paper               # [-] paper (constant speed) | realistic (wind window)
+      fidelity: paper               # [-] paper (constant speed) | realistic (wind window) | dynamic (forces)
       speed: 25.0                   # [m/s] constant speed (paper)
       wind_speed: 10.0              # [m/s] mean wind v_w (realistic)
       glide_ratio: 5.0              # [-] E = L/D of kite + tether (realistic)
@@ -62,6 +62,17 @@
       publish_rate: 40.0            # [Hz] kite_state rate (plant timer; a multiple of 1/delta)
       real_time_factor: 1.0         # [-] use_sim_time only: sim seconds per wall second
       clock_step: 0.01              # [s] use_sim_time only: sim time between /clock messages
+      drag_coefficient: 0.1         # [-] C_D of the wing alone (dynamic; L/D 5.9, van der Vlugt 2019)
+      tether_diameter: 0.01         # [m] d_t (dynamic; kitepower V3 tether)
+      tether_density: 724.0         # [kg/m^3] rho_t (dynamic; Dyneema, Fechner 2015)
+      tether_drag_coefficient: 1.0  # [-] C_D,t (dynamic; cylinder, lumped d_t r / 4)
+      gravity: 9.81                 # [m/s^2] g (dynamic)
+      shear_exponent: 0.14          # [-] alpha of the power-law shear (dynamic; 1/7 law)
+      shear_reference_height: 100.0  # [m] h_ref of wind_speed (dynamic)
+      actuator_dead_time: 0.05      # [s] command to actuator dead time (dynamic)
+      actuator_rate_limit: 0.7      # [rad/s] largest rate of the actual roll (dynamic; 40 deg/s)
+      position_bias: 0.5            # [m] std of the wandering position bias (dynamic)
+      position_bias_time_constant: 60.0  # [s] correlation time of that bias (dynamic)
     mpc:
       mode: auto                    # [-] guidance | mpc | auto (MPC under the model monitor)
       horizon: 2.0                  # [s] T

@@ -35,7 +35,8 @@ cos(beta) sin(chi) is constant on a geodesic), so psi = 0 flies a great circle; 
 first is the lateral acceleration a_l = F sin(psi) / m of eq. (1) turning the
 velocity. The turn radius v^2 / a_l = m / (1/2 rho A C_L sin psi) does not depend on v.
 
-Fidelities:
+Fidelities (this module; ``'dynamic'``, the point mass driven by forces, is
+:mod:`kite_mpc.dynamic_plant`: build any of them with :func:`make_plant`):
 
 * ``'paper'``: constant speed ``speed``, roll = command at once, no gusts, no noise.
 * ``'realistic'``: speed from the wind window, Loyd's crosswind speed with reel-out
@@ -65,7 +66,23 @@ import numpy as np
 
 from kite_mpc.speed_profile import wind_window
 
-FIDELITIES = ('paper', 'realistic')
+FIDELITIES = ('paper', 'realistic', 'dynamic')
+#: fidelities whose measurement is noisy: judge a run by the true state
+NOISY_FIDELITIES = ('realistic', 'dynamic')
+
+
+class PlantFailure(RuntimeError):
+    """
+    The simulated kite left the domain where its numbers mean anything (issue 23 item 6).
+
+    ``reason``: 'ground' (elevation below plant.min_elevation) or 'non_finite' (the
+    state became NaN or infinite); the message says when and how.
+    """
+
+    def __init__(self, reason, message):
+        super().__init__(f'{reason}: {message}')
+        self.reason = reason
+        self.message = message
 
 
 @dataclass(frozen=True)
@@ -73,7 +90,7 @@ class PlantParams:
     """Parameters of the simulated kite (defaults: see the package README for sources)."""
 
     tether_length: float = 200.0                 # [m] r, radius of the sphere
-    fidelity: str = 'paper'                      # [-] 'paper' | 'realistic'
+    fidelity: str = 'paper'                      # [-] 'paper' | 'realistic' | 'dynamic'
     speed: float = 25.0                          # [m/s] constant speed ('paper')
     wind_speed: float = 10.0                     # [m/s] v_w ('realistic')
     glide_ratio: float = 5.0                     # [-] E = L/D of kite + tether ('realistic')
@@ -92,6 +109,31 @@ class PlantParams:
     #                                              tangent at its crossing)
     min_elevation: float = 0.0                   # [rad] lower clamp of beta (ground)
     max_elevation: float = math.radians(89)      # [rad] upper clamp of beta (zenith)
+    # -- 'dynamic' only (kite_mpc.dynamic_plant; sources in docs/dynamic-plant.md) -------
+    drag_coefficient: float = 0.1                # [-] C_D of the wing alone: L/D = 5.9 at
+    #                                              C_L 0.59 (LEI kite in traction, L/D 5-6:
+    #                                              van der Vlugt et al. 2019, Renew. Energy)
+    tether_diameter: float = 0.01                # [m] d_t (kitepower V3 tether: Cayon et
+    #                                              al. 2023, EKF-AWE; van der Vlugt 2019)
+    tether_density: float = 724.0                # [kg/m^3] rho_t of a braided Dyneema
+    #                                              tether (Fechner et al. 2015; Cayon 2023)
+    tether_drag_coefficient: float = 1.0         # [-] C_D,t of a cylinder in cross-flow
+    #                                              (Hoerner 1965; 0.958 Fechner 2015, 1.2
+    #                                              Cayon 2023), lumped at the kite with
+    #                                              area d_t r / 4 (Houska & Diehl 2007)
+    gravity: float = 9.81                        # [m/s^2] g (standard gravity 9.80665)
+    shear_exponent: float = 0.14                 # [-] alpha of (h / h_ref)^alpha (1/7 law,
+    #                                              Hellmann; IEC 61400-1 NWP uses 0.2)
+    shear_reference_height: float = 100.0        # [m] h_ref where wind_speed is the mean
+    #                                              wind (about the eight's height)
+    actuator_dead_time: float = 0.05             # [s] T_d from command to actuator (issue
+    #                                              23: a few tens of ms)
+    actuator_rate_limit: float = 0.7             # [rad/s] largest |d psi / dt| of the actual
+    #                                              roll (issue 23: a 40 deg/s actuator)
+    position_bias: float = 0.5                   # [m] std of the wandering position bias per
+    #                                              axis (GNSS: metre-level, correlated over
+    #                                              minutes; Groves 2013, ch. 9)
+    position_bias_time_constant: float = 60.0    # [s] correlation time of that bias (OU)
 
 
 @dataclass(frozen=True)
@@ -107,6 +149,8 @@ class KiteMeasurement:
     roll: object       # [rad] actual roll psi
     time: float        # [s] simulation time
     at_edge: object    # [-] beta was clamped to the domain edge since the last reset
+    tension: object = math.nan   # [N] tether tension ('dynamic'; NaN: not modelled)
+    slack: object = False        # [-] the tension is negative: the tether would be slack
 
 
 def _wrap(a):
@@ -135,6 +179,9 @@ class KitePlant:
         """Check the parameters and reset to the initial state."""
         if params.fidelity not in FIDELITIES:
             raise ValueError(f'fidelity must be one of {FIDELITIES}, got {params.fidelity!r}')
+        if params.fidelity == 'dynamic':
+            raise ValueError("fidelity 'dynamic' is kite_mpc.dynamic_plant.DynamicPlant: "
+                             'build plants with kite_mpc.plant.make_plant')
         positive = ['tether_length', 'step_size']
         positive += ['speed'] if params.fidelity == 'paper' else \
             ['wind_speed', 'glide_ratio', 'min_speed', 'roll_time_constant',
@@ -151,6 +198,7 @@ class KitePlant:
         self.params = params
         self.kite = kite
         self.realistic = params.fidelity == 'realistic'
+        self.noisy = self.realistic
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -271,6 +319,19 @@ class KitePlant:
         return KiteMeasurement(time=self.time, **out)
 
 
+def make_plant(params: PlantParams, kite):
+    """
+    Return the plant of ``params.fidelity``: KitePlant ('paper', 'realistic') or DynamicPlant.
+
+    Both have reset(phi, beta, heading, roll), advance(roll_command, duration), measure(),
+    true_state() (KiteMeasurement), time, at_edge, params, state and ``noisy``.
+    """
+    if params.fidelity == 'dynamic':
+        from kite_mpc.dynamic_plant import DynamicPlant
+        return DynamicPlant(params, kite)
+    return KitePlant(params, kite)
+
+
 def simulate_guidance(plant, law, duration, control_period, monitor=None, record_from=0.0):
     """
     Fly ``law`` (a GuidanceLaw) on ``plant`` for ``duration`` [s]; return arrays.
@@ -283,7 +344,7 @@ def simulate_guidance(plant, law, duration, control_period, monitor=None, record
     Returns a dict of time [s] and, shaped (ticks,) + kites, the monitor's d, eta,
     eta2, eta_bar, region, valid, speed and s_q and the commanded roll.
     """
-    if monitor is None and plant.realistic:
+    if monitor is None and plant.noisy:
         raise ValueError('a noisy plant needs a separate monitor law')
     keys = ('d', 'eta', 'eta2', 'eta_bar', 'region', 'valid', 'speed', 's_q')
     rec = {k: [] for k in keys + ('roll', 'time')}

@@ -15,11 +15,14 @@
 """
 Closed-loop scenarios, run headless on the core (no ROS) and faster than real time.
 
-One run: the plant (:class:`kite_mpc.plant.KitePlant`) starts at a chosen offset from
-the path; at every tick ``t_k = k delta`` the guidance law evaluates the measurement
-``KitePlant.measure()``, the controller decides a roll command, and
-``KitePlant.advance(roll, delta)`` integrates the plant to the next tick (the command
-is held, as the ROS nodes do). The MPC gets the tick budget and its wall-clock solve
+One run: the plant (:func:`kite_mpc.plant.make_plant`: the kinematic
+:class:`kite_mpc.plant.KitePlant`, or :class:`kite_mpc.dynamic_plant.DynamicPlant` for
+the ``*_dynamic`` scenarios) starts at a chosen offset from the path; at every tick
+``t_k = k delta`` the guidance law evaluates the measurement ``plant.measure()``, the
+controller decides a roll command, and ``plant.advance(roll, delta)`` integrates the
+plant to the next tick (the command is held, as the ROS nodes do). A plant that fails
+(:class:`kite_mpc.plant.PlantFailure`: ground hit, non-finite state) ends the run; the
+trajectory so far is kept and ``meta['failure']`` says why (None otherwise). The MPC gets the tick budget and its wall-clock solve
 time is judged against it, exactly as in the ``mpc`` node.
 
 The system configuration (:class:`Setup`) is read from the package's
@@ -42,7 +45,7 @@ from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
 from kite_mpc.guidance import GuidanceLaw, GuidanceParams
 from kite_mpc.local_model import KiteParams
 from kite_mpc.path import make_path, PathParams
-from kite_mpc.plant import KitePlant, PlantParams
+from kite_mpc.plant import make_plant, NOISY_FIDELITIES, PlantFailure, PlantParams
 
 #: [m] tether of the great-circle scenarios: a 40 s run at 25 m/s stays above the ground
 #: (a great circle reaches the horizon 90 deg = pi r / 2 from its highest point).
@@ -73,6 +76,8 @@ class Setup:
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
+    dynamic: PlantParams = None       # [-] the dynamic plant (forces; None: realistic's
+    #                                   fields with fidelity 'dynamic')
 
     @property
     def lookahead(self):
@@ -103,7 +108,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
-    'realistic' (its wind, lag, gust and noise fields apply only then).
+    'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
+    plant the same with fidelity 'dynamic'.
     ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay`` see
     :class:`Setup`.
     """
@@ -129,7 +135,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
                  command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
-                 capture=capture or CaptureParams(), estimator=estimator)
+                 capture=capture or CaptureParams(), estimator=estimator,
+                 dynamic=replace(plant, fidelity='dynamic'))
 
 
 def override(setup, saturation=None, epsilon=None, estimator=None):
@@ -160,7 +167,7 @@ class Scenario:
     name: str                   # [-] short name (table rows, file names)
     description: str            # [-] one line for the README
     path_kind: str              # [-] 'eight' (the nodes' path) or 'great_circle'
-    fidelity: str               # [-] 'paper' or 'realistic'
+    fidelity: str               # [-] 'paper', 'realistic' or 'dynamic'
     s0: float                   # [m] arc length of Q at the start (< 0: before s = 0), or
     #                             a fraction of the path length if s0_is_fraction
     d0: float                   # [m] initial cross-track distance (> 0 left of travel)
@@ -196,6 +203,9 @@ def scenario_list(quick=False):
         Scenario('eight_realistic', 'figure-of-eight, realistic plant (wind-window speed, '
                  'roll lag, gusts, noise), same start', 'eight', 'realistic', 0.0, 15.0,
                  deg(-20.0), long_),
+        Scenario('eight_dynamic', 'figure-of-eight, dynamic plant (point mass driven by '
+                 'forces: gravity, shear, gusts, actuator dead time and rate limit, biased '
+                 'noise), same start', 'eight', 'dynamic', 0.0, 15.0, deg(-20.0), long_),
         Scenario('eight_away', 'figure-of-eight, paper plant, 30 m outside a lobe tip, flying '
                  'away from the path (eta = 175 deg)', 'eight', 'paper', 0.25, 30.0, deg(175.0),
                  long_, heading0_ref='eta', s0_is_fraction=True),
@@ -240,7 +250,11 @@ def cached_path(params, tether_length):
 def plant_params(setup, scenario, seed):
     """Return the PlantParams of a scenario with ``seed``."""
     _, tether = scenario_path_params(setup, scenario)
-    base = setup.realistic if scenario.fidelity == 'realistic' else setup.plant
+    if scenario.fidelity == 'dynamic':
+        base = setup.dynamic if setup.dynamic is not None else \
+            replace(setup.realistic, fidelity='dynamic')
+    else:
+        base = setup.realistic if scenario.fidelity == 'realistic' else setup.plant
     return replace(base, tether_length=tether, seed=int(seed))
 
 
@@ -263,17 +277,18 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     Run one closed loop of ``controller`` (an adapter of controllers.py); return a Trajectory.
 
     ``start`` = (s0, d0, eta2_0) overrides the scenario's start (domain-of-attraction
-    grid). The trajectory's meta holds scenario, controller, seed, start and L0.
+    grid). The trajectory's meta holds scenario, controller, seed, start, L0 and
+    ``failure`` (None, or the PlantFailure's 'reason: message' that ended the run early).
     """
     path_params, tether = scenario_path_params(setup, scenario)
     path = cached_path(path_params, tether)
     s0, d0, eta2_0 = scenario.start(path, setup.lookahead) if start is None else start
     pp = plant_params(setup, scenario, seed)
-    plant = KitePlant(pp, setup.kite)
+    plant = make_plant(pp, setup.kite)
     phi0, beta0, chi0 = initial_state(path, s0, d0, eta2_0)
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
     law = GuidanceLaw(path, setup.kite, setup.guidance, tether)
-    noisy = pp.fidelity == 'realistic'
+    noisy = pp.fidelity in NOISY_FIDELITIES
     lag = min(setup.command_delay, setup.sample_period)
     compensate = setup.compensate_delay and lag > 0.0
     # the true state's own law (metrics): the laws' input is noisy, or predicted ahead
@@ -291,6 +306,7 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     previous = 0.0
     estimator = KiteEstimator(setup.estimator, setup.kite, tether) \
         if setup.estimator.enabled else None
+    failure = None
     for k in range(ticks):
         meas = plant.measure()
         if estimator is not None:    # both laws see the same estimate (issue 15 item 3)
@@ -335,14 +351,18 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             if not gt.valid and bool(np.any(plant.at_edge)):
                 break
         if k + 1 < ticks:
-            if lag > 0.0:   # the previous command stays on until the new one arrives
-                plant.advance(previous, lag)
-                if estimator is not None:
-                    estimator.predict(previous, lag)
-            if lag < delta:
-                plant.advance(dec.roll, delta - lag)
-                if estimator is not None:
-                    estimator.predict(dec.roll, delta - lag)
+            try:
+                if lag > 0.0:   # the previous command stays on until the new one arrives
+                    plant.advance(previous, lag)
+                    if estimator is not None:
+                        estimator.predict(previous, lag)
+                if lag < delta:
+                    plant.advance(dec.roll, delta - lag)
+                    if estimator is not None:
+                        estimator.predict(dec.roll, delta - lag)
+            except PlantFailure as exc:   # the kite crashed: the run ends here (item 6)
+                failure = str(exc)
+                break
             previous = dec.roll
     arrays = {}
     for key, values in rows.items():
@@ -352,7 +372,7 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                 start=(float(s0), float(d0), float(eta2_0)), lookahead=setup.lookahead,
                 tether_length=tether, path_kind=scenario.path_kind,
                 fidelity=scenario.fidelity, at_edge=bool(np.any(plant.at_edge)),
-                budget=setup.budget, sample_period=delta)
+                budget=setup.budget, sample_period=delta, failure=failure)
     return Trajectory(meta=meta, **arrays)
 
 

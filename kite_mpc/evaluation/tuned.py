@@ -71,7 +71,8 @@ def tuned_comparison(setup, scenario_names, controller_names, lookaheads, seeds=
     start = time.monotonic()
     scenarios = sc.scenarios_by_name(scenario_names, quick, duration)
     stated = setup.lookahead
-    seed_list = {s.name: (list(range(1, int(seeds) + 1)) if s.fidelity == 'realistic' else [1])
+    seed_list = {s.name: (list(range(1, int(seeds) + 1)) if s.fidelity in sc.NOISY_FIDELITIES
+                          else [1])
                  for s in scenarios}
     metrics = {}     # (scenario, controller, L0) -> [RunMetrics per seed]
 

@@ -123,8 +123,10 @@ SPECS: Tuple[Spec, ...] = (
          'first-order roll lag of the kite in the filter model (0: roll = command)', 0.0, 10.0),
     Spec('estimator.substeps', int, '-', 'RK4 steps per prediction', 1, 100),
     # -- plant simulator (PlantParams) -----------------------------------------------
-    Spec('plant.fidelity', str, '-', "plant model: the paper's kinematics or a realistic kite",
-         choices=('paper', 'realistic')),
+    Spec('plant.fidelity', str, '-', "plant model: the paper's kinematics, a realistic kite "
+         '(the same kinematics, wind-window speed) or dynamic (a point mass on the tether '
+         'driven by forces: kite_mpc.dynamic_plant)',
+         choices=('paper', 'realistic', 'dynamic')),
     Spec('plant.speed', float, 'm/s', "constant kite speed ('paper')", 0.5, 150.0),
     Spec('plant.wind_speed', float, 'm/s', "mean wind speed v_w ('realistic')", 0.1, 60.0),
     Spec('plant.glide_ratio', float, '-', "glide ratio E = L/D of kite + tether ('realistic')",
@@ -166,6 +168,28 @@ SPECS: Tuple[Spec, ...] = (
     Spec('plant.clock_step', float, 's',
          'with use_sim_time: simulated time between two /clock messages', 1e-3, 0.1,
          change=START),
+    # ('dynamic' only: kite_mpc.dynamic_plant; sources in docs/dynamic-plant.md)
+    Spec('plant.drag_coefficient', float, '-', "drag coefficient C_D of the wing alone "
+         "('dynamic')", 0.0, 2.0),
+    Spec('plant.tether_diameter', float, 'm', "tether diameter d_t ('dynamic')", 0.0, 0.1),
+    Spec('plant.tether_density', float, 'kg/m^3', "tether material density rho_t ('dynamic')",
+         0.0, 3000.0),
+    Spec('plant.tether_drag_coefficient', float, '-', "drag coefficient C_D,t of the tether "
+         "(cylinder), lumped at the kite with area d_t r / 4 ('dynamic')", 0.0, 3.0),
+    Spec('plant.gravity', float, 'm/s^2', "gravitational acceleration g ('dynamic')",
+         0.0, 30.0),
+    Spec('plant.shear_exponent', float, '-', "wind shear: exponent alpha of (h / h_ref)^alpha "
+         "('dynamic')", 0.0, 1.0),
+    Spec('plant.shear_reference_height', float, 'm', "height h_ref at which plant.wind_speed "
+         "is the mean wind ('dynamic')", 1.0, 2000.0),
+    Spec('plant.actuator_dead_time', float, 's', "dead time from roll command to actuator "
+         "('dynamic')", 0.0, 1.0),
+    Spec('plant.actuator_rate_limit', float, 'rad/s', "largest rate of the actual roll "
+         "('dynamic')", 0.01, 100.0),
+    Spec('plant.position_bias', float, 'm', "std of the slowly wandering position bias per "
+         "axis ('dynamic')", 0.0, 100.0),
+    Spec('plant.position_bias_time_constant', float, 's', "correlation time of the position "
+         "bias ('dynamic')", 0.1, 1e5),
     # -- MPC (MpcParams) -------------------------------------------------------------
     Spec('mpc.horizon', float, 's', 'prediction horizon T', 0.05, 60.0),
     Spec('mpc.intervals', int, '-', 'shooting intervals N over the horizon', 1, 500),

@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-``plant``: the simulated kite (core KitePlant) integrated in real time.
+``plant``: the simulated kite (core KitePlant or DynamicPlant, by plant.fidelity) in real time.
 
 Every 1/``plant.publish_rate`` s it advances the plant by the wall time elapsed since
 the last tick with the newest roll command held (zero-order hold, like the actuator),
@@ -36,6 +36,11 @@ follow /clock; the MPC's solver budget stays wall-clock (a compute limit).
 
 Run-time changes of kite.* and plant.* (except initial_* and publish_rate, read-only)
 rebuild the plant and continue from the current true state.
+
+A plant that fails (kite_mpc.plant.PlantFailure: the kite hit the ground or its state
+became non-finite, plant.fidelity dynamic) is not advanced again: one ERROR names the
+reason, nothing more is published on kite_state / kite_state_true, and /diagnostics
+reports ERROR with the reason until the node is restarted.
 """
 
 import threading
@@ -72,6 +77,7 @@ class PlantNode(Node):
         self._commands = diag.InputHealth(self.get_logger(), 'roll_cmd')
         self._ticks = 0
         self._late = diag.Window()             # [s] timer lateness in the diagnostics window
+        self._failure = None                   # [-] PlantFailure text once the kite crashed
 
         group = MutuallyExclusiveCallbackGroup()
         self._state_pub = self.create_publisher(msgs.JointState, 'kite_state', msgs.CONTROL_QOS)
@@ -104,16 +110,18 @@ class PlantNode(Node):
                 'time' if self._sim_time else ''))
 
     def _make_plant(self, values, previous=None):
-        from kite_mpc.plant import KitePlant
+        from kite_mpc.plant import make_plant
         try:
-            plant = KitePlant(params.plant_params(values), params.kite_params(values))
+            plant = make_plant(params.plant_params(values), params.kite_params(values))
         except params.ParameterError:
             raise
         except (ValueError, TypeError) as exc:
             raise params.ParameterError('plant', str(exc)) from exc
         if previous is not None:  # run-time rebuild: continue from where the kite is
-            phi, beta, heading, roll = previous.state
-            plant.reset(phi=phi, beta=beta, heading=heading, roll=roll)
+            true = previous.true_state()
+            kwargs = {'speed': true.speed} if hasattr(plant, 'full_state') else {}
+            plant.reset(phi=true.phi, beta=true.beta, heading=true.heading, roll=true.roll,
+                        **kwargs)
         return plant
 
     def _apply(self, values, changed):
@@ -149,9 +157,18 @@ class PlantNode(Node):
         self._last_ns = now_ns
         if self._values['plant.wait_for_command'] and self._commands.accepted == 0:
             dt = 0.0   # frozen at the initial state until the controller is up
+        if self._failure is not None:
+            return   # the kite crashed: nothing new to publish
+        from kite_mpc.plant import PlantFailure
         with self._lock:
-            if dt > 0.0:
-                self._plant.advance(self._roll_cmd, dt)
+            try:
+                if dt > 0.0:
+                    self._plant.advance(self._roll_cmd, dt)
+            except PlantFailure as exc:
+                self._failure = str(exc)
+                self.get_logger().error(f'the simulated kite failed, no longer advanced nor '
+                                        f'published: {exc}')
+                return
         self._ticks += 1
         self._publish_state(now_ns)
 
@@ -165,16 +182,21 @@ class PlantNode(Node):
 
     def _on_diagnostics(self):
         with self._lock:
-            phi, beta, heading, roll = self._plant.state
+            true = self._plant.true_state()
+        phi, beta, heading, roll = true.phi, true.beta, true.heading, true.roll
         values = {'ticks': self._ticks, 'roll_cmd': self._roll_cmd,
                   'tick_late_max_window': self._late.max, 'phi': phi, 'beta': beta,
                   'heading': heading, 'roll': roll}
         values.update(self._commands.values())
+        if self._values['plant.fidelity'] == 'dynamic':
+            values.update(tension=true.tension, slack=bool(true.slack))
         level, text = diag.OK, f'simulating, roll command {self._roll_cmd:+.3f} rad'
         if self._commands.accepted == 0:
             level, text = diag.WARN, ('no roll_cmd received yet: ' + (
                 'waiting at the initial state' if self._values['plant.wait_for_command']
                 else 'flying with roll 0'))
+        if self._failure is not None:
+            level, text = diag.ERROR, f'plant failed: {self._failure}'
         self._late.reset()
         status = diag.status(f'{self.get_fully_qualified_name()}: plant', level, text, values)
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
