@@ -235,9 +235,12 @@ def main(argv=None):
     ap.add_argument('--loops', type=int, default=6, help='closed loops per configuration')
     ap.add_argument('--loop-steps', type=int, default=200, help='steps per closed loop')
     ap.add_argument('--states', type=int, default=500, help='random states per configuration')
-    ap.add_argument('--params-file', default=str(PARAMS_FILE),
-                    help='kite_mpc YAML the configuration comes from (the shipped one; a '
-                         'partial file such as config/realistic_kite.yaml over it)')
+    ap.add_argument('--params-file', action='append', default=[], metavar='YAML',
+                    help='parameter file read over the shipped kite_mpc.yaml as the nodes '
+                         'read --params-file (/** and node sections; repeat for several, in '
+                         'order), e.g. config/realistic_kite.yaml or ros2 param dump output')
+    ap.add_argument('--namespace', default='',
+                    help='namespace of the nodes for the node sections of --params-file')
     ap.add_argument('--budget', type=float, default=None,
                     help='[s] step budget (default: mpc.solve_budget of the parameters file)')
     ap.add_argument('--cost', default=None, help='lyapunov | quadratic (default: file)')
@@ -259,7 +262,11 @@ def main(argv=None):
         args.intervals, args.loops, args.loop_steps, args.states = '20', 2, 100, 100
     global LOOKAHEAD, SAMPLE_PERIOD, PACED
     PACED = args.paced
-    values = load_layered(str(PARAMS_FILE), args.params_file)   # a partial file over it
+    try:        # the nodes' reader: a name no kite_mpc node declares stops here (exit 2)
+        values = load_layered(str(PARAMS_FILE), *args.params_file, namespace=args.namespace)
+    except (OSError, ValueError) as exc:
+        print(f'mpc_step: {exc}', file=sys.stderr)
+        return 2
     kite = kite_params(values)
     LOOKAHEAD = float(values['guidance.lookahead'])
     SAMPLE_PERIOD = float(values['mpc.sample_period'])
@@ -280,7 +287,7 @@ def main(argv=None):
           f'v in {SPEEDS} m/s, budget {args.budget * 1e3:.0f} ms, cost {defaults.cost}, '
           f'T = {defaults.horizon} s; load average {os.getloadavg()[0]:.2f} at start; '
           + ('steps delta apart (--paced)' if PACED else 'steps back to back'))
-    print(f'# parameters from {args.params_file}: {kite}')
+    print(f"# parameters from {' then '.join([str(PARAMS_FILE)] + args.params_file)}: {kite}")
     print('# MpcParams: ' + ', '.join(f'{f.name}={getattr(defaults, f.name)!r}'
                                       for f in fields(defaults)))
     print(f'# {host_stalls.describe(host_stalls.probe())}')
@@ -325,4 +332,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -84,8 +84,14 @@ def build_parser():
                    help='delay compensation (kite_mpc.delay): every law sees the state '
                         'predicted over --command-delay with the command in effect '
                         '(default off)')
-    p.add_argument('--config', default=None,
-                   help='kite_mpc YAML (default: the installed config/kite_mpc.yaml)')
+    p.add_argument('--config', nargs='+', action='extend', default=None, metavar='YAML',
+                   help='parameter file(s) read over the installed config/kite_mpc.yaml, in '
+                        'order, as the plant, guidance and mpc nodes read --params-file '
+                        '(/** and node sections such as /mpc:, e.g. ros2 param dump output); '
+                        'a name no kite_mpc node declares is an error (docs/parameter-files.md)')
+    p.add_argument('--namespace', default='',
+                   help='namespace of those nodes for the node sections of --config, e.g. '
+                        '/kite1 reads /kite1/mpc: (default: none)')
     p.add_argument('--jobs', type=int, default=sc.env_jobs(),
                    help='worker processes (default: min(2, CPUs))')
     p.add_argument('--duration', type=float, default=None,
@@ -128,7 +134,8 @@ def main(argv=None):
             raise ValueError('--command-delay must be >= 0 [s]')
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
                               command_delay=args.command_delay,
-                              compensate_delay=args.compensate == 'on')
+                              compensate_delay=args.compensate == 'on',
+                              namespace=args.namespace)
         setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon,
                             estimator=None if args.estimator is None else args.estimator == 'on')
         if args.seeds < 1 or not args.settle >= 0.0:

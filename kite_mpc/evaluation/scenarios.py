@@ -94,12 +94,16 @@ def default_config_file():
 
 
 def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
-               command_delay=0.0, compensate_delay=False):
+               command_delay=0.0, compensate_delay=False, namespace=''):
     """
     Return the :class:`Setup` of ``config_file`` (default: the nodes' kite_mpc.yaml).
 
-    Read by the nodes' loader (``kite_mpc.nodes.parameters``): the shipped YAML, then what
-    ``config_file`` sets; sections kite, path, guidance, plant, mpc and estimator fill the
+    ``config_file``: one parameter file or several (in order), read as the plant,
+    guidance and mpc nodes in ``namespace`` read them with ``--params-file`` after the
+    shipped YAML (``kite_mpc.nodes.parameters.read_parameter_files``: ``/**`` and node
+    sections, wildcards; a name no kite_mpc node declares, a wrong type or two nodes
+    given different values raise ParameterError, a ValueError naming it).
+    The groups kite, path, guidance, plant, mpc and estimator fill the
     core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
@@ -109,7 +113,9 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
     # a partial config changes only what it names: the rest is the shipped YAML
-    values = params.load_layered(default_config_file(), config_file or '')
+    overlays = [config_file] if isinstance(config_file, (str, os.PathLike)) else config_file
+    values = params.load_layered(default_config_file(), *map(str, overlays or ()),
+                                 namespace=namespace)
     kite = params.kite_params(values)
     path = params.path_params(values)
     guidance = params.guidance_params(values)
