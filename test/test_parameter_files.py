@@ -80,7 +80,7 @@ def shared_by(*nodes):
 
 
 def changed(names, factor=1.25):
-    """Return (name, value) of the first float of ``names`` whose shipped value x factor is valid."""
+    """Return (name, value): the first float of ``names`` whose shipped value x factor is valid."""
     for name in names:
         spec = params.SPEC_BY_NAME[name]
         if spec.kind is not float or SHIPPED[name] == 0.0:
@@ -268,7 +268,7 @@ NAMESPACE = '/it_param_files'
 
 @pytest.fixture(scope='module')
 def running(ros, tmp_path_factory):
-    """The controller (plant, guidance, mpc, controller nodes) started with two files."""
+    """Start the controller (plant, guidance, mpc, controller nodes) with three files."""
     from ros_processes import Probe, RosProcess
     folder = tmp_path_factory.mktemp('param_files')
     own = {n: only_declared_by(n) for n in params.EVALUATED_NODES}

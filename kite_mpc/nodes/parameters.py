@@ -21,6 +21,12 @@ and converted; the values live in ``config/kite_mpc.yaml`` (the single source of
 defaults): a node declares its parameters typed and without a default, so a parameter
 missing from the YAML stops the node with its name. rclpy is imported only inside the
 functions that need it, so the rest can be used (and tested) without a ROS context.
+
+Parameter files are read here for everyone exactly as ``--ros-args --params-file`` reads
+them (``/**``, node and namespaced sections, wildcards, several files in order; see
+docs/parameter-files.md): the evaluation and the benchmarks through
+:func:`read_parameter_files`, which refuses a name no kite_mpc node declares; a node
+logs a WARN for such a name (:func:`warn_unknown_overrides`, called by :func:`declare`).
 """
 
 from dataclasses import dataclass, fields
@@ -230,6 +236,7 @@ def ros_parameter_names() -> Tuple[Tuple[str, ...], Tuple[str, ...]]:
     """Return (names, prefixes) of ROS's own parameters of an rclpy node (not kite_mpc's)."""
     from rclpy.time_source import USE_SIM_TIME_NAME
     from rclpy.type_description_service import START_TYPE_DESCRIPTION_SERVICE_PARAM
+    # qos_overrides.<topic>.<entity>.<policy>: rclpy/qos_overriding_options.py
     return (USE_SIM_TIME_NAME, START_TYPE_DESCRIPTION_SERVICE_PARAM), ('qos_overrides.',)
 
 
