@@ -236,6 +236,15 @@ def test_two_nodes_given_different_values_exit_2_naming_both(tmp_path, capsys):
     assert params.load_layered(SHIPPED_FILE, f)[name] == value
 
 
+def test_nodes_may_differ_in_a_shared_name_the_core_does_not_use(tmp_path):
+    core = params.core_parameter_names()
+    name, value = changed([n for n in shared_by('guidance', 'mpc') if n not in core])
+    f = write(tmp_path, 'diag.yaml', {'/mpc': {name: value}})
+    values = params.load_layered(SHIPPED_FILE, f)
+    assert values[name] == SHIPPED[name]      # one value: the first node's (guidance)
+    assert 'kite.mass' in core and 'mpc.horizon' in core and name not in core
+
+
 def test_a_float_written_as_an_int_exits_2_as_the_node_refuses_it(tmp_path, capsys):
     name = next(n for n in only_declared_by('mpc') if params.SPEC_BY_NAME[n].kind is float
                 and float(SHIPPED[n]).is_integer())
@@ -368,6 +377,14 @@ def test_every_dump_reads_back_into_the_evaluation_with_the_same_values(running)
                                      namespace=NAMESPACE)
         assert {n: values[n] for n in params.declared_by(node)} == \
             {n: v for n, v in dumped.items() if not params.is_ros_parameter(n)}, node
+    # each dump alone: what its node flies (names another node shares and the core does
+    # not use, such as diagnostics.period, hold the first node's value)
+    core = params.core_parameter_names()
+    for node in params.EVALUATED_NODES:
+        _, dumped = dumped_values(dumps[node])
+        values = params.load_layered(SHIPPED_FILE, dumps[node], namespace=NAMESPACE)
+        own = [n for n in params.declared_by(node) if n in core or n in only_declared_by(node)]
+        assert own and {n: values[n] for n in own} == {n: dumped[n] for n in own}, node
     # the dumps alone (every node's, as ros2 param dump wrote them)
     alone = params.load_layered(SHIPPED_FILE, *dumps.values(), namespace=NAMESPACE)
     for node in params.EVALUATED_NODES:

@@ -319,14 +319,17 @@ def read_parameter_files(paths: Sequence[str], namespace: str = '',
     Return the values the kite_mpc ``nodes`` get from ``paths`` (as --params-file, in order).
 
     Each node takes what applies to it (:func:`node_overrides`, node sections over
-    ``/**``) and keeps the names it declares; the result holds each name once, so a
-    name that two of these nodes declare must reach both with one value (the evaluation
-    runs one kite, one path, one L0). Raises ParameterError / ParameterFileError for a
-    name no kite_mpc node declares (with the closest known name), a section for no
-    kite_mpc node, a wrong type, a value out of range, two nodes given different values.
+    ``/**``) and keeps the names it declares; the result holds each name once (the first
+    of ``nodes`` that declares it), so a name that two of these nodes declare and the
+    core is built from (:func:`core_parameter_names`: kite, path, L0, ...) must reach
+    both with one value: the evaluation runs one kite on one path. Raises ParameterError
+    / ParameterFileError for a name no kite_mpc node declares (with the closest known
+    name), a section for no kite_mpc node, a wrong type, a value out of range, two nodes
+    given different values of a core parameter.
     """
     check_sections(paths, namespace)
     table = merged_sections(paths)
+    core = core_parameter_names()
     values: Dict[str, object] = {}
     origin: Dict[str, tuple] = {}
     for node in nodes:
@@ -335,13 +338,14 @@ def read_parameter_files(paths: Sequence[str], namespace: str = '',
                                                     table).items():
             if name not in declared:
                 continue
-            if name in values and values[name] != value:
+            if name in values and values[name] != value and name in core:
                 first, where = origin[name]
                 raise ParameterError(
                     name, f'the {first} node gets {values[name]!r} ({where}), the {node} '
-                          f'node {value!r} ({source}): the evaluation stands in for both '
-                          'with one value; set it alike for every node (in /** or in each '
-                          "node's section, e.g. pass the dumps of all the nodes)")
+                          f'node {value!r} ({source}): the evaluation and the benchmarks '
+                          'stand in for both with one value; set it alike for every node '
+                          "(in /** or in each node's section, e.g. pass the dumps of all "
+                          'the nodes)')
             values.setdefault(name, value)
             origin.setdefault(name, (node, source))
     check_values(values)
@@ -409,11 +413,45 @@ RENAMES = {
     'MpcParams': {'guidance_saturation': 'guidance.saturation'},
 }
 
+#: the core dataclasses the builders below fill: class -> (module, parameter group).
+CORE = {
+    'KiteParams': ('kite_mpc.local_model', 'kite.'),
+    'PathParams': ('kite_mpc.path', 'path.'),
+    'GuidanceParams': ('kite_mpc.guidance', 'guidance.'),
+    'EstimatorParams': ('kite_mpc.estimator', 'estimator.'),
+    'PlantParams': ('kite_mpc.plant', 'plant.'),
+    'MpcParams': ('kite_mpc.mpc', 'mpc.'),
+}
+
+
+def core_class(name: str):
+    """Return the core dataclass ``name`` (a key of CORE); imported on first use."""
+    import importlib
+    return getattr(importlib.import_module(CORE[name][0]), name)
+
+
+def _build_core(name: str, values: Mapping[str, object]):
+    """Construct the core dataclass ``name`` from its parameters."""
+    return _build(core_class(name), values, CORE[name][1], RENAMES.get(name))
+
+
+def core_parameter_names() -> frozenset:
+    """Return the parameters the core dataclasses are built from (what the evaluation flies)."""
+    names = set()
+    for name, (_, prefix) in CORE.items():
+        try:
+            klass = core_class(name)
+        except ImportError:  # kite_mpc.mpc without CasADi: the evaluation has no MPC
+            continue
+        rename = RENAMES.get(name, {})
+        names.update(rename.get(f.name, prefix + f.name) for f in fields(klass)
+                     if f.name not in NOT_PARAMETERS.get(name, {}))
+    return frozenset(names)
+
 
 def kite_params(values):
     """Return the core KiteParams from the kite.* parameters."""
-    from kite_mpc.local_model import KiteParams
-    return _build(KiteParams, values, 'kite.')
+    return _build_core('KiteParams', values)
 
 
 def resolve_data_file(name: str) -> str:
@@ -429,35 +467,30 @@ def resolve_data_file(name: str) -> str:
 
 def path_params(values):
     """Return the core PathParams from the path.* parameters."""
-    from kite_mpc.path import PathParams
     values = dict(values)
     if values.get('path.csv_file'):
         values['path.csv_file'] = resolve_data_file(values['path.csv_file'])
-    return _build(PathParams, values, 'path.')
+    return _build_core('PathParams', values)
 
 
 def guidance_params(values):
     """Return the core GuidanceParams from the guidance.* parameters."""
-    from kite_mpc.guidance import GuidanceParams
-    return _build(GuidanceParams, values, 'guidance.')
+    return _build_core('GuidanceParams', values)
 
 
 def estimator_params(values):
     """Return the core EstimatorParams from the estimator.* parameters."""
-    from kite_mpc.estimator import EstimatorParams
-    return _build(EstimatorParams, values, 'estimator.')
+    return _build_core('EstimatorParams', values)
 
 
 def plant_params(values):
     """Return the core PlantParams from the plant.* parameters and kite.tether_length."""
-    from kite_mpc.plant import PlantParams
-    return _build(PlantParams, values, 'plant.', RENAMES['PlantParams'])
+    return _build_core('PlantParams', values)
 
 
 def mpc_params(values):
     """Return the core MpcParams from the mpc.* parameters and guidance.saturation."""
-    from kite_mpc.mpc import MpcParams
-    return _build(MpcParams, values, 'mpc.', RENAMES['MpcParams'])
+    return _build_core('MpcParams', values)
 
 
 @dataclass(frozen=True)
