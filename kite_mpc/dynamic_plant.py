@@ -305,7 +305,7 @@ class DynamicPlant:
 
     @property
     def state(self):
-        """Return (phi, beta, heading, roll) like KitePlant.state (shape (4,) or (N, 4))."""
+        """Return the state as KitePlant has it: phi, beta, heading, roll, shape (4,) or (N, 4)."""
         phi, beta, ve, vn, psi = self._x
         return np.stack(np.broadcast_arrays(phi, beta, np.arctan2(ve, vn), psi), axis=-1)
 

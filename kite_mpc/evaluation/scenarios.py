@@ -22,8 +22,9 @@ the ``*_dynamic`` scenarios) starts at a chosen offset from the path; at every t
 controller decides a roll command, and ``plant.advance(roll, delta)`` integrates the
 plant to the next tick (the command is held, as the ROS nodes do). A plant that fails
 (:class:`kite_mpc.plant.PlantFailure`: ground hit, non-finite state) ends the run; the
-trajectory so far is kept and ``meta['failure']`` says why (None otherwise). The MPC gets the tick budget and its wall-clock solve
-time is judged against it, exactly as in the ``mpc`` node.
+trajectory so far is kept and ``meta['failure']`` says why (None otherwise). The MPC
+gets the tick budget and its wall-clock solve time is judged against it, exactly as in
+the ``mpc`` node.
 
 The system configuration (:class:`Setup`) is read from the package's
 ``config/kite_mpc.yaml`` -- the defaults the nodes run with -- so the evaluation
