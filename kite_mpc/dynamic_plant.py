@@ -65,10 +65,12 @@ Equations (one per line, numbered as in the code):
          F_D = 1/2 rho (A C_D + C_D,t d_t r / 4) |v_a| v_a
 
 (D6) gravity of the kite and of half the tether (the usual lumping: Fagiano et al. 2010,
-     Fechner 2015 KPS3 with one segment), ``m_t = rho_t pi d_t^2 / 4 r``,
-     ``m = m_k + m_t / 2`` (also the inertia)::
+     Fechner 2015 KPS3 with one segment), ``m_t = rho_t pi d_t^2 / 4 r``; the inertia
+     of the kite and a third of the tether. Both are what a straight rigid tether
+     turning about the ground station gives: its potential energy m_t g h / 2 and its
+     kinetic energy (m_t / 3) v^2 / 2 (a rod about its end), so energy is conserved::
 
-         F_G = -m g z_hat = -m g (0, cb, sb)
+         m_g = m_k + m_t / 2,   m_i = m_k + m_t / 3,   F_G = -m_g g (0, cb, sb)
 
 (D7) motion on the sphere (Lagrange's equations of a point mass at fixed radius, in the
      components of the tangential velocity; Fagiano et al. 2010 eq. 1 with
@@ -76,17 +78,17 @@ Equations (one per line, numbered as in the code):
 
          phi_dot  = v_e / (r cb)
          beta_dot = v_n / r
-         v_e_dot  = F_e / m + tan(beta) v_e v_n / r
-         v_n_dot  = F_n / m - tan(beta) v_e^2 / r
+         v_e_dot  = F_e / m_i + tan(beta) v_e v_n / r
+         v_n_dot  = F_n / m_i - tan(beta) v_e^2 / r
 
      With F = 0 this is the great circle of :func:`kite_mpc.plant.kinematics`
      (chi_dot = (v / r) tan(beta) sin(chi)); a lateral force F_y turns the velocity at
-     F_y / (m v): the package's model (turn radius m / (1/2 rho A C_L sin psi) when the
+     F_y / (m_i v): the package's model (turn radius m / (1/2 rho A C_L sin psi) when the
      lift is the only force) is the limit of no drag, no gravity and no wind.
 (D8) the tether is the constraint: its tension T (pulling the kite towards the ground
      station) is what keeps the kite on the sphere, the radial force balance::
 
-         T = F_r + m (v_e^2 + v_n^2) / r        (F_r: outward part of F_L + F_D + F_G)
+         T = F_r + m_i (v_e^2 + v_n^2) / r      (F_r: outward part of F_L + F_D + F_G)
 
      T < 0 would need a pushing tether: ``slack`` is flagged (the simulation keeps the
      constraint, so what follows a slack tether is not physical).
@@ -167,7 +169,8 @@ class DynamicPlant:
         p = params
         r = p.tether_length
         self.tether_mass = p.tether_density * math.pi * 0.25 * p.tether_diameter ** 2 * r
-        self.mass = kite.mass + 0.5 * self.tether_mass                          # (D6)
+        self.mass = kite.mass + self.tether_mass / 3.0                          # (D6) m_i
+        self.weight_mass = kite.mass + 0.5 * self.tether_mass                   # (D6) m_g
         half_rho = 0.5 * kite.air_density
         self._k_lift = half_rho * kite.wing_area * kite.lift_coefficient        # (D4)
         self._drag_area = (kite.wing_area * p.drag_coefficient
@@ -220,7 +223,7 @@ class DynamicPlant:
         lift = self._k_lift * va                                                 # (D4)
         c, s = ops.cos(psi) * lift / a_t, ops.sin(psi) * lift * va / a_t
         drag = self._k_drag * va                                                 # (D5)
-        mg = self.mass * self.params.gravity                                     # (D6)
+        mg = self.weight_mass * self.params.gravity                              # (D6)
         f_e = -c * a_r * a_e - s * a_n + drag * a_e
         f_n = -c * a_r * a_n + s * a_e + drag * a_n - mg * cb
         f_r = c * a_t * a_t + drag * a_r - mg * sb

@@ -138,16 +138,20 @@ def test_positive_roll_turns_right():
 
 
 def test_energy_on_the_sphere_without_lift_and_wind_is_conserved_and_the_tether_goes_slack():
-    # no aerodynamic force: a bead on the sphere under gravity (kite + half the tether)
+    # no aerodynamic force: a bead on the sphere under gravity, with a straight rigid
+    # tether turning about the ground station (weight: half of it, inertia: a third)
     kite = replace(KITE, lift_coefficient=0.0)
     plant = _plant(kite, wind_speed=0.0, drag_coefficient=0.0, gravity=9.81,
                    tether_diameter=0.01, tether_density=724.0)
-    assert plant.mass == pytest.approx(KITE.mass + 0.5 * 724.0 * math.pi * 0.25e-4 * R)
+    m_t = 724.0 * math.pi * 0.25e-4 * R
+    assert plant.mass == pytest.approx(KITE.mass + m_t / 3.0)
+    assert plant.weight_mass == pytest.approx(KITE.mass + m_t / 2.0)
     plant.reset(phi=0.3, beta=math.radians(50.0), heading=1.0, roll=0.0, speed=15.0)
 
     def energy():
         m = plant.true_state()
-        return 0.5 * m.speed ** 2 + 9.81 * R * math.sin(m.beta), m
+        return (0.5 * plant.mass * m.speed ** 2
+                + plant.weight_mass * 9.81 * R * math.sin(m.beta)), m
     e0, _ = energy()
     slack = []
     for _ in range(40):
@@ -155,9 +159,9 @@ def test_energy_on_the_sphere_without_lift_and_wind_is_conserved_and_the_tether_
         e, m = energy()
         assert e == pytest.approx(e0, rel=1e-7)
         slack.append(m.slack)
-        # T = m v^2 / r - m g sin(beta): negative (a pushing tether) while v^2 < g r sin(beta)
-        assert m.tension == pytest.approx(plant.mass * (m.speed ** 2 / R
-                                                        - 9.81 * math.sin(m.beta)), rel=1e-9)
+        # T = m_i v^2 / r - m_g g sin(beta): negative (a pushing tether) at these speeds
+        assert m.tension == pytest.approx(plant.mass * m.speed ** 2 / R - plant.weight_mass
+                                          * 9.81 * math.sin(m.beta), rel=1e-9)
     assert all(slack) and plant.slack_seen
     with pytest.raises(PlantFailure) as failure:               # it falls to the ground
         plant.advance(0.0, 30.0)
@@ -296,9 +300,46 @@ def test_the_shipped_kite_speed_varies_strongly_around_the_eight_under_the_guida
 
 def test_a_crashing_kite_ends_the_evaluation_run_with_the_reason():
     setup = sc.load_setup()
-    setup = replace(setup, dynamic=replace(setup.dynamic, wind_speed=1.0))  # no lift: falls
+    setup = replace(setup, dynamic=replace(setup.dynamic, wind_speed=0.1))  # no lift: falls
     scenario = replace(sc.scenarios_by_name(['eight_dynamic'])[0], duration=30.0)
     tr = sc.simulate(setup, scenario, ctl.make_controller(
         'guidance', setup.kite, setup.lookahead, setup.sample_period, setup.budget), seed=1)
     assert tr.meta['failure'].startswith('ground')
     assert tr.time[-1] < 29.0 and np.all(np.isfinite(tr.phi_true))
+
+
+@pytest.mark.integration
+def test_plant_node_stops_on_a_crash_with_one_error_and_publishes_nothing_more(ros):
+    import time
+    from ros_processes import diag_level, Probe, RosProcess
+    namespace = '/it_dynamic_crash'
+    probe = Probe(namespace)
+    # no wind, low: the kite falls to the ground within about 3 s of simulated time
+    process = RosProcess('plant', namespace, {
+        'plant.fidelity': 'dynamic', 'plant.wind_speed': 0.1, 'plant.initial_elevation': 0.1,
+        'plant.wait_for_command': False})
+    try:
+        status = probe.wait_for(lambda: (lambda s: s if s is not None and diag_level(s) == 2
+                                         else None)(probe.last_status('plant')), 40.0)
+        assert status is not None, process.output()[-3000:]
+        assert 'ground' in status.message
+        with probe.lock:
+            count = len(probe.states)
+        time.sleep(1.5)
+        with probe.lock:
+            assert len(probe.states) == count              # nothing new after the crash
+        assert count > 10 and process.alive()
+        errors = [line for line in process.output().splitlines() if '[ERROR]' in line]
+        assert len(errors) == 1 and 'ground' in errors[0], errors
+    finally:
+        process.stop()
+        probe.close()
+
+
+@pytest.mark.integration
+def test_a_bad_dynamic_plant_parameter_stops_the_node_naming_it(ros):
+    from ros_processes import run_to_exit
+    code, output = run_to_exit('plant', {'plant.fidelity': 'dynamic',
+                                         'plant.actuator_rate_limit': 0.0},
+                               timeout=60.0, namespace='/it_dynamic_bad')
+    assert code == 2 and 'plant.actuator_rate_limit' in output, output
