@@ -300,7 +300,8 @@ def test_the_shipped_kite_speed_varies_strongly_around_the_eight_under_the_guida
 
 def test_a_crashing_kite_ends_the_evaluation_run_with_the_reason():
     setup = sc.load_setup()
-    setup = replace(setup, dynamic=replace(setup.dynamic, wind_speed=0.1))  # no lift: falls
+    # no wind, 3 g: no lift to speak of, it falls
+    setup = replace(setup, dynamic=replace(setup.dynamic, wind_speed=0.1, gravity=30.0))
     scenario = replace(sc.scenarios_by_name(['eight_dynamic'])[0], duration=30.0)
     tr = sc.simulate(setup, scenario, ctl.make_controller(
         'guidance', setup.kite, setup.lookahead, setup.sample_period, setup.budget), seed=1)
