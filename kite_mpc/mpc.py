@@ -199,6 +199,12 @@ class MpcResult:
     #                                 (None: no prediction was made)
 
 
+def _await(job, spin):
+    """Wait for a solve without a deadline (budget None: the iteration cap ends it)."""
+    while not job.wait(1.0, spin):
+        pass
+
+
 def _interval_speeds(par, intervals):
     """Return the (N,) speeds [m/s] of the shooting intervals in the NLP parameters ``par``."""
     return float(par[0]) * np.asarray(par[OFFSET_INDEX + 1 + intervals:], dtype=float)
@@ -300,6 +306,10 @@ class MpcController:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
+        ``budget`` None: no deadline (the deterministic mode of the evaluation): the step
+        waits for the solver, which stops at ``max_iterations``, so the same inputs give
+        the same commands on any machine and load; the wall clock never decides.
+
         ``curvature`` [1/m]: the path's geodesic curvature at Q (> 0 turning left), held
         over the horizon, or N values, one per shooting interval (a profile along the
         predicted arc length); 0 is the paper's straight path.  ``guidance_accel``
@@ -377,13 +387,15 @@ class MpcController:
             k = self._step_index
             epoch = self._epoch
         kite, L0 = self.kite, self.lookahead
-        d, eta2, speed, lift, budget = (float(x) for x in (d, eta2, speed, lift, budget))
+        untimed = budget is None    # deterministic mode (step): no deadline, see _await
+        d, eta2, speed, lift = (float(x) for x in (d, eta2, speed, lift))
+        budget = math.inf if untimed else float(budget)
         if guidance_accel is not None:
             guidance_accel = float(guidance_accel)
         if (not all(map(math.isfinite, (d, eta2, speed, lift))) or speed <= 0.0
                 or lift <= 0.0 or not math.isfinite(guidance_accel or 0.0)):
             return self._unusable(t0)
-        budget = budget if math.isfinite(budget) else 0.0
+        budget = budget if untimed or math.isfinite(budget) else 0.0
         x0 = np.array([d, wrap_angle(eta2)])
         kappa, max_kappa = self._curvatures(curvature)
         ratio = self._speed_ratios(speed_ahead, speed)
@@ -450,7 +462,9 @@ class MpcController:
         job = self._submit(OcpRequest(x0, par, *guess), k, epoch)
         if baseline is None:    # the u = 0 rollout, computed while the worker solves
             baseline = evaluate(x0, self._zeros, par)
-        if not job.wait(deadline - time.perf_counter(), self.params.spin_wait):
+        if untimed:
+            _await(job, self.params.spin_wait)
+        elif not job.wait(deadline - time.perf_counter(), self.params.spin_wait):
             return fallback(FallbackReason.LATE)
         if job.end_time > deadline:     # done by now, but after the deadline (a stalled
             return fallback(FallbackReason.LATE)   # caller): harvested by the next step

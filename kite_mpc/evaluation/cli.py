@@ -18,7 +18,12 @@
     evaluate --out results/ [--quick] [--scenarios ...] [--controllers ...] [--seed N]
              [--l0-sweep L0 ...] [--seeds N] [--settle S]
 
-writes into ``--out``:
+and, on Dask (:mod:`kite_mpc.evaluation.campaign`, docs/campaigns.md)::
+
+    evaluate campaign [CAMPAIGN.yaml] --out OUT [--scheduler tcp://HOST:PORT] [--workers N]
+    evaluate report OUT
+
+The flat form writes into ``--out``:
 
 * ``results.md`` / ``results.csv``: one row per (scenario, controller) with the metrics
   of :mod:`kite_mpc.evaluation.metrics`;
@@ -121,6 +126,10 @@ def build_parser():
 
 def main(argv=None):
     """Run ``evaluate`` (console script); return the exit code."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    if words and words[0] in ('campaign', 'report'):    # subcommands: campaign.py
+        from kite_mpc.evaluation import campaign
+        return campaign.main(words)
     args = build_parser().parse_args(argv)
     argv_text = 'evaluate ' + ' '.join(sys.argv[1:] if argv is None else argv)
     try:

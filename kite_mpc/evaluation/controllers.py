@@ -103,6 +103,20 @@ class GuidanceController:
         return Decision(roll=float(obs.k_gl), law='guidance', reason=reason)
 
 
+#: how the MPC's budget is judged: 'wall_clock' (the tick's deadline, as the mpc node:
+#: results depend on the machine and its load) or 'deterministic' (no deadline; the
+#: solver's iteration cap mpc.max_iterations alone ends a solve: the same commands on
+#: any machine, the default of campaigns)
+BUDGET_MODES = ('wall_clock', 'deterministic')
+
+
+def tick_budget(mode, budget):
+    """Return the budget [s] an adapter passes per step in ``mode``: None if deterministic."""
+    if mode not in BUDGET_MODES:
+        raise ValueError(f'unknown budget mode {mode!r}; choose from {", ".join(BUDGET_MODES)}')
+    return None if mode == 'deterministic' else float(budget)
+
+
 #: how the MPC adapter gives the path's curvature to the OCP
 CURVATURE_MODELS = ('point', 'profile', 'straight')
 
@@ -127,13 +141,18 @@ class MpcAdapter:
 
     def __init__(self, name, mpc_params, kite, lookahead, sample_period, budget,
                  curvature_model='point'):
-        """Build the MPC (``mpc_params`` a MpcParams, ``budget`` [s] per step)."""
+        """
+        Build the MPC (``mpc_params`` a MpcParams, ``budget`` [s] per step).
+
+        ``budget`` None is the deterministic budget mode (:data:`BUDGET_MODES`): no
+        deadline, the solver capped at ``mpc.max_iterations`` decides alone.
+        """
         from kite_mpc.mpc import MpcController  # casadi is imported only when needed
         if curvature_model not in CURVATURE_MODELS:
             raise ValueError(f'curvature_model must be one of {CURVATURE_MODELS}')
         self.name = name
         self.params = mpc_params
-        self.budget = float(budget)
+        self.budget = None if budget is None else float(budget)
         self.curvature_model = curvature_model
         self._mpc = MpcController(mpc_params, kite, lookahead, sample_period)
         n = self._mpc.intervals
@@ -306,7 +325,8 @@ def make_controller(name, kite, lookahead, sample_period, budget, mpc_params=Non
 
     ``mpc_params`` (MpcParams, default: its defaults) is used with the cost of
     :data:`MPC_COSTS` ('lyapunov' for 'mpc', 'quadratic' for 'mpc_quadratic',
-    'strict_lyapunov' for 'mpc_strict'); ``fixed_l1`` [m] defaults to L0.
+    'strict_lyapunov' for 'mpc_strict'); ``fixed_l1`` [m] defaults to L0; ``budget`` [s]
+    per tick, None: no deadline (:func:`tick_budget`).
     """
     if name == 'guidance':
         return GuidanceController()

@@ -20,16 +20,20 @@ and draws a :class:`Progress` bar on stderr.
 """
 
 from concurrent.futures import as_completed, ProcessPoolExecutor
+import hashlib
 import math
 import multiprocessing
 import sys
+import tempfile
 import time
 
 import numpy as np
+import yaml
 
 from kite_mpc.evaluation import controllers as ctl
 from kite_mpc.evaluation import metrics as mt
 from kite_mpc.evaluation import scenarios as sc
+from kite_mpc.evaluation.store import dumps
 
 # --------------------------------------------------------------------------- progress
 
@@ -111,6 +115,63 @@ def _run_doa_cells(scenario, name, seed, cells):
         out.append((i, j, t_c, tr.step_time[np.isfinite(tr.step_time)],
                     None if math.isfinite(t_c) else tr))
     return out
+
+
+# --------------------------------------------------------------------------- campaigns
+
+#: campaign workers: resolved-values digest -> (Setup, {(controller, mode): adapter}), the
+#: most recent last; a run of another kite, path or L0 builds its own, the oldest goes
+_CAMPAIGN_CACHE = {}
+#: setups (with their controllers) a campaign worker keeps
+CAMPAIGN_CACHE_SIZE = 4
+
+
+def setup_from_values(values):
+    """
+    Return the Setup of the resolved parameter values ``values`` ({dotted name: value}).
+
+    Through the evaluation's own loader (scenarios.load_setup): the values are written as a
+    parameter file (``/**: ros__parameters``) in a private temporary folder and layered
+    over the shipped YAML, exactly as ``evaluate --config`` reads one; every value given
+    replaces the shipped one.
+    """
+    nested = {}
+    for name, value in values.items():
+        node = nested
+        *groups, leaf = name.split('.')
+        for g in groups:
+            node = node.setdefault(g, {})
+        node[leaf] = value
+    with tempfile.TemporaryDirectory(prefix='kite_mpc_case_') as folder:
+        path = f'{folder}/case.yaml'
+        with open(path, 'w') as handle:
+            yaml.safe_dump({'/**': {'ros__parameters': nested}}, handle)
+        return sc.load_setup(path)
+
+
+def campaign_controller(values, name, mode):
+    """
+    Return (Setup, adapter, build time [s]) of a campaign run, built once per process.
+
+    Cached by the digest of ``values`` (the resolved parameters, L0 included): the MPC's
+    solver is built (its compiled code loaded) once per kite, path and L0 and reused by
+    every seed and scenario. ``mode``: controllers.BUDGET_MODES.
+    """
+    key = hashlib.sha256(dumps(values).encode()).hexdigest()
+    start = time.perf_counter()
+    entry = _CAMPAIGN_CACHE.pop(key, None)
+    if entry is None:
+        entry = (setup_from_values(values), {})
+        while len(_CAMPAIGN_CACHE) >= CAMPAIGN_CACHE_SIZE:   # the oldest goes
+            for c in _CAMPAIGN_CACHE.pop(next(iter(_CAMPAIGN_CACHE)))[1].values():
+                c.close()
+    _CAMPAIGN_CACHE[key] = entry       # the most recent last
+    setup, built = entry
+    if (name, mode) not in built:
+        built[(name, mode)] = ctl.make_controller(
+            name, setup.kite, setup.lookahead, setup.sample_period,
+            ctl.tick_budget(mode, setup.budget), setup.mpc, setup.fixed_l1)
+    return setup, built[(name, mode)], time.perf_counter() - start
 
 
 class _Inline:
