@@ -41,6 +41,7 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/config/paths', glob('config/paths/*.csv')),
+        ('share/' + PACKAGE + '/config/campaigns', glob('config/campaigns/*.yaml')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],

@@ -542,20 +542,20 @@ class Interrupted(Exception):
     """The campaign was stopped (SIGINT): what finished is in the store."""
 
 
-def connect(scheduler=None, workers=None):
+def connect(scheduler=None, workers=None, timeout=CONNECT_TIMEOUT):
     """
     Return (client, cluster or None): a running scheduler's, else a LocalCluster's.
 
     ``scheduler`` None: ``DASK_SCHEDULER_ADDRESS`` if set, else a LocalCluster of
     ``workers`` processes (default min(2, CPUs)), one thread each. Raises CampaignError
-    if the scheduler cannot be reached within :data:`CONNECT_TIMEOUT`.
+    if the scheduler cannot be reached within ``timeout`` [s].
     """
     import logging
     from distributed import Client, LocalCluster
     address = scheduler or os.environ.get('DASK_SCHEDULER_ADDRESS') or None
     if address:
         try:
-            client = Client(address, timeout=f'{CONNECT_TIMEOUT}s')
+            client = Client(address, timeout=f'{float(timeout)}s')
         except (OSError, TimeoutError, ValueError) as err:
             raise CampaignError(f'cannot reach the Dask scheduler {address}: '
                                 f'{type(err).__name__}: {err}') from None
@@ -589,7 +589,7 @@ def check_plan_file(out, plan):
 
 
 def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry_errors=False,
-                 progress=True, stream=None):
+                 progress=True, stream=None, connect_timeout=CONNECT_TIMEOUT):
     """
     Run what the store in ``out`` does not hold yet; return a summary dict.
 
@@ -603,7 +603,7 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     store = Store(out)
     done = {k: r for k, r in store.load().items()
             if r.get('status') == 'ok' or (r.get('status') == 'error' and not retry_errors)}
-    client, cluster = connect(scheduler, workers)     # may raise: nothing written yet
+    client, cluster = connect(scheduler, workers, connect_timeout)   # nothing written yet
     start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -761,6 +761,8 @@ def campaign_parser():
     p.add_argument('--retry-errors', action='store_true',
                    help='run again the runs the store holds as errors')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.add_argument('--connect-timeout', type=float, default=CONNECT_TIMEOUT,
+                   help='[s] to reach --scheduler before giving up (default %(default)s)')
     g = p.add_argument_group('overrides of the YAML (or the whole description without one)')
     g.add_argument('--config', default=None, help='base parameter file (over the shipped YAML)')
     g.add_argument('--scenarios', nargs='+', metavar='NAME', default=None)
@@ -831,12 +833,16 @@ def main_campaign(argv):
               f'{len(plan.scenarios)} scenario(s) x {len(plan.campaign.seeds)} seed(s), '
               f'{plan.total} runs, budget mode {plan.campaign.mode}', file=sys.stderr)
         summary = run_campaign(plan, args.out, args.scheduler, args.workers, args.save_runs,
-                               args.retry_errors, progress=not args.no_progress)
+                               args.retry_errors, progress=not args.no_progress,
+                               connect_timeout=args.connect_timeout)
     except CampaignError as err:
         print(f'evaluate campaign: {err}', file=sys.stderr)
         return 2
     except Interrupted as err:
         print(f'evaluate campaign: {err}', file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:     # before the first run was submitted
+        print('evaluate campaign: interrupted before any run', file=sys.stderr)
         return 130
     where = 'LocalCluster' if summary['local'] else 'scheduler'
     print(f"campaign: {summary['total']} runs; {summary['skipped']} already in the store "
