@@ -84,7 +84,7 @@ def tiny(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def reference(tiny):
-    """The campaign on a LocalCluster of two processes: (out folder, metrics by key)."""
+    """Run the campaign on a LocalCluster of two processes: (out folder, metrics by key)."""
     out = tiny / 'local'
     r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 2, '--no-progress'],
                   tiny)
@@ -98,7 +98,7 @@ def reference(tiny):
 
 @pytest.fixture(scope='module')
 def cluster(tiny):
-    """A real `dask scheduler` and two `dask worker` processes (no nanny) on 127.0.0.1."""
+    """Start a real `dask scheduler` and two `dask worker` processes (no nanny) on 127.0.0.1."""
     port = _free_port()
     address = f'tcp://127.0.0.1:{port}'
     procs = [subprocess.Popen([str(DASK), 'scheduler', '--host', '127.0.0.1', '--port',

@@ -860,4 +860,3 @@ def main(argv=None):
         from kite_mpc.evaluation import report
         return report.main_report(argv[1:])
     return main_campaign(argv[1:] if argv and argv[0] == 'campaign' else argv)
-

@@ -46,6 +46,8 @@ RATIOS = (('steady_rms_d', 'steady_d_ratio'), ('steady_rms_roll_rate', 'steady_r
 #: issue 23 item 4's targets: (column, comparison, bound)
 TARGETS = (('steady_d_ratio', '<=', 0.8), ('steady_d_ratio', '>', 1.05),
            ('steady_roll_rate_ratio', '<=', 1.2))
+#: the columns of a distribution (:func:`distribution`) in the tables
+QUANTILES = ('min', 'p10', 'median', 'p90', 'max')
 #: cases shown in the worst-cases table
 WORST = 5
 
@@ -171,8 +173,7 @@ def summary_markdown(plan, rows, cases):
             shares = [_fmt(_share(x, op, b) * 100, '{:.0f} %') if tcol == col else ''
                       for tcol, op, b in TARGETS]
             lines.append(f"| {n} | {col.replace('_', ' ')} | {dist['n']} | "
-                         + ' | '.join(_fmt(dist[k]) for k in ('min', 'p10', 'median', 'p90',
-                                                                'max'))
+                         + ' | '.join(_fmt(dist[k]) for k in QUANTILES)
                          + ' | ' + ' | '.join(shares) + ' |')
     lines.append('')
     lines += ['## Worst cases (largest steady d ratio)\n',
