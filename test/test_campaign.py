@@ -198,6 +198,50 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     assert len(_rows(out)) == RUNS
 
 
+def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(tiny, cluster):
+    # a path of 69 deg height around a low centre leaves the kite's domain in some cases
+    address, _, _ = cluster
+    (tiny / 'errors.yaml').write_text(
+        'scenarios: [eight_paper]\ncontrollers: [guidance, mpc_strict]\nduration: 2.0\n'
+        'mode: wall_clock\ncases: 4\nseed: 1\nset: {path.height: 1.2}\n'
+        'parameters: {path.center_elevation: [0.05, 1.2]}\n')
+    out = tiny / 'errors'
+    r = _evaluate(['campaign', 'errors.yaml', '--out', out, '--scheduler', address,
+                   '--no-progress'], tiny)
+    assert r.returncode == 0, r.stderr
+    rows = _rows(out)
+    assert len(rows) == 8
+    bad = [x for x in rows if x['status'] == 'error']
+    good = [x for x in rows if x['status'] == 'ok']
+    assert bad and good
+    assert all('path leaves the kite domain' in x['error'] for x in bad)
+    # the wall-clock mode says so in every row and in the report
+    assert {x['mode'] for x in rows} == {'wall_clock'}
+    assert all(x['timing']['budget'] > 0.0 for x in good)
+    assert 'budget mode wall_clock' in (out / 'report.md').read_text()
+    assert 'path leaves the kite domain' in (out / 'report.md').read_text()
+
+
+def test_without_a_deadline_the_solver_alone_decides():
+    from kite_mpc.evaluation import controllers as ctl
+    from kite_mpc.evaluation import scenarios as sc
+    setup = sc.load_setup()
+    scenario = sc.scenarios_by_name(['eight_paper'], duration=1.5)[0]
+
+    def fly(mode, budget):
+        c = ctl.make_controller('mpc_strict', setup.kite, setup.lookahead, setup.sample_period,
+                                ctl.tick_budget(mode, budget), setup.mpc)
+        try:
+            return sc.simulate(setup, scenario, c, 1)
+        finally:
+            c.close()
+    starved = fly('wall_clock', 1e-6)          # a deadline no solve can meet: all late
+    assert set(starved.reason) == {'late'}
+    a, b = fly('deterministic', 1e-6), fly('deterministic', 0.03)
+    assert 'late' not in set(a.reason) and list(a.law).count('mpc') > 0
+    assert a.roll_cmd.tobytes() == b.roll_cmd.tobytes()     # the budget plays no part
+
+
 @pytest.mark.parametrize('change, named', [
     ('scenarios: [eight_nowhere]', 'eight_nowhere'),
     ('controllers: [guidance, mpc_turbo]', 'mpc_turbo'),
