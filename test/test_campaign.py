@@ -15,7 +15,7 @@
 """
 Campaigns on Dask (issue 24), with real processes: a scheduler and two workers started here.
 
-One tiny campaign (paper plant, 8 s runs, 2 sampled kites, K_GL swept over two L0, the
+One tiny campaign (paper plant, 6 s runs, 2 sampled kites, K_GL swept over two L0, the
 strict MPC on top of the best): 6 runs. Its store from a LocalCluster is the reference the
 scheduler run, the run with a worker killed and the interrupted-and-resumed run must match
 metric for metric (deterministic budget mode).
@@ -45,7 +45,8 @@ scenarios: [eight_paper]
 controllers: [guidance, mpc_strict]
 l0_sweep: [6.0, 20.0]
 seeds: [1]
-duration: 8.0
+duration: 6.0
+settle: 2.0
 cases: 2
 seed: 3
 parameters:
@@ -192,8 +193,8 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     assert _metrics(out) == reference[1]
     # the report is remade from the store alone, without running anything
     (out / 'report.md').unlink()
-    rep = _evaluate(['report', out], tiny)
-    assert rep.returncode == 0, rep.stderr
+    from kite_mpc.evaluation import report
+    assert report.main_report([str(out)]) == 0
     assert 'steady d ratio' in (out / 'report.md').read_text()
     assert len(_rows(out)) == RUNS
 

@@ -508,7 +508,7 @@ def run_task(task):
     row['scenario'] = task['scenario']['name']
     row['worker'] = dict(host=socket.gethostname(), pid=os.getpid(),
                          package=os.path.dirname(os.path.abspath(kite_mpc.__file__)))
-    start = time.perf_counter()
+    start, started = time.perf_counter(), time.time()
     try:
         setup, controller, built = runner.campaign_controller(task['values'],
                                                               task['controller'], task['mode'])
@@ -532,7 +532,8 @@ def run_task(task):
         row['status'] = 'error'
         row['error'] = f'{type(exc).__name__}: {exc}\n' + traceback.format_exc(limit=8)
         row['metrics'], row['timing'] = {}, {}
-    row['timing']['task_time'] = time.perf_counter() - start
+    row['timing'].update(task_time=time.perf_counter() - start, started=started,
+                         finished=time.time())   # epoch [s]: gaps between a worker's runs
     return row
 
 
@@ -593,8 +594,8 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     """
     Run what the store in ``out`` does not hold yet; return a summary dict.
 
-    Keys: total, skipped (done before), ran, errors (this time), wall_time [s],
-    address. Raises CampaignError (bad input, unreachable scheduler: before anything
+    Keys: total, skipped (done before), ran, errors (this time), wall_time [s] from the
+    first submission to the last row stored, address, local, workers. Raises CampaignError (bad input, unreachable scheduler: before anything
     is written) or Interrupted (SIGINT; the finished runs are in the store).
     """
     from distributed import as_completed
@@ -604,6 +605,11 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     done = {k: r for k, r in store.load().items()
             if r.get('status') == 'ok' or (r.get('status') == 'error' and not retry_errors)}
     client, cluster = connect(scheduler, workers, connect_timeout)   # nothing written yet
+    try:     # every worker imports the package now, not in its first run
+        client.run(_warm_up)
+    except KeyboardInterrupt:
+        _shutdown(client, cluster, {})
+        raise
     start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -679,13 +685,24 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
         raise Interrupted(f'interrupted: {len(done)} of {plan.total} runs in the store '
                           f'({ran} this time); start it again with the same --out to '
                           f'finish') from None
+    wall = time.monotonic() - start
     bar.close()
     store.close()
     address = client.scheduler.address
+    n_workers = len(client.scheduler_info().get('workers', {}))
     _shutdown(client, cluster, futures)
-    return dict(total=plan.total, skipped=skipped, ran=ran, errors=errors,
-                wall_time=time.monotonic() - start, address=address,
-                local=cluster is not None)
+    return dict(total=plan.total, skipped=skipped, ran=ran, errors=errors, wall_time=wall,
+                address=address, local=cluster is not None, workers=n_workers)
+
+
+def _warm_up():
+    """Worker: import what a run needs (casadi, the evaluation) before the first run."""
+    from kite_mpc.evaluation import runner  # noqa: F401
+    try:
+        from kite_mpc import mpc  # noqa: F401 - casadi
+    except ImportError:
+        pass
+    return os.getpid()
 
 
 def _all_known_keys(plan, done):

@@ -65,7 +65,9 @@ def build_parser():
         prog='evaluate',
         description='Closed-loop comparison of the guidance law, the MPC (Lyapunov and '
                     'quadratic cost) and fixed-L1 guidance, headless and faster than real '
-                    'time. Writes results.md/.csv and PNG figures into --out.')
+                    'time. Writes results.md/.csv and PNG figures into --out.',
+        epilog='Campaigns on Dask (sampled cases, resumable, any number of hosts): '
+               '"evaluate campaign --help" and "evaluate report OUT" (docs/campaigns.md).')
     p.add_argument('--out', required=True, help='output folder (created)')
     p.add_argument('--quick', action='store_true',
                    help='shorter runs and a coarser domain-of-attraction grid (~1 min)')
