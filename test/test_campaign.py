@@ -132,10 +132,15 @@ def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
     address, _, _ = cluster
     out = tiny / 'remote'
     r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--scheduler', address,
-                   '--no-progress'], tiny)
+                   '--no-progress', '--save-runs'], tiny)
     assert r.returncode == 0, r.stderr
     assert f'on the scheduler {address}' in r.stdout
     assert _metrics(out) == reference[1]          # bit for bit: floats read back exactly
+    # --save-runs: the per-tick file of every run, written by the client from the row
+    from kite_mpc.evaluation import metrics as mt
+    for key, (_, m) in reference[1].items():
+        tr = mt.read_csv(out / 'runs' / f'{key}.csv')
+        assert len(tr) == m['ticks']
     import kite_mpc
     installed = str(Path(kite_mpc.__file__).resolve().parent)
     workers = {(w['pid'], w['package']) for w in (row['worker'] for row in _rows(out))}

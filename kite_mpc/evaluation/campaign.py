@@ -619,6 +619,9 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     if save_runs:
         (out / 'runs').mkdir(exist_ok=True)
     skipped = sum(1 for t in _all_known_keys(plan, done) if t in done)
+    if skipped:
+        print(f'campaign: {skipped} of {plan.total} runs already in the store {store.path}: '
+              f'skipped', file=stream)
     bar = _bar(plan.total, skipped, progress, stream)
     ran = errors = 0
     futures = {}
