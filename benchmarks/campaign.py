@@ -119,6 +119,8 @@ def main(argv=None):
                                                           'controllers)')
     p.add_argument('--duration', type=float, default=10.0, help='[s] simulated per run')
     p.add_argument('--controllers', nargs='+', default=['guidance', 'mpc_strict'])
+    p.add_argument('--scheduler', default=None,
+                   help='use this running scheduler (two workers) instead of starting one')
     p.add_argument('--out', default=None, help='keep the stores here (default: a temporary '
                                                'folder, removed)')
     args = p.parse_args(argv)
@@ -133,7 +135,7 @@ def main(argv=None):
             shutil.rmtree(root / label.replace(', ', '_').replace(' ', ''), ignore_errors=True)
             results[label] = measure(plan, root / label.replace(', ', '_').replace(' ', ''),
                                      workers)
-        address, procs = start_cluster(2, root)
+        address, procs = (args.scheduler, []) if args.scheduler else start_cluster(2, root)
         try:
             shutil.rmtree(root / 'scheduler_2workers', ignore_errors=True)
             results['scheduler, 2 workers'] = measure(plan, root / 'scheduler_2workers', 2,

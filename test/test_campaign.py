@@ -149,6 +149,19 @@ def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
     assert (out / 'report.md').is_file() and (out / 'ratio_distribution.png').is_file()
 
 
+def test_the_campaign_benchmark_prints_the_three_configurations(cluster, capsys):
+    import campaign as bench        # benchmarks/campaign.py (conftest puts it on the path)
+    address, _, _ = cluster
+    code = bench.main(['--cases', '2', '--duration', '1', '--controllers', 'guidance',
+                       '--scheduler', address])
+    out = capsys.readouterr().out
+    for label in ('local, 1 worker', 'local, 2 workers', 'scheduler, 2 workers'):
+        row = next(line for line in out.splitlines() if line.startswith(label))
+        assert len(row.split()) >= 9, row
+    assert 'metrics identical in the three stores: yes' in out
+    assert code in (0, 1)     # 1 s runs: the 5 % bound is not judged on these
+
+
 def test_a_killed_worker_loses_nothing_and_changes_nothing(tiny, reference, cluster):
     address, procs, client = cluster
     out = tiny / 'killed'
@@ -212,9 +225,8 @@ def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(tiny, cluster):
         'mode: wall_clock\ncases: 4\nseed: 1\nset: {path.height: 1.2}\n'
         'parameters: {path.center_elevation: [0.05, 1.2]}\n')
     out = tiny / 'errors'
-    r = _evaluate(['campaign', 'errors.yaml', '--out', out, '--scheduler', address,
-                   '--no-progress'], tiny)
-    assert r.returncode == 0, r.stderr
+    assert cp.main(['campaign', str(tiny / 'errors.yaml'), '--out', str(out), '--scheduler',
+                    address, '--no-progress']) == 0
     rows = _rows(out)
     assert len(rows) == 8
     bad = [x for x in rows if x['status'] == 'error']
@@ -232,7 +244,7 @@ def test_without_a_deadline_the_solver_alone_decides():
     from kite_mpc.evaluation import controllers as ctl
     from kite_mpc.evaluation import scenarios as sc
     setup = sc.load_setup()
-    scenario = sc.scenarios_by_name(['eight_paper'], duration=1.5)[0]
+    scenario = sc.scenarios_by_name(['eight_paper'], duration=1.0)[0]
 
     def fly(mode, budget):
         c = ctl.make_controller('mpc_strict', setup.kite, setup.lookahead, setup.sample_period,

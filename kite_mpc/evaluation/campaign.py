@@ -565,7 +565,7 @@ def connect(scheduler=None, workers=None, timeout=CONNECT_TIMEOUT):
     if n < 1:
         raise CampaignError('--workers must be >= 1')
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=':0', silence_logs=logging.ERROR)
     return cluster.get_client(), cluster
 
 
@@ -595,8 +595,9 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     Run what the store in ``out`` does not hold yet; return a summary dict.
 
     Keys: total, skipped (done before), ran, errors (this time), wall_time [s] from the
-    first submission to the last row stored, address, local, workers. Raises CampaignError (bad input, unreachable scheduler: before anything
-    is written) or Interrupted (SIGINT; the finished runs are in the store).
+    first submission to the last row stored, address, local, workers. Raises
+    CampaignError (bad input, unreachable scheduler: before anything is written) or
+    Interrupted (SIGINT; the finished runs are in the store).
     """
     from distributed import as_completed
     stream = sys.stderr if stream is None else stream
@@ -613,8 +614,8 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     start = time.monotonic()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / PLAN_FILE).write_text(json.dumps(dict(plan=json.loads(dumps(plan.describe()))),
-                                            indent=1, sort_keys=True) + '\n')
+    _write_atomically(out / PLAN_FILE, json.dumps(
+        dict(plan=json.loads(dumps(plan.describe()))), indent=1, sort_keys=True) + '\n')
     store.open()
     if save_runs:
         (out / 'runs').mkdir(exist_ok=True)
@@ -720,6 +721,16 @@ def _all_known_keys(plan, done):
                                            for l0, ks in sweep.items()})
                     keys += [t['key'] for t in plan.tuned_tasks(case, s, best)]
     return keys
+
+
+def _write_atomically(path, text):
+    """Write ``text`` to ``path`` through a temporary file and a rename (never half)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix='.tmp-')
+    with os.fdopen(fd, 'w') as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
 
 
 def _error_row(task, exc):

@@ -241,7 +241,8 @@ def distribution_figure(cases, filename):
         ax.set_ylabel('share of cases')
         ax.set_ylim(0.0, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc='lower right')
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc='lower right')
     fig.savefig(filename)
     return str(filename)
 
