@@ -580,10 +580,12 @@ def check_plan_file(out, plan):
         raise CampaignError(f'{path} is not a campaign description: choose another --out') \
             from None
     new = json.loads(dumps(plan.describe()))
-    if old.get('plan') != new:
-        differ = sorted(k for k in set(new['campaign']) | set(old.get('plan', {}).get(
-            'campaign', {})) if new['campaign'].get(k) != old.get('plan', {}).get(
-            'campaign', {}).get(k))
+    old = old.get('plan') or {}
+    for p in (old, new):     # where the base file lies does not matter, its values do
+        p.get('campaign', {}).pop('config', None)
+    if old != new:
+        mine, theirs = new['campaign'], old.get('campaign', {})
+        differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         what = ', '.join(differ) or 'base parameter values'
         raise CampaignError(f'{out} holds another campaign (it differs in: {what}); '
                             f'choose another --out')
