@@ -18,7 +18,12 @@
     evaluate --out results/ [--quick] [--scenarios ...] [--controllers ...] [--seed N]
              [--l0-sweep L0 ...] [--seeds N] [--settle S]
 
-writes into ``--out``:
+and, on Dask (:mod:`kite_mpc.evaluation.campaign`, docs/campaigns.md)::
+
+    evaluate campaign [CAMPAIGN.yaml] --out OUT [--scheduler tcp://HOST:PORT] [--workers N]
+    evaluate report OUT
+
+The flat form writes into ``--out``:
 
 * ``results.md`` / ``results.csv``: one row per (scenario, controller) with the metrics
   of :mod:`kite_mpc.evaluation.metrics`;
@@ -60,7 +65,9 @@ def build_parser():
         prog='evaluate',
         description='Closed-loop comparison of the guidance law, the MPC (Lyapunov and '
                     'quadratic cost) and fixed-L1 guidance, headless and faster than real '
-                    'time. Writes results.md/.csv and PNG figures into --out.')
+                    'time. Writes results.md/.csv and PNG figures into --out.',
+        epilog='Campaigns on Dask (sampled cases, resumable, any number of hosts): '
+               '"evaluate campaign --help" and "evaluate report OUT" (docs/campaigns.md).')
     p.add_argument('--out', required=True, help='output folder (created)')
     p.add_argument('--quick', action='store_true',
                    help='shorter runs and a coarser domain-of-attraction grid (~1 min)')
@@ -127,6 +134,10 @@ def build_parser():
 
 def main(argv=None):
     """Run ``evaluate`` (console script); return the exit code."""
+    words = sys.argv[1:] if argv is None else list(argv)
+    if words and words[0] in ('campaign', 'report'):    # subcommands: campaign.py
+        from kite_mpc.evaluation import campaign
+        return campaign.main(words)
     args = build_parser().parse_args(argv)
     argv_text = 'evaluate ' + ' '.join(sys.argv[1:] if argv is None else argv)
     try:
