@@ -54,8 +54,10 @@ import time
 import numpy as np
 
 from kite_mpc import local_model as lm, workers
+from kite_mpc.estimator import CommandHistory
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, OFFSET_INDEX, SOLVERS
+from kite_mpc.prediction_model import PredictionModel
 from kite_mpc.speed_profile import SPEED_MODELS
 
 
@@ -140,6 +142,13 @@ class MpcParams:
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
     terminal_weight_distance: float = 1.0  # [-] quadratic terminal cost: (d / L0)^2
     terminal_weight_heading: float = 1.0   # [-] quadratic terminal cost: (2 sin(eta2/2))^2
+    dead_time: float = 0.0             # [s] actuator dead time: x0 propagated through it with
+    #                                    the commands already sent (kite_mpc.prediction_model)
+    rate_limit: bool = False           # [-] the roll command's rate limit kite.roll_rate_max
+    #                                    in the model (held commands, a constraint on steps)
+    gravity: float = 0.0               # [m/s^2] g of gravity's turn rate (0: none; 9.80665)
+    disturbance: bool = False          # [-] the estimator's lateral acceleration bias in the
+    #                                    model (offset-free; step's accel_bias)
 
     def __post_init__(self):
         checks = [
@@ -170,6 +179,8 @@ class MpcParams:
             (self.solver_wall_time > 0.0, 'solver_wall_time must be > 0'),
             (min(self.acceptance_reserve, self.switch_interval, self.spin_wait) >= 0.0,
              'acceptance_reserve, switch_interval and spin_wait must be >= 0'),
+            (0.0 <= self.dead_time < 1.0, 'dead_time must be in [0, 1) s'),
+            (0.0 <= self.gravity <= 100.0, 'gravity must be in [0, 100] m/s^2'),
             (min(self.weight_distance, self.weight_heading, self.weight_control,
                  self.terminal_weight_distance, self.terminal_weight_heading) >= 0.0,
              'quadratic cost weights must be >= 0'),
@@ -201,7 +212,8 @@ class MpcResult:
 
 def _interval_speeds(par, intervals):
     """Return the (N,) speeds [m/s] of the shooting intervals in the NLP parameters ``par``."""
-    return float(par[0]) * np.asarray(par[OFFSET_INDEX + 1 + intervals:], dtype=float)
+    return float(par[0]) * np.asarray(par[OFFSET_INDEX + 1 + intervals:
+                                         OFFSET_INDEX + 1 + 2 * intervals], dtype=float)
 
 
 class MpcController:
@@ -222,7 +234,9 @@ class MpcController:
         self.kite = kite
         self.lookahead = float(lookahead)
         self.sample_period = float(sample_period)
-        self.ocp = KiteOcp(params)
+        #: the prediction model the OCP, the rollout and x0 share (kite_mpc.prediction_model)
+        self.model = PredictionModel.from_params(params, kite)
+        self.ocp = KiteOcp(params, self.model)
         self.intervals = self.ocp.intervals
         self._solve_fn = solve_fn
         #: accelerators asked for that could not be made ready (the portable path runs)
@@ -245,6 +259,8 @@ class MpcController:
             self._warm = None            # (controls, step_index) of the last good solve
             self._roll = None            # (actual roll [rad], step index) of the lag model
             self._sent = None            # roll [rad] of the last command this step returned
+            #: the commands returned, at the step's time (k delta): the dead time's buffer
+            self._history = CommandHistory(keep=self.model.dead_time + 4.0 * self.sample_period)
         # a job still in flight stays the worker's: steps fall back LATE until it is done
 
     @property
@@ -296,7 +312,8 @@ class MpcController:
     # -- the step ----------------------------------------------------------------------
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
-             guidance_accel=None, actual_roll=None, speed_ahead=None) -> MpcResult:
+             guidance_accel=None, actual_roll=None, speed_ahead=None, accel_bias=None,
+             gravity=None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -310,8 +327,13 @@ class MpcController:
         None: from the commands this controller sent.  ``speed_ahead`` [m/s]: the speed
         predicted for each shooting interval (N values, e.g. :mod:`kite_mpc.speed_profile`),
         the lift going with its square; None: ``speed`` held over the horizon.
+        ``accel_bias`` [m/s^2]: the estimator's lateral acceleration bias (> 0 turns right),
+        and ``gravity`` = (g_sin, g_cos) [m/s^2] of each interval
+        (``prediction_model.gravity_for_controller``): a_dist of the model, when it has it
+        (``mpc.gravity``, ``mpc.disturbance``); None: 0.
         """
         t0 = time.perf_counter()
+        self._disturbance = (accel_bias, gravity)
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
                 result = self._step(t0, d, eta2, speed, lift, budget, curvature,
@@ -319,6 +341,7 @@ class MpcController:
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
         self._sent = result.roll
+        self._history.add(self._step_index * self.sample_period, result.roll)
         return result
 
     def _actual_accel(self, k, lift, roll_g, actual_roll):
@@ -326,21 +349,41 @@ class MpcController:
         Return the actual lateral acceleration [m/s^2] at step k for the lag model.
 
         ``actual_roll`` [rad] when known (an estimate); else the commands this controller
-        sent, through the first-order lag (mpc.roll_lag) since the last step; the first
-        step assumes the roll settled on the guidance law's ``roll_g``.
+        sent, through the dead time and the first-order lag (mpc.roll_lag) since the last
+        step; the first step assumes the roll settled on the guidance law's ``roll_g``.
         """
-        kite, tau = self.kite, self.params.roll_lag
+        kite, delta = self.kite, self.sample_period
         if actual_roll is not None and math.isfinite(actual_roll):
             psi = float(actual_roll)
         elif self._roll is None:
             psi = roll_g
-        else:             # a step that set _roll has returned a command since: _sent
+        else:             # a step that set _roll has returned a command since: _history
             was, j = self._roll
-            sent = self._sent
-            psi = sent + (was - sent) * math.exp(-(k - j) * self.sample_period / tau)
+            psi = self.model.actual_roll(was, j * delta, k * delta, self._history)
         psi = min(kite.psi_max, max(-kite.psi_max, psi))
         self._roll = (psi, k)
         return lm.accel_from_roll(psi, lift, kite.mass, kite.psi_max)
+
+    def _disturbance_inputs(self):
+        """Return (accel_bias [m/s^2], gravity (2, N) or None) of this step, non-finite: 0."""
+        bias, gravity = getattr(self, '_disturbance', (None, None))
+        bias = float(bias) if bias is not None and math.isfinite(float(bias)) else 0.0
+        if gravity is not None:
+            gravity = np.asarray(gravity, dtype=float)
+            if gravity.shape != (2, self.intervals) or not np.all(np.isfinite(gravity)):
+                gravity = None
+        return bias, gravity
+
+    def _through_dead_time(self, x0, k, lift, par):
+        """Return x0 propagated over the dead time with the commands already sent."""
+        if self._sent is None:       # nothing sent yet: the measured state
+            return x0
+        kite = self.kite
+        for roll, duration in self.model.delayed_segments(self._history,
+                                                          k * self.sample_period):
+            accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
+            x0 = np.asarray(self.ocp.dead_time_fn(x0, accel, duration, par)).reshape(-1)
+        return x0
 
     def _curvatures(self, curvature):
         """Return (the N curvatures [1/m], max |kappa|); (None, nan) if not finite or misshapen."""
@@ -403,17 +446,19 @@ class MpcController:
                 # only at eta = +-pi, where the law's sign jumps: the law and the model chose
                 # opposite turns; the model keeps its own (a constant offset would turn forever)
                 offset = 0.0
+        bias, gravity = self._disturbance_inputs()
         par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset,
-                                  ratio)
+                                  ratio, bias, gravity)
         roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
         if self.ocp.roll_lag > 0.0:    # the actual acceleration, lagging the commands
             x0 = np.append(x0, self._actual_accel(
                 k, lift, roll_g if math.isfinite(roll_g) else 0.0, actual_roll))
-        if self.ocp.command_rate_weight > 0.0:   # the last command sent (first: K_GL's)
+        if self.model.command_state:   # the last command sent (first: K_GL's)
             sent = self._sent if self._sent is not None and math.isfinite(self._sent) \
                 else roll_g
             x0 = np.append(x0, lm.accel_from_roll(sent if math.isfinite(sent) else 0.0, lift,
                                                   kite.mass, kite.psi_max))
+        x0 = self._through_dead_time(x0, k, lift, par)   # the OCP starts when u_0 acts
         evaluate = self.ocp.evaluate
         baseline = None            # the u = 0 rollout
 

@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from kite_mpc import codegen, local_model as lm, solvers
+from kite_mpc.prediction_model import PredictionModel
 
 #: order of the kite/law parameters (units: m/s, m, N, kg, rad); the NLP parameter vector
 #: continues with the guidance-acceleration offset [m/s^2], N curvatures [1/m] and N speed
@@ -120,7 +121,7 @@ class KiteOcp:
     evaluates in the caller's).
     """
 
-    def __init__(self, params):
+    def __init__(self, params, model=None):
         if params.solver not in SOLVERS:
             raise ValueError(f'solver must be one of {SOLVERS}, got {params.solver!r}')
         if params.cost not in COSTS:
@@ -136,13 +137,18 @@ class KiteOcp:
             raise ValueError(f'guidance_saturation must be one of {lm.SATURATIONS}')
         self.intervals = int(params.intervals)
         self.step = float(params.horizon) / self.intervals        # [s] h
+        #: the prediction model (kite_mpc.prediction_model): states and options; without a
+        #: kite (``model`` None) the one of ``params`` with no rate limit
+        self.prediction = model if model is not None else PredictionModel.from_params(params)
         #: [s] first-order roll lag of the model (0: the paper's, roll = command at once);
         #: with a lag the state has a third component, the actual lateral acceleration
-        self.roll_lag = float(getattr(params, 'roll_lag', 0.0))
-        #: [-] w_c of the command-rate cost; > 0 adds a last state, the command [m/s^2] of
-        #: the interval before (at x0: the last command sent)
+        self.roll_lag = self.prediction.roll_lag
+        #: [-] w_c of the command-rate cost; the model's last command state (also with the
+        #: rate limit) is the command [m/s^2] of the interval before (at x0: the last sent)
         self.command_rate_weight = float(getattr(params, 'command_rate_weight', 0.0))
-        self.nx = _NX + (self.roll_lag > 0.0) + (self.command_rate_weight > 0.0)
+        self.nx = self.prediction.nx
+        #: index of the first a_dist parameter (bias, N g_sin, N g_cos) in the NLP vector
+        self.disturbance_index = OFFSET_INDEX + 1 + 2 * self.intervals
         self._cache = codegen.CodeCache(params.cache_dir, params.jit_compiler, params.jit_flags)
         self.cache_dir = self._cache.cache_dir
         self.compiled = self._cache.compiled      # libraries this instance had to compile
@@ -219,63 +225,96 @@ class KiteOcp:
             ['smooth', 'exact'])
 
         # the model with curvature kappa and offset: a(x) = a_s(x; kappa) + a_offset
+        model = self.prediction
         chord = lm.chord_terms(kap * L0)
         a_model = lm.guidance_accel(x[0], x[1], v, L0, F, m, psi, sat, chord) + off
         a_smooth = lm.smooth_guidance_accel(x[0], x[1], v, L0, F, m, psi, self.params.smoothing,
                                             sat, chord) + off
         turn = lm.frenet_turn_rate(x[0], x[1], v, kap)
         w = ca.fmin(abar, ca.fmax(-abar, a_model + u))          # a + u clipped to U
-        if not self.roll_lag > 0.0:
-            xdot = ca.vertcat(v * ca.sin(x[1]), -w / v - turn)   # eq. (12) on a curve
-            f_solver = ca.vertcat(v * ca.sin(x[1]), -(a_smooth + u) / v - turn)
-        else:   # the kite turns with its actual acceleration x[2], which lags the command
-            tau = self.roll_lag
-            xdot = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn, (w - x[2]) / tau)
-            f_solver = ca.vertcat(v * ca.sin(x[1]), -x[2] / v - turn,
-                                  (a_smooth + u - x[2]) / tau)
-        if self.command_rate_weight > 0.0:   # the last command: held within an interval
-            xdot, f_solver = ca.vertcat(xdot, 0.0), ca.vertcat(f_solver, 0.0)
+        #: a_dist's parameters of one interval: bias, g cos(beta) sin(chi_path), ... cos(..)
+        dist = ca.SX.sym('dist', 3)
+        a_dist = model.disturbance_accel(x[1], dist[0], dist[1], dist[2], ca) \
+            if model.has_disturbance else 0.0
+        held = ca.SX.sym('held')    # the interval's command, held over it (rate limit)
+        acting = held if model.holds_command else w
+        xdot = model.rhs(x, acting, a_dist, v, 1.0 / v, turn)   # eq. (12) on a curve
+        f_solver = model.rhs(x, a_smooth + u, a_dist, v, 1.0 / v, turn)
         #: f(x, u) of the evaluation (exact saturations) and of the solver (C1, U unclipped),
-        #: and the model's a(x) in both, for tests and plots
+        #: and the model's a(x) in both, for tests and plots (no a_dist, no held command)
         self.model = ca.Function(
-            'kite_model', [x, u, p, off, kap], [xdot, f_solver, a_model, a_smooth],
+            'kite_model', [x, u, p, off, kap],
+            [ca.substitute(e, ca.vertcat(dist, held), ca.DM.zeros(4))
+             for e in (model.rhs(x, w, a_dist, v, 1.0 / v, turn), f_solver)] + [a_model,
+                                                                                 a_smooth],
             ['x', 'u', 'p', 'a_offset', 'kappa'], ['f', 'f_solver', 'a', 'a_solver'])
-        f_exact = ca.Function('f_exact', [x, u, p, off, kap],
-                              [xdot, self._running_cost(x, u, p) + self._rate_cost(x, w, p)])
+        f_exact = ca.Function('f_exact', [x, u, held, p, off, kap, dist],
+                              [xdot, self._running_cost(x, u, p) + self._rate_cost(x, acting, p)])
         a_fn = ca.Function('a_exact', [x, p, off, kap], [a_model])
+        #: one stretch of the dead time: x after ``duration`` [s] with the command [m/s^2]
+        #: (total acceleration) acting, at interval 0's speed, curvature and a_dist
+        dur = ca.SX.sym('duration')
+        P = ca.SX.sym('P', self.disturbance_index + model.disturbance_parameters(N))
+        p0, off0, kap0, dist0 = self._interval_parameters(P, 0)
+        a_dist0 = model.disturbance_accel(x[1], dist0[0], dist0[1], dist0[2], ca) \
+            if model.has_disturbance else 0.0
+        f_dead = ca.Function('f_dead', [x, held, P], [model.rhs(
+            x, held, a_dist0, p0[0], 1.0 / p0[0], lm.frenet_turn_rate(x[0], x[1], p0[0], kap0))])
+        xd = x
+        for _ in range(4):
+            xd, _q = _rk4(lambda xx, uu: (f_dead(xx, uu, P), 0.0), xd, held, dur / 4.0, 1)
+        #: x0 propagated over one stretch of the dead time (kite_mpc.prediction_model)
+        self.dead_time_fn = ca.Function('kite_dead_time', [x, held, dur, P], [xd],
+                                        ['x', 'command', 'duration', 'p'], ['x_after'])
 
         x0 = ca.SX.sym('x0', self.nx)
         U = ca.SX.sym('U', N)
-        P = ca.SX.sym('P', OFFSET_INDEX + 1 + 2 * N)
-        a_off = P[OFFSET_INDEX]
         v, L0, F, m, psi = (P[i] for i in range(5))
         abar = lm.accel_bound(F, m, psi)
         xs, ratios, J = [x0], [], 0.0
         xk = x0
         for k in range(N):
-            kk, sk = P[OFFSET_INDEX + 1 + k], P[OFFSET_INDEX + 1 + N + k]
+            pk, off_k, kk, dist_k = self._interval_parameters(P, k)
+            sk = P[OFFSET_INDEX + 1 + N + k]
             # interval k at its own speed v s_k: lift (and so abar, a_s, a_offset) ~ v^2
-            pk = ca.vertcat(v * sk, L0, F * sk ** 2, m, psi)
-            off_k = a_off * sk ** 2
             ratios.append((a_fn(xk, pk, off_k, kk) + U[k]) / (abar * sk ** 2))
             x_start = xk
-            xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, pk, off_k, kk), xk, U[k], h, M)
+            command = abar * sk ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
+            if model.rate_limit > 0.0:   # the command moves at most the rate limit allows
+                step = abar * sk ** 2 * model.max_step_ratio(h)
+                command = ca.fmin(x_start[-1] + step, ca.fmax(x_start[-1] - step, command))
+            xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, command, pk, off_k, kk, dist_k),
+                         xk, U[k], h, M)
             J = J + q
-            if self.command_rate_weight > 0.0:   # the command at the interval's start
-                command = abar * sk ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
-                J = J + self._command_rate_cost(x_start[-1], command, pk, h)
+            if model.command_state:      # the command at the interval's start
+                if self.command_rate_weight > 0.0:
+                    J = J + self._command_rate_cost(x_start[-1], command, pk, h)
                 xk = ca.vertcat(xk[:-1], command)
             xs.append(xk)
+            if k == 0:
+                accel0 = command
         J = J + self._terminal_cost(xk, pk)           # eq. (8), at the last interval's speed
         eta_T = lm.eta_from_eta2(xk[0], xk[1], L0, lm.chord_terms(P[OFFSET_INDEX + N] * L0))
         eb_T = ca.asin(lm.sin_eta_bar(lm.l1_length(xk[0], L0), v, F, m, psi))
         ratio = ca.vertcat(*ratios)
-        accel0 = abar * P[OFFSET_INDEX + 1 + N] ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratio[0]))
         # one flat output: [x (nx (N+1)), J, eta_T, eta_bar_T, ratio (N), accel0]
         self._rollout_fn = ca.Function(
             'kite_rollout', [x0, U, P],
             [ca.vertcat(ca.vec(ca.horzcat(*xs)), J, eta_T, eb_T, ratio, accel0)],
             ['x0', 'u', 'p'], ['out'])
+
+    def _interval_parameters(self, P, k):
+        """Return (p, a_offset, kappa, a_dist's 3) of interval k from the NLP vector P."""
+        N = self.intervals
+        v, L0, F, m, psi = (P[i] for i in range(5))
+        kk, sk = P[OFFSET_INDEX + 1 + k], P[OFFSET_INDEX + 1 + N + k]
+        pk = ca.vertcat(v * sk, L0, F * sk ** 2, m, psi)
+        if self.prediction.has_disturbance:
+            i = self.disturbance_index
+            dist = ca.vertcat(P[i], P[i + 1 + k], P[i + 1 + N + k])
+        else:
+            dist = ca.DM.zeros(3)
+        return pk, P[OFFSET_INDEX] * sk ** 2, kk, dist
 
     def _build_nlp(self):
         """
@@ -290,15 +329,20 @@ class KiteOcp:
         prm = self.params
         N, M, h = self.intervals, int(prm.rk4_substeps), self.step
         sym = ca.MX if prm.jit else ca.SX
-        p = sym.sym('p', OFFSET_INDEX + 1 + 2 * N)
+        model = self.prediction
+        p = sym.sym('p', self.disturbance_index + model.disturbance_parameters(N))
         v, L0, F, m, psi = (p[i] for i in range(5))
         abar = lm.accel_bound(F, m, psi)
         base = [v / L0, abar / v, L0 * abar / (v * v), p[OFFSET_INDEX] / abar]
         chords = [lm.chord_terms(p[OFFSET_INDEX + 1 + k] * L0) for k in range(N)]
+        i_dist = self.disturbance_index
         consts = [ca.vertcat(*base, p[OFFSET_INDEX + 1 + k] * L0, *chords[k],
-                             p[OFFSET_INDEX + 1 + N + k])
+                             p[OFFSET_INDEX + 1 + N + k],
+                             *([p[i_dist] / abar, p[i_dist + 1 + k] / abar,
+                                p[i_dist + 1 + N + k] / abar]
+                               if model.has_disturbance else []))
                   for k in range(N)]                         # per interval, not per stage
-        c = ca.SX.sym('c', 8)
+        c = ca.SX.sym('c', consts[0].numel())
         rate_d, rate_eta2, q, off_s, turn, A, B, s = (c[i] for i in range(8))
         nx = self.nx
         xs = ca.SX.sym('xs', nx)       # (d / L0, eta2[, actual a / abar][, last command / abar])
@@ -311,14 +355,11 @@ class KiteOcp:
                                                self.saturation, (A, B)) / q + off_s
         command = s * s * a_over_abar + us
         turning = rate_d * s * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
-        if not self.roll_lag > 0.0:
-            rhs = ca.vertcat(rate_d * s * ca.sin(xs[1]),                            # eq. (12)
-                             -rate_eta2 / s * command - turning)
-        else:                          # the actual acceleration lags the command
-            rhs = ca.vertcat(rate_d * s * ca.sin(xs[1]), -rate_eta2 / s * xs[2] - turning,
-                             (command - xs[2]) / self.roll_lag)
-        if self.command_rate_weight > 0.0:
-            rhs = ca.vertcat(rhs, 0.0)  # the last command, held (replaced at the end)
+        # a_dist / abar (gravity and bias, kite_mpc.prediction_model), 0 without
+        dist = model.disturbance_accel(xs[1], c[8], c[9], c[10], ca) \
+            if model.has_disturbance else 0.0
+        held = ca.SX.sym('held') if model.holds_command else command
+        rhs = model.rhs(xs, held, dist, rate_d * s, rate_eta2 / s, turning)   # eq. (12)
         # costs / v^2 of x0 (L ~ v^3, the (u / abar)^2 terms ~ v^3 / abar^2 ~ 1 / v)
         if prm.cost == 'lyapunov':
             stage = rate_d * s ** 3 * lm.smooth_running_cost(xs[0], xs[1], 1.0, 1.0, w_s)
@@ -329,19 +370,29 @@ class KiteOcp:
         else:
             stage = lm.quadratic_running_cost(xs[0], xs[1], us / (s * s), 1.0, 1.0, prm)
         if self.roll_lag > 0.0 and prm.roll_rate_weight > 0.0:     # _rate_cost / v^2
-            stage = stage + rate_d * prm.roll_rate_weight * (command - xs[2]) ** 2 / s
-        f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
-        x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, c), xs, us, h, M)
-        if self.command_rate_weight > 0.0:   # _command_rate_cost / v^2; this interval's
-            step = command - xs[nx - 1]                   # command is the next one's last
-            dJ = dJ + rate_d * h * self.command_rate_weight * step * step / s
+            stage = stage + rate_d * prm.roll_rate_weight * (held - xs[2]) ** 2 / s
+        if model.holds_command:   # the command of the interval's start, held over it
+            f_solver = ca.Function('f_solver', [xs, us, held, c], [rhs, stage])
+            x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, command, c), xs, us, h, M)
+        else:
+            f_solver = ca.Function('f_solver', [xs, us, c], [rhs, stage])
+            x_end, dJ = _rk4(lambda xx, uu: f_solver(xx, uu, c), xs, us, h, M)
+        if model.command_state:   # this interval's command is the next one's last
+            step = command - xs[nx - 1]
+            if self.command_rate_weight > 0.0:       # _command_rate_cost / v^2
+                dJ = dJ + rate_d * h * self.command_rate_weight * step * step / s
             x_end = ca.vertcat(x_end[:nx - 1], command)
-        # One shooting interval: RK4 end state, cost integral, U residual (eq. 15) / abar.
+        # One shooting interval: RK4 end state, cost integral, U residual (eq. 15) / abar
+        # (and the command's step / abar at the interval's speed, with the rate limit).
         # SX (interpreted) inlines it into one flat expression graph, the fastest to
         # interpret; MX (jit) keeps N calls of one function, so the generated C code holds
         # its derivatives once: ~5x faster to compile and ~1.5x faster to run.
-        interval = ca.Function('kite_interval', [xs, us, c], [x_end, dJ, command / (s * s)],
+        outputs = [x_end, dJ, command / (s * s)]
+        if model.rate_limit > 0.0:
+            outputs.append(step / (s * s))
+        interval = ca.Function('kite_interval', [xs, us, c], outputs,
                                {'is_diff_in': [True, True, False]})   # c: parameters only
+        max_step = model.max_step_ratio(h)
 
         w, g, lbg, ubg, eq = [], [], [], [], []
         X = sym.sym('X0', nx)
@@ -350,7 +401,7 @@ class KiteOcp:
         for k in range(N):
             Uk = sym.sym(f'U{k}')
             w.append(Uk)
-            X_end, dJ, bound = interval(X, Uk, consts[k])
+            X_end, dJ, bound, *rate = interval(X, Uk, consts[k])
             J = J + dJ
             Xn = sym.sym(f'X{k + 1}', nx)
             w.append(Xn)
@@ -362,6 +413,11 @@ class KiteOcp:
             lbg += [-1.0]
             ubg += [1.0]
             eq += [False]
+            if rate:                                 # the rate limit of the command
+                g += rate
+                lbg += [-max_step]
+                ubg += [max_step]
+                eq += [False]
             X = Xn
         s_T = consts[-1][7]            # the terminal cost at the last interval's speed
         if prm.cost == 'lyapunov':
@@ -451,14 +507,17 @@ class KiteOcp:
     # -- numeric interface -------------------------------------------------------------
 
     def parameters(self, speed, lookahead, lift, mass, psi_max, curvature=0.0,
-                   accel_offset=0.0, speed_ratio=1.0):
+                   accel_offset=0.0, speed_ratio=1.0, accel_bias=0.0, gravity=None):
         """
         Return the NLP parameter vector: PARAMETERS, a_offset, N curvatures, N speed ratios.
 
         ``curvature`` [1/m] is one value (held over the horizon) or N (one per shooting
         interval); ``accel_offset`` [m/s^2] is the model's a_offset (see the module doc);
         ``speed_ratio`` [-] each interval's speed over ``speed`` (one value or N; 1: the
-        speed held); an interval's lift is ``lift`` times its square.
+        speed held); an interval's lift is ``lift`` times its square.  With a_dist in the
+        model (``prediction.has_disturbance``) the vector continues with ``accel_bias``
+        [m/s^2] and ``gravity`` = (g_sin, g_cos) [m/s^2], N each
+        (:func:`kite_mpc.prediction_model.gravity_profile`; None: no gravity).
         """
         def per_interval(value, name):
             x = np.asarray(value, dtype=float)
@@ -468,9 +527,13 @@ class KiteOcp:
                 raise ValueError(f'{name} must be one value or {self.intervals}, '
                                  f'got shape {x.shape}')
             return x
-        return np.concatenate([[speed, lookahead, lift, mass, psi_max, accel_offset],
-                               per_interval(curvature, 'curvature'),
-                               per_interval(speed_ratio, 'speed_ratio')])
+        parts = [[speed, lookahead, lift, mass, psi_max, accel_offset],
+                 per_interval(curvature, 'curvature'), per_interval(speed_ratio, 'speed_ratio')]
+        if self.prediction.has_disturbance:
+            g_sin, g_cos = (0.0, 0.0) if gravity is None else gravity
+            parts += [[accel_bias], per_interval(g_sin, 'gravity'),
+                      per_interval(g_cos, 'gravity')]
+        return np.concatenate(parts)
 
     def evaluate(self, x0, controls, parameters):
         """Roll out ``controls`` [m/s^2] from ``x0`` with the exact model and cost."""
@@ -522,7 +585,7 @@ class KiteOcp:
         np.divide(request.guess_controls, abar, out=w_u)
         self._in_p[:] = par
         self._in_lbx[:self.nx] = self._in_ubx[:self.nx] = xs[0]
-        box = 2.0 * par[OFFSET_INDEX + 1 + N:] ** 2     # |u| <= 2 abar at each interval's speed
+        box = 2.0 * par[OFFSET_INDEX + 1 + N:self.disturbance_index] ** 2     # |u| <= 2 abar at each interval's speed
         self._in_lbx[self._iu], self._in_ubx[self._iu] = -box, box
         self._loaded = (v, L0, abar, shift)
 
