@@ -39,6 +39,10 @@
       roll_noise: 0.01              # [rad/sqrt(s)] random walk of the actual roll
       roll_time_constant: 0.25      # [s] roll lag in the filter model (0: roll = command)
       substeps: 2                   # [-] RK4 steps per prediction
+      gravity: 0.0                  # [m/s^2] g of gravity's turn rate in the filter (0: none)
+      dead_time: 0.0                # [s] actuator dead time in the filter model
+      bias_noise: 0.0               # [m/s^2/sqrt(s)] random walk of the lateral accel bias (0: none)
+      bias_initial_std: 2.0         # [m/s^2] std of that bias at the start
     plant:
       fidelity: paper               # [-] paper (constant speed) | realistic (wind window) | dynamic (forces)
       speed: 25.0                   # [m/s] constant speed (paper)
@@ -111,6 +115,10 @@
       weight_control: 0.1           # [1/s] quadratic cost: (u / abar)^2
       terminal_weight_distance: 1.0  # [-] quadratic terminal cost: (d / L0)^2
       terminal_weight_heading: 1.0   # [-] quadratic terminal cost: (2 sin(eta2 / 2))^2
+      dead_time: 0.0                # [s] actuator dead time in the OCP (x0 through the sent commands)
+      rate_limit: false             # [-] kite.roll_rate_max in the OCP (held commands, bounded steps)
+      gravity: 0.0                  # [m/s^2] g of gravity's turn rate in the OCP (0: none)
+      disturbance: false            # [-] the estimator's lateral accel bias in the OCP (offset-free)
       sample_period: 0.05           # [s] delta: one roll_cmd per period
       solve_budget: 0.02            # [s] step time per tick (< sample_period)
       publish_at_deadline: false    # [-] publish at tick + solve_budget (constant delay)

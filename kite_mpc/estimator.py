@@ -40,8 +40,8 @@ import numpy as np
 
 from kite_mpc.plant import kinematics, KiteMeasurement
 
-_NX = 5
-_PHI, _BETA, _CHI, _V, _PSI = range(_NX)
+_NX = 6
+_PHI, _BETA, _CHI, _V, _PSI, _BIAS = range(_NX)
 
 
 @dataclass(frozen=True)
@@ -56,13 +56,20 @@ class EstimatorParams:
     roll_noise: float = 0.01           # [rad/sqrt(s)] random walk of the actual roll
     roll_time_constant: float = 0.25   # [s] first-order roll lag of the kite (0: none)
     substeps: int = 2                  # [-] RK4 steps per prediction
+    gravity: float = 0.0               # [m/s^2] g of gravity's turn rate in the model (0: none)
+    dead_time: float = 0.0             # [s] a command acts this long after it is sent
+    bias_noise: float = 0.0            # [m/s^2/sqrt(s)] random walk of the lateral
+    #                                    acceleration bias (0: no bias state, it stays 0)
+    bias_initial_std: float = 2.0      # [m/s^2] its standard deviation at the start
 
     def __post_init__(self):
         if not (self.position_noise > 0.0 and self.velocity_noise > 0.0):
             raise ValueError('position_noise and velocity_noise must be > 0')
         if min(self.heading_noise, self.speed_noise, self.roll_noise,
-               self.roll_time_constant) < 0.0:
-            raise ValueError('process noises and roll_time_constant must be >= 0')
+               self.roll_time_constant, self.gravity, self.dead_time, self.bias_noise,
+               self.bias_initial_std) < 0.0:
+            raise ValueError('process noises, roll_time_constant, gravity, dead_time and '
+                             'the bias std must be >= 0')
         if self.substeps < 1:
             raise ValueError('substeps must be >= 1')
 
@@ -71,24 +78,44 @@ def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def predict_state(x, command, duration, kite, radius, roll_time_constant, substeps):
+def lateral_disturbance(beta, chi, bias, gravity):
     """
-    Return the state ``x`` = (phi, beta, chi, v, psi) ``duration`` [s] later (RK4).
+    Return the lateral acceleration [m/s^2] (> 0 turns right) no roll commands.
+
+    ``gravity`` g [m/s^2] across the velocity in the tangent plane: ``g cos(beta)
+    sin(chi)`` (down is -cos(beta) north; the right of a heading chi is
+    (cos chi, -sin chi) in (east, north)), plus the bias [m/s^2].  The same term as the
+    MPC's a_dist (:mod:`kite_mpc.prediction_model`).
+    """
+    return bias + gravity * math.cos(beta) * math.sin(chi)
+
+
+def predict_state(x, command, duration, kite, radius, roll_time_constant, substeps,
+                  gravity=0.0):
+    """
+    Return the state ``x`` = (phi, beta, chi, v, psi[, bias]) ``duration`` [s] later (RK4).
 
     The plant's kinematics on the sphere (``plant.kinematics``) with the roll command
     [rad] held and the speed constant; the roll follows the command with the first-order
-    lag ``roll_time_constant`` [s] (0: at once), clipped to +-psi_max.  The model of the
-    filter's prediction and of the delay compensation (:mod:`kite_mpc.delay`).
+    lag ``roll_time_constant`` [s] (0: at once), clipped to +-psi_max; the heading turns
+    also with :func:`lateral_disturbance` (``gravity`` [m/s^2] and the bias, held).  The
+    model of the filter's prediction and of the delay compensation (:mod:`kite_mpc.delay`).
     """
     tau = roll_time_constant
+    n = len(x)
 
     def f(x):
         v = max(x[_V], 0.1)
         psi = x[_PSI] if tau > 0.0 else command
         dphi, dbeta, dchi = kinematics(x[_BETA], x[_CHI], psi, v, radius, kite.lift_force(v),
                                        kite.mass)
-        return np.array([dphi, dbeta, dchi, 0.0, (command - x[_PSI]) / tau if tau > 0.0
-                         else 0.0])
+        bias = x[_BIAS] if n > _BIAS else 0.0
+        if gravity > 0.0 or bias != 0.0:
+            dchi = dchi + lateral_disturbance(x[_BETA], x[_CHI], bias, gravity) / v
+        out = np.zeros(n)
+        out[:_BIAS] = (dphi, dbeta, dchi, 0.0, (command - x[_PSI]) / tau if tau > 0.0
+                       else 0.0)
+        return out
 
     h = duration / substeps
     for _ in range(substeps):
@@ -120,12 +147,20 @@ class KiteEstimator:
         self.time = 0.0
         self.nis = math.nan       # [-] normalised innovation squared of the last update
         self.innovation = None    # its innovation (phi, beta [rad], v_east, v_north [m/s])
+        #: the commands as they act (sent + dead_time), for the prediction
+        self._sent = CommandHistory(keep=self.params.dead_time + 1.0)
 
     # ------------------------------------------------------------------ model
     def _step(self, x, command, duration):
         """Return the RK4 prediction of ``x`` over ``duration`` [s]."""
         return predict_state(x, command, duration, self.kite, self.radius,
-                             self.params.roll_time_constant, self.params.substeps)
+                             self.params.roll_time_constant, self.params.substeps,
+                             self.params.gravity)
+
+    @property
+    def accel_bias(self):
+        """Return the estimated lateral acceleration bias [m/s^2] (> 0 turns right; 0 first)."""
+        return 0.0 if self.x is None else float(self.x[_BIAS])
 
     def _h(self, x):
         """Return the measurement (phi, beta, v_east, v_north) of the state ``x``."""
@@ -139,11 +174,27 @@ class KiteEstimator:
 
     # --------------------------------------------------------------- filter
     def predict(self, command, duration):
-        """Propagate the estimate over ``duration`` [s] with the roll command [rad] held."""
+        """
+        Propagate the estimate over ``duration`` [s] with the roll command [rad] sent now.
+
+        With ``dead_time`` the command acts that long later: the commands sent before
+        fly the kite meanwhile (a buffer of them, as the actuator's).
+        """
         if self.x is None or not duration > 0.0:
             return
         command = float(command) if math.isfinite(command) else 0.0
         command = min(self.kite.psi_max, max(-self.kite.psi_max, command))
+        dead = self.params.dead_time
+        if dead > 0.0:
+            t = self.time
+            self._sent.add(t + dead, command)
+            for roll, part in self._sent.segments(t, t + duration):
+                self._predict(roll, part)
+            return
+        self._predict(command, duration)
+
+    def _predict(self, command, duration):
+        """Propagate over ``duration`` [s] with the roll command [rad] acting (held)."""
         x0 = self.x
         x1 = self._step(x0.copy(), command, duration)
         F = np.empty((_NX, _NX))
@@ -154,7 +205,7 @@ class KiteEstimator:
             F[:, j] = (self._step(xp, command, duration) - x1) / e
         p = self.params
         q = np.array([1e-6 / self.radius, 1e-6 / self.radius, p.heading_noise,
-                      p.speed_noise, p.roll_noise]) ** 2 * duration
+                      p.speed_noise, p.roll_noise, p.bias_noise]) ** 2 * duration
         self.P = F @ self.P @ F.T + np.diag(q)
         x1[_PHI], x1[_CHI] = _wrap(x1[_PHI]), _wrap(x1[_CHI])
         self.x = x1
@@ -172,10 +223,11 @@ class KiteEstimator:
         if self.x is None:
             p = self.params
             v = max(math.hypot(ve, vn), 0.1)
-            self.x = np.array([meas.phi, meas.beta, math.atan2(ve, vn), v, 0.0])
+            self.x = np.array([meas.phi, meas.beta, math.atan2(ve, vn), v, 0.0, 0.0])
             R = self._measurement_cov(meas.beta)
+            bias_var = p.bias_initial_std ** 2 if p.bias_noise > 0.0 else 0.0
             self.P = np.diag([R[0, 0], R[1, 1], (p.velocity_noise / v) ** 2,
-                              p.velocity_noise ** 2, self.kite.psi_max ** 2])
+                              p.velocity_noise ** 2, self.kite.psi_max ** 2, bias_var])
             self.time = float(meas.time)
             return self.estimate(meas)
         x = self.x
@@ -202,7 +254,7 @@ class KiteEstimator:
         """Return the estimate as a KiteMeasurement (``meas`` itself before the first update)."""
         if self.x is None:
             return meas
-        phi, beta, chi, v, psi = (float(a) for a in self.x)
+        phi, beta, chi, v, psi = (float(a) for a in self.x[:_BIAS])
         r = self.radius
         return KiteMeasurement(
             phi=phi, beta=beta, phi_dot=v * math.sin(chi) / (r * math.cos(beta)),
@@ -210,7 +262,7 @@ class KiteEstimator:
             time=getattr(meas, 'time', self.time), at_edge=getattr(meas, 'at_edge', False))
 
     def std(self):
-        """Return the standard deviations of (phi, beta, chi, v, psi) (NaN before the first)."""
+        """Return the standard deviations of (phi, beta, chi, v, psi, bias) (NaN before)."""
         if self.P is None:
             return np.full(_NX, math.nan)
         return np.sqrt(np.diag(self.P))

@@ -42,7 +42,7 @@ import time as _time
 
 import numpy as np
 
-from kite_mpc import speed_profile
+from kite_mpc import prediction_model, speed_profile
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.path import local_basis, to_cartesian
 
@@ -70,6 +70,8 @@ class Observation:
     reason: str = ''         # [-] why not, if not valid
     geometry: object = None  # [-] PathGeometry of the kite and path (None: use the
     #                          straight-path local geometry for the fixed-L1 law)
+    accel_bias: float = math.nan  # [m/s^2] the estimator's lateral acceleration bias
+    #                          (> 0 turns right; NaN: no estimate)
 
 
 @dataclass(frozen=True)
@@ -157,11 +159,15 @@ class MpcAdapter:
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget)
         else:
             a_s = float(obs.a_s)
+            ahead = speed_profile.for_controller(self._mpc, obs.path, obs.s_q, obs.speed)
+            bias = float(obs.accel_bias)
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget,
                                curvature=self._curvature(obs),
                                guidance_accel=a_s if math.isfinite(a_s) else None,
-                               speed_ahead=speed_profile.for_controller(
-                                   self._mpc, obs.path, obs.s_q, obs.speed))
+                               speed_ahead=ahead,
+                               accel_bias=bias if math.isfinite(bias) else None,
+                               gravity=prediction_model.gravity_for_controller(
+                                   self._mpc, obs.path, obs.s_q, obs.speed, ahead))
         wall = _time.perf_counter() - start
         reason = '' if r.reason is None else getattr(r.reason, 'value', str(r.reason))
         step = getattr(r, 'step_time', math.nan)

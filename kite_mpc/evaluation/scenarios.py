@@ -323,7 +323,9 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             geometry = PathGeometry.from_measurement(path, meas, g.s_q, g.d)
         obs = Observation(d=g.d, eta2=g.eta2, speed=g.speed, lift=g.lift, k_gl=g.roll, eta=g.eta,
                           valid=bool(g.valid), reason=str(g.reason), geometry=geometry,
-                          curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path)
+                          curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path,
+                          accel_bias=estimator.accel_bias if estimator is not None
+                          else math.nan)
         dec = controller.command(obs)
         if truth_law is not None:
             true = plant.true_state()

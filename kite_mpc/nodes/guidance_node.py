@@ -260,7 +260,7 @@ class GuidanceNode(Node):
         meas = _measurement(s)
         roll, tau = None, 0.0
         if estimator is not None and estimator.filter.x is not None:   # the actual roll
-            roll = float(estimator.filter.x[-1])
+            roll = float(estimator.filter.estimate().roll)
             tau = estimator.filter.params.roll_time_constant
         ahead = predict_measurement(meas, self._last_command, delay, core.kite, core.radius,
                                     roll=roll, roll_time_constant=tau)

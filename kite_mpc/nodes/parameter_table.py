@@ -122,6 +122,16 @@ SPECS: Tuple[Spec, ...] = (
     Spec('estimator.roll_time_constant', float, 's',
          'first-order roll lag of the kite in the filter model (0: roll = command)', 0.0, 10.0),
     Spec('estimator.substeps', int, '-', 'RK4 steps per prediction', 1, 100),
+    Spec('estimator.gravity', float, 'm/s^2', "g of gravity's turn rate g cos(beta) sin(chi) / v "
+         'in the filter model (0: none; 9.80665 standard gravity); set it as mpc.gravity',
+         0.0, 100.0),
+    Spec('estimator.dead_time', float, 's', 'actuator dead time in the filter model: a command '
+         'acts this long after it is sent (0: at once)', 0.0, 1.0),
+    Spec('estimator.bias_noise', float, 'm/(s^2 sqrt(s))', 'random walk of the lateral '
+         'acceleration bias state (a steady side force the model does not explain, fed to '
+         "the MPC's a_dist; 0: no bias, it stays 0)", 0.0, 100.0),
+    Spec('estimator.bias_initial_std', float, 'm/s^2', 'standard deviation of the bias at '
+         'the filter\'s start (estimator.bias_noise > 0)', 0.0, 100.0),
     # -- plant simulator (PlantParams) -----------------------------------------------
     Spec('plant.fidelity', str, '-', "plant model: the paper's kinematics, a realistic kite "
          '(the same kinematics, wind-window speed) or dynamic (a point mass on the tether '
@@ -270,6 +280,17 @@ SPECS: Tuple[Spec, ...] = (
          0.0, 1e6),
     Spec('mpc.terminal_weight_heading', float, '-',
          'quadratic terminal weight of (2 sin(eta2 / 2))^2', 0.0, 1e6),
+    Spec('mpc.dead_time', float, 's', "actuator dead time in the OCP's model: x0 is the "
+         'measured state propagated through it with the commands already sent (an input '
+         'buffer), the first decision acts after it (0: none)', 0.0, 0.99),
+    Spec('mpc.rate_limit', bool, '-', "kite.roll_rate_max in the OCP's model: each "
+         "interval's command held and its step from the one before bounded (solver: a "
+         'constraint, exact rollout: a clip)'),
+    Spec('mpc.gravity', float, 'm/s^2', "g of gravity's lateral acceleration g cos(beta) "
+         "sin(chi) in the OCP's model, chi and beta from the path ahead (0: none; 9.80665 "
+         'standard gravity)', 0.0, 100.0),
+    Spec('mpc.disturbance', bool, '-', "the estimator's lateral acceleration bias "
+         "(estimator.bias_noise) in the OCP's model (offset-free MPC)"),
     Spec('mpc.sample_period', float, 's', 'MPC period delta: one roll_cmd per period',
          0.005, 10.0, change=START),
     Spec('mpc.mode', str, '-',
