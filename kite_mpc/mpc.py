@@ -235,7 +235,7 @@ class MpcController:
         self.lookahead = float(lookahead)
         self.sample_period = float(sample_period)
         #: the prediction model the OCP, the rollout and x0 share (kite_mpc.prediction_model)
-        self.model = PredictionModel.from_params(params, kite)
+        self.model = PredictionModel.from_params(params, kite, self.sample_period)
         self.ocp = KiteOcp(params, self.model)
         self.intervals = self.ocp.intervals
         self._solve_fn = solve_fn

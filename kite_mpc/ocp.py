@@ -281,7 +281,7 @@ class KiteOcp:
             x_start = xk
             command = abar * sk ** 2 * ca.fmin(1.0, ca.fmax(-1.0, ratios[-1]))
             if model.rate_limit > 0.0:   # the command moves at most the rate limit allows
-                step = abar * sk ** 2 * model.max_step_ratio(h)
+                step = abar * sk ** 2 * model.max_step_ratio(h, first=k == 0)
                 command = ca.fmin(x_start[-1] + step, ca.fmax(x_start[-1] - step, command))
             xk, q = _rk4(lambda xx, uu: f_exact(xx, uu, command, pk, off_k, kk, dist_k),
                          xk, U[k], h, M)
@@ -392,7 +392,6 @@ class KiteOcp:
             outputs.append(step / (s * s))
         interval = ca.Function('kite_interval', [xs, us, c], outputs,
                                {'is_diff_in': [True, True, False]})   # c: parameters only
-        max_step = model.max_step_ratio(h)
 
         w, g, lbg, ubg, eq = [], [], [], [], []
         X = sym.sym('X0', nx)
@@ -414,9 +413,10 @@ class KiteOcp:
             ubg += [1.0]
             eq += [False]
             if rate:                                 # the rate limit of the command
+                bound = model.max_step_ratio(h, first=k == 0)
                 g += rate
-                lbg += [-max_step]
-                ubg += [max_step]
+                lbg += [-bound]
+                ubg += [bound]
                 eq += [False]
             X = Xn
         s_T = consts[-1][7]            # the terminal cost at the last interval's speed

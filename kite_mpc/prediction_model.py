@@ -70,9 +70,11 @@ class PredictionModel:
     dead_time: float = 0.0         # [s] from a command sent to it acting (0: none)
     gravity: float = 0.0           # [m/s^2] g in the turn rate (0: none)
     disturbance: bool = False      # [-] a lateral acceleration bias (offset-free input)
+    command_period: float = 0.0    # [s] the first command goes out this long after the last
+    #                                sent (the sample period; 0: an interval)
 
     @classmethod
-    def from_params(cls, params, kite=None):
+    def from_params(cls, params, kite=None, sample_period=0.0):
         """Return the model of ``params`` (MpcParams) for ``kite`` (KiteParams, or None)."""
         limit = float(getattr(params, 'rate_limit', False) and kite is not None
                       and kite.roll_rate_max or 0.0)
@@ -83,7 +85,8 @@ class PredictionModel:
                    psi_max=float(kite.psi_max) if kite is not None else math.radians(15),
                    dead_time=float(getattr(params, 'dead_time', 0.0)),
                    gravity=float(getattr(params, 'gravity', 0.0)),
-                   disturbance=bool(getattr(params, 'disturbance', False)))
+                   disturbance=bool(getattr(params, 'disturbance', False)),
+                   command_period=float(sample_period))
 
     # -- states ------------------------------------------------------------------------
 
@@ -139,8 +142,15 @@ class PredictionModel:
             out.append(0.0)          # the last command, held (replaced at the interval's end)
         return ca.vertcat(*out)
 
-    def max_step_ratio(self, h):
-        """Return the largest command step [abar] over ``h`` [s]: rate_limit h / tan(psi_max)."""
+    def max_step_ratio(self, h, first=False):
+        """
+        Return the largest command step [abar] over ``h`` [s]: rate_limit h / tan(psi_max).
+
+        ``first``: the step of the first interval's command from the last one sent, made
+        over ``command_period`` (when set and shorter than ``h``).
+        """
+        if first and 0.0 < self.command_period < h:
+            h = self.command_period
         return self.rate_limit * h / math.tan(self.psi_max)
 
     # -- the initial state ---------------------------------------------------------------
