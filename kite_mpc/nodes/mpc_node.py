@@ -490,6 +490,17 @@ class MpcNode(LifecycleNode):
                                     throttle_duration_sec=5.0)
             return None
 
+    def _gravity(self, controller, sample, ahead):
+        """Return gravity's profile along the horizon (mpc.gravity > 0), or None."""
+        from kite_mpc.prediction_model import gravity_for_controller
+        try:
+            return gravity_for_controller(controller, self._outputs.path, sample.s_q,
+                                          sample.speed, ahead)
+        except (ArithmeticError, ValueError) as exc:   # the tick goes on without gravity
+            self.get_logger().error(f'mpc.gravity: no gravity profile ({exc}); this tick '
+                                    'predicts without it', throttle_duration_sec=5.0)
+            return None
+
     def _solve(self, sample, deadline):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
         with self._lock:
@@ -501,10 +512,12 @@ class MpcNode(LifecycleNode):
         # thread and deadline, notes §1.6); the node only publishes what it returns.
         # the path's curvature at Q and the law's a_s (eq. 11 on the sphere): u = 0 at x0
         # is then exactly the K_GL the guidance node published
+        ahead = self._speed_ahead(controller, sample)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=sample.curvature, guidance_accel=sample.a_s,
-                                 speed_ahead=self._speed_ahead(controller, sample))
+                                 speed_ahead=ahead, gravity=self._gravity(controller, sample,
+                                                                          ahead))
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)
