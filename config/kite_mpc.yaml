@@ -115,8 +115,8 @@
       weight_control: 0.1           # [1/s] quadratic cost: (u / abar)^2
       terminal_weight_distance: 1.0  # [-] quadratic terminal cost: (d / L0)^2
       terminal_weight_heading: 1.0   # [-] quadratic terminal cost: (2 sin(eta2 / 2))^2
-      dead_time: 0.0                # [s] actuator dead time in the OCP (x0 through the sent commands)
-      rate_limit: false             # [-] kite.roll_rate_max in the OCP (held commands, bounded steps)
+      dead_time: 0.05               # [s] actuator dead time in the OCP (x0 through the sent commands)
+      rate_limit: true              # [-] kite.roll_rate_max in the OCP (held commands, bounded steps)
       gravity: 0.0                  # [m/s^2] g of gravity's turn rate in the OCP (0: none)
       disturbance: false            # [-] the estimator's lateral accel bias in the OCP (offset-free)
       sample_period: 0.05           # [s] delta: one roll_cmd per period

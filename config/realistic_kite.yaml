@@ -17,3 +17,5 @@
       roll_time_constant: 0.25      # [s] its roll actuator lag
     mpc:
       roll_lag: 0.25                # [s] the same lag in the OCP (initial roll from the EKF)
+      dead_time: 0.0                # [s] this simulated kite acts on a command at once
+      rate_limit: false             # [-] and its roll command has no rate limit

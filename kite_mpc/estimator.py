@@ -262,10 +262,15 @@ class KiteEstimator:
             time=getattr(meas, 'time', self.time), at_edge=getattr(meas, 'at_edge', False))
 
     def std(self):
-        """Return the standard deviations of (phi, beta, chi, v, psi, bias) (NaN before)."""
+        """Return the standard deviations of (phi, beta, chi, v, psi) (NaN before the first)."""
         if self.P is None:
-            return np.full(_NX, math.nan)
-        return np.sqrt(np.diag(self.P))
+            return np.full(_BIAS, math.nan)
+        return np.sqrt(np.diag(self.P)[:_BIAS])
+
+    @property
+    def bias_std(self):
+        """Return the standard deviation of the bias [m/s^2] (NaN before the first update)."""
+        return math.nan if self.P is None else float(math.sqrt(self.P[_BIAS, _BIAS]))
 
 
 #: [-] an update whose normalised innovation squared exceeds this (100 sigma) does not

@@ -212,8 +212,8 @@ class MpcResult:
 
 def _interval_speeds(par, intervals):
     """Return the (N,) speeds [m/s] of the shooting intervals in the NLP parameters ``par``."""
-    return float(par[0]) * np.asarray(par[OFFSET_INDEX + 1 + intervals:
-                                         OFFSET_INDEX + 1 + 2 * intervals], dtype=float)
+    start = OFFSET_INDEX + 1 + intervals
+    return float(par[0]) * np.asarray(par[start:start + intervals], dtype=float)
 
 
 class MpcController:

@@ -245,8 +245,8 @@ class KiteOcp:
         self.model = ca.Function(
             'kite_model', [x, u, p, off, kap],
             [ca.substitute(e, ca.vertcat(dist, held), ca.DM.zeros(4))
-             for e in (model.rhs(x, w, a_dist, v, 1.0 / v, turn), f_solver)] + [a_model,
-                                                                                 a_smooth],
+             for e in (model.rhs(x, w, a_dist, v, 1.0 / v, turn), f_solver)]
+            + [a_model, a_smooth],
             ['x', 'u', 'p', 'a_offset', 'kappa'], ['f', 'f_solver', 'a', 'a_solver'])
         f_exact = ca.Function('f_exact', [x, u, held, p, off, kap, dist],
                               [xdot, self._running_cost(x, u, p) + self._rate_cost(x, acting, p)])
@@ -585,7 +585,8 @@ class KiteOcp:
         np.divide(request.guess_controls, abar, out=w_u)
         self._in_p[:] = par
         self._in_lbx[:self.nx] = self._in_ubx[:self.nx] = xs[0]
-        box = 2.0 * par[OFFSET_INDEX + 1 + N:self.disturbance_index] ** 2     # |u| <= 2 abar at each interval's speed
+        # |u| <= 2 abar at each interval's speed
+        box = 2.0 * par[OFFSET_INDEX + 1 + N:self.disturbance_index] ** 2
         self._in_lbx[self._iu], self._in_ubx[self._iu] = -box, box
         self._loaded = (v, L0, abar, shift)
 

@@ -128,7 +128,7 @@ def test_rate_limit_holds_in_the_exact_rollout_and_the_commands_sent():
 
 
 def test_gravity_lateral_acceleration_is_the_projection_of_the_gravity_vector():
-    """g cos(beta) sin(chi), > 0 turns right, against g . (right of the velocity)."""
+    """Gravity across the velocity g cos(beta) sin(chi) (> 0: right) is g . (its right)."""
     path = make_path(PathParams(), 200.0)
     s = np.linspace(0.0, path.length, 37)[:-1]
     speeds = np.full(s.size, 1e-9)               # no flight along the horizon: at s itself
