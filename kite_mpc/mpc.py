@@ -26,6 +26,15 @@ guidance law's K_GL (eq. 7) with a :class:`FallbackReason`.  The checks (notes Â
 (c) the terminal constraint x(T) in S1 holds (``INFEASIBLE``);
 (d) its objective is no worse than the u = 0 rollout's (``NOT_BETTER``).
 
+Modes (``MpcParams.mode``, settable at run time: :attr:`MpcController.mode`): 'mpc' sends
+the MPC's answer whenever it passes (a)-(d); 'auto' (shipped) does so only while the
+model-mismatch monitor (:mod:`kite_mpc.monitor`) finds the kite doing what the model
+predicts, and sends K_GL with ``MODEL_MISMATCH`` while it does not (no solve then: the
+monitor judges the model on its exact rollout of K_GL's own commands); 'guidance' sends
+K_GL every step with ``MODE`` and never solves (the A/B comparison flies the guidance law
+alone, with no solver load; back in 'mpc' the first solve starts from the u = 0 guess, the
+paper's own first guess). The monitor observes every step in every mode.
+
 (b)-(d) are judged on the controller's own rollout of the returned controls with the
 exact eq. (11) and the exact cost (``KiteOcp.evaluate``), never on what the solver says
 about itself: the u = 0 baseline goes through the very same function, so (d) compares
@@ -44,7 +53,7 @@ the steps that passed).  ``__init__`` lowers ``sys.setswitchinterval`` (process-
 ~0.1 ms instead of CPython's default 5 ms once the worker has finished.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import enum
 import math
 import sys
@@ -54,6 +63,7 @@ import time
 import numpy as np
 
 from kite_mpc import local_model as lm, workers
+from kite_mpc.monitor import ModelMonitor
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, OFFSET_INDEX, SOLVERS
 from kite_mpc.speed_profile import SPEED_MODELS
@@ -68,6 +78,8 @@ class FallbackReason(str, enum.Enum):
     NOT_BETTER = 'not_better'        # objective worse than the u = 0 rollout's
     NON_FINITE = 'non_finite'        # non-finite / non-physical input, or answer
     EXCEPTION = 'exception'          # the solver (or the step) raised
+    MODE = 'mode'                    # mpc.mode 'guidance': K_GL every tick, no solve
+    MODEL_MISMATCH = 'model_mismatch'  # mode 'auto': the model monitor handed over to K_GL
 
 
 #: Inputs outside this envelope are not given to the solver (reason NON_FINITE, K_GL goes
@@ -85,6 +97,9 @@ _ENVELOPE = {
 ITERATION_MODES = ('converged', 'rti')
 #: who commands: K_GL alone, the MPC whenever accepted, the MPC under the model monitor
 MODES = ('guidance', 'mpc', 'auto')
+#: MpcParams fields a running controller takes without a rebuild (MpcController.retune)
+LIVE_FIELDS = ('mode', 'monitor_lead', 'monitor_window', 'monitor_bound', 'monitor_clear',
+               'monitor_hold')
 
 
 @dataclass(frozen=True)
@@ -140,6 +155,13 @@ class MpcParams:
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
     terminal_weight_distance: float = 1.0  # [-] quadratic terminal cost: (d / L0)^2
     terminal_weight_heading: float = 1.0   # [-] quadratic terminal cost: (2 sin(eta2/2))^2
+    monitor_lead: float = 0.5          # [s] the model monitor checks the prediction this far
+    #                                    ahead (kite_mpc.monitor; <= horizon)
+    monitor_window: float = 2.0        # [s] its RMS error is over this long
+    monitor_bound: float = 0.15        # [-] trip (mode auto: hand over to K_GL) above this
+    monitor_clear: float = 0.5         # [-] return below this x monitor_bound (hysteresis)
+    monitor_hold: float = 5.0          # [s] at least this long handed over (doubled on trips
+    #                                    that follow a return closely)
 
     def __post_init__(self):
         checks = [
@@ -173,6 +195,11 @@ class MpcParams:
             (min(self.weight_distance, self.weight_heading, self.weight_control,
                  self.terminal_weight_distance, self.terminal_weight_heading) >= 0.0,
              'quadratic cost weights must be >= 0'),
+            (0.0 < self.monitor_lead <= self.horizon, 'monitor_lead must be in (0, horizon]'),
+            (self.monitor_window > 0.0 and self.monitor_bound > 0.0,
+             'monitor_window and monitor_bound must be > 0'),
+            (0.0 < self.monitor_clear <= 1.0, 'monitor_clear must be in (0, 1]'),
+            (self.monitor_hold >= 0.0, 'monitor_hold must be >= 0'),
         ]
         for ok, message in checks:
             if not ok:
@@ -233,12 +260,24 @@ class MpcController:
         self._lock = threading.Lock()
         self._job = None                 # the last job handed to the worker, until harvested
         self._closed = False
+        self._mode = params.mode
+        #: the model-mismatch monitor (kite_mpc.monitor): its logger may be replaced
+        self.monitor = ModelMonitor(params, self.lookahead, self.sample_period, self.ocp.step)
+        self.monitor.mode = params.mode
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
 
-    def reset(self):
-        """Forget the warm start (and any solve still running): the next step starts fresh."""
+    def reset(self, monitor=False):
+        """
+        Forget the warm start (and any solve still running): the next step starts fresh.
+
+        The model monitor forgets its predictions (the next state need not follow the last
+        one) but keeps its verdict and counts; ``monitor=True`` clears those too (a new run).
+        """
+        monitor_ = getattr(self, 'monitor', None)
+        if monitor_ is not None:
+            monitor_.reset() if monitor else monitor_.forget()
         with self._lock:
             self._epoch = getattr(self, '_epoch', 0) + 1
             self._step_index = 0
@@ -246,6 +285,37 @@ class MpcController:
             self._roll = None            # (actual roll [rad], step index) of the lag model
             self._sent = None            # roll [rad] of the last command this step returned
         # a job still in flight stays the worker's: steps fall back LATE until it is done
+
+    @property
+    def mode(self):
+        """Return who commands: 'guidance', 'mpc' or 'auto' (MODES; MpcParams.mode)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, value):
+        """Fly ``value`` (one of MODES, else ValueError) from the next step on."""
+        self.retune(replace(self.params, mode=value))
+
+    def retune(self, params: MpcParams):
+        """
+        Take the LIVE_FIELDS (mode, monitor_*) of ``params`` without a rebuild.
+
+        The other fields of ``params`` are ignored (they need a new MpcController); a
+        MpcParams is valid by construction, so an invalid value never gets here.  Takes
+        effect at the next step.
+        """
+        if not isinstance(params, MpcParams):
+            raise TypeError('retune takes a MpcParams')
+        new = replace(self.params, **{f: getattr(params, f) for f in LIVE_FIELDS})
+        self.monitor.configure(new)
+        self.monitor.mode = new.mode
+        self.params = new
+        self._mode = new.mode
+
+    def continue_from(self, other):
+        """Take over the live fields and the monitor's verdict and counts of ``other``."""
+        self.retune(other.params)
+        self.monitor.take_over(other.monitor)
 
     @property
     def handoff(self):
@@ -319,6 +389,11 @@ class MpcController:
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
         self._sent = result.roll
+        try:                # what went out, predicted: judged when its time has come
+            with np.errstate(all='ignore'):
+                self.monitor.observe(float(d), float(eta2), float(speed), result.predicted)
+        except Exception:   # an input the step refused: no verdict, the window restarts
+            self.monitor.forget()
         return result
 
     def _actual_accel(self, k, lift, roll_g, actual_roll):
@@ -371,7 +446,10 @@ class MpcController:
 
     def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll,
               speed_ahead):
-        self._worker.arm()       # the native worker wakes while the request is prepared
+        mode = self._mode        # read once: a change takes effect at the next step
+        solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped)
+        if solving:
+            self._worker.arm()   # the native worker wakes while the request is prepared
         with self._lock:
             self._step_index += 1
             k = self._step_index
@@ -428,6 +506,9 @@ class MpcController:
 
         if not (usable_path and self._plausible(x0, par) and math.isfinite(roll_g)):
             return fallback(FallbackReason.NON_FINITE)  # no solve on a non-physical input
+        if not solving:     # K_GL by the mode, or handed over by the monitor: no solve
+            return fallback(FallbackReason.MODE if mode == 'guidance'
+                            else FallbackReason.MODEL_MISMATCH)
         job = self._job
         if self._closed or (job is not None and not job.finished):
             return fallback(FallbackReason.LATE)        # worker busy: never queue a 2nd solve

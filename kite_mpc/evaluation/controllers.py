@@ -21,7 +21,8 @@ computed from the measurement, plus the measurement itself) and returns a
 
 * ``guidance``: the guidance law K_GL of Silva et al. (2019), eq. (7).
 * ``mpc``: :class:`kite_mpc.mpc.MpcController` on top of K_GL with the Lyapunov cost
-  (eqs. 12-15, the paper).
+  (eqs. 12-15, the paper). Every MPC adapter flies the configured ``MpcParams.mode``
+  (shipped: 'auto', the MPC under the model-mismatch monitor).
 * ``mpc_quadratic``: the same MPC with the quadratic tracking cost.
 * ``mpc_strict``: the same MPC with the strict Lyapunov pair (G = V_eps, L = -dV_eps/dt
   along K_GL, notes §5; ``MpcParams.cost_epsilon``).
@@ -140,8 +141,8 @@ class MpcAdapter:
         self._ahead = (np.arange(n) + 0.5) * self._mpc.ocp.step   # [s] interval midpoints
 
     def reset(self):
-        """Drop the warm start (a new run)."""
-        self._mpc.reset()
+        """Drop the warm start and the model monitor's verdict (a new run)."""
+        self._mpc.reset(monitor=True)
 
     def close(self):
         """Release the solver."""

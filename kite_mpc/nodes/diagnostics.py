@@ -130,3 +130,9 @@ class InputHealth:
         for code in sorted(self.rejected):
             out[f'{self.topic}_rejected_{code}'] = self.rejected[code]
         return out
+
+
+def monitor_values(controller) -> Dict[str, object]:
+    """Return the model-mismatch monitor's state and counts (kite_mpc.monitor) as values."""
+    monitor = getattr(controller, 'monitor', None)
+    return monitor.values() if monitor is not None else {'monitor_state': 'none'}

@@ -65,8 +65,13 @@ LOCK_EVERY = 20
 
 
 def _ocp_parameter_names():
-    from kite_mpc.mpc import MpcParams
-    return {'mpc.' + f.name for f in fields(MpcParams)}
+    from kite_mpc.mpc import LIVE_FIELDS, MpcParams
+    return {'mpc.' + f.name for f in fields(MpcParams) if f.name not in LIVE_FIELDS}
+
+
+def _live_mpc_names():
+    from kite_mpc.mpc import LIVE_FIELDS
+    return {'mpc.' + f for f in LIVE_FIELDS}   # MpcController.retune: no rebuild
 
 
 class MpcNode(LifecycleNode):
@@ -238,6 +243,7 @@ class MpcNode(LifecycleNode):
             raise params.ParameterError('mpc', f'cannot build the MPC: {exc}') from exc
         if injector is not None:
             injector.solve = controller.ocp.solve
+        controller.monitor.logger = self.get_logger()   # its trip WARN and return INFO
         for item in controller.degraded:   # an accelerator that is not ready: say so, once
             self.get_logger().warning(
                 f'{item.parameter} is true but cannot be used ({item.reason}); running the '
@@ -262,6 +268,8 @@ class MpcNode(LifecycleNode):
             # started once the change is stored (_after_set): a rebuild that fails at
             # once must not revert before the change it reverts has been applied
             self._pending_rebuild = (dict(values), changed, previous)
+        if _live_mpc_names().intersection(changed) and self._controller is not None:
+            self._controller.retune(params.mpc_params(values))   # the next step flies it
         self._settings = settings
         self._input = params.input_settings(values)
 
@@ -290,6 +298,7 @@ class MpcNode(LifecycleNode):
                     self._building = False
             return
         with self._lock:
+            new.continue_from(self._controller)   # live mode, monitor verdict and counts
             old, self._controller = self._controller, new
             self._building = False
         threading.Thread(target=self._close_when_idle, args=(old,), daemon=True).start()
@@ -557,6 +566,7 @@ class MpcNode(LifecycleNode):
             'phase_shifts': self._phase_shifts,
         }
         values.update(self._health.values())
+        values.update(diag.monitor_values(controller))
         values['fault_injection'] = self._fault_mode or 'off'
         values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'
         if tick is not None:

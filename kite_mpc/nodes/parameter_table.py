@@ -283,6 +283,23 @@ SPECS: Tuple[Spec, ...] = (
          'when stale after the hold: constant roll of this size in the last turn direction '
          '(a loiter circle; 0 = wings level); at most kite.psi_max', 0.0, 80.0 * _DEG,
          change=LIVE),
+    Spec('mpc.monitor_lead', float, 's',
+         'model-mismatch monitor: the predicted (d, eta2) of what went out is compared with '
+         'the measured state this far ahead (at most mpc.horizon; kite_mpc.monitor)',
+         0.05, 60.0, change=LIVE),
+    Spec('mpc.monitor_window', float, 's',
+         'model-mismatch monitor: its mismatch is the RMS of the error '
+         'sqrt((dd / L0)^2 + deta2^2) over this long', 0.1, 600.0, change=LIVE),
+    Spec('mpc.monitor_bound', float, '-',
+         'model-mismatch monitor: a mismatch above this trips it (mpc.mode auto: K_GL goes '
+         'out with the reason model_mismatch, WARN once; mpc: reported only)', 1e-3, 10.0,
+         change=LIVE),
+    Spec('mpc.monitor_clear', float, '-',
+         'model-mismatch monitor: it returns (INFO once) when the mismatch of its prediction '
+         'of K_GL is below this times mpc.monitor_bound (hysteresis)', 0.01, 1.0, change=LIVE),
+    Spec('mpc.monitor_hold', float, 's',
+         'model-mismatch monitor: handed over at least this long after a trip; doubled (up '
+         'to 32x) for a trip that closely follows a return', 0.0, 3600.0, change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
     Spec('autostart', bool, '-',
