@@ -120,7 +120,8 @@ class ModelMonitor:
         self.bound = float(params.monitor_bound)
         self.clear = float(params.monitor_clear)
         self.hold = float(params.monitor_hold)
-        lead = max(1, int(round(params.monitor_lead / delta)))
+        # a lead beyond the horizon is the horizon (the prediction ends there)
+        lead = max(1, int(math.floor(min(params.monitor_lead, params.horizon) / delta + 1e-9)))
         window = max(1, int(round(params.monitor_window / delta)))
         if getattr(self, '_lead', None) != lead or getattr(self, '_window', None) != window:
             self._lead, self._window = lead, window

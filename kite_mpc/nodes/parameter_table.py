@@ -285,7 +285,7 @@ SPECS: Tuple[Spec, ...] = (
          change=LIVE),
     Spec('mpc.monitor_lead', float, 's',
          'model-mismatch monitor: the predicted (d, eta2) of what went out is compared with '
-         'the measured state this far ahead (at most mpc.horizon; kite_mpc.monitor)',
+         'the measured state this far ahead (a longer lead is mpc.horizon; kite_mpc.monitor)',
          0.05, 60.0, change=LIVE),
     Spec('mpc.monitor_window', float, 's',
          'model-mismatch monitor: its mismatch is the RMS of the error '
