@@ -120,11 +120,12 @@
       state_timeout: 0.25           # [s] guidance older than this is stale
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)
-      monitor_lead: 0.5             # [s] model monitor: prediction checked this far ahead
-      monitor_window: 2.0           # [s] model monitor: RMS error over this long
-      monitor_bound: 0.15           # [-] model monitor: trip above this (auto: K_GL goes out)
+      monitor_lead: 1.0             # [s] model monitor: prediction checked this far ahead
+      monitor_window: 6.0           # [s] model monitor: RMS error over this long
+      monitor_bound: 0.3            # [-] model monitor: trip above this (auto: K_GL goes out)
       monitor_clear: 0.5            # [-] model monitor: return below this x monitor_bound
-      monitor_hold: 5.0             # [s] model monitor: handed over at least this long
+      monitor_ratio: 1.5            # [-] model monitor: trip above this x its error for K_GL
+      monitor_hold: 20.0            # [s] model monitor: handed over at least this long
     record_file: ''                 # [-] per-tick CSV written by the mpc node ('' = off)
     autostart: true                 # [-] mpc node: configure + activate itself (simulation)
     input:

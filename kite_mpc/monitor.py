@@ -17,35 +17,40 @@ The model-mismatch monitor: whether the kite does what the MPC's model said it w
 
 Every step the controller predicts (d, eta2) over its horizon for the command that went
 out: the MPC's plan when its answer was sent, the model's exact rollout of K_GL (the
-u = 0 ``baseline``) when the guidance law was. The monitor keeps that prediction at the
+u = 0 ``baseline``) when the guidance law's was. The monitor keeps that prediction at the
 lead ``monitor_lead`` ahead and, when that time has come, compares it with the state
 measured then::
 
-    e_k = sqrt(((d_k - d_pred) / L0)^2 + wrap(eta2_k - eta2_pred)^2)      [-]
+    e = sqrt(((d - d_pred) / L0)^2 + wrap(eta2 - eta2_pred)^2)      [-]
 
-and ``mismatch`` = the RMS of e over the last ``monitor_window`` seconds. On the model's
-own plant e is the measurement noise plus the model's small simplifications (curvature
-and speed held over the horizon); a kite that turns faster or later than the model,
-lags, or is pushed sideways gives an error that grows with the lead.
+Errors of the MPC's predictions go into one window, errors of the predictions of K_GL
+(made when K_GL went out and K_GL flew the whole lead) into another, each the last
+``monitor_window`` seconds of them. ``mismatch`` is the RMS of the first, ``reference``
+of the second. On the model's own plant both are the measurement noise plus the model's
+simplifications (curvature and speed held over the horizon); a kite that turns later
+than the model (a dead time), or harder, or is pushed sideways gives errors that grow
+with the lead, and most for the MPC's own sharp commands, which exploit the model.
 
-Trip and return, with hysteresis:
+Trip and return, with hysteresis (measurements: docs/monitor.md):
 
-* untripped, window full and ``mismatch > monitor_bound``: trip (a WARN, once), counted;
-  the window starts again from the trip, so that the return is judged on what the
-  model predicted for K_GL's own commands only;
-* tripped for at least the hold time and ``mismatch < monitor_clear * monitor_bound``
-  over a full window: return (an INFO, once), counted. The hold is ``monitor_hold``,
-  doubled for each trip that follows a return by less than ``RESTREAK_HOLDS`` holds
-  (at most ``MAX_BACKOFF`` doublings), so that a model which predicts the smooth K_GL
-  well but not the MPC's sharper commands (a dead time) does not make the controller
-  switch back and forth.
+* untripped, and ``mismatch > monitor_bound`` over a full window, or, once K_GL's
+  ``reference`` is known, the MPC's RMS error over at least ``RATIO_MIN_SHARE`` of a
+  window above ``monitor_ratio`` x ``reference``: trip (a WARN, once), counted; both
+  windows start again, so that the return is judged on K_GL's own flight;
+* tripped for at least the hold and ``reference < monitor_clear * monitor_bound`` over a
+  full window: return (an INFO, once), counted. The hold is ``monitor_hold``,
+  multiplied by ``BACKOFF`` for each relapse, a trip that follows a return by less than
+  ``RESTREAK_HOLDS`` holds (at most ``MAX_BACKOFF`` times): a model which predicts the
+  smooth K_GL well but not the MPC's sharper commands (a dead time) would otherwise make
+  the controller switch back and forth.
 
 What the controller does with a trip is its ``mpc.mode``'s business (:mod:`kite_mpc.mpc`):
-'auto' sends K_GL (reason ``model_mismatch``), 'mpc' and 'guidance' only report it.
+'auto' sends K_GL (reason ``model_mismatch``), 'mpc' only reports it; in 'guidance' the
+MPC's commands never go out, so there is nothing to trip on (K_GL's reference is kept).
 
-Time is counted in steps of ``sample_period``; a jump in the measured state that no kite
-can make in one step (or a non-finite one) is a discontinuity (a reset, a re-acquired
-path) and restarts the window without a verdict.
+Time is counted in steps of ``sample_period``; a jump in the measured d that no kite can
+make in one step (or a non-finite state) is a discontinuity (a reset, a re-acquired path)
+and drops the predictions still waiting, without a verdict.
 """
 
 from collections import deque
@@ -54,14 +59,18 @@ import math
 
 import numpy as np
 
-#: [-] a trip within this many holds after the last return doubles the next hold
+#: [-] a trip within this many holds after the last return is a relapse
 RESTREAK_HOLDS = 4.0
-#: [-] at most this many doublings of monitor_hold
-MAX_BACKOFF = 5
+#: [-] each relapse multiplies the hold by this
+BACKOFF = 4.0
+#: [-] at most this many multiplications of monitor_hold
+MAX_BACKOFF = 3
 #: [-] |d change| in one step beyond (this x v delta + JUMP_NOISE) is a discontinuity
 JUMP_SPEEDS = 2.0
 #: [m] allowance of measurement noise in the discontinuity test
 JUMP_NOISE = 2.0
+#: [-] the ratio test judges the MPC once this share of a window of its errors is in
+RATIO_MIN_SHARE = 0.25
 
 
 def _wrap(a):
@@ -89,6 +98,34 @@ def prediction_at(predicted, step, lead):
     return float(row[0]), float(row[1])
 
 
+class _Window:
+    """The last ``size`` squared errors and their running sum."""
+
+    def __init__(self, size):
+        self.size = size
+        self.clear()
+
+    def clear(self):
+        self._e2 = deque()
+        self._sum = 0.0
+
+    def add(self, e2):
+        self._e2.append(e2)
+        self._sum += e2
+        if len(self._e2) > self.size:
+            self._sum -= self._e2.popleft()
+
+    def __len__(self):
+        return len(self._e2)
+
+    def rms(self, least=None):
+        """Return the RMS [-] of the errors held, nan if fewer than ``least`` (default: size)."""
+        n = len(self._e2)
+        if n < (self.size if least is None else max(1, least)):
+            return math.nan
+        return math.sqrt(max(self._sum, 0.0) / n)
+
+
 class ModelMonitor:
     """
     Predicted against measured (d, eta2) at a lead, RMS over a window, bound + hysteresis.
@@ -108,9 +145,10 @@ class ModelMonitor:
         self.returns = 0            # [-] returns since start
         self.tripped = False        # [-] the model is judged wrong now
         self.mode = 'auto'          # [-] the controller's mode (for the log lines only)
-        self._streak = 0            # [-] doublings of the hold now in force
+        self._streak = 0            # [-] relapses: the hold is x BACKOFF per relapse
         self._k = 0                 # [-] steps observed
         self._since = 0             # [-] step of the last trip or return
+        self._window = None
         self.configure(params)
 
     # -- parameters and life cycle -------------------------------------------------------
@@ -119,59 +157,70 @@ class ModelMonitor:
         delta = self.sample_period
         self.bound = float(params.monitor_bound)
         self.clear = float(params.monitor_clear)
+        self.ratio = float(params.monitor_ratio)
         self.hold = float(params.monitor_hold)
         # a lead beyond the horizon is the horizon (the prediction ends there)
         lead = max(1, int(math.floor(min(params.monitor_lead, params.horizon) / delta + 1e-9)))
         window = max(1, int(round(params.monitor_window / delta)))
-        if getattr(self, '_lead', None) != lead or getattr(self, '_window', None) != window:
+        if getattr(self, '_lead', None) != lead or self._window != window:
             self._lead, self._window = lead, window
+            self._mpc = _Window(window)         # errors of what the MPC's commands did
+            self._kgl = _Window(window)         # errors of what K_GL's commands did
             self.forget()
 
     def forget(self):
-        """Drop the predictions and the window (a discontinuity); verdict and counts stay."""
-        self._pending = deque()     # (due step, d_pred, eta2_pred)
-        self._errors = deque()      # e of the last window, squared
-        self._sum = 0.0
+        """Drop the predictions waiting for their time (a discontinuity); the rest stays."""
+        self._pending = deque()     # (due step, made at step, law, d_pred, eta2_pred)
         self._last = None           # (d, eta2, speed) of the last observation
+        self._last_mpc = -1         # step of the last MPC command
 
     def reset(self):
-        """Forget everything, the verdict and the counters too (a new run)."""
+        """Forget everything, the verdict, the windows and the counters too (a new run)."""
         self.trips = self.returns = 0
         self.tripped = False
         self._streak = self._k = self._since = 0
+        self._mpc.clear()
+        self._kgl.clear()
         self.forget()
 
     def take_over(self, other):
-        """Continue the verdict and counts of ``other`` (the monitor of a replaced controller)."""
+        """Continue the verdict, windows and counts of ``other`` (a replaced controller's)."""
         self.trips, self.returns, self.tripped = other.trips, other.returns, other.tripped
         self._streak, self._since, self._k = other._streak, other._since, other._k
+        if other._window == self._window:
+            self._mpc, self._kgl = other._mpc, other._kgl
 
     # -- the statistic ---------------------------------------------------------------------
     @property
     def mismatch(self):
-        """Return the RMS of e [-] over the window (nan while it is not full)."""
-        n = len(self._errors)
-        return math.sqrt(max(self._sum, 0.0) / n) if n >= self._window else math.nan
+        """Return the RMS error [-] of the MPC's predictions over the window (nan: not full)."""
+        return self._mpc.rms()
+
+    @property
+    def reference(self):
+        """Return the RMS error [-] of the model's predictions of K_GL (nan: not full)."""
+        return self._kgl.rms()
 
     @property
     def current_hold(self):
         """Return the hold [s] in force for the present (or next) trip."""
-        return self.hold * 2.0 ** self._streak
+        return self.hold * BACKOFF ** self._streak
 
     def values(self):
         """Return the monitor's state as diagnostic values."""
         return {'monitor_state': 'tripped' if self.tripped else 'ok',
-                'monitor_mismatch': self.mismatch, 'monitor_bound': self.bound,
-                'monitor_trips': self.trips, 'monitor_returns': self.returns,
-                'monitor_hold': self.current_hold}
+                'monitor_mismatch': self.mismatch, 'monitor_reference': self.reference,
+                'monitor_bound': self.bound, 'monitor_trips': self.trips,
+                'monitor_returns': self.returns, 'monitor_hold': self.current_hold}
 
-    def observe(self, d, eta2, speed, predicted):
+    def observe(self, d, eta2, speed, predicted, law):
         """
         Take the state measured at this step and the prediction made for what went out.
 
         ``d`` [m], ``eta2`` [rad], ``speed`` [m/s] as given to the step; ``predicted``
-        (N+1, >=2) the step's predicted (d, eta2) (NaN: none). Updates the verdict for
-        the next step and returns it (True: tripped).
+        (N+1, >=2) the step's predicted (d, eta2) (NaN: none); ``law`` 'mpc' or
+        'guidance': whose command went out. Updates the verdict for the next step and
+        returns it (True: tripped).
         """
         self._k += 1
         k = self._k
@@ -186,26 +235,36 @@ class ModelMonitor:
         self._last = x
         pending = self._pending
         while pending and pending[0][0] <= k:
-            due, dp, ep = pending.popleft()
-            if due == k:
-                e2 = ((x[0] - dp) / self.lookahead) ** 2 + _wrap(x[1] - ep) ** 2
-                self._errors.append(e2)
-                self._sum += e2
-                if len(self._errors) > self._window:
-                    self._sum -= self._errors.popleft()
+            due, made, by, dp, ep = pending.popleft()
+            if due != k:
+                continue
+            e2 = ((x[0] - dp) / self.lookahead) ** 2 + _wrap(x[1] - ep) ** 2
+            if by == 'mpc':
+                self._mpc.add(e2)
+            elif self._last_mpc < made:     # K_GL flew the whole lead: the model of K_GL
+                self._kgl.add(e2)
+        if law == 'mpc':
+            self._last_mpc = k
         if predicted is not None:
             at = prediction_at(predicted, self.step, self._lead * self.sample_period)
             if at is not None:
-                pending.append((k + self._lead, *at))
+                pending.append((k + self._lead, k, law, *at))
         self._judge(k)
         return self.tripped
 
     def _judge(self, k):
-        m = self.mismatch
-        if not math.isfinite(m):
-            return
         held = (k - self._since) * self.sample_period
-        if not self.tripped and m > self.bound:
+        lead, window = self._lead * self.sample_period, self._window * self.sample_period
+        if not self.tripped:
+            m, ref = self.mismatch, self.reference
+            early = self._mpc.rms(RATIO_MIN_SHARE * self._window)
+            if m > self.bound:
+                why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
+            elif early > self.ratio * ref:
+                why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
+                       f'error {ref:.3f} for K_GL')
+            else:
+                return
             if self.returns and held < RESTREAK_HOLDS * self.current_hold:
                 self._streak = min(self._streak + 1, MAX_BACKOFF)
             elif self.returns:
@@ -215,17 +274,15 @@ class ModelMonitor:
             action = ('handing over to K_GL' if self.mode == 'auto' else
                       f'mode {self.mode}: reported only')
             self.logger.warning(
-                f'model mismatch: the kite does not do what the MPC model predicts (RMS '
-                f'error {m:.3f} > mpc.monitor_bound {self.bound:g} over '
-                f'{self._window * self.sample_period:g} s at {self._lead * self.sample_period:g}'
-                f' s ahead): {action} for at least {self.current_hold:g} s (trip {self.trips})')
-            self._errors.clear()        # the return is judged on K_GL's flight only
-            self._sum = 0.0
-            self._pending.clear()
-        elif self.tripped and held >= self.current_hold and m < self.clear * self.bound:
+                f'model mismatch: the kite does not do what the MPC model predicts ({why}, '
+                f'{lead:g} s ahead over {window:g} s): {action} for at least '
+                f'{self.current_hold:g} s (trip {self.trips})')
+            self._mpc.clear()       # judged afresh after a return
+            self._kgl.clear()       # the return is judged on K_GL's flight from now on
+        elif held >= self.current_hold and self.reference < self.clear * self.bound:
             self.tripped, self._since = False, k
             self.returns += 1
             self.logger.info(
-                f'model mismatch cleared (RMS error {m:.3f} < {self.clear:g} x '
-                f'mpc.monitor_bound {self.bound:g}) after {held:.1f} s: the MPC resumes '
-                f'(return {self.returns})')
+                f'model mismatch cleared (RMS error {self.reference:.3f} of the model\'s '
+                f'prediction of K_GL < {self.clear:g} x mpc.monitor_bound {self.bound:g}) '
+                f'after {held:.1f} s: the MPC resumes (return {self.returns})')

@@ -99,7 +99,7 @@ ITERATION_MODES = ('converged', 'rti')
 MODES = ('guidance', 'mpc', 'auto')
 #: MpcParams fields a running controller takes without a rebuild (MpcController.retune)
 LIVE_FIELDS = ('mode', 'monitor_lead', 'monitor_window', 'monitor_bound', 'monitor_clear',
-               'monitor_hold')
+               'monitor_ratio', 'monitor_hold')
 
 
 @dataclass(frozen=True)
@@ -155,13 +155,15 @@ class MpcParams:
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
     terminal_weight_distance: float = 1.0  # [-] quadratic terminal cost: (d / L0)^2
     terminal_weight_heading: float = 1.0   # [-] quadratic terminal cost: (2 sin(eta2/2))^2
-    monitor_lead: float = 0.5          # [s] the model monitor checks the prediction this far
+    monitor_lead: float = 1.0          # [s] the model monitor checks the prediction this far
     #                                    ahead (kite_mpc.monitor; at most the horizon)
-    monitor_window: float = 2.0        # [s] its RMS error is over this long
-    monitor_bound: float = 0.15        # [-] trip (mode auto: hand over to K_GL) above this
+    monitor_window: float = 6.0        # [s] its RMS error is over this long
+    monitor_bound: float = 0.3         # [-] trip (mode auto: hand over to K_GL) above this
     monitor_clear: float = 0.5         # [-] return below this x monitor_bound (hysteresis)
-    monitor_hold: float = 5.0          # [s] at least this long handed over (doubled on trips
-    #                                    that follow a return closely)
+    monitor_ratio: float = 1.5         # [-] trip also when the MPC's error exceeds this x the
+    #                                    model's error for K_GL's own commands (once known)
+    monitor_hold: float = 20.0         # [s] at least this long handed over (x4 for a trip
+    #                                    that follows a return closely)
 
     def __post_init__(self):
         checks = [
@@ -199,6 +201,7 @@ class MpcParams:
             (self.monitor_window > 0.0 and self.monitor_bound > 0.0,
              'monitor_window and monitor_bound must be > 0'),
             (0.0 < self.monitor_clear <= 1.0, 'monitor_clear must be in (0, 1]'),
+            (self.monitor_ratio >= 1.0, 'monitor_ratio must be >= 1'),
             (self.monitor_hold >= 0.0, 'monitor_hold must be >= 0'),
         ]
         for ok, message in checks:
@@ -391,7 +394,8 @@ class MpcController:
         self._sent = result.roll
         try:                # what went out, predicted: judged when its time has come
             with np.errstate(all='ignore'):
-                self.monitor.observe(float(d), float(eta2), float(speed), result.predicted)
+                self.monitor.observe(float(d), float(eta2), float(speed), result.predicted,
+                                     result.law)
         except Exception:   # an input the step refused: no verdict, the window restarts
             self.monitor.forget()
         return result
@@ -447,6 +451,7 @@ class MpcController:
     def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll,
               speed_ahead):
         mode = self._mode        # read once: a change takes effect at the next step
+        self._baseline_states = None
         solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped)
         if solving:
             self._worker.arm()   # the native worker wakes while the request is prepared
@@ -573,6 +578,7 @@ class MpcController:
             return fallback(FallbackReason.NOT_BETTER, job.solve_time, iterations)
         kite = self.kite
         roll = roll_from_accel(ev.accel, float(par[2]), kite.mass, kite.psi_max)
+        self._baseline_states = baseline.states[:, :2]   # K_GL's rollout, for the monitor
         return MpcResult(
             roll=roll, law='mpc', reason=None, guidance_roll=roll_g, accel=ev.accel,
             solve_time=job.solve_time, step_time=time.perf_counter() - t0,

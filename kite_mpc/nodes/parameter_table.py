@@ -321,9 +321,14 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.monitor_clear', float, '-',
          'model-mismatch monitor: it returns (INFO once) when the mismatch of its prediction '
          'of K_GL is below this times mpc.monitor_bound (hysteresis)', 0.01, 1.0, change=LIVE),
+    Spec('mpc.monitor_ratio', float, '-',
+         'model-mismatch monitor: it trips also when the error of the MPC\'s predictions '
+         '(over a quarter window or more) exceeds this times the error of the model\'s '
+         'predictions of K_GL\'s own commands, once K_GL has flown a window', 1.0, 100.0,
+         change=LIVE),
     Spec('mpc.monitor_hold', float, 's',
-         'model-mismatch monitor: handed over at least this long after a trip; doubled (up '
-         'to 32x) for a trip that closely follows a return', 0.0, 3600.0, change=LIVE),
+         'model-mismatch monitor: handed over at least this long after a trip; x4 (up to '
+         '64x) for a relapse, a trip within 4 holds after a return', 0.0, 3600.0, change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
     Spec('autostart', bool, '-',
