@@ -123,3 +123,18 @@
     run_duration: 0.0               # [s] controller: exit after this time, 0 = never
     status_period: 5.0              # [s] controller: status line period
     executor: events                # [-] controller: events | single_threaded
+    # a pilot's roll_cmd_manual, and the safety envelope; priority: envelope > manual > mpc.mode
+    manual:
+      enabled: true                 # [-] false: roll_cmd_manual is ignored (counted)
+      timeout: 0.3                  # [s] a manual command wins while younger than this
+    envelope:
+      enabled: true                 # [-] false: never trips
+      min_elevation: 0.17453292519943295  # [rad] elevation below this trips (10 deg)
+      max_window_angle: 1.0471975511965976  # [rad] angle from the wind-window centre (60 deg)
+      max_distance: 150.0           # [m] |d| above this trips
+      margin_angle: 0.03490658503988659  # [rad] back inside 2 deg within both angle limits
+      margin_distance: 10.0         # [m] back inside this far within max_distance
+      escape_azimuth: 0.0           # [rad] the escape steers to this azimuth ...
+      escape_elevation: 0.4537856055185257  # [rad] ... and elevation (26 deg), then loiters
+      escape_heading_band: 0.3490658503988659  # [rad] full roll beyond this heading error (20 deg)
+      loiter_roll: 0.1308996938995747  # [rad] roll of the loiter at the escape point (7.5 deg)

@@ -293,6 +293,10 @@ class MpcController:
     def __exit__(self, *exc):
         self.close()
 
+    def command_sent(self, roll):
+        """Take the roll [rad] that went out after the last step (rate limited, or overridden)."""
+        self._sent = float(roll)
+
     # -- the step ----------------------------------------------------------------------
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,

@@ -147,6 +147,10 @@ class MpcAdapter:
         """Release the solver."""
         self._mpc.close()
 
+    def command_sent(self, roll):
+        """Tell the MPC the roll [rad] that went out (kite_mpc.command_output)."""
+        self._mpc.command_sent(roll)
+
     def command(self, obs):
         """Run one MPC step on (d, eta2); K_GL goes out if the guidance law is invalid."""
         if not obs.valid:

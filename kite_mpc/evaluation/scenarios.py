@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_mpc.command_output import CommandOutput, EnvelopeParams, OutputParams, Pose
 from kite_mpc.delay import predict_measurement
 from kite_mpc.estimator import EstimatorParams, KiteEstimator
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
@@ -73,6 +74,8 @@ class Setup:
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)  # [-] safety envelope of
+    #                                   the output stage (with the rate limit kite.roll_rate_max)
 
     @property
     def lookahead(self):
@@ -129,7 +132,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
                  command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
-                 capture=capture or CaptureParams(), estimator=estimator)
+                 capture=capture or CaptureParams(), estimator=estimator,
+                 envelope=params.envelope_params(values))
 
 
 def override(setup, saturation=None, epsilon=None, estimator=None):
@@ -291,6 +295,8 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     previous = 0.0
     estimator = KiteEstimator(setup.estimator, setup.kite, tether) \
         if setup.estimator.enabled else None
+    # what ships between the laws and the wire: envelope, rate limit (kite_mpc.command_output)
+    output = CommandOutput(OutputParams.make(setup.kite, tether, delta, envelope=setup.envelope))
     for k in range(ticks):
         meas = plant.measure()
         if estimator is not None:    # both laws see the same estimate (issue 15 item 3)
@@ -308,7 +314,10 @@ def simulate(setup, scenario, controller, seed=0, start=None):
         obs = Observation(d=g.d, eta2=g.eta2, speed=g.speed, lift=g.lift, k_gl=g.roll, eta=g.eta,
                           valid=bool(g.valid), reason=str(g.reason), geometry=geometry,
                           curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path)
-        dec = controller.command(obs)
+        dec = output.apply(controller.command(obs), Pose(meas.phi, meas.beta, meas.heading,
+                                                         k * delta),
+                           g.d if g.valid else None, k * delta,
+                           sent=getattr(controller, 'command_sent', None))
         if truth_law is not None:
             true = plant.true_state()
             gt = truth_law.compute(true.phi, true.beta, true.phi_dot, true.beta_dot)

@@ -312,6 +312,44 @@ SPECS: Tuple[Spec, ...] = (
          "(single_threaded) or its experimental C++ EventsExecutor (events: faster "
          'hand-over between the nodes)', choices=('single_threaded', 'events'),
          change=START),
+    # -- operating: manual override and safety envelope (kite_mpc.command_output) ----
+    Spec('manual.enabled', bool, '-',
+         'listen to roll_cmd_manual (a pilot\'s teleop); false: it is ignored (counted as '
+         'manual_rejected_disabled)', change=LIVE),
+    Spec('manual.timeout', float, 's',
+         'a roll_cmd_manual command wins over mpc.mode while younger than this (by its '
+         'arrival); then control returns to the mode, rate limited (bumpless)', 0.01, 10.0,
+         change=LIVE),
+    Spec('envelope.enabled', bool, '-',
+         'the safety envelope: outside it the kite escapes (priority over manual and '
+         'mpc.mode); false: it never trips', change=LIVE),
+    Spec('envelope.min_elevation', float, 'rad',
+         'an elevation beta below this trips the envelope', 0.5 * _DEG, 80.0 * _DEG,
+         change=LIVE),
+    Spec('envelope.max_window_angle', float, 'rad',
+         'an angle from the wind-window centre (downwind, on the ground: acos(cos(beta) '
+         'cos(phi))) above this trips the envelope', 5.0 * _DEG, 89.0 * _DEG, change=LIVE),
+    Spec('envelope.max_distance', float, 'm',
+         'a cross-track distance |d| above this trips the envelope', 1.0, 1e5, change=LIVE),
+    Spec('envelope.margin_angle', float, 'rad',
+         'hysteresis: back to normal control only once the elevation and the window angle '
+         'are this far inside their limits', 0.0, 20.0 * _DEG, change=LIVE),
+    Spec('envelope.margin_distance', float, 'm',
+         'hysteresis: back to normal control only once |d| is this far inside '
+         'envelope.max_distance', 0.0, 1e4, change=LIVE),
+    Spec('envelope.escape_azimuth', float, 'rad',
+         'azimuth phi of the point the escape steers to (towards the window centre)',
+         -90.0 * _DEG, 90.0 * _DEG, change=LIVE),
+    Spec('envelope.escape_elevation', float, 'rad',
+         'elevation beta of the point the escape steers to (up); the point must lie inside '
+         'the envelope by its margin', 0.5 * _DEG, 89.0 * _DEG, change=LIVE),
+    Spec('envelope.escape_heading_band', float, 'rad',
+         'the escape turns with full roll while its heading error to the escape point '
+         'exceeds this, proportionally within it', 1.0 * _DEG, 180.0 * _DEG, change=LIVE),
+    Spec('envelope.loiter_roll', float, 'rad',
+         'constant roll of the loiter circle the escape flies at the escape point (or '
+         'without a fresh kite state); at most kite.psi_max', 0.5 * _DEG, 80.0 * _DEG,
+         change=LIVE),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -325,7 +363,8 @@ PLANT_NODE = KITE + ('kite.tether_length', 'plant.', 'diagnostics.')
 GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.', 'input.',
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
-                   'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
+                   'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart',
+                   'manual.', 'envelope.')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor')
 
 

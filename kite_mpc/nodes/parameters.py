@@ -82,6 +82,11 @@ def check_values(values: Mapping[str, object]) -> None:
         if values['mpc.stale_roll'] > values['kite.psi_max']:
             raise ParameterError('mpc.stale_roll', f"{values['mpc.stale_roll']!r} rad exceeds "
                                                    f"kite.psi_max ({values['kite.psi_max']!r})")
+    if 'envelope.loiter_roll' in values and 'kite.psi_max' in values:
+        if values['envelope.loiter_roll'] > values['kite.psi_max']:
+            raise ParameterError('envelope.loiter_roll',
+                                 f"{values['envelope.loiter_roll']!r} rad exceeds "
+                                 f"kite.psi_max ({values['kite.psi_max']!r})")
     if values.get('path.shape') == 'csv' and not values.get('path.csv_file'):
         raise ParameterError('path.csv_file', "must name a file when path.shape is 'csv'")
 
@@ -208,6 +213,35 @@ def mpc_params(values):
     """Return the core MpcParams from the mpc.* parameters and guidance.saturation."""
     from kite_mpc.mpc import MpcParams
     return _build(MpcParams, values, 'mpc.', RENAMES['MpcParams'])
+
+
+def manual_params(values):
+    """Return the core ManualParams from the manual.* parameters."""
+    from kite_mpc.command_output import ManualParams
+    return _build(ManualParams, values, 'manual.')
+
+
+def envelope_params(values):
+    """Return the core EnvelopeParams from the envelope.* parameters."""
+    from kite_mpc.command_output import EnvelopeParams
+    return _build(EnvelopeParams, values, 'envelope.')
+
+
+def output_params(values):
+    """
+    Return the core OutputParams (kite_mpc.command_output) of the mpc node's values.
+
+    kite.psi_max, kite.roll_rate_max, kite.tether_length, mpc.sample_period,
+    mpc.state_timeout and the manual.* and envelope.* groups.
+    """
+    from kite_mpc.command_output import OutputParams
+    manual, envelope = manual_params(values), envelope_params(values)
+    try:
+        return OutputParams.make(kite_params(values), values['kite.tether_length'],
+                                 values['mpc.sample_period'], values['mpc.state_timeout'],
+                                 manual, envelope)
+    except ValueError as exc:
+        raise ParameterError('envelope', str(exc)) from exc
 
 
 @dataclass(frozen=True)
