@@ -389,12 +389,13 @@ class CommandOutput:
         Return ``decision`` (a dataclass with roll, law, reason) as it goes out at ``now``.
 
         The evaluation's one call per tick: ``pose`` the kite's :class:`Pose`, ``d`` [m]
-        (None: unknown); ``sent(roll)``, if given, tells the MPC the command sent.
+        (None: unknown); ``sent(roll, overridden)``, if given, tells the MPC the command
+        sent and whether another source than the mode's law commanded.
         """
         self.observe(pose)
         out = self.decide(decision.roll, decision.law, decision.reason, now, d)
         if sent is not None:
-            sent(out.roll)
+            sent(out.roll, out.source != SOURCE_MODE)
         return replace(decision, roll=out.roll, law=out.law, reason=out.reason)
 
     def reset(self, roll=0.0):
