@@ -123,8 +123,11 @@ class Feeder:
 @pytest.fixture(scope='module')
 def loop(ros, tmp_path_factory):
     probe = Probe(NAMESPACE, floor_period=checks.DELTA)
+    # the envelope off: these rows test the input checks and the stale policy alone (from
+    # the below-horizon and zenith states the envelope escapes: test_nodes_operating.py)
     process = RosProcess('controller', NAMESPACE,
-                         {'external_kite': True, 'diagnostics.period': DIAG_PERIOD},
+                         {'external_kite': True, 'diagnostics.period': DIAG_PERIOD,
+                          'envelope.enabled': False},
                          log_dir=tmp_path_factory.mktemp('faults_inputs'))
     feeder = Feeder(probe)
     loop = types.SimpleNamespace(probe=probe, process=process, feeder=feeder)

@@ -17,13 +17,16 @@ What the MPC predicted and decided, every tick: ``mpc_prediction`` and ``mpc_dec
 
 * ``mpc_prediction`` (nav_msgs/Path, frame ``ground``): the predicted kite positions over
   the horizon of the command that went out (the MPC's, or the guidance law's own rollout
-  on a fallback), empty when no prediction exists (stale input). Stamped with the stamp
+  on a fallback), empty when no prediction exists (stale input) or another source than
+  the mode's law commands (manual, envelope). Stamped with the stamp
   of the kite state the tick answered, so rviz, Foxglove and bags line it up with it.
 * ``mpc_decision`` (diagnostic_msgs/DiagnosticArray, one status named ``<node>: decision``):
   law, reason, solve and step time, objective and baseline objective, iterations, the
-  command and K_GL, the tick's times; header stamp = the state's stamp (a bag joins it
-  to kite_state and guidance by stamp). Level OK when the MPC's command went out, WARN
-  on a fallback, ERROR while stale.
+  command and K_GL, the tick's times, the mode, and the output stage: source (mode,
+  manual, envelope), what that source requested, the law's roll, whether the rate limit
+  changed it, the envelope's state; header stamp = the state's stamp (a bag joins it to
+  kite_state and guidance by stamp). Level OK when the MPC's command went out, WARN on a
+  fallback or a manual command, ERROR while stale or escaping the envelope.
 """
 
 import math
@@ -31,6 +34,7 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
 
+from kite_mpc.command_output import REASON_ENVELOPE, SOURCE_MODE
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
@@ -66,9 +70,9 @@ class DecisionOutputs:
 
     def publish(self, tick, step):
         """Publish the prediction and the decision of ``tick`` (``step`` [s]: the OCP's h)."""
-        s, r = tick.sample, tick.result
+        s, r, o = tick.sample, tick.result, tick.output
         stamp = msgs.ns_to_stamp(s.stamp_ns)
-        if r is not None:
+        if r is not None and (o is None or o.source == SOURCE_MODE):   # what flies
             speed = r.speeds if r.speeds is not None else s.speed
             phi, beta = predicted_positions(self._path, s.s_q, r.predicted, speed, step,
                                             s.curvature)
@@ -84,8 +88,12 @@ class DecisionOutputs:
                   'iterations': int(r.iterations) if r is not None else -1,
                   'state_stamp': f'{s.stamp_ns * 1e-9:.9f}', 'tick_time': tick.tick_time,
                   'publish_time': tick.publish_time, 'input_age': tick.input_age,
-                  'prediction_points': len(phi)}
+                  'prediction_points': len(phi), 'mode': tick.mode}
+        if o is not None:   # the output stage (kite_mpc.command_output)
+            values.update({'source': o.source, 'requested': o.requested,
+                           'law_roll': o.law_roll, 'rate_limited': o.limited,
+                           'envelope': o.envelope, 'envelope_violation': o.violation or 'none'})
         level = (diag.OK if tick.law == 'mpc' else
-                 diag.ERROR if tick.reason == 'stale' else diag.WARN)
+                 diag.ERROR if tick.reason in ('stale', REASON_ENVELOPE) else diag.WARN)
         status = diag.status(self._name, level, tick.law, values)
         self._decision_pub.publish(diag.array(stamp, [status]))

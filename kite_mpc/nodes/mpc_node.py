@@ -46,10 +46,11 @@ from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
-from kite_mpc.nodes.phase_lock import PhaseLock
+from kite_mpc.nodes.operating import Operating
 from kite_mpc.nodes import recorder, runtime
 from kite_mpc.nodes.stale_policy import is_stale, stale_command
 from kite_mpc.nodes.tick_stats import DeadlinePublisher, Tick, TickStats
+from kite_mpc.nodes.tick_trigger import TickTrigger
 
 #: columns of the per-tick CSV (record_file)
 RECORD_COLUMNS = recorder.COLUMNS
@@ -60,8 +61,6 @@ REASON_STALE = 'stale'       # the newest guidance is older than mpc.state_timeo
 OVERRUN_TOLERANCE = 1e-3
 #: [-] relative slack of the |K_GL| <= kite.psi_max check of guidance messages.
 ROLL_BOUND_SLACK = 1e-9
-#: trigger locked: the phase is checked every this many ticks
-LOCK_EVERY = 20
 
 
 def _ocp_parameter_names():
@@ -129,22 +128,17 @@ class MpcNode(LifecycleNode):
         self._record = None                   # TickRecorder of record_file
         if self._settings.record_file:
             self._open_record(self._settings.record_file)
-            # created before the guidance subscription: taken first when both are ready
-            self.create_subscription(JointState, 'kite_state', self._on_state,
-                                     msgs.EXTERNAL_HISTORY_QOS, callback_group=input_group)
+        # the envelope's pose (and the record's phi, beta); created before the guidance
+        # subscription: taken first when both are ready
+        self.create_subscription(JointState, 'kite_state', self._on_state,
+                                 msgs.EXTERNAL_HISTORY_QOS, callback_group=input_group)
+        # roll_cmd_manual, the envelope, the rate limit: what goes out (command_output)
+        self._operating = Operating(self, self._values, input_group)
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS,
                                  callback_group=input_group)
         self._deadline = DeadlinePublisher(self._send, self.get_logger())
-        self._period_done = True              # trigger guidance: this period's tick ran
-        self._watchdog_ticks = 0
-        self._tick_group = tick_group
-        self._timer = self.create_timer(self._settings.sample_period, self._on_timer,
-                                        callback_group=tick_group)
-        self._watchdog = self._watchdog_start = None   # trigger guidance (_on_timer)
-        self._phase = (PhaseLock(self._settings.sample_period, self._settings.lock_margin)
-                       if self._settings.trigger == 'locked' else None)
-        self._shifting = False                         # trigger locked: period changed
-        self._lock_ticks = self._phase_shifts = 0
+        self._trigger = TickTrigger(self, self._settings, self._on_tick, lambda: self._active,
+                                    tick_group)         # timer, phase lock, watchdog
         self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
         self._pending_rebuild = None          # (values, changed, previous) of an accepted set
         self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
@@ -272,6 +266,8 @@ class MpcNode(LifecycleNode):
             self._controller.retune(params.mpc_params(values))   # the next step flies it
         self._settings = settings
         self._input = params.input_settings(values)
+        if self._operating.uses(changed):
+            self._operating.configure(values)   # last: nothing after it refuses the change
 
     def _after_set(self, _parameters):
         """Start the rebuild of an accepted change now that the node holds the new values."""
@@ -340,89 +336,18 @@ class MpcNode(LifecycleNode):
         self._health.accepted += 1
         self._latest = sample
         self._received = (sample.stamp_ns, now_ns)
-        if self._phase is not None:
-            self._phase.add(now_ns)
-        if self._settings.trigger == 'guidance' and not self._period_done and self._active:
-            self._period_done = True     # the period's first fresh guidance ticks now
-            self._on_tick()
+        self._trigger.on_guidance(now_ns)
 
     def _on_state(self, msg):
         try:
             s = msgs.parse_kite_state(msg)
         except msgs.Rejected:
             return   # counted by the guidance node; the record just lacks phi, beta
-        self._record.add_state(s.stamp_ns, s.phi, s.beta)
+        self._operating.observe(s)
+        if self._record is not None:
+            self._record.add_state(s.stamp_ns, s.phi, s.beta)
 
     # -- the tick ----------------------------------------------------------------------------
-    def _on_timer(self):
-        """Tick (trigger timer, locked), or open the period for the first fresh guidance."""
-        if self._settings.trigger in ('timer', 'locked'):
-            if self._shifting:
-                # this call set the shifted next call time: back to delta from here on
-                self._timer.timer_period_ns = int(round(self._settings.sample_period * 1e9))
-                self._shifting = False
-                self._phase_shifts += 1
-            elif self._phase is not None:
-                until = self._timer.time_until_next_call()
-                if until is not None:
-                    self._phase.tick(self._settings.sample_period - until * 1e-9)
-            self._on_tick()
-            if self._phase is not None:
-                self._relock()
-            return
-        if not self._period_done and self._active:
-            # the closing period got no command (its watchdog was late or re-aligned under
-            # a stall): send it now, before the next period opens
-            self._watchdog_ticks += 1
-            self._on_tick()
-        self._period_done = False
-        if self._watchdog is None and self._watchdog_start is None:
-            # the watchdog runs mpc.trigger_window after this timer's grid point
-            delta, window = self._settings.sample_period, self._settings.trigger_window
-            delay = self._timer.time_until_next_call() * 1e-9 - delta + window
-            if delay < 1e-3:
-                delay += delta
-            self._watchdog_start = self.create_timer(delay, self._start_watchdog,
-                                                     callback_group=self._tick_group)
-
-    def _relock(self):
-        """Trigger locked: move the timer's phase to follow the guidance, once per second."""
-        self._lock_ticks += 1
-        if self._shifting or self._lock_ticks % LOCK_EVERY:
-            return
-        until = self._timer.time_until_next_call()
-        if until is None:
-            return
-        shift = self._phase.shift(self.get_clock().now().nanoseconds + until)
-        if shift is None:
-            return
-        # no new timer: the next call stays where it is, the one after comes delta + shift
-        # later (rcl adds the period when a call fires), then delta again (_on_timer). The
-        # one lengthened or shortened interval is the only irregular one.
-        self._timer.timer_period_ns = int(round((self._settings.sample_period + shift) * 1e9))
-        self._shifting = True
-
-    def _start_watchdog(self):
-        """Trigger guidance: start the periodic watchdog (this is its first call)."""
-        self.destroy_timer(self._watchdog_start)
-        self._watchdog_start = None
-        self._watchdog = self.create_timer(self._settings.sample_period, self._on_watchdog,
-                                           callback_group=self._tick_group)
-        self._on_watchdog()
-
-    def _on_watchdog(self):
-        """Trigger guidance: tick now if no fresh guidance came within the window."""
-        delta, window = self._settings.sample_period, self._settings.trigger_window
-        # still mpc.trigger_window after the period timer? (a stall may have shifted it)
-        until = self._timer.time_until_next_call() * 1e-9
-        if abs((until - (delta - window) + 0.5 * delta) % delta - 0.5 * delta) > 2e-3:
-            self.destroy_timer(self._watchdog)
-            self._watchdog = None                # re-armed by the next period timer
-        if not self._period_done:
-            self._period_done = True
-            self._watchdog_ticks += 1
-            self._on_tick()
-
     def _on_tick(self):
         t_tick = time.monotonic()
         now_ns = self.get_clock().now().nanoseconds
@@ -442,7 +367,8 @@ class MpcNode(LifecycleNode):
         deadline = t_tick + settings.solve_budget     # [s, monotonic] of this tick
         age = (now_ns - sample.stamp_ns) * 1e-9
         result = None
-        if is_stale(age, settings.state_timeout):
+        stale = is_stale(age, settings.state_timeout)
+        if stale:
             roll, law, reason = self._stale_command(sample, age, settings)
         else:
             if self._stale_since is not None:
@@ -451,9 +377,12 @@ class MpcNode(LifecycleNode):
                     'stale: MPC resumes')
                 self._stale_since = None
             roll, law, reason, result = self._solve(sample, deadline)
+        # envelope > manual > the mode's law, rate limited: what goes out (command_output)
+        out = self._operating.decide(roll, law, reason, now_ns, None if stale else sample.d,
+                                     self._controller)
         stamp, received_ns = self._received
         received = received_ns * 1e-9 if stamp == sample.stamp_ns else math.nan
-        send = (roll, law, reason, result, sample, age, now_ns, received)
+        send = (out.roll, out.law, out.reason, result, sample, age, now_ns, received, out)
         if settings.publish_at_deadline and deadline > time.monotonic():
             # constant phase: out at tick + budget, from a thread of its own, so that the
             # executor goes on with the node's other callbacks (inputs, /clock) meanwhile
@@ -461,7 +390,8 @@ class MpcNode(LifecycleNode):
         else:
             self._send(*send)
 
-    def _send(self, roll, law, reason, result, sample, age, now_ns, received=math.nan):
+    def _send(self, roll, law, reason, result, sample, age, now_ns, received=math.nan,
+              output=None):
         """Publish the tick's command (unless deactivated meanwhile) and account for it."""
         if self._tick_fault is not None and not self._tick_fault.before_publish():
             return    # injected: this tick sends nothing (tests of the timing checks)
@@ -473,7 +403,7 @@ class MpcNode(LifecycleNode):
                     publish_time=published_ns * 1e-9, sample=sample, roll=roll, law=law,
                     reason=reason, input_age=age,
                     latency=(published_ns - sample.stamp_ns) * 1e-9, result=result,
-                    received_time=received)
+                    received_time=received, output=output, mode=self._operating.mode)
         self._account(tick)
 
     def _stale_command(self, sample, age, settings):
@@ -560,13 +490,11 @@ class MpcNode(LifecycleNode):
             'accelerator_fallback': '; '.join(f'{d.parameter}: {d.reason}' for d in
                                               getattr(controller, 'degraded', ())) or 'none',
             'lifecycle_state': self._lifecycle, 'inactive_ticks': self._inactive_ticks,
-            'trigger': self._settings.trigger, 'watchdog_ticks': self._watchdog_ticks,
-            'phase_lock': self._phase.status if self._phase else 'off',
-            'phase_lag': self._phase.lag if self._phase else math.nan,
-            'phase_shifts': self._phase_shifts,
+            **self._trigger.values(),
         }
         values.update(self._health.values())
         values.update(diag.monitor_values(controller))
+        values.update(self._operating.values(now_ns))   # mode, manual, envelope, rate limit
         values['fault_injection'] = self._fault_mode or 'off'
         values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'
         if tick is not None:
@@ -599,6 +527,8 @@ class MpcNode(LifecycleNode):
             step = 'configure' if controller is None else 'activate'
             text = (f'{self._lifecycle}: no roll_cmd is sent (ros2 lifecycle set '
                     f'{self.get_fully_qualified_name()} {step})')
+        elif latest is not None:
+            level, text = self._operating.status(level, text)   # envelope, manual first
         if self._fault_mode:
             level, text = max(level, diag.WARN), f'FAULT INJECTION {self._fault_mode}: {text}'
         if self._tick_fault is not None:
@@ -610,7 +540,7 @@ class MpcNode(LifecycleNode):
 
     def close(self):
         """Stop the timer, close the controller and the record."""
-        self._timer.cancel()
+        self._trigger.cancel()
         self._deadline.stop()
         self._active = False
         with self._lock:

@@ -17,7 +17,9 @@ The mpc node's per-tick CSV (``record_file``): one row per published command.
 
 Each row also holds the kite position (phi, beta) of the state the tick answered, taken
 from ``kite_state`` by stamp: a row waits up to WAIT_TICKS periods for its state, then is
-written without it (nan). Rows are written in tick order.
+written without it (nan). Rows are written in tick order. The last columns are the mode
+and the output stage's decision (kite_mpc.command_output): source, what it requested and
+what the law proposed [rad], rate limited (0/1), the envelope's state and violation.
 """
 
 from collections import deque
@@ -28,7 +30,8 @@ import math
 COLUMNS = ('time', 'phi', 'beta', 'd', 'eta', 'eta2', 'region', 'K_GL', 'roll_cmd',
            'law', 'reason', 'solve_time', 'objective', 'baseline_objective', 'speed',
            'step_time', 'stamp', 'input_age', 'latency', 'tick_time', 'publish_time',
-           'guidance_roll', 'iterations', 'received_time')
+           'guidance_roll', 'iterations', 'received_time', 'mode', 'source', 'requested',
+           'law_roll', 'rate_limited', 'envelope', 'envelope_violation')
 #: [-] sample periods a row waits for its kite state before it is written without it
 WAIT_TICKS = 2.5
 
@@ -75,7 +78,7 @@ class TickRecorder:
             self._write(first, where or (math.nan, math.nan))
 
     def _write(self, tick, where):
-        s, r = tick.sample, tick.result
+        s, r, o = tick.sample, tick.result, tick.output
 
         def num(name):
             return float(getattr(r, name)) if r is not None else math.nan
@@ -85,4 +88,6 @@ class TickRecorder:
             num('baseline_objective'), s.speed, num('step_time'), f'{s.stamp_ns * 1e-9:.6f}',
             f'{tick.input_age:.6f}', f'{tick.latency:.6f}', f'{tick.tick_time:.6f}',
             f'{tick.publish_time:.6f}', num('guidance_roll'),
-            int(r.iterations) if r is not None else -1, f'{tick.received_time:.6f}'])
+            int(r.iterations) if r is not None else -1, f'{tick.received_time:.6f}',
+            tick.mode, *((o.source, o.requested, o.law_roll, int(o.limited), o.envelope,
+                          o.violation or 'none') if o is not None else ('',) * 6)])

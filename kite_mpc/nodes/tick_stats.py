@@ -41,12 +41,14 @@ class Tick:
     publish_time: float        # [s] ROS time of the publication (since the epoch)
     sample: msgs.GuidanceSample
     roll: float                # [rad] published roll_cmd
-    law: str                   # [-] mpc, guidance, hold or level
+    law: str                   # [-] mpc, guidance, hold, loiter, level, manual, escape(_loiter)
     reason: str                # [-] '' when the MPC command went out
     input_age: float           # [s] tick time - stamp of the state used
     latency: float             # [s] publication - stamp of the state used
     result: object = None      # core MpcResult (None when no step ran)
     received_time: float = math.nan   # [s] ROS time the guidance used arrived here
+    output: object = None      # command_output.Output: source, envelope, rate limit
+    mode: str = ''             # [-] mpc.mode of the tick
 
 
 class TickStats:
