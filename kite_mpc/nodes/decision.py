@@ -86,8 +86,8 @@ class DecisionOutputs:
                   'K_GL': s.K_GL, 'solve_time': num('solve_time'), 'step_time': num('step_time'),
                   'objective': num('objective'), 'baseline_objective': num('baseline_objective'),
                   'iterations': int(r.iterations) if r is not None else -1,
-                  'state_stamp': f'{s.stamp_ns * 1e-9:.9f}', 'tick_time': tick.tick_time,
-                  'publish_time': tick.publish_time, 'input_age': tick.input_age,
+                  'state_stamp': f'{s.stamp_ns * 1e-9:.9f}', 'tick_time': f'{tick.tick_time:.6f}',
+                  'publish_time': f'{tick.publish_time:.6f}', 'input_age': tick.input_age,
                   'prediction_points': len(phi), 'mode': tick.mode}
         if o is not None:   # the output stage (kite_mpc.command_output)
             values.update({'source': o.source, 'requested': o.requested,

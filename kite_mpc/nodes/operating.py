@@ -69,9 +69,11 @@ class Operating:
     def _on_manual(self, msg):
         why = self.stage.offer_manual(float(msg.data), self._now())
         if why is not None:
-            self._log.warning(f'roll_cmd_manual {msg.data!r} rejected ({why}): '
-                              f'|roll| must be finite and <= kite.psi_max '
-                              f'{self.stage.params.psi_max:g} rad', throttle_duration_sec=2.0)
+            n = self.stage.manual.rejected[why]
+            if n == 10 ** round(math.log10(n)):    # the 1st, 10th, 100th, ... of each reason
+                self._log.warning(f'roll_cmd_manual {msg.data!r} rejected ({why}; {n} so far): '
+                                  'it must be finite and within +-kite.psi_max '
+                                  f'{self.stage.params.psi_max:g} rad')
 
     def observe(self, state):
         """Take a parsed kite_state (KiteStateSample): the pose the envelope judges."""
@@ -102,12 +104,14 @@ class Operating:
                 f'ENVELOPE: {out.violation} limit crossed ({where}): escaping towards azimuth '
                 f'{env.escape_azimuth:g}, elevation {env.escape_elevation:g} rad, then '
                 f'loitering, until inside again by the margins')
-        elif out.source == SOURCE_MANUAL:
+            return
+        if was == SOURCE_ENVELOPE:
+            who = 'roll_cmd_manual' if out.source == SOURCE_MANUAL else self.mode
+            self._log.warning(f'back inside the envelope: {who} commands again')
+        if out.source == SOURCE_MANUAL:
             self._log.warning('manual override: roll_cmd_manual commands (clipped, rate '
                               f'limited); mode {self.mode} keeps running underneath')
-        elif was == SOURCE_ENVELOPE:
-            self._log.warning(f'back inside the envelope: {self.mode} commands again')
-        else:
+        elif was == SOURCE_MANUAL:
             self._log.info(f'manual override ended (no roll_cmd_manual for '
                            f'{self.stage.params.manual.timeout:g} s): {self.mode} commands '
                            'again, rate limited from the last manual command')
