@@ -212,7 +212,8 @@ def arc_angle(phi, beta, phi_to, beta_to):
 
 
 def turn_radius(kite, roll):
-    """Return the radius [m] of the circle flown at constant ``roll`` [rad] (eq. 1).
+    """
+    Return the radius [m] of the circle flown at constant ``roll`` [rad] (eq. 1).
 
     v^2 / a_l with a_l = F_lift(v) sin(roll) / m: m / (1/2 rho A C_L sin(roll)), the
     same at every speed.
