@@ -222,8 +222,10 @@ def turn_radius(kite, roll):
 
 
 def rate_limit(previous, command, max_step):
-    """Return ``command`` moved at most ``max_step`` [rad] from ``previous``."""
-    return previous + min(max_step, max(-max_step, command - previous))
+    """Return ``command`` moved at most ``max_step`` [rad] from ``previous`` (exact if within)."""
+    if abs(command - previous) <= max_step:
+        return command
+    return previous + math.copysign(max_step, command - previous)
 
 
 class ManualOverride:

@@ -277,8 +277,12 @@ def test_guidance_law_captures_the_great_circle_from_an_offset(setup):
     assert tr.track_d[0] == pytest.approx(15.0, abs=1e-6)
     assert r.captured and r.capture_time < 5.0
     assert r.max_d < 1.5
-    # K_GL is what went out, every tick
-    np.testing.assert_array_equal(tr.roll_cmd, tr.k_gl)
+    # K_GL is what went out, every tick once the roll has ramped up from neutral at the
+    # rate limit (kite.roll_rate_max, kite_mpc.command_output)
+    step = setup.kite.roll_rate_max * setup.sample_period
+    ramp = int(math.ceil(abs(tr.k_gl[0]) / step - 1e-9))
+    np.testing.assert_array_equal(tr.roll_cmd[ramp:], tr.k_gl[ramp:])
+    assert np.max(np.abs(np.diff(np.concatenate([[0.0], tr.roll_cmd])))) <= step + 1e-12
     assert len(tr) == 201 and tr.time[-1] == pytest.approx(10.0)
 
 
