@@ -388,6 +388,20 @@ class MpcController:
     def __exit__(self, *exc):
         self.close()
 
+    def command_sent(self, roll, overridden=False):
+        """
+        Take the roll [rad] that went out after the last step (kite_mpc.command_output).
+
+        It is the command state of the next step (rate limited, or another source's);
+        ``overridden``: not the step's law at all (manual, envelope escape), so the kite
+        will not fly this step's prediction and the model monitor forgets it.
+        """
+        self._sent = float(roll)
+        # the dead time's buffer holds what went out (a later entry at the same time wins)
+        self._history.add(self._step_index * self.sample_period, self._sent)
+        if overridden:
+            self.monitor.forget()
+
     # -- the step ----------------------------------------------------------------------
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_mpc.command_output import CommandOutput, EnvelopeParams, OutputParams, Pose
 from kite_mpc.delay import predict_measurement
 from kite_mpc.estimator import EstimatorParams, KiteEstimator
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
@@ -77,6 +78,8 @@ class Setup:
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
+    envelope: EnvelopeParams = field(default_factory=EnvelopeParams)  # [-] safety envelope of
+    #                                   the output stage (with the rate limit kite.roll_rate_max)
     dynamic: PlantParams = None       # [-] the dynamic plant (forces; None: realistic's
     #                                   fields with fidelity 'dynamic')
 
@@ -143,6 +146,7 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
                  command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
                  capture=capture or CaptureParams(), estimator=estimator,
+                 envelope=params.envelope_params(values),
                  dynamic=replace(plant, fidelity='dynamic'))
 
 
@@ -313,6 +317,8 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     previous = 0.0
     estimator = KiteEstimator(setup.estimator, setup.kite, tether) \
         if setup.estimator.enabled else None
+    # what ships between the laws and the wire: envelope, rate limit (kite_mpc.command_output)
+    output = CommandOutput(OutputParams.make(setup.kite, tether, delta, envelope=setup.envelope))
     failure = None
     for k in range(ticks):
         meas = plant.measure()
@@ -333,7 +339,10 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                           curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path,
                           accel_bias=estimator.accel_bias if estimator is not None
                           else math.nan)
-        dec = controller.command(obs)
+        dec = output.apply(controller.command(obs), Pose(meas.phi, meas.beta, meas.heading,
+                                                         k * delta),
+                           g.d if g.valid else None, k * delta,
+                           sent=getattr(controller, 'command_sent', None))
         if truth_law is not None:
             true = plant.true_state()
             gt = truth_law.compute(true.phi, true.beta, true.phi_dot, true.beta_dot)
