@@ -216,8 +216,10 @@ def test_controller_reports_whether_its_pair_is_certified(strict_controller):
 def test_control_weight_leaves_k_gl_and_its_objective_unchanged():
     # (v^3 / L0) w (u / abar)^2 vanishes at u = 0: the u = 0 rollout (acceptance (d)'s
     # baseline) and the decrease condition under K_GL are those of L_eps alone
-    plain = KiteOcp(replace(MpcParams(), cost='strict_lyapunov', cost_control_weight=0.0))
-    weighted = KiteOcp(replace(MpcParams(), cost='strict_lyapunov', cost_control_weight=2.0))
+    # the exact rollout is what is judged here: interpreted, nothing to compile
+    quick = replace(MpcParams(), cost='strict_lyapunov', jit=False, generated_solver=False)
+    plain = KiteOcp(replace(quick, cost_control_weight=0.0))
+    weighted = KiteOcp(replace(quick, cost_control_weight=2.0))
     par = plain.parameters(V, 12.0, LIFT, KITE.mass, KITE.psi_max)
     x0 = np.array([6.0, 0.2])
     zeros = np.zeros(plain.intervals)
