@@ -111,15 +111,16 @@ class PlantParams:
     max_elevation: float = math.radians(89)      # [rad] upper clamp of beta (zenith)
     # -- 'dynamic' only (kite_mpc.dynamic_plant; sources in docs/dynamic-plant.md) -------
     drag_coefficient: float = 0.1                # [-] C_D of the wing alone: L/D = 5.9 at
-    #                                              C_L 0.59 (LEI kite in traction, L/D 5-6:
-    #                                              van der Vlugt et al. 2019, Renew. Energy)
+    #                                              C_L 0.59, a leading-edge inflatable kite
+    #                                              in traction (V3 kite: van der Vlugt et
+    #                                              al. 2019, Renew. Energy 131)
     tether_diameter: float = 0.01                # [m] d_t (kitepower V3 tether: Cayon et
-    #                                              al. 2023, EKF-AWE; van der Vlugt 2019)
+    #                                              al., EKF-AWE system_properties)
     tether_density: float = 724.0                # [kg/m^3] rho_t of a braided Dyneema
-    #                                              tether (Fechner et al. 2015; Cayon 2023)
+    #                                              tether (Fechner et al. 2015; EKF-AWE)
     tether_drag_coefficient: float = 1.0         # [-] C_D,t of a cylinder in cross-flow
     #                                              (Hoerner 1965; 0.958 Fechner 2015, 1.2
-    #                                              Cayon 2023), lumped at the kite with
+    #                                              EKF-AWE), lumped at the kite with
     #                                              area d_t r / 4 (Houska & Diehl 2007)
     gravity: float = 9.81                        # [m/s^2] g (standard gravity 9.80665)
     shear_exponent: float = 0.14                 # [-] alpha of (h / h_ref)^alpha (1/7 law,
