@@ -104,7 +104,7 @@ Equations (one per line, numbered as in the code):
       velocity plus white noise (std sigma_v per axis).
 
 Integration: fixed-step RK4 (roll command and gust held over a step, at most
-``step_size``). One kite is integrated with float math (about 40 us a step), an array of
+``step_size``). One kite is integrated with float math (about 70 us a step), an array of
 kites (``reset(phi=array, ...)``) with numpy, from the same expressions.
 
 Stops: a kite that reaches the ground (beta < ``min_elevation``) or whose state becomes
@@ -126,6 +126,8 @@ _A_T_FLOOR = 1e-9
 
 
 class _Scalar:
+    """The elementary functions for one kite (floats: several times faster than numpy)."""
+
     sin, cos, sqrt, tan, atan2, hypot = (math.sin, math.cos, math.sqrt, math.tan,
                                          math.atan2, math.hypot)
 
@@ -143,23 +145,25 @@ class _Scalar:
 
 
 class _Array:
+    """The same for an array of kites (numpy)."""
+
     sin, cos, sqrt, tan, atan2, hypot = np.sin, np.cos, np.sqrt, np.tan, np.arctan2, np.hypot
     clip, maximum, power = staticmethod(np.clip), staticmethod(np.maximum), \
         staticmethod(np.power)
 
 
 def _wrap(a, ops):
+    """Wrap an angle to [-pi, pi) (float % is np.mod)."""
     if ops is _Scalar:
-        w = (a + math.pi) % (2.0 * math.pi) - math.pi
-        return w
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
     return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
 
 
 class DynamicPlant:
     """Point-mass kite on a rigid tether, driven by forces (see the module docstring)."""
 
-    realistic = True   # noisy: callers judge by the true state (simulate_guidance)
-    noisy = True
+    noisy = True       # [-] measure() != true_state(): judge runs by the true state
+    realistic = True   # [-] KitePlant's name of the same (not the paper plant)
 
     def __init__(self, params, kite):
         """Check the parameters and reset to the initial state."""
@@ -249,21 +253,27 @@ class DynamicPlant:
         _, _, f_r, _ = self._forces(phi, beta, ve, vn, psi, self.gust, ops)
         return f_r + self.mass * (ve * ve + vn * vn) / self.params.tether_length
 
+    @property
+    def glide_ratio(self):
+        """Return E_eff = C_L A / (C_D A + C_D,t d_t r / 4) [-] (inf without drag): (D4), (D5)."""
+        lift_area = self.kite.lift_coefficient * self.kite.wing_area
+        return lift_area / self._drag_area if self._drag_area > 0.0 else math.inf
+
     def equilibrium_speed(self, phi, beta, gust=0.0):
         """
         Return Loyd's crosswind speed E_eff (W cos(beta) cos(phi) - v_r) [m/s], >= min_speed.
 
-        E_eff = C_L A / (C_D A + C_D,t d_t r / 4): the glide ratio with the tether's drag;
-        the speed a kite without gravity settles to when the wind's tangential part is
-        small (Loyd 1980). Used as the speed at reset.
+        The speed a kite without gravity settles to where the wind's tangential part is
+        small (Loyd 1980), E_eff the :attr:`glide_ratio` with the tether's drag; the
+        speed at reset. Without drag (E_eff infinite) it is min_speed.
         """
         ops = _Array if np.ndim(phi) or np.ndim(beta) else _Scalar
-        e_eff = self.kite.lift_coefficient * self.kite.wing_area / self._drag_area \
-            if self._drag_area > 0.0 else math.inf
-        w = self.wind_at(beta, gust, ops)
-        window = w * ops.cos(beta) * ops.cos(phi) - self.reel_out_speed
-        return ops.maximum(self.params.min_speed, e_eff * window) if math.isfinite(e_eff) \
-            else ops.maximum(self.params.min_speed, window * 0.0 + self.params.min_speed)
+        floor = self.params.min_speed
+        if math.isinf(self.glide_ratio):
+            return floor + 0.0 * phi * beta
+        window = self.wind_at(beta, gust, ops) * ops.cos(beta) * ops.cos(phi) \
+            - self.reel_out_speed
+        return ops.maximum(floor, self.glide_ratio * window)
 
     # ------------------------------------------------------------------ state
     def reset(self, phi=None, beta=None, heading=None, roll=0.0, speed=None):

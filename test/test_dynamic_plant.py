@@ -282,6 +282,26 @@ def test_an_array_of_kites_flies_as_the_same_kites_one_by_one():
             assert getattr(a, name)[i] == pytest.approx(getattr(b, name), rel=1e-9, abs=1e-12)
 
 
+def test_one_kite_costs_less_than_the_kinematic_realistic_plant():
+    # 10 s of flight at 0.01 s steps in 0.05 s ticks with a measurement per tick, both
+    # plants in the same run (the machine is shared: a ratio, not a wall-clock bound)
+    import time
+
+    def cost(fidelity):
+        plant = make_plant(PlantParams(fidelity=fidelity, seed=1), KITE)
+        start = time.perf_counter()
+        for k in range(200):
+            try:
+                plant.advance(0.1 * math.sin(0.05 * k), 0.05)
+            except PlantFailure:          # flown without a controller: it may crash
+                plant.reset()
+            plant.measure()
+        return time.perf_counter() - start
+    kinematic, dynamic = min(cost('realistic') for _ in range(2)), \
+        min(cost('dynamic') for _ in range(2))
+    assert dynamic < 0.6 * kinematic, (dynamic, kinematic)
+
+
 def test_the_shipped_kite_speed_varies_strongly_around_the_eight_under_the_guidance_law():
     setup = sc.load_setup()
     scenario = replace(sc.scenarios_by_name(['eight_dynamic'])[0], duration=12.0)
