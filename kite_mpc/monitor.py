@@ -279,9 +279,11 @@ class ModelMonitor:
                 f'{self.current_hold:g} s (trip {self.trips})')
             self._mpc.clear()       # judged afresh after a return
             self._kgl.clear()       # the return is judged on K_GL's flight from now on
+            self._pending.clear()   # (the MPC's predictions still waiting included)
         elif held >= self.current_hold and self.reference < self.clear * self.bound:
             self.tripped, self._since = False, k
             self.returns += 1
+            self._mpc.clear()       # the MPC is judged on its flight from now on only
             self.logger.info(
                 f'model mismatch cleared (RMS error {self.reference:.3f} of the model\'s '
                 f'prediction of K_GL < {self.clear:g} x mpc.monitor_bound {self.bound:g}) '
