@@ -43,7 +43,10 @@ SHIPPED = params.load_yaml_values(params.default_params_file())
 PSI = SHIPPED['kite.psi_max']                         # [rad]
 DELTA = SHIPPED['mpc.sample_period']                  # [s]
 STEP = SHIPPED['kite.roll_rate_max'] * DELTA          # [rad] largest change per period
-TIMEOUT = SHIPPED['manual.timeout']                   # [s]
+#: [s] manual.timeout and mpc.state_timeout of the node under test: longer than the shipped
+#: 0.3 and 0.25 s, so that a stall of this test process's feeder (up to ~0.26 s seen on the
+#: 2-vCPU VM) does not end the override or make the guidance stale in mid-check
+TIMEOUT = 0.5
 TOL = 1e-9                                            # [rad] float formatting of the record
 FEED = 0.025                                          # [s] guidance and kite_state period
 #: the kite inside the envelope: above the crossing of the eight, flying up
@@ -109,6 +112,8 @@ def loop(ros, tmp_path_factory):
     probe = Probe(NAMESPACE)
     # mode mpc: the fed state stands still, which the model monitor (auto) would judge
     process = RosProcess('mpc', NAMESPACE, {'diagnostics.period': 0.25, 'mpc.mode': 'mpc',
+                                            'manual.timeout': TIMEOUT,
+                                            'mpc.state_timeout': TIMEOUT,
                                             'record_file': str(record)}, log_dir=folder)
     feeder = Feeder(probe, _Output(d=6.0, eta2=0.05))
     try:

@@ -17,11 +17,14 @@
 
 A lifecycle node (commands only while active). Each tick takes the newest ``guidance``:
 fresh, it runs the core ``MpcController.step`` within ``mpc.solve_budget`` and sends its
-answer (the MPC's, or K_GL on a fallback); stale, the stale policy (hold, then loiter:
-``stale_policy``). The command goes out at tick + budget (``mpc.publish_at_deadline``,
-from a thread of its own) or as soon as the step returned. Composed of small pieces:
-``DecisionOutputs`` (mpc_prediction, mpc_decision), ``TickRecorder`` (record_file),
-``TickStats`` and ``DeadlinePublisher`` (tick_stats), ``PhaseLock`` (mpc.trigger locked),
+answer (the MPC's, or K_GL on a fallback or by ``mpc.mode``); stale, the stale policy
+(hold, then loiter: ``stale_policy``). What goes out is the output stage's decision
+(``Operating``: envelope > roll_cmd_manual > the mode's law, rate limited to
+kite.roll_rate_max; kite_mpc.command_output). The command goes out at tick + budget
+(``mpc.publish_at_deadline``, from a thread of its own) or as soon as the step returned.
+Composed of small pieces: ``DecisionOutputs`` (mpc_prediction, mpc_decision),
+``TickRecorder`` (record_file), ``TickStats`` and ``DeadlinePublisher`` (tick_stats),
+``TickTrigger`` (the timer, mpc.trigger locked / guidance), ``Operating`` (operating),
 ``fault_injection`` (tests only). Parameter changes are validated on set and applied
 after (a rebuild of the OCP runs on a thread and is swapped in, or reverted).
 Details: docs/design.md, "The nodes at run time".
