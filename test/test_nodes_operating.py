@@ -238,6 +238,9 @@ def test_envelope_trips_escapes_over_manual_and_recovers_with_an_error_meanwhile
     assert level < 2 and values['envelope'] == 'inside', message
     assert all(v['source'] == 'mode' for v in feeder.decisions_since(time.monotonic() - 0.5))
     assert 'back inside the envelope' in process.output()
+    # an escape point outside the envelope is refused at run time, the old one kept
+    (ok, reason), = probe.set_parameters('mpc', {'envelope.escape_elevation': 0.1})
+    assert not ok and 'escape point' in reason, reason
 
 
 def test_rate_limit_never_exceeded_by_any_command_sent(loop):
