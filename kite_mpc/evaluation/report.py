@@ -35,6 +35,7 @@ import sys
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
 import numpy as np
 
 from kite_mpc.evaluation.campaign import best_lookahead, PLAN_FILE
@@ -48,6 +49,8 @@ TARGETS = (('steady_d_ratio', '<=', 0.8), ('steady_d_ratio', '>', 1.05),
            ('steady_roll_rate_ratio', '<=', 1.2))
 #: the columns of a distribution (:func:`distribution`) in the tables
 QUANTILES = ('min', 'p10', 'median', 'p90', 'max')
+#: ticks of the (logarithmic) ratio axes
+RATIO_TICKS = (0.1, 0.2, 0.3, 0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0, 5.0, 10.0)
 #: cases shown in the worst-cases table
 WORST = 5
 
@@ -176,14 +179,23 @@ def summary_markdown(plan, rows, cases):
                          + ' | '.join(_fmt(dist[k]) for k in QUANTILES)
                          + ' | ' + ' | '.join(shares) + ' |')
     lines.append('')
+    for n in names:
+        mine = [r for r in cases if r['controller'] == n]
+        no_gl = sum(r['gl_captured'] < r['gl_seeds'] or not r['gl_seeds'] for r in mine)
+        no_me = sum(r['captured'] < r['seeds'] for r in mine)
+        lost = sum(not math.isfinite(r['steady_d_ratio']) for r in mine)
+        lines.append(f'{n}: {len(mine)} (case, scenario) pairs, {lost} without a ratio: the '
+                     f'best K_GL missed the capture (or its steady window) on some seed in '
+                     f'{no_gl}, {n} in {no_me}.')
+    lines.append('')
     lines += ['## Worst cases (largest steady d ratio)\n',
               '| controller | case | scenario | best L0 [m] | K_GL steady RMS d [m] | '
               'steady RMS d [m] | d ratio | roll-rate ratio | overlay |',
               '|---|---:|---|---:|---:|---:|---:|---:|---|']
     for n in names:
-        mine = sorted((r for r in cases if r['controller'] == n),
-                      key=lambda r: -r['steady_d_ratio'] if math.isfinite(r['steady_d_ratio'])
-                      else -math.inf)
+        mine = sorted((r for r in cases if r['controller'] == n
+                       and math.isfinite(r['steady_d_ratio'])),
+                      key=lambda r: -r['steady_d_ratio'])
         for r in mine[:WORST]:
             ov = ', '.join(f"{k[6:]}={v:.4g}" if isinstance(v, float) else f'{k[6:]}={v}'
                            for k, v in r.items() if k.startswith('param:'))
@@ -237,6 +249,9 @@ def distribution_figure(cases, filename):
         for b in bounds[col]:
             ax.axvline(b, color='0.5', lw=0.8, ls='--')
         ax.set_xscale('log')
+        ax.xaxis.set_major_locator(FixedLocator(RATIO_TICKS))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f'{v:g}'))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(col.replace('_', ' ') + ' (controller / best K_GL)')
         ax.set_ylabel('share of cases')
         ax.set_ylim(0.0, 1.02)
