@@ -27,6 +27,11 @@ EXECUTABLES = {
     'mpc': 'kite_mpc.nodes.mpc_node:main',
     'controller': 'kite_mpc.nodes.controller:main',
     'evaluate': 'kite_mpc.evaluation.cli:main',
+    'recorder': 'kite_mpc.nodes.bag_recorder:main',
+    'report': 'kite_mpc.flightlog.report:main',
+    'identify': 'kite_mpc.flightlog.identify:main',
+    'replay': 'kite_mpc.flightlog.replay:main',
+    'excite': 'kite_mpc.flightlog.excitation:main',
 }
 
 setup(

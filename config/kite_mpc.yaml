@@ -123,3 +123,4 @@
     run_duration: 0.0               # [s] controller: exit after this time, 0 = never
     status_period: 5.0              # [s] controller: status line period
     executor: events                # [-] controller: events | single_threaded
+    bag_file: ''                    # [-] MCAP bag of the package's topics ('' = off; recorder, controller)

@@ -13,13 +13,16 @@
 # limitations under the License.
 
 """
-Summarise a per-tick CSV recorded by the ROS ``controller`` and plot it.
+Summarise a per-tick flight record and plot it (the CSV of the ROS ``controller``, or a bag).
 
     python -m kite_mpc.evaluation.run_report closed_loop.csv --out DIR
 
-prints duration, ticks, the share of MPC commands, fallbacks by reason, the
-cross-track RMS after capture and the solve-time median / p99, and writes
-``DIR/<csv stem>.png`` (d(t), eta2(t), roll(t) and the path view).
+prints duration, ticks, the share of MPC commands, fallbacks by reason, the capture time,
+the cross-track RMS after capture and in the steady state (capture + ``SETTLE``), the
+RMS roll-command rate (whole run and steady state), the solve-time median / p99 and the
+state-to-command latency, and writes ``DIR/<stem>.png`` (d(t), eta2(t), roll(t) and the
+path view). Tick times count from the first command (the stamp of the state it
+answered). ``report`` (:mod:`kite_mpc.flightlog.report`) prints the same from a bag.
 """
 
 import argparse
@@ -31,16 +34,23 @@ import numpy as np
 
 from kite_mpc.evaluation.figures import run_report_figure
 from kite_mpc.evaluation.metrics import (after_capture, capture_time, CaptureParams,
-                                         fallback_counts, mpc_share, read_csv, rms)
+                                         fallback_counts, mpc_share, rate, rms, SETTLE,
+                                         steady_state)
 
 
-def summarize(trajectory, capture=CaptureParams()):
+def _percentile(values, q):
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.percentile(values, q)) if values.size else math.nan
+
+
+def summarize(trajectory, capture=CaptureParams(), latency=None, settle=SETTLE):
     """Return the run summary of a recorded trajectory as an ordered dict."""
     tr = trajectory
     t_c = capture_time(tr.time, tr.track_d, tr.track_eta2, capture)
     d_after = after_capture(tr.time, tr.track_d, t_c)
-    solve = np.asarray(tr.solve_time, dtype=float)
-    solve = solve[np.isfinite(solve)]
+    roll_rate = rate(tr.time, tr.roll_cmd) if len(tr) > 1 else np.array([])
+    latency = np.full(len(tr), math.nan) if latency is None else np.asarray(latency, float)
     return {
         'duration_s': float(tr.time[-1] - tr.time[0]) if len(tr) > 1 else 0.0,
         'ticks': len(tr),
@@ -49,9 +59,19 @@ def summarize(trajectory, capture=CaptureParams()):
         'capture_time_s': t_c,
         'rms_d_after_capture_m': rms(d_after),
         'max_d_after_capture_m': float(np.max(np.abs(d_after))) if d_after.size else math.nan,
-        'solve_time_median_s': float(np.median(solve)) if solve.size else math.nan,
-        'solve_time_p99_s': float(np.percentile(solve, 99)) if solve.size else math.nan,
+        'steady_rms_d_m': rms(steady_state(tr.time, tr.track_d, t_c, settle)),
+        'roll_rate_rms_rad_s': rms(roll_rate),
+        'steady_roll_rate_rms_rad_s': rms(steady_state(tr.time[1:], roll_rate, t_c, settle)),
+        'solve_time_median_s': _percentile(tr.solve_time, 50),
+        'solve_time_p99_s': _percentile(tr.solve_time, 99),
+        'latency_median_s': _percentile(latency, 50),
+        'latency_p99_s': _percentile(latency, 99),
+        'settle_s': float(settle),
     }
+
+
+def _ms(value):
+    return f'{1e3 * value:.2f} ms' if math.isfinite(value) else 'n/a'
 
 
 def format_summary(summary, name=''):
@@ -64,26 +84,40 @@ def format_summary(summary, name=''):
         f"  duration            {summary['duration_s']:.2f} s, {summary['ticks']} ticks",
         f"  MPC command out     {100.0 * summary['mpc_share']:.1f} % of ticks",
         f'  fallbacks           {fallbacks}',
-        '  captured at         ' + (f'{t_c:.2f} s' if math.isfinite(t_c) else 'never'),
+        '  captured at         ' + (f'{t_c:.2f} s' if math.isfinite(t_c) else 'never')
+        + ' (from the first command)',
         f"  |d| after capture   RMS {summary['rms_d_after_capture_m']:.3f} m, "
         f"max {summary['max_d_after_capture_m']:.3f} m",
-        f"  solve time          median {1e3 * summary['solve_time_median_s']:.2f} ms, "
-        f"p99 {1e3 * summary['solve_time_p99_s']:.2f} ms",
+        f"  steady RMS d        {summary['steady_rms_d_m']:.3f} m (from capture + "
+        f"{summary['settle_s']:g} s)",
+        f"  roll-command rate   RMS {math.degrees(summary['roll_rate_rms_rad_s']):.1f} deg/s "
+        f"whole run, {math.degrees(summary['steady_roll_rate_rms_rad_s']):.1f} deg/s steady",
+        f"  solve time          median {_ms(summary['solve_time_median_s'])}, "
+        f"p99 {_ms(summary['solve_time_p99_s'])}",
+        f"  latency             state to command median {_ms(summary['latency_median_s'])}, "
+        f"p99 {_ms(summary['latency_p99_s'])}",
     ]
     return '\n'.join(lines)
 
 
-def report(csv_file, out_dir, capture=CaptureParams()):
-    """Read ``csv_file``, print its summary and write the PNG; return (summary, png path)."""
-    tr = read_csv(csv_file)
-    summary = summarize(tr, capture)
+def render(trajectory, out_dir, name, capture=CaptureParams(), latency=None):
+    """Print the summary of ``trajectory`` and write ``out_dir/<name stem>.png``."""
+    summary = summarize(trajectory, capture, latency)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    png = run_report_figure(out / (Path(csv_file).stem + '.png'), tr, capture,
-                            title=f'Closed loop: {Path(csv_file).name}')
-    print(format_summary(summary, Path(csv_file).name))
+    png = run_report_figure(out / (Path(name).stem + '.png'), trajectory, capture,
+                            title=f'Closed loop: {Path(name).name} (time from the first '
+                                  'command)')
+    print(format_summary(summary, Path(name).name))
     print(f'  figure              {png}')
     return summary, png
+
+
+def report(csv_file, out_dir, capture=CaptureParams()):
+    """Read ``csv_file``, print its summary and write the PNG; return (summary, png path)."""
+    from kite_mpc.flightlog.log import read_tick_csv   # flightlog reads with metrics too
+    flight = read_tick_csv(csv_file)
+    return render(flight.ticks, out_dir, str(csv_file), capture, flight.latency)
 
 
 def main(argv=None):

@@ -16,7 +16,8 @@
 ``controller``: plant (unless ``external_kite``), guidance and mpc nodes in one process.
 
     ros2 run kite_mpc controller [--ros-args --params-file my.yaml -p run_duration:=60.0
-                                  -p record_file:=run.csv -p external_kite:=true]
+                                  -p record_file:=run.csv -p bag_file:=run.mcap
+                                  -p external_kite:=true]
 
 The nodes are the same classes the ``plant``, ``guidance`` and ``mpc`` executables run.
 Each node, the ``controller`` node too, is spun by a SingleThreadedExecutor of its own on
@@ -28,6 +29,7 @@ own parameters (external_kite, run_duration, status_period) and logs one status 
 every status_period: tick rate, share of MPC commands, cross-track RMS.
 ``executor``: ``events`` spins the nodes with rclpy's experimental EventsExecutor (C++)
 instead, which hands a message from one node's thread to the next faster.
+``bag_file`` adds the bag recorder (``kite_mpc.nodes.bag_recorder``) to the process.
 ``run_duration`` > 0 ends the run with exit code 0 after that time; Ctrl-C and SIGTERM
 end it cleanly with exit code 0 too.
 """
@@ -36,6 +38,7 @@ from rclpy.node import Node
 
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
+from kite_mpc.nodes.bag_recorder import BagRecorderNode
 from kite_mpc.nodes.guidance_node import GuidanceNode
 from kite_mpc.nodes.mpc_node import MpcNode
 from kite_mpc.nodes.plant_node import PlantNode
@@ -50,6 +53,7 @@ class ControllerNode(Node):
         self._stop = stop_event
         self.external_kite = self._values['external_kite']
         self.executor_kind = self._values['executor']     # read by runtime.run
+        self.bag_file = self._values['bag_file']
         self._mpc = None
         self._status_period = self._values['status_period']
         self.create_timer(self._status_period, self._on_status)
@@ -80,10 +84,12 @@ class ControllerNode(Node):
 
 
 def build(stop_event):
-    """Return the nodes of the closed loop: controller, [plant], guidance, mpc."""
+    """Return the nodes of the closed loop: controller, [bag recorder], [plant], guidance, mpc."""
     controller = ControllerNode(stop_event)
     nodes = [controller]
     try:
+        if controller.bag_file:   # first: it hears the others' first messages
+            nodes.append(BagRecorderNode())
         if not controller.external_kite:
             nodes.append(PlantNode())
         nodes.append(GuidanceNode())

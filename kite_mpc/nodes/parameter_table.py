@@ -312,6 +312,10 @@ SPECS: Tuple[Spec, ...] = (
          "(single_threaded) or its experimental C++ EventsExecutor (events: faster "
          'hand-over between the nodes)', choices=('single_threaded', 'events'),
          change=START),
+    Spec('bag_file', str, '-',
+         "MCAP bag (ROS 2 profile, as rosbag2 writes it) of the package's topics, written "
+         "by the recorder node (the controller adds it when set); '' = no bag",
+         change=START),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -326,7 +330,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.'
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
-CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor')
+CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor', 'bag_file')
 
 
 def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:
