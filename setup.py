@@ -31,7 +31,7 @@ EXECUTABLES = {
     'report': 'kite_mpc.flightlog.report:main',
     'identify': 'kite_mpc.flightlog.identify:main',
     'replay': 'kite_mpc.flightlog.replay:main',
-    'excite': 'kite_mpc.flightlog.excitation:main',
+    'excite': 'kite_mpc.flightlog.excite_node:main',
 }
 
 setup(

@@ -135,3 +135,14 @@
     status_period: 5.0              # [s] controller: status line period
     executor: events                # [-] controller: events | single_threaded
     bag_file: ''                    # [-] MCAP bag of the package's topics ('' = off; recorder, controller)
+    excitation:                     # the excite executable (identification manoeuvre)
+      kind: steps                   # [-] steps | chirp: roll offset added to K_GL
+      amplitude: 0.08726646259971647  # [rad] size of the offset (5 deg)
+      start: 0.0                    # [s] after the first command
+      duration: 20.0                # [s] length of the manoeuvre, then K_GL alone
+      dwell: 0.4                    # [s] steps: shortest hold of one level
+      f_start: 0.2                  # [Hz] chirp: first frequency
+      f_end: 2.0                    # [Hz] chirp: last frequency
+      max_distance: 10.0            # [m] no offset while |d| is above this
+      min_elevation: 0.17453292519943295  # [rad] no offset below this elevation (10 deg)
+      seed: 0                       # [-] steps: seed of the level sequence

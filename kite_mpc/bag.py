@@ -67,6 +67,8 @@ CHUNK_SIZE = 768 * 1024
 #: rosbag2's Duration of "infinite" (RMW_DURATION_INFINITE) in its QoS YAML
 _INFINITE = (9223372036, 854775807)
 _DELIMITER = '=' * 80 + '\n'
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b'\x89MCAP0\r\n'
 # field types of a .msg file, as rosbag2's MSG_FIELD_TYPE_REGEX matches them
 _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 _PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
@@ -351,6 +353,9 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
     factory = DecoderFactory()
     schemas, channels, decoders = {}, {}, {}
     with handle:
+        if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise BagError(f'{path}: not an MCAP file (no MCAP magic at its start)')
+        handle.seek(0)
         reader = StreamReader(handle, validate_crcs=False)
         records = reader.records
         while True:

@@ -38,7 +38,7 @@ from kite_mpc.local_model import eta_bar, l1_length
 
 def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, settle=mt.SETTLE,
                   tuned=None):
-    """Write tables, figures (and per-run CSVs); return the list of files written."""
+    """Write tables, figures (and per-run CSVs and MCAP bags); return the files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -78,9 +78,11 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, sett
     files += write_figures(result, setup, out)
     if save_runs:
         (out / 'runs').mkdir(exist_ok=True)
+        from kite_mpc.flightlog.simflight import trajectory_bag   # the run as a bag too
         for (s, n), tr in result['runs'].items():
             mt.write_csv(tr, out / 'runs' / f'{s}__{n}.csv')
-            files.append(out / 'runs' / f'{s}__{n}.csv')
+            trajectory_bag(tr, out / 'runs' / f'{s}__{n}.mcap', setup.command_delay)
+            files += [out / 'runs' / f'{s}__{n}.csv', out / 'runs' / f'{s}__{n}.mcap']
         if result['doa'] is not None:
             grid = result['doa'][0]
             for (n, i, j), tr in sorted(result['doa_lost'].items()):

@@ -86,7 +86,7 @@ RATE_LIMITS = (0.35, 0.5, 0.7, 1.0, 1.4, math.inf)
 #: [s] widest 95 % interval of the dead time that is accepted
 MAX_DEAD_TIME_INTERVAL = 0.06
 #: [-] widest 95 % interval of the lag, relative to the lag, that is accepted
-MAX_LAG_INTERVAL = 0.6
+MAX_LAG_INTERVAL = 1.0
 #: [m/s] samples slower than this are left out (the heading is undefined)
 MIN_SPEED = 3.0
 #: [-] chi-square quantile (1 degree of freedom, 95 %) of the profile intervals

@@ -44,7 +44,6 @@ import numpy as np
 from kite_mpc import bag
 from kite_mpc.evaluation.metrics import Trajectory
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 #: [s] a roll_cmd is matched to the tick whose decision was received within this time
 MATCH_WINDOW = 0.025
 
@@ -90,7 +89,7 @@ def is_bag(path):
     """Return whether ``path`` starts with the MCAP magic."""
     try:
         with open(path, 'rb') as handle:
-            return handle.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+            return handle.read(len(bag.MCAP_MAGIC)) == bag.MCAP_MAGIC
     except OSError as exc:
         raise FlightLogError(f'cannot read {path!r}: {exc}') from exc
 
@@ -243,15 +242,18 @@ def _ticks(flight, decisions, guidance, where):
     stamps = tr.time.copy()
     tr.time = tr.time - t0
     flight.ticks = tr
-    flight.latency = _latency(stamps, np.array([d[1] for d in decisions]), tr.roll_cmd,
-                              flight.commands)
+    flight.latency, sent = _latency(stamps, np.array([d[1] for d in decisions]),
+                                    tr.roll_cmd, flight.commands)
+    # the roll_cmd message itself where matched: full precision (mpc_decision has 6 digits)
+    tr.roll_cmd = np.where(np.isfinite(sent), sent, tr.roll_cmd)
 
 
 def _latency(stamps, received, rolls, commands):
-    """Return, per tick, the receive time of its roll_cmd minus its state stamp [s]."""
+    """Return per tick (roll_cmd receive time - state stamp [s], that roll_cmd [rad])."""
     out = np.full(len(stamps), math.nan)
+    sent = np.full(len(stamps), math.nan)
     if commands is None or not len(commands):
-        return out
+        return out, sent
     times, values = commands.time, commands['roll']
     lo = np.searchsorted(times, received - MATCH_WINDOW)
     hi = np.searchsorted(times, received + MATCH_WINDOW)
@@ -263,7 +265,8 @@ def _latency(stamps, received, rolls, commands):
                     best = j
         if best is not None:
             out[k] = times[best] - stamps[k]
-    return out
+            sent[k] = values[best]
+    return out, sent
 
 
 def require(flight, what, need):

@@ -340,6 +340,28 @@ SPECS: Tuple[Spec, ...] = (
          "MCAP bag (ROS 2 profile, as rosbag2 writes it) of the package's topics, written "
          "by the recorder node (the controller adds it when set); '' = no bag",
          change=START),
+    # -- excite executable (kite_mpc.flightlog.excitation) ---------------------------
+    Spec('excitation.kind', str, '-', 'excite: the roll offset added to K_GL: steps (random '
+         '+-amplitude levels) or chirp (exponential sweep f_start -> f_end)',
+         choices=('steps', 'chirp'), change=START),
+    Spec('excitation.amplitude', float, 'rad', 'excite: size of the roll offset', 0.001,
+         30.0 * _DEG, change=START),
+    Spec('excitation.start', float, 's', 'excite: the manoeuvre starts this long after the '
+         'first command', 0.0, 3600.0, change=START),
+    Spec('excitation.duration', float, 's', 'excite: length of the manoeuvre (then K_GL '
+         'alone)', 0.1, 3600.0, change=START),
+    Spec('excitation.dwell', float, 's', 'excite, steps: shortest hold of one level (each '
+         'level 1-3 times this)', 0.01, 60.0, change=START),
+    Spec('excitation.f_start', float, 'Hz', 'excite, chirp: first frequency', 0.001, 50.0,
+         change=START),
+    Spec('excitation.f_end', float, 'Hz', 'excite, chirp: last frequency', 0.001, 50.0,
+         change=START),
+    Spec('excitation.max_distance', float, 'm', 'excite: no offset while |d| is above this '
+         '(the law alone brings the kite back)', 0.1, 1000.0, change=START),
+    Spec('excitation.min_elevation', float, 'rad', 'excite: no offset while the kite is '
+         'below this elevation', 0.0, 80.0 * _DEG, change=START),
+    Spec('excitation.seed', int, '-', 'excite, steps: seed of the level sequence', 0,
+         2 ** 31 - 1, change=START),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -355,6 +377,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.'
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor', 'bag_file')
+EXCITE_NODE = KITE + ('mpc.sample_period', 'mpc.state_timeout', 'excitation.')
 
 
 def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:

@@ -1,0 +1,268 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""MCAP bags as rosbag2 writes them: schemas, layout, the recorder, a kill mid-flight."""
+
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.reader import read_ros2_messages
+import numpy as np
+import pytest
+from ros_processes import RosProcess
+import yaml
+
+from kite_mpc import bag
+from kite_mpc.evaluation import run_report
+from kite_mpc.flightlog import report as flight_report
+from kite_mpc.flightlog.log import read_flight
+
+SEPARATOR = '=' * 80
+
+
+def _dependencies_in_order(text):
+    return [line[len('MSG: '):] for line in text.split('\n') if line.startswith('MSG: ')]
+
+
+def test_schema_is_the_full_ros2msg_text_in_rosbag2s_order():
+    text = bag.message_definition('nav_msgs/msg/Path')
+    path_msg = Path(bag._interface_file('nav_msgs/msg/Path', '.msg')).read_text()
+    assert text.startswith(path_msg)              # the type itself first, no delimiter
+    # depth first, each type once, sorted per file (rosbag2's std::set)
+    assert _dependencies_in_order(text) == [
+        'geometry_msgs/PoseStamped', 'geometry_msgs/Pose', 'geometry_msgs/Point',
+        'geometry_msgs/Quaternion', 'std_msgs/Header', 'builtin_interfaces/Time']
+    header = Path(bag._interface_file('std_msgs/msg/Header', '.msg')).read_text()
+    assert f'\n{SEPARATOR}\nMSG: std_msgs/Header\n{header}' in text
+    assert text.count(SEPARATOR) == 6
+    joint = bag.message_definition('sensor_msgs/msg/JointState')
+    assert _dependencies_in_order(joint) == ['std_msgs/Header', 'builtin_interfaces/Time']
+    diag = bag.message_definition('diagnostic_msgs/msg/DiagnosticArray')
+    assert _dependencies_in_order(diag) == ['diagnostic_msgs/DiagnosticStatus',
+                                            'diagnostic_msgs/KeyValue', 'std_msgs/Header',
+                                            'builtin_interfaces/Time']
+    assert SEPARATOR not in bag.message_definition('std_msgs/msg/Float64')
+    assert bag.type_hash('sensor_msgs/msg/JointState').startswith('RIHS01_')
+
+
+def _write_small_bag(path, flush_period=bag.FLUSH_PERIOD):
+    w = bag.BagWriter(path, flush_period=flush_period)
+    w.add_topic('/kite_state', bag.TOPICS['kite_state'])
+    w.add_topic('/roll_cmd', bag.TOPICS['roll_cmd'])
+    w.add_topic('/mpc_decision', bag.TOPICS['mpc_decision'])
+    w.add_topic('/mpc_prediction', bag.TOPICS['mpc_prediction'])
+    for k in range(50):
+        stamp = 1_000_000_000 + k * 25_000_000
+        w.write('/kite_state', bag.joint_state_dict(stamp, ('azimuth', 'elevation'),
+                                                    (0.01 * k, 0.4), (0.1, 0.0)), stamp + 300)
+        w.write('/roll_cmd', {'data': 0.001 * k}, stamp + 5_000_000)
+        w.write('/mpc_decision', bag.diagnostic_dict(stamp, 'mpc: decision', 0, 'mpc',
+                                                     {'law': 'mpc', 'roll_cmd': 0.001 * k}),
+                stamp + 6_000_000)
+        pose = {'header': {'stamp': bag.stamp_dict(stamp), 'frame_id': 'ground'},
+                'pose': {'position': {'x': 1.0, 'y': 2.0, 'z': 3.0},
+                         'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}}}
+        w.write('/mpc_prediction', {'header': pose['header'], 'poses': [pose, pose]},
+                stamp + 6_000_000)
+    w.close()
+
+
+def test_bag_has_rosbag2s_layout_and_reads_back_with_the_mcap_ros2_decoder(tmp_path):
+    path = tmp_path / 'small.mcap'
+    _write_small_bag(path)
+    with open(path, 'rb') as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 200
+        assert {s.name: s.encoding for s in summary.schemas.values()} == {
+            'sensor_msgs/msg/JointState': 'ros2msg', 'std_msgs/msg/Float64': 'ros2msg',
+            'diagnostic_msgs/msg/DiagnosticArray': 'ros2msg', 'nav_msgs/msg/Path': 'ros2msg'}
+        for channel in summary.channels.values():
+            assert channel.message_encoding == 'cdr'
+            qos = yaml.safe_load(channel.metadata['offered_qos_profiles'])
+            assert qos[0]['reliability'] == 'reliable' and qos[0]['history'] == 'keep_last'
+            assert qos[0]['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
+            assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+        assert summary.chunk_indexes                      # chunked and indexed
+        messages = list(reader.iter_decoded_messages())
+    assert len(messages) == 200
+    first = next(m for m in messages if m[1].topic == '/kite_state')
+    schema, channel, message, decoded = first
+    assert list(decoded.name) == ['azimuth', 'elevation']
+    assert message.log_time == 1_000_000_300 and message.publish_time == 1_000_000_000
+    roll = [m for m in messages if m[1].topic == '/roll_cmd'][3]
+    assert roll[3].data == pytest.approx(0.003)
+    assert roll[2].publish_time == roll[2].log_time       # no header: the receive time
+    path_msg = next(m for m in messages if m[1].topic == '/mpc_prediction')[3]
+    assert path_msg.poses[1].pose.position.z == 3.0
+    # mcap-ros2-support's own reader too
+    topics = {m.channel.topic for m in read_ros2_messages(str(path))}
+    assert topics == {'/kite_state', '/roll_cmd', '/mpc_decision', '/mpc_prediction'}
+
+
+def test_a_truncated_bag_yields_its_complete_chunks_and_says_so(tmp_path):
+    path = tmp_path / 'small.mcap'
+    _write_small_bag(path, flush_period=0.0)     # a chunk per message
+    data = path.read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:len(data) // 2])
+    result = bag.ReadResult()
+    n = len(list(bag.read_messages(cut, result=result)))
+    assert result.truncated and 0 < n < 200
+    full = bag.ReadResult()
+    assert len(list(bag.read_messages(path, result=full))) == 200 and not full.truncated
+    not_mcap = tmp_path / 'text.mcap'
+    not_mcap.write_text('hello')
+    with pytest.raises(bag.BagError, match='not an MCAP file'):
+        list(bag.read_messages(not_mcap))
+
+
+_WRITER = textwrap.dedent('''
+    import sys, time
+    from kite_mpc import bag
+    w = bag.BagWriter(sys.argv[1])
+    w.add_topic('/kite_state', bag.TOPICS['kite_state'])
+    print('ready', flush=True)
+    while True:
+        now = time.time_ns()
+        w.write('/kite_state', bag.joint_state_dict(now, ('azimuth', 'elevation'),
+                                                    (0.1, 0.4), (0.0, 0.0)), now)
+        time.sleep(0.01)
+''')
+
+
+def test_sigkill_of_a_writer_leaves_a_bag_missing_at_most_the_last_second(tmp_path):
+    path = tmp_path / 'killed.mcap'
+    proc = subprocess.Popen([sys.executable, '-c', _WRITER, str(path)], stdout=subprocess.PIPE,
+                            env=dict(os.environ))
+    try:
+        assert proc.stdout.readline().strip() == b'ready'
+        time.sleep(3.0)
+        killed_ns = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    result = bag.ReadResult()
+    messages = list(bag.read_messages(path, result=result))
+    assert result.truncated
+    assert len(messages) > 100
+    assert (killed_ns - messages[-1].log_time) * 1e-9 < 1.0
+
+
+# --------------------------------------------------------------------------- over DDS
+
+NAMESPACE = '/it_bag'
+RUN_PARAMS = {'plant.initial_azimuth': -0.3490658503988659,
+              'plant.initial_elevation': 0.6283185307179586, 'status_period': 1.0}
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """One short controller run with record_file and bag_file (SIGINT at the end)."""
+    folder = tmp_path_factory.mktemp('bag_run')
+    params = dict(RUN_PARAMS, record_file=str(folder / 'run.csv'),
+                  bag_file=str(folder / 'run.mcap'), run_duration=9.0)
+    p = RosProcess('controller', NAMESPACE, params, log_dir=folder)
+    try:
+        code = p.wait(60.0)
+    finally:
+        p.stop(signal.SIGKILL)
+    assert code == 0, p.output()[-3000:]
+    return folder
+
+
+@pytest.mark.integration
+def test_controller_bag_reads_back_with_the_mcap_ros2_reader(recorded):
+    counts = {}
+    for m in read_ros2_messages(str(recorded / 'run.mcap')):
+        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+    for topic in ('kite_state', 'kite_state_true', 'guidance', 'roll_cmd', 'mpc_prediction',
+                  'mpc_decision', 'reference_path'):
+        assert counts.get(f'{NAMESPACE}/{topic}', 0) > 0, counts
+    assert counts['/diagnostics'] > 0
+    ticks = counts[f'{NAMESPACE}/mpc_decision']
+    assert counts[f'{NAMESPACE}/roll_cmd'] == pytest.approx(ticks, abs=2)
+    assert counts[f'{NAMESPACE}/kite_state'] >= 1.5 * ticks      # 40 Hz against 20 Hz
+    with open(recorded / 'run.mcap', 'rb') as handle:
+        meta = {m.name: m.metadata for m in make_reader(handle).iter_metadata()}
+    assert meta['kite_mpc_parameters']['bag_file'].endswith("run.mcap'")
+
+
+@pytest.mark.integration
+def test_report_of_the_bag_equals_the_report_of_the_csv_of_the_same_run(recorded, tmp_path):
+    from_bag = read_flight(recorded / 'run.mcap')
+    from_csv = read_flight(recorded / 'run.csv')
+    n = min(len(from_bag.ticks), len(from_csv.ticks))
+    assert n > 100 and abs(len(from_bag.ticks) - len(from_csv.ticks)) <= 2
+    for name in ('time', 'd', 'eta2', 'phi', 'beta', 'speed'):
+        np.testing.assert_allclose(getattr(from_bag.ticks, name)[:n],
+                                   getattr(from_csv.ticks, name)[:n], atol=2e-6)
+    np.testing.assert_allclose(from_bag.ticks.roll_cmd[:n], from_csv.ticks.roll_cmd[:n],
+                               rtol=2e-6, atol=1e-9)
+    assert list(from_bag.ticks.law[:n]) == list(from_csv.ticks.law[:n])
+    a = run_report.summarize(_head(from_bag.ticks, n), latency=from_bag.latency[:n])
+    b = run_report.summarize(_head(from_csv.ticks, n), latency=from_csv.latency[:n])
+    for key in ('ticks', 'mpc_share', 'fallbacks'):
+        assert a[key] == b[key]
+    for key in ('duration_s', 'capture_time_s', 'rms_d_after_capture_m', 'steady_rms_d_m',
+                'roll_rate_rms_rad_s', 'steady_roll_rate_rms_rad_s', 'solve_time_median_s',
+                'solve_time_p99_s'):
+        assert a[key] == pytest.approx(b[key], rel=1e-4, abs=1e-6, nan_ok=True), key
+    assert math.isfinite(a['capture_time_s'])
+    # the bag's latency is the recorder's receive time of roll_cmd: a little later
+    assert 0.0 <= a['latency_median_s'] - b['latency_median_s'] < 0.003
+    assert flight_report.main([str(recorded / 'run.mcap'), '--out', str(tmp_path)]) == 0
+    assert (tmp_path / 'run.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def _head(tr, n):
+    from dataclasses import fields, replace
+    cut = {f.name: getattr(tr, f.name)[:n] for f in fields(tr)
+           if f.name != 'meta' and getattr(tr, f.name) is not None}
+    return replace(tr, **cut)
+
+
+@pytest.mark.integration
+def test_sigkill_of_the_controller_leaves_a_readable_bag(tmp_path):
+    params = dict(RUN_PARAMS, bag_file=str(tmp_path / 'killed.mcap'))
+    p = RosProcess('controller', NAMESPACE + '_kill', params, log_dir=tmp_path)
+    try:
+        deadline = time.monotonic() + 40.0
+        while 'active: commanding' not in p.output() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)
+        killed_ns = time.time_ns()
+        p.proc.send_signal(signal.SIGKILL)
+        p.proc.wait(timeout=10)
+    finally:
+        p.stop(signal.SIGKILL)
+    result = bag.ReadResult()
+    messages = list(bag.read_messages(tmp_path / 'killed.mcap', result=result))
+    assert result.truncated, 'a killed recorder cannot have written the summary'
+    decisions = [m for m in messages if m.topic.endswith('/mpc_decision')]
+    assert len(decisions) > 40, p.output()[-2000:]
+    assert (killed_ns - max(m.log_time for m in messages)) * 1e-9 < 1.0
+    assert flight_report.report(tmp_path / 'killed.mcap', tmp_path)[0]['ticks'] == \
+        len(decisions)
