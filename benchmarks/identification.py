@@ -68,7 +68,7 @@ def truth(values, plant_params):
 
 
 def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitation, folder,
-             transport_delay):
+             transport_delay, strict=True):
     """Fly, identify and return (truth, Identified, seconds)."""
     values = params.load_layered(default_config_file())
     values.update(kite_changes)
@@ -81,7 +81,7 @@ def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitati
     simulate_flight(path, values, plant, duration=flight + excitation, seed=seed,
                     excitation=ExcitationParams(start=flight, duration=excitation, seed=seed),
                     transport_delay=0.0 if fidelity == 'dynamic' else transport_delay)
-    found = idf.identify(read_flight(path), values, sweep=False)
+    found = idf.identify(read_flight(path), values, sweep=False, strict=strict)
     return known, found, time.perf_counter() - start
 
 
@@ -95,6 +95,8 @@ def main(argv=None):
     p.add_argument('--transport-delay', type=float, default=0.05,
                    help='[s] simulated command delay on the realistic plant')
     p.add_argument('--quick', action='store_true', help='first case, one seed')
+    p.add_argument('--report-all', action='store_true',
+                   help='print the values identify would refuse (interval too wide) too')
     args = p.parse_args(argv)
     cases = CASES[:1] if args.quick else CASES
     seeds = range(1 if args.quick else args.seeds)
@@ -107,7 +109,8 @@ def main(argv=None):
             try:
                 known, found, wall = run_case(name, kite_changes, plant_changes,
                                               args.fidelity, seed, args.flight,
-                                              args.excitation, folder, args.transport_delay)
+                                              args.excitation, folder, args.transport_delay,
+                                              not args.report_all)
             except FlightLogError as exc:
                 print(f'{name:14s} seed {seed}: REFUSED: {exc}', flush=True)
                 worst['refused'] = worst.get('refused', 0) + 1
@@ -127,7 +130,9 @@ def main(argv=None):
                   f"{found.turn_gain:.4f} 1/m ({known['turn_gain']:.4f}), G "
                   f"{found.gravity:.2f} m/s^2, noise {found.position_noise:.3f} m "
                   f"({known['position_noise']:g}), {found.velocity_noise:.3f} m/s "
-                  f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; {wall:.1f} s",
+                  f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; dead time interval "
+                  f"{found.dead_time_interval[0] * 1e3:.0f}-"
+                  f"{found.dead_time_interval[1] * 1e3:.0f} ms; {wall:.1f} s",
                   flush=True)
     print('worst |error|: ' + ', '.join(f'{k} {v:.1f}' for k, v in worst.items()))
     print('targets: dead_time_ms 20, roll_lag_% 25, turn_gain_% 15, noise_% 30')

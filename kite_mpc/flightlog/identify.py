@@ -84,7 +84,7 @@ LAGS = np.geomspace(0.03, 1.5, 24)
 #: [rad/s] rate limits of the actual roll tried (inf: none)
 RATE_LIMITS = (0.35, 0.5, 0.7, 1.0, 1.4, math.inf)
 #: [s] widest 95 % interval of the dead time that is accepted
-MAX_DEAD_TIME_INTERVAL = 0.06
+MAX_DEAD_TIME_INTERVAL = 0.12
 #: [-] widest 95 % interval of the lag, relative to the lag, that is accepted
 MAX_LAG_INTERVAL = 1.0
 #: [m/s] samples slower than this are left out (the heading is undefined)
@@ -210,7 +210,7 @@ def _cumulative(t, y):
 class TurnRateFit:
     """The windows of the turn-rate fit and the least squares for one actuator response."""
 
-    def __init__(self, data: FlightData, window=WINDOW):
+    def __init__(self, data: FlightData, window=WINDOW, highpass=HIGHPASS):
         """Precompute the windows and the regressors that do not depend on the roll."""
         self.data = d = data
         dt = float(np.median(np.diff(d.t)))
@@ -227,11 +227,17 @@ class TurnRateFit:
         self.x_time = d.t[self.j] - d.t[self.i]
         self.independent = max(1, len(self.i) // m)   # windows that do not overlap
         self.speed = float(np.median(d.v[ok]))       # [m/s] v_ref: K is the gain there
-        self._average = np.ones(max(1, int(round(HIGHPASS / dt)))) / max(
-            1, int(round(HIGHPASS / dt)))
+        self._half = max(1, int(round(0.5 * highpass / dt)))
+        self._y_hp = self._highpass(self.y)
+        self._grav_hp = self._highpass(self.x_grav)
 
     def _highpass(self, x):
-        return x - np.convolve(x, self._average, mode='same')
+        """Return x minus its centred moving average over about ``highpass`` s."""
+        h = self._half
+        c = np.concatenate(([0.0], np.cumsum(x)))
+        k = np.arange(len(x))
+        lo, hi = np.maximum(k - h, 0), np.minimum(k + h + 1, len(x))
+        return x - (c[hi] - c[lo]) / (hi - lo)
 
     def solve(self, psi_at_states, highpass=False):
         """
@@ -250,8 +256,9 @@ class TurnRateFit:
                              c_slope[self.j] - c_slope[self.i]])
         y = self.y
         if highpass:
-            X = np.column_stack([self._highpass(X[:, k]) for k in (0, 1, 3)])
-            y = self._highpass(y)
+            X = np.column_stack([self._highpass(X[:, 0]), self._grav_hp,
+                                 self._highpass(X[:, 3])])
+            y = self._y_hp
         coef, _, _, _ = np.linalg.lstsq(X, y, rcond=None)
         resid = y - X @ coef
         rss = float(resid @ resid)
@@ -276,9 +283,7 @@ def fit_actuator_and_turn_rate(data, rate_limits=RATE_LIMITS):
     each rate limit of ``rate_limits`` [rad/s] (inf: none), then a finest grid at the best
     rate limit; intervals from the residual profile of the grids.
     """
-    fit = TurnRateFit(data)
-
-    def search(dead_times, lags, rate):
+    def search(fit, dead_times, lags, rate):
         dead_times = np.unique(np.clip(np.asarray(dead_times, dtype=float), 0.0, None))
         lags = np.asarray(lags, dtype=float)
         grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], lags, rate)
@@ -291,19 +296,23 @@ def fit_actuator_and_turn_rate(data, rate_limits=RATE_LIMITS):
         return dict(rss=float(table[a, b]), td=float(dead_times[a]), lag=float(lags[b]),
                     table=table, dead_times=dead_times, lags=lags, rate=rate)
 
-    coarse = search(DEAD_TIMES, LAGS, math.inf)
-    fine = min((search(coarse['td'] + np.arange(-0.03, 0.0301, 0.005),
-                       coarse['lag'] * np.geomspace(0.7, 1.3, 11), rate)
+    first = TurnRateFit(data)
+    coarse = search(first, DEAD_TIMES, LAGS, math.inf)
+    # the high-pass scaled to the response found: slow actuators keep their slow part
+    fit = TurnRateFit(data, highpass=float(np.clip(4.0 * (coarse['td'] + coarse['lag']),
+                                                   HIGHPASS, 3.0 * HIGHPASS)))
+    fine = min((search(fit, coarse['td'] + np.arange(-0.06, 0.0601, 0.01),
+                       coarse['lag'] * np.geomspace(0.6, 1.6, 11), rate)
                 for rate in rate_limits), key=lambda r: r['rss'])
-    best = search(fine['td'] + np.arange(-0.005, 0.00501, 0.00125),
-                  fine['lag'] * np.geomspace(0.93, 1.07, 7), fine['rate'])
+    best = search(fit, fine['td'] + np.arange(-0.01, 0.01001, 0.0025),
+                  fine['lag'] * np.geomspace(0.9, 1.1, 7), fine['rate'])
     n = fit.independent
-    wide_td = search(DEAD_TIMES, [best['lag']], best['rate'])
-    wide_lag = search([best['td']], LAGS, best['rate'])
+    wide_td = search(fit, DEAD_TIMES, [best['lag']], best['rate'])
+    wide_lag = search(fit, [best['td']], LAGS, best['rate'])
     intervals = []
-    for grids in ((best['dead_times'], best['table'].min(axis=1), wide_td['dead_times'],
+    for grids in ((fine['dead_times'], fine['table'].min(axis=1), wide_td['dead_times'],
                    wide_td['table'][:, 0]),
-                  (best['lags'], best['table'].min(axis=0), wide_lag['lags'],
+                  (fine['lags'], fine['table'].min(axis=0), wide_lag['lags'],
                    wide_lag['table'][0])):
         intervals.append(_merge(_profile(grids[0], grids[1], best['rss'], n),
                                 _profile(grids[2], grids[3], best['rss'], n)))
@@ -436,23 +445,24 @@ class GravityPlant(KitePlant):
 # --------------------------------------------------------------------------- all of it
 
 def identify(flight, values, rate_limit=None, lookaheads=(6.0, 8.0, 10.0, 12.0, 15.0,
-                                                              20.0), sweep=True):
+                                                              20.0), sweep=True, strict=True):
     """
     Return the Identified of a Flight (``values``: the kite's parameter values).
 
     ``rate_limit`` [rad/s] of the actual roll: None fits it from RATE_LIMITS, inf: none.
+    ``strict``: refuse a dead time or lag whose interval is too wide (False: report it).
     """
     data = flight_data(flight, values['kite.tether_length'])
     excitation = check_excitation(data, flight.source)
     rates = RATE_LIMITS if rate_limit is None else (rate_limit,)
     td, td_int, lag, lag_int, rate, coef, se, r2 = fit_actuator_and_turn_rate(data, rates)
-    if not (td_int[1] - td_int[0] <= MAX_DEAD_TIME_INTERVAL):
+    if strict and not (td_int[1] - td_int[0] <= MAX_DEAD_TIME_INTERVAL):
         raise FlightLogError(
             f'{flight.source}: cannot identify the dead time: its 95 % interval '
             f'{td_int[0] * 1e3:.0f}-{td_int[1] * 1e3:.0f} ms is wider than '
             f'{MAX_DEAD_TIME_INTERVAL * 1e3:.0f} ms (not enough excitation in roll_cmd: fly '
             'the excitation manoeuvre, ros2 run kite_mpc excite)')
-    if not (lag_int[1] - lag_int[0] <= MAX_LAG_INTERVAL * lag):
+    if strict and not (lag_int[1] - lag_int[0] <= MAX_LAG_INTERVAL * lag):
         raise FlightLogError(
             f'{flight.source}: cannot identify the roll lag: its 95 % interval '
             f'{lag_int[0]:.3f}-{lag_int[1]:.3f} s is wider than {MAX_LAG_INTERVAL:.0%} of '

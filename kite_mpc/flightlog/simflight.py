@@ -67,7 +67,7 @@ def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, see
         writer.add_topic('/' + topic, bag.TOPICS[topic])
     state_period = 1.0 / state_rate
     next_state, next_tick, pending, effect, held = 0.0, 0.0, [], [], 0.0
-    latest, sent, t = None, 0, 0.0
+    latest, sent, t = None, 0, 0.0      # latest: (measurement, its GuidanceOutput)
     while t <= duration + 1e-9:
         if t >= next_state - 1e-9:
             m, true = plant.measure(), plant.true_state()
@@ -79,13 +79,14 @@ def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, see
                 stamp, names.FULL_STATE_NAMES,
                 (true.phi, true.beta, true.heading, true.speed, true.roll),
                 (true.phi_dot, true.beta_dot) + (math.nan,) * 3), stamp + 200_000)
-            latest = m
+            # the guidance node: the law on every state; the tick takes the newest
+            latest = (m, law.compute(m.phi, m.beta, m.phi_dot, m.beta_dot))
             next_state += state_period
         if t >= next_tick - 1e-9 and latest is not None:
-            g = law.compute(latest.phi, latest.beta, latest.phi_dot, latest.beta_dot)
+            m, g = latest
             roll = g.roll if g.valid else 0.0
             if excite is not None and g.valid:
-                roll = excite.command(t, g.roll, g.d, latest.beta, kite.psi_max)
+                roll = excite.command(t, g.roll, g.d, m.beta, kite.psi_max)
             pending.append((t + latency, roll))
             next_tick += control_period
         while pending and pending[0][0] <= t + 1e-9:
