@@ -135,8 +135,8 @@
     status_period: 5.0              # [s] controller: status line period
     executor: events                # [-] controller: events | single_threaded
     bag_file: ''                    # [-] MCAP bag of the package's topics ('' = off; recorder, controller)
-    excitation:                     # the excite executable (identification manoeuvre)
-      kind: steps                   # [-] steps | chirp: roll offset added to K_GL
+    excitation:
+      kind: steps                   # [-] excite: steps | chirp, the roll offset added to K_GL
       amplitude: 0.08726646259971647  # [rad] size of the offset (5 deg)
       start: 0.0                    # [s] after the first command
       duration: 20.0                # [s] length of the manoeuvre, then K_GL alone

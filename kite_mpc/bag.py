@@ -133,7 +133,8 @@ def message_definition(type_name):
     Return the complete ros2msg definition of ``pkg/msg/Type`` as rosbag2 0.26 writes it.
 
     The type's .msg text; then, depth first, each type it depends on not seen before
-    (rosbag2 keeps a std::set per file: sorted), after ``"\\n" + 80 '=' + "\\nMSG: pkg/Type\\n"``.
+    (rosbag2 keeps a std::set per file: sorted), each after a newline, a line of 80 '='
+    and a line ``MSG: pkg/Type``.
     """
     seen = set()
 
@@ -323,6 +324,143 @@ class ReadResult:
     metadata: Dict[str, Dict[str, str]] = None  # metadata records by name
 
 
+class _Fields:
+    """A decoded message: its fields as attributes (what mcap_ros2's decoder gives too)."""
+
+    def __init__(self, **fields):
+        self.__dict__.update(fields)
+
+    def __repr__(self):
+        return '(' + ', '.join(f'{k}={v!r}' for k, v in self.__dict__.items()) + ')'
+
+
+def _string(data, pos, order):
+    """Return (the CDR string at ``pos`` (4-aligned first), the position after it)."""
+    pos = (pos + 3) & ~3
+    n = struct.unpack_from(order + 'I', data, pos)[0]
+    pos += 4
+    return data[pos:pos + max(n - 1, 0)].decode('utf-8', 'replace'), pos + n
+
+
+def _strings(data, pos, order):
+    pos = (pos + 3) & ~3
+    count = struct.unpack_from(order + 'I', data, pos)[0]
+    pos += 4
+    out = []
+    for _ in range(count):
+        text, pos = _string(data, pos, order)
+        out.append(text)
+    return out, pos
+
+
+def _doubles(data, pos, order):
+    pos = (pos + 3) & ~3
+    count = struct.unpack_from(order + 'I', data, pos)[0]
+    pos += 4
+    if count:
+        pos += (-(pos - 4)) % 8           # 8-aligned after the encapsulation header
+    return list(struct.unpack_from(f'{order}{count}d', data, pos)), pos + 8 * count
+
+
+def _header(data, order):
+    sec, nsec = struct.unpack_from(order + 'iI', data, 4)
+    frame, pos = _string(data, 12, order)
+    return _Fields(stamp=_Fields(sec=sec, nanosec=nsec), frame_id=frame), pos
+
+
+def _order(data):
+    return '<' if data[1] & 1 else '>'
+
+
+def _joint_state(data):
+    order = _order(data)
+    header, pos = _header(data, order)
+    name, pos = _strings(data, pos, order)
+    position, pos = _doubles(data, pos, order)
+    velocity, pos = _doubles(data, pos, order)
+    effort, pos = _doubles(data, pos, order)
+    return _Fields(header=header, name=name, position=position, velocity=velocity,
+                   effort=effort)
+
+
+def _float64(data):
+    return _Fields(data=struct.unpack_from(_order(data) + 'd', data, 4)[0])
+
+
+def _diagnostic_array(data):
+    order = _order(data)
+    header, pos = _header(data, order)
+    pos = (pos + 3) & ~3
+    count = struct.unpack_from(order + 'I', data, pos)[0]
+    pos += 4
+    status = []
+    for _ in range(count):
+        level = data[pos]
+        name, pos = _string(data, pos + 1, order)
+        message, pos = _string(data, pos, order)
+        hardware, pos = _string(data, pos, order)
+        pos = (pos + 3) & ~3
+        n = struct.unpack_from(order + 'I', data, pos)[0]
+        pos += 4
+        values = []
+        for _ in range(n):
+            key, pos = _string(data, pos, order)
+            value, pos = _string(data, pos, order)
+            values.append(_Fields(key=key, value=value))
+        status.append(_Fields(level=level, name=name, message=message, hardware_id=hardware,
+                              values=values))
+    return _Fields(header=header, status=status)
+
+
+#: decoders of the types read in bulk (the same fields as mcap_ros2's, 5-10x faster);
+#: used only when the bag's schema is the installed definition
+FAST_DECODERS = {'sensor_msgs/msg/JointState': _joint_state,
+                 'std_msgs/msg/Float64': _float64,
+                 'diagnostic_msgs/msg/DiagnosticArray': _diagnostic_array}
+
+
+def _decoder(factory, channel, schema):
+    """Return the decoder of a channel: the fast one for the package's types, else mcap_ros2."""
+    fast = FAST_DECODERS.get(schema.name)
+    if fast is not None and channel.message_encoding == 'cdr':
+        try:
+            if schema.data.decode() == message_definition(schema.name):
+                return fast
+        except (BagError, UnicodeDecodeError):
+            pass
+    return factory.decoder_for(channel.message_encoding, schema)
+
+
+_SCHEMA, _CHANNEL, _MESSAGE = 0x03, 0x04, 0x05   # MCAP opcodes
+
+
+def _chunk_records(chunk, wanted_channels):
+    """
+    Yield the records of an uncompressed chunk: the wanted messages as tuples.
+
+    (channel_id, log_time, publish_time, data) for a Message on ``wanted_channels`` (read
+    in place, the others skipped unread), the parsed record for a Schema or a Channel.
+    """
+    from io import BytesIO
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Schema
+    data = chunk.data
+    pos, end = 0, len(data)
+    unpack = struct.unpack_from
+    while pos + 9 <= end:
+        opcode, length = unpack('<BQ', data, pos)
+        body = pos + 9
+        if opcode == _MESSAGE and body + 22 <= end:
+            channel = unpack('<H', data, body)[0]
+            if channel in wanted_channels:
+                log_time, publish_time = unpack('<QQ', data, body + 6)
+                yield channel, log_time, publish_time, data[body + 22:body + length]
+        elif opcode in (_SCHEMA, _CHANNEL):
+            kind = Schema if opcode == _SCHEMA else Channel
+            yield kind.read(ReadDataStream(BytesIO(data[body:body + length])))
+        pos = body + length
+
+
 def topic_matches(recorded, wanted):
     """Return whether a recorded topic name is the package's ``wanted`` (any namespace)."""
     if wanted.startswith('/'):
@@ -340,8 +478,8 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
     ``topic`` (:func:`topic_matches`). Raises BagError for a file that is not MCAP.
     """
     from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Message, Metadata, Schema
+    from mcap.stream_reader import breakup_chunk, StreamReader
     from mcap_ros2.decoder import DecoderFactory
     result = result if result is not None else ReadResult()
     result.topics, result.metadata = {}, {}
@@ -352,12 +490,15 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
         raise BagError(f'cannot read {path!r}: {exc}') from exc
     factory = DecoderFactory()
     schemas, channels, decoders = {}, {}, {}
+
+    def message(channel_id, log_time, publish_time, data):
+        return BagMessage(channels[channel_id], log_time, publish_time,
+                          decoders[channel_id](data))
     with handle:
         if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise BagError(f'{path}: not an MCAP file (no MCAP magic at its start)')
         handle.seek(0)
-        reader = StreamReader(handle, validate_crcs=False)
-        records = reader.records
+        records = StreamReader(handle, validate_crcs=False, emit_chunks=True).records
         while True:
             try:
                 record = next(records)
@@ -368,23 +509,32 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
             except (EndOfFile, struct.error, McapError, ValueError, EOFError):
                 result.truncated = True
                 return
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                keep = wanted is None or any(topic_matches(record.topic, w) for w in wanted)
-                schema = schemas.get(record.schema_id)
-                result.topics[record.topic] = schema.name if schema else ''
-                if keep and schema is not None:
-                    channels[record.id] = record.topic
-                    decoders[record.id] = factory.decoder_for(record.message_encoding, schema)
-            elif isinstance(record, Metadata):
-                result.metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Message):
-                decode = decoders.get(record.channel_id)
-                if decode is None:
-                    continue
-                yield BagMessage(channels[record.channel_id], record.log_time,
-                                 record.publish_time, decode(record.data))
+            if isinstance(record, Chunk):
+                # uncompressed (rosbag2's default): messages read in place, unwanted skipped
+                inner = _chunk_records(record, decoders) if record.compression == '' \
+                    else breakup_chunk(record)
+            else:
+                inner = (record,)
+            for record in inner:
+                if isinstance(record, tuple):
+                    yield message(*record)
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    keep = wanted is None or any(topic_matches(record.topic, w)
+                                                 for w in wanted)
+                    schema = schemas.get(record.schema_id)
+                    result.topics[record.topic] = schema.name if schema else ''
+                    if keep and schema is not None:
+                        decode = _decoder(factory, record, schema)
+                        if decode is not None:
+                            channels[record.id] = record.topic
+                            decoders[record.id] = decode
+                elif isinstance(record, Metadata):
+                    result.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Message) and record.channel_id in decoders:
+                    yield message(record.channel_id, record.log_time, record.publish_time,
+                                  record.data)
 
 
 def installed_types():

@@ -67,9 +67,8 @@ def test_identify_recovers_the_dynamic_plants_actuator_gain_and_noise(dynamic_fl
     assert lo <= found.dead_time <= hi
 
 
-def test_identify_writes_a_partial_parameter_file_with_each_fits_quality(dynamic_flight,
-                                                                        values, tmp_path,
-                                                                        capsys):
+def test_identify_writes_a_partial_parameter_file_with_each_fits_quality(
+        dynamic_flight, values, tmp_path, capsys):
     path, _ = dynamic_flight
     out = tmp_path / 'my_kite.yaml'
     assert idf.main([str(path), '--out', str(out), '--l0-sweep', '8', '15']) == 0

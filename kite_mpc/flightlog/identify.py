@@ -444,8 +444,11 @@ class GravityPlant(KitePlant):
 
 # --------------------------------------------------------------------------- all of it
 
-def identify(flight, values, rate_limit=None, lookaheads=(6.0, 8.0, 10.0, 12.0, 15.0,
-                                                              20.0), sweep=True, strict=True):
+#: [m] look-ahead distances of the L0 sweep by default
+LOOKAHEADS = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+
+
+def identify(flight, values, rate_limit=None, lookaheads=LOOKAHEADS, sweep=True, strict=True):
     """
     Return the Identified of a Flight (``values``: the kite's parameter values).
 
@@ -570,8 +573,7 @@ def main(argv=None):
     p.add_argument('--out', required=True, help='partial parameter file to write (YAML)')
     p.add_argument('--params-file', default='', help='the kite: tether, mass, area, density, '
                    'path (over the shipped YAML and the bag\'s recorded parameters)')
-    p.add_argument('--l0-sweep', type=float, nargs='*', default=[6.0, 8.0, 10.0, 12.0, 15.0,
-                                                                 20.0],
+    p.add_argument('--l0-sweep', type=float, nargs='*', default=list(LOOKAHEADS),
                    help='[m] look-ahead distances flown on the fitted model (none: no sweep)')
     p.add_argument('--rate-limit', type=float, default=None,
                    help='[rad/s] rate limit of the actual roll, if known (0: none; default: '

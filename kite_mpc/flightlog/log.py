@@ -175,28 +175,36 @@ def read_bag(path, topics=None):
     result = bag.ReadResult()
     states, true, est, commands = [], [], [], []
     guidance, decisions, where = {}, [], {}
+    kinds = {}            # recorded topic -> which of the package's topics it is
+    order = ('roll_cmd', 'mpc_decision', 'guidance', 'kite_state_true', 'kite_state_estimate',
+             'kite_state')
+
+    def kind_of(topic):
+        if topic not in kinds:
+            kinds[topic] = next((k for k in order if bag.topic_matches(topic, k)), '')
+        return kinds[topic]
     try:
         for m in bag.read_messages(path, wanted, result):
-            topic = m.topic
+            kind = kind_of(m.topic)
             msg = m.message
-            if bag.topic_matches(topic, 'roll_cmd'):
+            if kind == 'roll_cmd':
                 commands.append((m.log_time * 1e-9, {'roll': float(msg.data)}))
-            elif bag.topic_matches(topic, 'mpc_decision'):
+            elif kind == 'mpc_decision':
                 for status in msg.status:
                     if status.name.endswith('decision'):
                         values = {kv.key: kv.value for kv in status.values}
                         decisions.append((_stamp_ns(msg), m.log_time * 1e-9, values))
-            elif bag.topic_matches(topic, 'guidance'):
+            elif kind == 'guidance':
                 guidance[_stamp_ns(msg)] = _named(msg)
-            else:
+            elif kind:
                 named = _named(msg)
                 named.update({n + '_rate': v for n, v in zip(msg.name, msg.velocity)})
                 row = (_stamp(msg), named)
-                if bag.topic_matches(topic, 'kite_state_true'):
+                if kind == 'kite_state_true':
                     true.append(row)
-                elif bag.topic_matches(topic, 'kite_state_estimate'):
+                elif kind == 'kite_state_estimate':
                     est.append(row)
-                elif bag.topic_matches(topic, 'kite_state'):
+                else:
                     states.append(row)
                     where[_stamp_ns(msg)] = (named['azimuth'], named['elevation'])
     except bag.BagError as exc:

@@ -89,7 +89,7 @@ class Replayer:
             self.estimator.command(time_s, float(roll))
 
     def state(self, stamp_ns, phi, beta, phi_dot, beta_dot):
-        """Return the GuidanceOutput of one kite_state (None if rejected), as the node does."""
+        """Return the guidance law's output on one recorded kite state (None: rejected)."""
         from kite_mpc.delay import predict_measurement
         from kite_mpc.plant import KiteMeasurement
         if self._last_stamp is not None and stamp_ns <= self._last_stamp:

@@ -30,7 +30,7 @@ import math
 
 from kite_mpc import bag
 from kite_mpc.evaluation.scenarios import cached_path, initial_state
-from kite_mpc.flightlog.excitation import Excitation, ExcitationParams
+from kite_mpc.flightlog.excitation import Excitation
 from kite_mpc.guidance import GuidanceLaw
 from kite_mpc.nodes import messages as names
 from kite_mpc.plant import make_plant
