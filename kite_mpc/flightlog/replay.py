@@ -88,7 +88,7 @@ class Replayer:
         if self.estimator is not None:
             self.estimator.command(time_s, float(roll))
 
-    def state(self, stamp_ns, phi, beta, phi_dot, beta_dot):
+    def on_state(self, stamp_ns, phi, beta, phi_dot, beta_dot):
         """Return the guidance law's output on one recorded kite state (None: rejected)."""
         from kite_mpc.delay import predict_measurement
         from kite_mpc.plant import KiteMeasurement
@@ -202,7 +202,7 @@ def replay(path, values, out_path, budget=None):
             writer.write('/kite_state', msg, m.log_time, m.publish_time)
             named = dict(zip(msg.name, msg.position))
             rates = dict(zip(msg.name, msg.velocity))
-            g = rep.state(stamp, named['azimuth'], named['elevation'], rates['azimuth'],
+            g = rep.on_state(stamp, named['azimuth'], named['elevation'], rates['azimuth'],
                           rates['elevation'])
             if g is None:
                 continue
