@@ -163,3 +163,15 @@
       escape_elevation: 0.4537856055185257  # [rad] ... and elevation (26 deg), then loiters
       escape_heading_band: 0.3490658503988659  # [rad] full roll beyond this heading error (20 deg)
       loiter_roll: 0.1308996938995747  # [rad] roll of the loiter at the escape point (7.5 deg)
+    bag_file: ''                    # [-] MCAP bag of the package's topics ('' = off; recorder, controller)
+    excitation:
+      kind: steps                   # [-] excite: steps | chirp, the roll offset added to K_GL
+      amplitude: 0.08726646259971647  # [rad] size of the offset (5 deg)
+      start: 0.0                    # [s] after the first command
+      duration: 20.0                # [s] length of the manoeuvre, then K_GL alone
+      dwell: 0.4                    # [s] steps: shortest hold of one level
+      f_start: 0.2                  # [Hz] chirp: first frequency
+      f_end: 2.0                    # [Hz] chirp: last frequency
+      max_distance: 10.0            # [m] no offset while |d| is above this
+      min_elevation: 0.17453292519943295  # [rad] no offset below this elevation (10 deg)
+      seed: 0                       # [-] steps: seed of the level sequence
