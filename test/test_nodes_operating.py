@@ -31,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
-from ros_processes import diag_level, diag_values, Probe, RosProcess
+from ros_processes import diag_level, diag_values, Probe, RosProcess, run_to_exit
 from test_nodes_mpc_policy import _Output
 
 from kite_mpc.nodes import messages as msgs
@@ -256,3 +256,9 @@ def test_rate_limit_never_exceeded_by_any_command_sent(loop):
     assert limited >= 5, limited        # the switches above needed the limit
     received = [v for _, v in probe.rolls_since(0.0)]
     assert max(_steps(received)) <= STEP + TOL
+
+
+def test_an_unusable_envelope_stops_the_node_at_start_naming_it(ros):
+    code, output = run_to_exit('mpc', {'envelope.escape_elevation': 0.1}, timeout=60.0,
+                               namespace=NAMESPACE + '_start')
+    assert code == 2 and "parameter 'envelope'" in output and 'escape point' in output, output
