@@ -38,8 +38,8 @@ from typing import Dict, Iterable, List, Mapping, Sequence, Tuple
 
 # the range table; its names are re-exported (params.SPECS, params.MPC_NODE, ...)
 from kite_mpc.nodes.parameter_table import (  # noqa: F401
-    CONTROLLER_NODE, GUIDANCE_NODE, KITE, LIVE, MPC_NODE, PLANT_NODE, REBUILD, select, Spec,
-    SPEC_BY_NAME, SPECS, START)
+    CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE, KITE, LIVE, MPC_NODE, PLANT_NODE, REBUILD,
+    select, Spec, SPEC_BY_NAME, SPECS, START)
 
 
 class ParameterError(ValueError):
@@ -137,7 +137,8 @@ def load_yaml_values(path: str) -> Dict[str, object]:
 #: it declares (the selectors of the parameter table).
 NODES: Dict[str, Tuple[str, ...]] = {
     'plant': PLANT_NODE, 'guidance': GUIDANCE_NODE, 'mpc': MPC_NODE,
-    'controller': CONTROLLER_NODE}
+    'controller': CONTROLLER_NODE, 'excite': EXCITE_NODE,
+    'bag_recorder': tuple(SPEC_BY_NAME)}   # the recorder keeps every value in the bag
 #: the nodes the headless evaluation and the benchmarks stand in for.
 EVALUATED_NODES = ('plant', 'guidance', 'mpc')
 
