@@ -310,6 +310,7 @@ def test_the_shipped_kite_speed_varies_strongly_around_the_eight_under_the_guida
     setup = replace(setup, guidance=replace(setup.guidance, lookahead=12.0))
     tr = sc.simulate(setup, scenario, controller, seed=1)
     assert tr.meta['failure'] is None and tr.meta['fidelity'] == 'dynamic'
+    assert tr.meta['slack'] is False                                   # the tether pulls
     assert len(tr.time) == int(round(12.0 / setup.sample_period)) + 1
     # noisy: the law sees the measurement, the metrics the true state
     assert np.nanmax(np.abs(tr.d - tr.d_true)) > 0.05
@@ -320,12 +321,13 @@ def test_the_shipped_kite_speed_varies_strongly_around_the_eight_under_the_guida
 
 def test_a_crashing_kite_ends_the_evaluation_run_with_the_reason():
     setup = sc.load_setup()
-    # no wind, 3 g: no lift to speak of, it falls
-    setup = replace(setup, dynamic=replace(setup.dynamic, wind_speed=0.1, gravity=30.0))
+    # no wind, hardly any lift, 3 g: the tether goes slack and the kite falls
+    setup = replace(setup, kite=replace(setup.kite, lift_coefficient=0.05),
+                    dynamic=replace(setup.dynamic, wind_speed=0.1, gravity=30.0))
     scenario = replace(sc.scenarios_by_name(['eight_dynamic'])[0], duration=30.0)
     tr = sc.simulate(setup, scenario, ctl.make_controller(
         'guidance', setup.kite, setup.lookahead, setup.sample_period, setup.budget), seed=1)
-    assert tr.meta['failure'].startswith('ground')
+    assert tr.meta['failure'].startswith('ground') and tr.meta['slack'] is True
     assert tr.time[-1] < 29.0 and np.all(np.isfinite(tr.phi_true))
 
 
@@ -335,10 +337,11 @@ def test_plant_node_stops_on_a_crash_with_one_error_and_publishes_nothing_more(r
     from ros_processes import diag_level, Probe, RosProcess
     namespace = '/it_dynamic_crash'
     probe = Probe(namespace)
-    # no wind, low: the kite falls to the ground within about 3 s of simulated time
+    # no wind, hardly any lift, low: the tether goes slack at once and the kite falls to
+    # the ground within about 5 s of simulated time
     process = RosProcess('plant', namespace, {
-        'plant.fidelity': 'dynamic', 'plant.wind_speed': 0.1, 'plant.initial_elevation': 0.1,
-        'plant.wait_for_command': False})
+        'plant.fidelity': 'dynamic', 'plant.wind_speed': 0.1, 'kite.lift_coefficient': 0.05,
+        'plant.initial_elevation': 0.25, 'plant.wait_for_command': False})
     try:
         status = probe.wait_for(lambda: (lambda s: s if s is not None and diag_level(s) == 2
                                          else None)(probe.last_status('plant')), 40.0)
@@ -349,9 +352,11 @@ def test_plant_node_stops_on_a_crash_with_one_error_and_publishes_nothing_more(r
         time.sleep(1.5)
         with probe.lock:
             assert len(probe.states) == count              # nothing new after the crash
-        assert count > 10 and process.alive()
+        assert count >= 1 and process.alive()
         errors = [line for line in process.output().splitlines() if '[ERROR]' in line]
         assert len(errors) == 1 and 'ground' in errors[0], errors
+        slack = [line for line in process.output().splitlines() if 'went slack' in line]
+        assert len(slack) == 1 and '[WARN]' in slack[0], slack     # said once
     finally:
         process.stop()
         probe.close()

@@ -278,8 +278,9 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     Run one closed loop of ``controller`` (an adapter of controllers.py); return a Trajectory.
 
     ``start`` = (s0, d0, eta2_0) overrides the scenario's start (domain-of-attraction
-    grid). The trajectory's meta holds scenario, controller, seed, start, L0 and
-    ``failure`` (None, or the PlantFailure's 'reason: message' that ended the run early).
+    grid). The trajectory's meta holds scenario, controller, seed, start, L0,
+    ``failure`` (None, or the PlantFailure's 'reason: message' that ended the run early)
+    and ``slack`` (the dynamic plant's tether tension went negative at a tick).
     """
     path_params, tether = scenario_path_params(setup, scenario)
     path = cached_path(path_params, tether)
@@ -373,7 +374,8 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                 start=(float(s0), float(d0), float(eta2_0)), lookahead=setup.lookahead,
                 tether_length=tether, path_kind=scenario.path_kind,
                 fidelity=scenario.fidelity, at_edge=bool(np.any(plant.at_edge)),
-                budget=setup.budget, sample_period=delta, failure=failure)
+                budget=setup.budget, sample_period=delta, failure=failure,
+                slack=bool(np.any(getattr(plant, 'slack_seen', False))))
     return Trajectory(meta=meta, **arrays)
 
 

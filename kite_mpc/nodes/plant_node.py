@@ -78,6 +78,7 @@ class PlantNode(Node):
         self._ticks = 0
         self._late = diag.Window()             # [s] timer lateness in the diagnostics window
         self._failure = None                   # [-] PlantFailure text once the kite crashed
+        self._slack_warned = False             # [-] the slack tether was reported (once)
 
         group = MutuallyExclusiveCallbackGroup()
         self._state_pub = self.create_publisher(msgs.JointState, 'kite_state', msgs.CONTROL_QOS)
@@ -169,6 +170,11 @@ class PlantNode(Node):
                 self.get_logger().error(f'the simulated kite failed, no longer advanced nor '
                                         f'published: {exc}')
                 return
+        if bool(getattr(self._plant, 'slack_seen', False)) and not self._slack_warned:
+            self._slack_warned = True
+            self.get_logger().warn('the tether went slack (negative tension): the dynamic '
+                                   'plant keeps the kite on the sphere, what follows is not '
+                                   'physical')
         self._ticks += 1
         self._publish_state(now_ns)
 
@@ -189,7 +195,8 @@ class PlantNode(Node):
                   'heading': heading, 'roll': roll}
         values.update(self._commands.values())
         if self._values['plant.fidelity'] == 'dynamic':
-            values.update(tension=true.tension, slack=bool(true.slack))
+            values.update(tension=true.tension, slack=bool(true.slack),
+                          slack_seen=bool(self._plant.slack_seen))
         level, text = diag.OK, f'simulating, roll command {self._roll_cmd:+.3f} rad'
         if self._commands.accepted == 0:
             level, text = diag.WARN, ('no roll_cmd received yet: ' + (
