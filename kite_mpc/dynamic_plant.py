@@ -90,7 +90,8 @@ Equations (one per line, numbered as in the code):
 
          T = F_r + m_i (v_e^2 + v_n^2) / r      (F_r: outward part of F_L + F_D + F_G)
 
-     T < 0 would need a pushing tether: ``slack`` is flagged (the simulation keeps the
+     T < 0 would need a pushing tether: ``slack`` is flagged in the measurement and
+     ``slack_seen`` after any advance() that ended slack (the simulation keeps the
      constraint, so what follows a slack tether is not physical).
 (D9) actuator (roll): the command reaches the kite after the dead time T_d (a buffer of
      the commands sent), then a first-order lag tau with a rate limit (Erhard & Strauch
