@@ -189,18 +189,21 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     out = tiny / 'interrupted'
     job = subprocess.Popen([str(EVALUATE), 'campaign', 'tiny.yaml', '--out', str(out),
                             '--workers', '1', '--no-progress'], cwd=tiny,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
     store = out / 'runs.jsonl'
     end = time.monotonic() + 120
     while time.monotonic() < end and not (store.is_file()
                                           and store.read_text().count('\n') >= 2):
         time.sleep(0.05)
-    job.send_signal(signal.SIGINT)
+    os.killpg(job.pid, signal.SIGINT)     # Ctrl-C: the client and its worker processes
     _, stderr = job.communicate(timeout=60)
     assert job.returncode == 130, stderr
-    assert 'start it again with the same --out' in stderr
     first = Store(out).load()
     assert 2 <= len(first) < RUNS, 'interrupted halfway'
+    assert f'interrupted: {len(first)} of {RUNS} runs in the store; start it again with ' \
+           f'the same --out' in stderr
+    assert 'Traceback' not in stderr      # the workers leave the Ctrl-C to the client
     r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 1, '--no-progress'],
                   tiny)
     assert r.returncode == 0, r.stderr

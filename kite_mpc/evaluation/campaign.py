@@ -47,9 +47,11 @@ import json
 import math
 import os
 from pathlib import Path
+import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 import traceback
 
@@ -564,8 +566,16 @@ def connect(scheduler=None, workers=None, timeout=CONNECT_TIMEOUT):
     n = int(workers) if workers else sc.env_jobs()
     if n < 1:
         raise CampaignError('--workers must be >= 1')
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=':0', silence_logs=logging.ERROR)
+    # the worker processes start with SIGINT ignored (inherited through exec): a Ctrl-C
+    # in the terminal, which reaches the whole process group, is the client's alone
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=':0', silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     return cluster.get_client(), cluster
 
 
@@ -688,9 +698,9 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
         bar.close()
         store.close()
         _shutdown(client, cluster, futures)
-        raise Interrupted(f'interrupted: {len(done)} of {plan.total} runs in the store '
-                          f'({ran} this time); start it again with the same --out to '
-                          f'finish') from None
+        stored = len(Store(out).load())      # as on disk (the signal may cut a bookkeeping)
+        raise Interrupted(f'interrupted: {stored} of {plan.total} runs in the store; start '
+                          f'it again with the same --out to finish') from None
     wall = time.monotonic() - start
     bar.close()
     store.close()
