@@ -34,7 +34,8 @@ processes started here on 127.0.0.1 (``--no-nanny``, one thread each). Per confi
   worker was not running a run, the last runs' tail included.
 
 The Dask overhead must stay under 5 % of a run's time: dispatch overhead / mean task.
-The three stores must hold identical metrics (printed).
+The stores must hold identical metrics (printed); ``x first`` is runs/s against the
+first configuration (1 local worker by default).
 """
 
 import argparse
@@ -119,6 +120,8 @@ def main(argv=None):
                                                           'controllers)')
     p.add_argument('--duration', type=float, default=10.0, help='[s] simulated per run')
     p.add_argument('--controllers', nargs='+', default=['guidance', 'mpc_strict'])
+    p.add_argument('--local', type=int, nargs='+', default=[1, 2], metavar='N',
+                   help='LocalCluster sizes to measure (default 1 2)')
     p.add_argument('--scheduler', default=None,
                    help='use this running scheduler (two workers) instead of starting one')
     p.add_argument('--out', default=None, help='keep the stores here (default: a temporary '
@@ -131,10 +134,11 @@ def main(argv=None):
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix='kite_campaign_'))
     results = {}
     try:
-        for label, workers in (('local, 1 worker', 1), ('local, 2 workers', 2)):
-            shutil.rmtree(root / label.replace(', ', '_').replace(' ', ''), ignore_errors=True)
-            results[label] = measure(plan, root / label.replace(', ', '_').replace(' ', ''),
-                                     workers)
+        for workers in args.local:
+            label = f'local, {workers} worker' + ('s' if workers > 1 else '')
+            folder = root / f'local_{workers}'
+            shutil.rmtree(folder, ignore_errors=True)
+            results[label] = measure(plan, folder, workers)
         address, procs = (args.scheduler, []) if args.scheduler else start_cluster(2, root)
         try:
             shutil.rmtree(root / 'scheduler_2workers', ignore_errors=True)
@@ -145,11 +149,11 @@ def main(argv=None):
     finally:
         if not args.out:
             shutil.rmtree(root, ignore_errors=True)
-    base = results['local, 1 worker']
+    base = next(iter(results.values()))
     print(f'campaign benchmark: {plan.total} runs (eight_paper, {args.duration:g} s each, '
           f'{", ".join(args.controllers)}, {args.cases} kites), deterministic budget')
     print(f'{"configuration":24s} {"runs":>5s} {"wall [s]":>9s} {"runs/s":>7s} '
-          f'{"x 1 worker":>10s} {"task [s]":>9s} {"gap [ms]":>9s} {"gap/task":>9s} '
+          f'{"x first":>10s} {"task [s]":>9s} {"gap [ms]":>9s} {"gap/task":>9s} '
           f'{"idle":>6s}')
     worst = 0.0
     for label, r in results.items():
@@ -159,7 +163,7 @@ def main(argv=None):
               f'{r["rate"] / base["rate"]:10.2f} {r["task"]:9.3f} {1e3 * r["gap"]:9.2f} '
               f'{100 * share:8.2f}% {100 * r["idle"]:5.1f}%')
     same = all(r['metrics'] == base['metrics'] for r in results.values())
-    print(f'metrics identical in the three stores: {"yes" if same else "NO"}; errors: '
+    print(f'metrics identical in every store: {"yes" if same else "NO"}; errors: '
           f'{sum(r["errors"] for r in results.values())}')
     ok = worst < OVERHEAD_BOUND
     print(f'Dask dispatch overhead per run: at most {100 * worst:.2f} % of a run '

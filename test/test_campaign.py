@@ -16,9 +16,9 @@
 Campaigns on Dask (issue 24), with real processes: a scheduler and two workers started here.
 
 One tiny campaign (paper plant, 6 s runs, 2 sampled kites, K_GL swept over two L0, the
-strict MPC on top of the best): 6 runs. Its store from a LocalCluster is the reference the
-scheduler run, the run with a worker killed and the interrupted-and-resumed run must match
-metric for metric (deterministic budget mode).
+strict MPC on top of the best): 6 runs. Its store from a LocalCluster of one worker is the
+reference the scheduler run on two workers, the run with a worker killed and the
+interrupted-and-resumed run must match metric for metric (deterministic budget mode).
 """
 
 import json
@@ -85,9 +85,9 @@ def tiny(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def reference(tiny):
-    """Run the campaign on a LocalCluster of two processes: (out folder, metrics by key)."""
+    """Run the campaign on a LocalCluster of one process: (out folder, metrics by key)."""
     out = tiny / 'local'
-    r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 2, '--no-progress'],
+    r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 1, '--no-progress'],
                   tiny)
     assert r.returncode == 0, r.stderr
     assert f'{RUNS} runs; 0 already in the store' in r.stdout
@@ -149,16 +149,16 @@ def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
     assert (out / 'report.md').is_file() and (out / 'ratio_distribution.png').is_file()
 
 
-def test_the_campaign_benchmark_prints_the_three_configurations(cluster, capsys):
+def test_the_campaign_benchmark_prints_its_configurations_side_by_side(cluster, capsys):
     import campaign as bench        # benchmarks/campaign.py (conftest puts it on the path)
     address, _, _ = cluster
     code = bench.main(['--cases', '2', '--duration', '1', '--controllers', 'guidance',
-                       '--scheduler', address])
+                       '--scheduler', address, '--local', '1'])
     out = capsys.readouterr().out
-    for label in ('local, 1 worker', 'local, 2 workers', 'scheduler, 2 workers'):
+    for label in ('local, 1 worker', 'scheduler, 2 workers'):
         row = next(line for line in out.splitlines() if line.startswith(label))
         assert len(row.split()) >= 9, row
-    assert 'metrics identical in the three stores: yes' in out
+    assert 'metrics identical in every store: yes' in out
     assert code in (0, 1)     # 1 s runs: the 5 % bound is not judged on these
 
 
