@@ -243,6 +243,27 @@ def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(tiny, cluster):
     assert 'path leaves the kite domain' in (out / 'report.md').read_text()
 
 
+def test_the_domain_of_attraction_grid_runs_per_case_and_is_mapped(tiny, cluster):
+    # 3 x 2 starts (d = -120, 0, 120 m; eta = 0, 180 deg): K_GL captures from all (the
+    # paper's global domain), fixed L1 = L0 = 20 m from none of the starts flying away
+    # (eta = 180 deg: wings level, as it has no reference point, never turns back)
+    address, _, _ = cluster
+    (tiny / 'doa.yaml').write_text(
+        'scenarios: [gc_offset]\ncontrollers: [guidance, fixed_l1]\nduration: 2.0\n'
+        'doa: {size: [3, 2], duration: 30.0}\n')
+    out = tiny / 'doa'
+    assert cp.main(['campaign', str(tiny / 'doa.yaml'), '--out', str(out), '--scheduler',
+                    address, '--no-progress']) == 0
+    rows = [r for r in _rows(out) if r['phase'] == 'doa']
+    assert len(rows) == 2 * 6 and len({r['key'] for r in rows}) == 12
+    captured = {(r['controller'], tuple(r['cell'])): r['metrics']['captured'] for r in rows}
+    assert all(captured[('guidance', (i, j))] for i in range(2) for j in range(3))
+    assert not any(captured[('fixed_l1', (1, j))] for j in range(3))
+    text = (out / 'report.md').read_text()
+    assert '## Domain of attraction' in text
+    assert (out / 'doa_case0.png').is_file()
+
+
 def test_without_a_deadline_the_solver_alone_decides():
     from kite_mpc.evaluation import controllers as ctl
     from kite_mpc.evaluation import scenarios as sc

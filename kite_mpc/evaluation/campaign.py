@@ -68,7 +68,7 @@ PLAN_FILE = 'campaign.json'
 TIMING_METRICS = ('step_median', 'step_p99', 'late_share')
 #: the keys a campaign YAML may hold
 YAML_KEYS = ('name', 'config', 'scenarios', 'controllers', 'l0_sweep', 'seeds', 'duration',
-             'settle', 'mode', 'cases', 'seed', 'parameters', 'set')
+             'settle', 'mode', 'cases', 'seed', 'parameters', 'set', 'doa')
 #: [s] how long to try to reach a scheduler before giving up
 CONNECT_TIMEOUT = 10.0
 
@@ -115,6 +115,8 @@ class Campaign:
     seed: int = 1                   # [-] campaign seed of the sampling
     parameters: tuple = ()          # [-] Range per sampled parameter
     fixed: dict = field(default_factory=dict)   # [-] values set in every case ('set:')
+    doa: tuple = ()                 # [-] (cells in d, cells in eta, duration [s]) of the
+    #                                 domain-of-attraction grid per case ('doa:'; () none)
 
     def describe(self):
         """Return the description as plain JSON data (what campaign.json holds)."""
@@ -273,9 +275,27 @@ def make_campaign(doc, base_dir='.'):
     if both:
         raise CampaignError(f'{both[0]!r} is both sampled (parameters) and set (set)')
     kw['fixed'] = {str(k): fixed[k] for k in sorted(fixed)}
+    if doc.get('doa'):
+        kw['doa'] = _doa(doc['doa'])
     if not kw['parameters']:
         kw['cases'] = 1
     return Campaign(**kw)
+
+
+def _doa(value):
+    """Return (n_d, n_eta, duration) of 'doa: true' or 'doa: {size: [N_D, N_ETA], duration}'."""
+    if value is True:
+        value = {}
+    if not isinstance(value, dict) or set(value) - {'size', 'duration'}:
+        raise CampaignError(f'doa: expected true or {{size: [N_D, N_ETA], duration: S}}, '
+                            f'got {value!r}')
+    try:
+        grid = sc.doa_grid(False, value.get('size'), value.get('duration'))
+    except (TypeError, ValueError) as err:
+        raise CampaignError(f'doa: {err}') from None
+    if not grid.duration > 0.0:
+        raise CampaignError('doa: duration must be > 0 [s]')
+    return (len(grid.d_values), len(grid.eta_values), grid.duration)
 
 
 def _check_value(name, value):
@@ -365,16 +385,20 @@ def digest(value):
     return hashlib.sha256(dumps(value).encode()).hexdigest()
 
 
-def run_key(values, scenario, controller, seed, mode, settle):
+def run_key(values, scenario, controller, seed, mode, settle, start=None):
     """
     Return the stable key of a run: 16 hex digits of the hash of what it depends on.
 
     ``values`` are the resolved parameter values (L0 included as guidance.lookahead),
-    ``scenario`` a Scenario; canonical JSON (sorted keys, exact floats), so the key is
+    ``scenario`` a Scenario, ``start`` (s0, d0, eta2_0) a domain-of-attraction cell's start
+    (None: the scenario's); canonical JSON (sorted keys, exact floats), so the key is
     independent of the order of anything and of the machine that computes it.
     """
-    return digest(dict(values=values, scenario=asdict(scenario), controller=str(controller),
-                       seed=int(seed), mode=str(mode), settle=float(settle)))[:16]
+    what = dict(values=values, scenario=asdict(scenario), controller=str(controller),
+                seed=int(seed), mode=str(mode), settle=float(settle))
+    if start is not None:
+        what['start'] = [float(x) for x in start]
+    return digest(what)[:16]
 
 
 @dataclass
@@ -421,19 +445,46 @@ class Plan:
         return [n for n in self.campaign.controllers if n != 'guidance'] if self.tuned \
             else list(self.campaign.controllers)
 
-    def task(self, case, scenario, controller, lookahead, seed):
-        """Return the task dict of one run (what a worker needs, and its key)."""
+    def task(self, case, scenario, controller, lookahead, seed, cell=None):
+        """
+        Return the task dict of one run (what a worker needs, and its key).
+
+        ``cell`` (i_eta, i_d, (s0, d0, eta2_0)): a domain-of-attraction start.
+        """
         index, overlay, values = case
         c = self.campaign
         run_values = dict(values)
         run_values['guidance.lookahead'] = float(lookahead)
         stated = float(values['guidance.lookahead'])
-        key = run_key(run_values, scenario, controller, seed, c.mode, c.settle)
+        start = None if cell is None else [float(x) for x in cell[2]]
+        key = run_key(run_values, scenario, controller, seed, c.mode, c.settle, start)
+        phase = 'doa' if cell is not None else \
+            'sweep' if self.tuned and controller == 'guidance' else 'run'
         return dict(key=key, case=index, overlay=overlay, values=run_values,
                     scenario=asdict(scenario), controller=controller,
                     lookahead=float(lookahead), stated_l0=stated, seed=int(seed),
-                    mode=c.mode, settle=c.settle,
-                    phase='sweep' if self.tuned and controller == 'guidance' else 'run')
+                    mode=c.mode, settle=c.settle, phase=phase, start=start,
+                    cell=None if cell is None else [int(cell[0]), int(cell[1])])
+
+    @property
+    def doa_grid(self):
+        """Return the DoaGrid of the campaign, None without one."""
+        c = self.campaign
+        return sc.doa_grid(False, c.doa[:2], c.doa[2]) if c.doa else None
+
+    def doa_tasks(self):
+        """Return the grid runs: every case and controller at the case's L0, the first seed."""
+        grid = self.doa_grid
+        if grid is None:
+            return []
+        scenario = sc.doa_scenario(grid)
+        out = []
+        for case in self.cases:
+            l0 = float(case[2]['guidance.lookahead'])
+            for cell in sc.doa_starts(_Lookahead(l0), grid):
+                for n in self.campaign.controllers:
+                    out.append(self.task(case, scenario, n, l0, self.campaign.seeds[0], cell))
+        return out
 
     def first_tasks(self):
         """Return the tasks known at the start: the sweep (tuned) or every run."""
@@ -449,7 +500,7 @@ class Plan:
                         for n in c.controllers:
                             out.append(self.task(case, s, n, case[2]['guidance.lookahead'],
                                                  seed))
-        return out
+        return out + self.doa_tasks()
 
     def sweep_keys(self, case, scenario):
         """Return {L0: [keys over the seeds]} of K_GL's sweep of (case, scenario)."""
@@ -467,13 +518,23 @@ class Plan:
         c = self.campaign
         per = len(c.seeds) * (len(c.l0_sweep) + len(self.others) if self.tuned
                               else len(c.controllers))
-        return len(self.cases) * len(self.scenarios) * per
+        grid = self.doa_grid
+        cells = len(grid.d_values) * len(grid.eta_values) if grid else 0
+        return len(self.cases) * (len(self.scenarios) * per + cells * len(c.controllers))
 
     def describe(self):
         """Return what campaign.json holds: the campaign, its cases and the base values."""
         return dict(campaign=self.campaign.describe(), base_digest=digest(self.base),
                     cases=[dict(case=i, overlay=ov) for i, ov, _ in self.cases],
-                    scenarios=[asdict(s) for s in self.scenarios], total=self.total)
+                    scenarios=[asdict(s) for s in self.scenarios], total=self.total,
+                    doa=asdict(self.doa_grid) if self.campaign.doa else None)
+
+
+@dataclass(frozen=True)
+class _Lookahead:
+    """What scenarios.doa_starts reads of a Setup: L0 [m]."""
+
+    lookahead: float
 
 
 def best_lookahead(sweep_rows):
@@ -508,6 +569,8 @@ def run_task(task):
     row = {k: task[k] for k in ('key', 'case', 'overlay', 'controller', 'lookahead', 'seed',
                                 'mode', 'phase')}
     row['scenario'] = task['scenario']['name']
+    if task.get('cell') is not None:
+        row['cell'] = task['cell']
     row['worker'] = dict(host=socket.gethostname(), pid=os.getpid(),
                          package=os.path.dirname(os.path.abspath(kite_mpc.__file__)))
     start, started = time.perf_counter(), time.time()
@@ -516,7 +579,7 @@ def run_task(task):
                                                               task['controller'], task['mode'])
         scenario = sc.Scenario(**task['scenario'])
         t0 = time.perf_counter()
-        tr = sc.simulate(setup, scenario, controller, task['seed'])
+        tr = sc.simulate(setup, scenario, controller, task['seed'], start=task.get('start'))
         run_time = time.perf_counter() - t0
         m = mt.run_metrics(tr, task['stated_l0'], setup.budget, setup.capture,
                            uses_mpc=task['controller'] in ctl.MPC_COSTS,
@@ -750,6 +813,8 @@ def _error_row(task, exc):
                                 'mode', 'phase')}
     row.update(scenario=task['scenario']['name'], status='error', metrics={}, timing={},
                error=f'{type(exc).__name__}: {exc}', worker=None)
+    if task.get('cell') is not None:
+        row['cell'] = task['cell']
     return row
 
 

@@ -23,7 +23,9 @@ shares against issue 23's targets: d ratio <= 0.8, > 1.05; roll-rate ratio <= 1.
 printed and written to ``report.md``, each case to ``ratios.csv``, the worst cases with
 their overlays to ``report.md``, and the figures ``ratio_distribution.png`` (empirical
 distribution functions) and ``ratio_vs_parameters.png`` (the d ratio against each
-sampled parameter). Without an L0 sweep the reference is K_GL at the same L0.
+sampled parameter). Without an L0 sweep the reference is K_GL at the same L0. With a
+domain-of-attraction grid (``doa:``), the captured cells per case and controller and the
+maps ``doa_case<i>.png`` of the first cases.
 """
 
 import argparse
@@ -51,6 +53,8 @@ TARGETS = (('steady_d_ratio', '<=', 0.8), ('steady_d_ratio', '>', 1.05),
 QUANTILES = ('min', 'p10', 'median', 'p90', 'max')
 #: ticks of the (logarithmic) ratio axes
 RATIO_TICKS = (0.1, 0.2, 0.3, 0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0, 5.0, 10.0)
+#: cases whose domain-of-attraction map is drawn
+DOA_FIGURES = 4
 #: cases shown in the worst-cases table
 WORST = 5
 
@@ -78,7 +82,7 @@ def case_rows(plan, rows):
     gl_steady_rms_roll_rate, steady_rms_d, steady_rms_roll_rate, the ratios of
     :data:`RATIOS`, and the overlay's values (``param:<name>``).
     """
-    ok = [r for r in rows.values() if r.get('status') == 'ok']
+    ok = [r for r in rows.values() if r.get('status') == 'ok' and r.get('phase') != 'doa']
     tuned = bool(plan['campaign']['l0_sweep'])
     overlays = {c['case']: c['overlay'] for c in plan['cases']}
     groups = {}
@@ -214,6 +218,64 @@ def summary_markdown(plan, rows, cases):
     return '\n'.join(lines)
 
 
+def doa_maps(plan, rows):
+    """
+    Return ({case: {controller: capture times (eta x d), NaN: not captured}}, {case: L0}).
+
+    Empty without a domain-of-attraction grid in the campaign; a cell not (yet) in the
+    store or in error is NaN too (counted apart by :func:`doa_markdown`).
+    """
+    grid = plan.get('doa')
+    maps, l0s = {}, {}
+    if not grid:
+        return maps, l0s
+    shape = (len(grid['eta_values']), len(grid['d_values']))
+    for r in rows.values():
+        if r.get('phase') != 'doa' or r.get('status') != 'ok':
+            continue
+        i, j = r['cell']
+        t = maps.setdefault(r['case'], {}).setdefault(r['controller'], np.full(shape, np.nan))
+        t[i, j] = metric(r, 'capture_time')
+        l0s[r['case']] = float(r['lookahead'])
+    return maps, l0s
+
+
+def doa_markdown(plan, rows, maps):
+    """Return the domain-of-attraction section: captured cells per case and controller."""
+    grid = plan['doa']
+    cells = len(grid['eta_values']) * len(grid['d_values'])
+    names = list(plan['campaign']['controllers'])
+    done = {}
+    for r in rows.values():
+        if r.get('phase') == 'doa' and r.get('status') == 'ok':
+            done[(r['case'], r['controller'])] = done.get((r['case'], r['controller']), 0) + 1
+    lines = ['## Domain of attraction\n',
+             f"{len(grid['d_values'])} x {len(grid['eta_values'])} starts per case, d in "
+             f"[{min(grid['d_values']):g}, {max(grid['d_values']):g}] m, eta over (-180, 180] "
+             f"deg, great circle, paper plant, at most {grid['duration']:g} s each, at the "
+             f"case's L0. Captured cells of {cells} (cells run, if fewer):\n",
+             '| case | ' + ' | '.join(names) + ' |', '|---:|' + '---:|' * len(names)]
+    for case in sorted({c['case'] for c in plan['cases']}):
+        cells_of = []
+        for n in names:
+            t = maps.get(case, {}).get(n)
+            ok = int(np.sum(np.isfinite(t))) if t is not None else 0
+            ran = done.get((case, n), 0)
+            cells_of.append(f'{ok}' + ('' if ran == cells else f' ({ran} run)'))
+        lines.append(f'| {case} | ' + ' | '.join(cells_of) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def doa_figures(plan, maps, l0s, out, limit=DOA_FIGURES):
+    """Draw the maps of the first ``limit`` cases (figures.domain_of_attraction_figure)."""
+    from kite_mpc.evaluation.figures import domain_of_attraction_figure
+    grid = plan['doa']
+    return [domain_of_attraction_figure(Path(out) / f'doa_case{case}.png', grid['d_values'],
+                                        grid['eta_values'], maps[case], l0s[case],
+                                        t_max=grid['duration'])
+            for case in sorted(maps)[:limit]]
+
+
 def write_cases_csv(cases, filename):
     """Write one row per (case, scenario, controller); return ``filename``."""
     keys = []
@@ -293,6 +355,9 @@ def make_report(out):
     out = Path(out)
     cases = case_rows(plan, rows)
     text = summary_markdown(plan, rows, cases)
+    maps, l0s = doa_maps(plan, rows)
+    if plan.get('doa'):
+        text += '\n' + doa_markdown(plan, rows, maps)
     files = []
     (out / 'report.md').write_text(text + '\n')
     files.append(str(out / 'report.md'))
@@ -302,6 +367,7 @@ def make_report(out):
         f = parameters_figure(cases, out / 'ratio_vs_parameters.png')
         if f:
             files.append(f)
+    files += doa_figures(plan, maps, l0s, out)
     return text, files
 
 
