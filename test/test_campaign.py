@@ -282,6 +282,11 @@ def test_without_a_deadline_the_solver_alone_decides():
     a, b = fly('deterministic', 1e-6), fly('deterministic', 0.03)
     assert 'late' not in set(a.reason) and list(a.law).count('mpc') > 0
     assert a.roll_cmd.tobytes() == b.roll_cmd.tobytes()     # the budget plays no part
+    # nor how the step waits (the shipped polling and wake-ahead under a deadline that a
+    # solve never misses, against blocking without one): the same commands bit for bit
+    roomy = fly('wall_clock', 10.0)
+    assert 'late' not in set(roomy.reason)
+    assert roomy.roll_cmd.tobytes() == a.roll_cmd.tobytes()
 
 
 @pytest.mark.parametrize('change, named', [

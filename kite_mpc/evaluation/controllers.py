@@ -145,11 +145,16 @@ class MpcAdapter:
         Build the MPC (``mpc_params`` a MpcParams, ``budget`` [s] per step).
 
         ``budget`` None is the deterministic budget mode (:data:`BUDGET_MODES`): no
-        deadline, the solver capped at ``mpc.max_iterations`` decides alone.
+        deadline, the solver capped at ``mpc.max_iterations`` decides alone. How the step
+        waits then decides nothing, so it blocks instead of polling (``spin_wait`` 0) and
+        the native worker sleeps between steps (``wake_ahead`` off): the same commands, no
+        core spent waiting (a 10 s eight_paper run: 1.9 s -> 0.4 s wall here).
         """
         from kite_mpc.mpc import MpcController  # casadi is imported only when needed
         if curvature_model not in CURVATURE_MODELS:
             raise ValueError(f'curvature_model must be one of {CURVATURE_MODELS}')
+        if budget is None:       # latency settings of the real-time loop: nothing to wait for
+            mpc_params = replace(mpc_params, spin_wait=0.0, wake_ahead=False)
         self.name = name
         self.params = mpc_params
         self.budget = None if budget is None else float(budget)
