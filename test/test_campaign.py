@@ -16,9 +16,9 @@
 Campaigns on Dask (issue 24), with real processes: a scheduler and two workers started here.
 
 One tiny campaign (paper plant, 6 s runs, 2 sampled kites, K_GL swept over two L0, the
-strict MPC on top of the best): 6 runs. Its store from a LocalCluster is the reference the
-scheduler run, the run with a worker killed and the interrupted-and-resumed run must match
-metric for metric (deterministic budget mode).
+strict MPC on top of the best): 6 runs. Its store from a LocalCluster of one worker is the
+reference the scheduler run on two workers, the run with a worker killed and the
+interrupted-and-resumed run must match metric for metric (deterministic budget mode).
 """
 
 import json
@@ -85,9 +85,9 @@ def tiny(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def reference(tiny):
-    """Run the campaign on a LocalCluster of two processes: (out folder, metrics by key)."""
+    """Run the campaign on a LocalCluster of one process: (out folder, metrics by key)."""
     out = tiny / 'local'
-    r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 2, '--no-progress'],
+    r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 1, '--no-progress'],
                   tiny)
     assert r.returncode == 0, r.stderr
     assert f'{RUNS} runs; 0 already in the store' in r.stdout
@@ -149,16 +149,16 @@ def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
     assert (out / 'report.md').is_file() and (out / 'ratio_distribution.png').is_file()
 
 
-def test_the_campaign_benchmark_prints_the_three_configurations(cluster, capsys):
+def test_the_campaign_benchmark_prints_its_configurations_side_by_side(cluster, capsys):
     import campaign as bench        # benchmarks/campaign.py (conftest puts it on the path)
     address, _, _ = cluster
     code = bench.main(['--cases', '2', '--duration', '1', '--controllers', 'guidance',
-                       '--scheduler', address])
+                       '--scheduler', address, '--local', '1'])
     out = capsys.readouterr().out
-    for label in ('local, 1 worker', 'local, 2 workers', 'scheduler, 2 workers'):
+    for label in ('local, 1 worker', 'scheduler, 2 workers'):
         row = next(line for line in out.splitlines() if line.startswith(label))
         assert len(row.split()) >= 9, row
-    assert 'metrics identical in the three stores: yes' in out
+    assert 'metrics identical in every store: yes' in out
     assert code in (0, 1)     # 1 s runs: the 5 % bound is not judged on these
 
 
@@ -189,18 +189,21 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     out = tiny / 'interrupted'
     job = subprocess.Popen([str(EVALUATE), 'campaign', 'tiny.yaml', '--out', str(out),
                             '--workers', '1', '--no-progress'], cwd=tiny,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
     store = out / 'runs.jsonl'
     end = time.monotonic() + 120
     while time.monotonic() < end and not (store.is_file()
                                           and store.read_text().count('\n') >= 2):
         time.sleep(0.05)
-    job.send_signal(signal.SIGINT)
+    os.killpg(job.pid, signal.SIGINT)     # Ctrl-C: the client and its worker processes
     _, stderr = job.communicate(timeout=60)
     assert job.returncode == 130, stderr
-    assert 'start it again with the same --out' in stderr
     first = Store(out).load()
     assert 2 <= len(first) < RUNS, 'interrupted halfway'
+    assert f'interrupted: {len(first)} of {RUNS} runs in the store; start it again with ' \
+           f'the same --out' in stderr
+    assert 'Traceback' not in stderr      # the workers leave the Ctrl-C to the client
     r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--workers', 1, '--no-progress'],
                   tiny)
     assert r.returncode == 0, r.stderr
@@ -240,6 +243,27 @@ def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(tiny, cluster):
     assert 'path leaves the kite domain' in (out / 'report.md').read_text()
 
 
+def test_the_domain_of_attraction_grid_runs_per_case_and_is_mapped(tiny, cluster):
+    # 3 x 2 starts (d = -120, 0, 120 m; eta = 0, 180 deg): K_GL captures from all (the
+    # paper's global domain), fixed L1 = L0 = 20 m from none of the starts flying away
+    # (eta = 180 deg: wings level, as it has no reference point, never turns back)
+    address, _, _ = cluster
+    (tiny / 'doa.yaml').write_text(
+        'scenarios: [gc_offset]\ncontrollers: [guidance, fixed_l1]\nduration: 2.0\n'
+        'doa: {size: [3, 2], duration: 30.0}\n')
+    out = tiny / 'doa'
+    assert cp.main(['campaign', str(tiny / 'doa.yaml'), '--out', str(out), '--scheduler',
+                    address, '--no-progress']) == 0
+    rows = [r for r in _rows(out) if r['phase'] == 'doa']
+    assert len(rows) == 2 * 6 and len({r['key'] for r in rows}) == 12
+    captured = {(r['controller'], tuple(r['cell'])): r['metrics']['captured'] for r in rows}
+    assert all(captured[('guidance', (i, j))] for i in range(2) for j in range(3))
+    assert not any(captured[('fixed_l1', (1, j))] for j in range(3))
+    text = (out / 'report.md').read_text()
+    assert '## Domain of attraction' in text
+    assert (out / 'doa_case0.png').is_file()
+
+
 def test_without_a_deadline_the_solver_alone_decides():
     from kite_mpc.evaluation import controllers as ctl
     from kite_mpc.evaluation import scenarios as sc
@@ -258,6 +282,11 @@ def test_without_a_deadline_the_solver_alone_decides():
     a, b = fly('deterministic', 1e-6), fly('deterministic', 0.03)
     assert 'late' not in set(a.reason) and list(a.law).count('mpc') > 0
     assert a.roll_cmd.tobytes() == b.roll_cmd.tobytes()     # the budget plays no part
+    # nor how the step waits (the shipped polling and wake-ahead under a deadline that a
+    # solve never misses, against blocking without one): the same commands bit for bit
+    roomy = fly('wall_clock', 10.0)
+    assert 'late' not in set(roomy.reason)
+    assert roomy.roll_cmd.tobytes() == a.roll_cmd.tobytes()
 
 
 @pytest.mark.parametrize('change, named', [
