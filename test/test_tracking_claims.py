@@ -22,6 +22,7 @@ config/realistic_kite.yaml (EKF, the OCP's roll lag) over seeds 1-3. Shorter run
 the README's record (docs/evaluation-results.md), the same thresholds as the issue.
 """
 
+from dataclasses import replace
 import math
 from pathlib import Path
 
@@ -36,6 +37,8 @@ CONFIG = Path(get_package_share_directory('kite_mpc')) / 'config'
 
 
 def _rows(setup, scenario, sweep, seeds):
+    # the deterministic budget mode: the software's tracking, whatever the machine's load
+    setup = replace(setup, budget_mode='deterministic')
     tuned = tu.tuned_comparison(setup, [scenario], ['guidance', 'mpc_strict'], sweep,
                                 seeds=seeds, jobs=2)
     best = tuned['best'][scenario]

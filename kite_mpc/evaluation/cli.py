@@ -47,6 +47,7 @@ bar goes to stderr. The tables are :mod:`kite_mpc.evaluation.tables`, the files
 """
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 import sys
 
@@ -81,6 +82,10 @@ def build_parser():
     p.add_argument('--budget', type=float, default=None,
                    help='[s] MPC solve budget per tick (default: mpc.solve_budget of the '
                         'config)')
+    p.add_argument('--budget-mode', choices=ctl.BUDGET_MODES, default='wall_clock',
+                   help='wall_clock: the budget is a deadline (timing studies, the default); '
+                        'deterministic: no deadline, the solver\'s iteration cap decides '
+                        '(the same metrics on any machine and load)')
     p.add_argument('--fixed-l1', type=float, default=None,
                    help='[m] L1 of the fixed-L1 guidance (default: L0)')
     p.add_argument('--command-delay', type=float, default=0.0,
@@ -149,6 +154,7 @@ def main(argv=None):
                               namespace=args.namespace)
         setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon,
                             estimator=None if args.estimator is None else args.estimator == 'on')
+        setup = replace(setup, budget_mode=args.budget_mode)
         if args.seeds < 1 or not args.settle >= 0.0:
             raise ValueError('--seeds must be >= 1 and --settle >= 0 [s]')
         if args.l0_sweep is not None and not all(x > 0.0 for x in args.l0_sweep):
@@ -168,7 +174,8 @@ def main(argv=None):
     print(f'evaluate: {len(sc.scenarios_by_name(args.scenarios))} scenarios x '
           f'{len(args.controllers)} controllers'
           + ('' if args.no_doa else ' + domain-of-attraction grid')
-          + f', {args.jobs} process(es), budget {setup.budget * 1e3:.0f} ms', file=sys.stderr)
+          + f', {args.jobs} process(es), budget {setup.budget * 1e3:.0f} ms '
+          f'({setup.budget_mode})', file=sys.stderr)
     try:
         result = evaluate(setup, args.scenarios, args.controllers, args.seed, args.quick,
                           args.jobs, not args.no_doa, duration=args.duration,

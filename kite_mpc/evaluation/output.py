@@ -47,8 +47,10 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, sett
     md = ['# kite_mpc evaluation\n', f'Command: `{argv_text}`  ',
           f'Machine: {_machine()}  ',
           f'Wall time: {result["wall_time"]:.0f} s  ',
-          f'Seed: {seed}; delta = {setup.sample_period * 1e3:.0f} ms; MPC budget (deadline) '
-          f'{setup.budget * 1e3:.0f} ms; L0 = {setup.lookahead:g} m; fixed L1 = '
+          f'Seed: {seed}; delta = {setup.sample_period * 1e3:.0f} ms; MPC budget '
+          + (f'(deadline) {setup.budget * 1e3:.0f} ms' if setup.budget_mode == 'wall_clock'
+             else 'deterministic (no deadline: the iteration cap decides)')
+          + f'; L0 = {setup.lookahead:g} m; fixed L1 = '
           f'{setup.fixed_l1:g} m; command delay {setup.command_delay * 1e3:g} ms '
           f'({"compensated" if setup.compensate_delay else "not compensated"}); capture: '
           f'|d| < {setup.capture.d_cap:g} m and |eta2| < '

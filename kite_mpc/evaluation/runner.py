@@ -96,7 +96,8 @@ def _controller(name):
     if name not in _CONTROLLERS:
         s = _SETUP
         _CONTROLLERS[name] = ctl.make_controller(name, s.kite, s.lookahead, s.sample_period,
-                                                 s.budget, s.mpc, s.fixed_l1)
+                                                 ctl.tick_budget(s.budget_mode, s.budget),
+                                                 s.mpc, s.fixed_l1)
     return _CONTROLLERS[name]
 
 

@@ -69,6 +69,9 @@ class Setup:
     mpc: object                       # [-] MpcParams (None if kite_mpc.mpc is unavailable)
     sample_period: float = 0.05       # [s] delta: one command per tick
     budget: float = 0.03              # [s] MPC solve budget per tick (the deadline)
+    budget_mode: str = 'wall_clock'   # [-] 'wall_clock' (the budget is a deadline) |
+    #                                   'deterministic' (no deadline: the iteration cap
+    #                                   decides, the same metrics on any machine)
     fixed_l1: float = 30.0            # [m] L1 of the fixed-L1 guidance
     command_delay: float = 0.0        # [s] from the sample to the command taking effect
     #                                   (0: the paper's sampled-data loop; the ROS mpc
