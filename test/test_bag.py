@@ -266,3 +266,43 @@ def test_sigkill_of_the_controller_leaves_a_readable_bag(tmp_path):
     assert (killed_ns - max(m.log_time for m in messages)) * 1e-9 < 1.0
     assert flight_report.report(tmp_path / 'killed.mcap', tmp_path)[0]['ticks'] == \
         len(decisions)
+
+
+@pytest.mark.integration
+def test_excite_flies_k_gl_plus_roll_steps_and_the_recorder_records_it(tmp_path):
+    namespace = NAMESPACE + '_excite'
+    amplitude = math.radians(4.0)
+    common = {'plant.initial_elevation': 0.4537856055185257}
+    processes = [
+        RosProcess('recorder', namespace, {'bag_file': str(tmp_path / 'excite.mcap')},
+                   log_dir=tmp_path),
+        RosProcess('plant', namespace, common, log_dir=tmp_path),
+        RosProcess('guidance', namespace, common, log_dir=tmp_path),
+        RosProcess('excite', namespace, {'excitation.amplitude': amplitude,
+                                         'excitation.duration': 60.0,
+                                         'excitation.max_distance': 1000.0},
+                   log_dir=tmp_path)]
+    try:
+        deadline = time.monotonic() + 60.0
+        while 'excitation:' not in processes[3].output() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(8.0)
+    finally:
+        codes = [p.stop(signal.SIGINT, timeout=15.0) for p in reversed(processes)]
+    assert codes[-1] == 0, processes[0].output()[-2000:]     # the recorder closed its bag
+    messages = list(bag.read_messages(tmp_path / 'excite.mcap', ('roll_cmd', 'guidance')))
+    guidance = [(m.log_time, dict(zip(m.message.name, m.message.position))['K_GL'])
+                for m in messages if m.topic.endswith('/guidance')]
+    rolls = [(m.log_time, m.message.data) for m in messages if m.topic.endswith('/roll_cmd')]
+    assert len(rolls) > 60, processes[3].output()[-2000:]
+    times = [t for t, _ in guidance]
+    offsets = []
+    for t, roll in rolls:
+        k = max(0, np.searchsorted(times, t) - 1)
+        offsets.append(roll - guidance[k][1])
+    offsets = np.array(offsets)
+    psi_max = math.radians(15.0)
+    on_levels = (np.isclose(np.abs(offsets), amplitude, atol=1e-9)
+                 | np.isclose(np.abs(np.array([r for _, r in rolls])), psi_max, atol=1e-9))
+    assert np.mean(on_levels) > 0.7          # K_GL + a level (or clipped at psi_max)
+    assert np.any(offsets > 0.5 * amplitude) and np.any(offsets < -0.5 * amplitude)
