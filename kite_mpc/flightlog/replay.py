@@ -202,8 +202,8 @@ def replay(path, values, out_path, budget=None):
             writer.write('/kite_state', msg, m.log_time, m.publish_time)
             named = dict(zip(msg.name, msg.position))
             rates = dict(zip(msg.name, msg.velocity))
-            g = rep.on_state(stamp, named['azimuth'], named['elevation'], rates['azimuth'],
-                          rates['elevation'])
+            g = rep.on_state(stamp, named['azimuth'], named['elevation'],
+                             rates['azimuth'], rates['elevation'])
             if g is None:
                 continue
             writer.write('/replay/guidance', bag.joint_state_dict(
