@@ -237,6 +237,45 @@ def test_report_of_the_bag_equals_the_report_of_the_csv_of_the_same_run(recorded
     assert (tmp_path / 'run.png').read_bytes()[:4] == b'\x89PNG'
 
 
+@pytest.mark.integration
+def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(recorded,
+                                                                               tmp_path):
+    from kite_mpc.flightlog import replay as rp
+    from kite_mpc.flightlog.identify import load_values
+    flight = read_flight(recorded / 'run.mcap')
+    values = load_values('', flight)       # the recorded parameters
+    summary = rp.replay(str(recorded / 'run.mcap'), values, str(tmp_path / 'replay.mcap'))
+    assert summary['ticks'] == summary['recorded_ticks'] > 100
+    assert summary['k_gl_max_difference'] == 0.0          # the same law on the same states
+    laws = [m.message.status[0] for m in bag.read_messages(tmp_path / 'replay.mcap',
+                                                           ('/replay/mpc_decision',))]
+    same = [abs(float(v['difference'])) for v in
+            ({kv.key: kv.value for kv in s.values} for s in laws)
+            if v['law'] == v['recorded_law']]
+    assert len(same) >= 0.9 * len(laws)        # a live 'late' fallback is the MPC offline
+    assert max(same) < 2e-6                    # mpc_decision's 6 digits
+    assert rp.main([str(recorded / 'run.csv')]) == 2   # a CSV has no kite_state to replay
+
+
+def test_tools_refuse_bad_input_with_exit_code_2(tmp_path, capsys):
+    from kite_mpc.flightlog import replay as rp
+    text = tmp_path / 'x.mcap'
+    text.write_text('not a bag')
+    assert rp.main([str(text)]) == 2
+    assert 'not an MCAP bag' in capsys.readouterr().err
+    path = tmp_path / 'small.mcap'
+    _write_small_bag(path)
+    assert rp.main([str(path), '--budget', '0']) == 2
+    assert '--budget' in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_recorder_without_a_bag_file_exits_with_code_2_naming_it():
+    from ros_processes import run_to_exit
+    code, output = run_to_exit('recorder', {}, timeout=30.0, namespace='/it_bag_empty')
+    assert code == 2 and 'bag_file' in output
+
+
 def _head(tr, n):
     from dataclasses import fields, replace
     cut = {f.name: getattr(tr, f.name)[:n] for f in fields(tr)

@@ -272,6 +272,8 @@ def main(argv=None):
         from kite_mpc.flightlog.identify import load_values
         from kite_mpc.flightlog.log import read_flight
         from kite_mpc.nodes import parameters as params
+        if not is_bag(args.log):
+            raise FlightLogError(f'{args.log}: not an MCAP bag (replay needs kite_state)')
         flight = read_flight(args.log, topics=('mpc_decision',))
         values = load_values(args.params_file, flight)
         try:
