@@ -238,8 +238,8 @@ def test_report_of_the_bag_equals_the_report_of_the_csv_of_the_same_run(recorded
 
 
 @pytest.mark.integration
-def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(recorded,
-                                                                               tmp_path):
+def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(
+        recorded, tmp_path):
     from kite_mpc.flightlog import replay as rp
     from kite_mpc.flightlog.identify import load_values
     flight = read_flight(recorded / 'run.mcap')

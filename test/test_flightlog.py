@@ -215,8 +215,8 @@ def test_report_of_an_evaluation_run_bag_equals_the_report_of_its_csv(tmp_path):
     assert a['ticks'] == b['ticks'] == n and a['fallbacks'] == b['fallbacks'] == {'late': 43}
     for key in ('capture_time_s', 'steady_rms_d_m', 'roll_rate_rms_rad_s', 'mpc_share'):
         assert a[key] == pytest.approx(b[key], rel=1e-6), key   # stamps in whole ns
-    assert read_flight(tmp_path / 'run.mcap').latency == pytest.approx(np.full(n, 0.01),
-                                                                   abs=1e-6)
+    latency = read_flight(tmp_path / 'run.mcap').latency
+    assert latency == pytest.approx(np.full(n, 0.01), abs=1e-6)
 
 
 def test_report_refuses_what_it_cannot_report_with_exit_code_2(tmp_path, capsys, values):

@@ -266,11 +266,14 @@ def _latency(stamps, received, rolls, commands):
     lo = np.searchsorted(times, received - MATCH_WINDOW)
     hi = np.searchsorted(times, received + MATCH_WINDOW)
     for k in range(len(stamps)):
+        # mpc_decision prints the command with 6 significant digits: the same command
+        # within that, the closest in value (ticks near saturation differ by 1e-6 rad)
+        tolerance = 5e-6 * abs(rolls[k]) + 1e-12
         best = None
         for j in range(lo[k], hi[k]):
-            if abs(values[j] - rolls[k]) <= 1e-5 * max(1.0, abs(rolls[k])):
-                if best is None or abs(times[j] - received[k]) < abs(times[best] - received[k]):
-                    best = j
+            miss = abs(values[j] - rolls[k])
+            if miss <= tolerance and (best is None or miss < abs(values[best] - rolls[k])):
+                best = j
         if best is not None:
             out[k] = times[best] - stamps[k]
             sent[k] = values[best]
