@@ -335,13 +335,16 @@ def test_excite_flies_k_gl_plus_roll_steps_and_the_recorder_records_it(tmp_path)
     rolls = [(m.log_time, m.message.data) for m in messages if m.topic.endswith('/roll_cmd')]
     assert len(rolls) > 60, processes[3].output()[-2000:]
     times = [t for t, _ in guidance]
-    offsets = []
-    for t, roll in rolls:
-        k = max(0, np.searchsorted(times, t) - 1)
-        offsets.append(roll - guidance[k][1])
-    offsets = np.array(offsets)
     psi_max = math.radians(15.0)
-    on_levels = (np.isclose(np.abs(offsets), amplitude, atol=1e-9)
-                 | np.isclose(np.abs(np.array([r for _, r in rolls])), psi_max, atol=1e-9))
-    assert np.mean(on_levels) > 0.7          # K_GL + a level (or clipped at psi_max)
+    offsets, on_levels = [], []
+    for t, roll in rolls:
+        # the excite node took the newest guidance it had: one of the last few recorded
+        k = int(np.searchsorted(times, t))
+        candidates = [roll - g for _, g in guidance[max(0, k - 3):k]] or [math.nan]
+        level = [c for c in candidates
+                 if np.isclose(abs(c), amplitude, atol=1e-9) or abs(c) < 1e-12]
+        on_levels.append(bool(level) or math.isclose(abs(roll), psi_max, abs_tol=1e-9))
+        offsets.append(level[0] if level else candidates[-1])
+    offsets = np.array(offsets)
+    assert np.mean(on_levels) > 0.9          # K_GL + a level (or clipped at psi_max)
     assert np.any(offsets > 0.5 * amplitude) and np.any(offsets < -0.5 * amplitude)
