@@ -230,3 +230,12 @@ def test_report_refuses_what_it_cannot_report_with_exit_code_2(tmp_path, capsys,
     assert flight_report.main([str(no_ticks)]) == 2
     assert 'no mpc_decision ticks' in capsys.readouterr().err
     assert flight_report.main([str(tmp_path / 'missing.mcap')]) == 2
+
+
+def test_the_flight_log_tools_import_without_ros():
+    import subprocess
+    import sys
+    code = ('import sys; import kite_mpc.bag, kite_mpc.flightlog.identify, '
+            'kite_mpc.flightlog.report, kite_mpc.flightlog.replay, kite_mpc.flightlog.simflight; '
+            'sys.exit(int("rclpy" in sys.modules))')
+    assert subprocess.run([sys.executable, '-c', code]).returncode == 0

@@ -43,7 +43,6 @@ import numpy as np
 
 from kite_mpc import bag
 from kite_mpc.flightlog.log import FlightLogError, is_bag
-from kite_mpc.nodes.messages import GUIDANCE_NAMES
 
 EXIT_BAD_INPUT = 2
 #: [s] default solve budget of a replayed tick (offline: not a real-time deadline)
@@ -149,6 +148,7 @@ def _guidance_values(out):
 
 def replay(path, values, out_path, budget=None):
     """Replay ``path`` with ``values``; write ``out_path``; return the comparison dict."""
+    from kite_mpc.nodes.messages import GUIDANCE_NAMES   # the guidance topic's names
     if not is_bag(path):
         raise FlightLogError(f'{path}: not an MCAP bag (replay needs kite_state)')
     wanted = ('kite_state', 'roll_cmd', 'guidance', 'mpc_decision')

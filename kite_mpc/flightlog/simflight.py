@@ -32,7 +32,6 @@ from kite_mpc import bag
 from kite_mpc.evaluation.scenarios import cached_path, initial_state
 from kite_mpc.flightlog.excitation import Excitation
 from kite_mpc.guidance import GuidanceLaw
-from kite_mpc.nodes import messages as names
 from kite_mpc.plant import make_plant
 
 #: [ns] epoch of the simulated flights' clock (2026-12-18 00:00 UTC)
@@ -51,6 +50,7 @@ def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, see
     for the kite, the path and the guidance law; ``excitation`` an ExcitationParams
     (None: none). Returns the number of roll commands sent.
     """
+    from kite_mpc.nodes import messages as names   # the JointState names (imports rclpy)
     from kite_mpc.nodes import parameters as params
     kite = params.kite_params(values)
     radius = values['kite.tether_length']
@@ -112,6 +112,7 @@ def trajectory_bag(trajectory, path_out, command_delay=0.0):
     /roll_cmd (received ``command_delay`` s after the state) and /mpc_decision (law,
     reason, solve and step time, objectives), stamped at the tick time.
     """
+    from kite_mpc.nodes import messages as names   # the JointState names (imports rclpy)
     tr = trajectory
     writer = bag.BagWriter(path_out, metadata={'kite_mpc_run': {
         k: repr(v) for k, v in tr.meta.items()}})
