@@ -37,7 +37,6 @@ and ``rosbag2_cpp/.../local_message_definition_source.cpp``):
 
 from dataclasses import dataclass
 import functools
-import glob
 import json
 import os
 import re
@@ -535,13 +534,3 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
                 elif isinstance(record, Message) and record.channel_id in decoders:
                     yield message(record.channel_id, record.log_time, record.publish_time,
                                   record.data)
-
-
-def installed_types():
-    """Return the message types of :data:`TOPICS` whose .msg files are installed."""
-    out = []
-    for type_name in sorted(set(TOPICS.values())):
-        pkg, _, name = type_name.split('/')
-        if any(glob.glob(os.path.join(d, 'msg', name + '.msg')) for d in _share_dirs(pkg)):
-            out.append(type_name)
-    return out

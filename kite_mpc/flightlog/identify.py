@@ -23,14 +23,14 @@ alone; the tether length and the kite's mass, area and air density come from
 
 **Model.** Heading chi and speed v from the measured velocity (``v_east = r cos(beta)
 phi_dot = v sin(chi)``, ``v_north = r beta_dot = v cos(chi)``). The actual roll follows the
-command through a dead time T_d and a first-order lag T_r (rate limited to
-``kite.roll_rate_max`` if ``--rate-limit``)::
+command through a dead time T_d and a first-order lag T_r, rate limited (the limit
+fitted among ``RATE_LIMITS``, or given with ``--rate-limit``)::
 
     psi_dot = (u(t - T_d) - psi) / T_r
 
 and the turn rate is eq. (1) with the geodesic term of the sphere and gravity's::
 
-    chi_dot = K v sin(psi) + (v / r) tan(beta) sin(chi) + G cos(beta) sin(chi) / v + b
+    chi_dot = K(v) v sin(psi) + (v / r) tan(beta) sin(chi) + G cos(beta) sin(chi) / v + b
 
 ``K = F_lift / (m v^2)`` [1/m] is the turn-rate gain (the lift over the mass of eq. (1),
 ``rho A C_L / (2 m)`` for the package's kite); ``G`` [m/s^2] the gravity term (gravity's
@@ -39,11 +39,14 @@ sin(chi)`` to the right, the ``+`` of a right turn; ``G = g`` for a kite whose o
 lateral force is the lift); ``b`` [rad/s] a constant turn-rate bias.
 
 **Fit.** Integrated over windows of ``WINDOW`` s (no differentiation of the noisy
-heading), the turn-rate law is linear in (K, G, b) for given (T_d, T_r): least squares for
-every pair of a grid (the actuator response is shift-invariant, so it is simulated once
-per lag and shifted per dead time), refined around the best; each value's quality is its
-standard error (K, G) or the interval where the residual stays within the 95 % profile
-bound (T_d, T_r). Noise: the white part of the position and velocity noise from the
+heading), the turn-rate law is linear in (K, G, b, K') for given (T_d, T_r, rate limit):
+least squares for every point of a grid (the actuator response is shift-invariant, so it
+is simulated once per lag and shifted per dead time), refined around the best. The dead
+time, lag and rate limit are chosen on the high-passed windows (``TurnRateFit.solve``: in
+closed loop the slow model mismatch correlates with the commands and would pull them), K,
+G, b, K' then from the full band. ``K(v) = K + K' (v - v_median)``: K is the gain at the
+flight's median speed. Each value's quality: its standard error (K, G) or the interval
+where the residual stays within the 95 % profile bound (T_d, T_r). Noise: the white part of the position and velocity noise from the
 residual of each sample against the line through its neighbours (the motion contributes
 about 1 % of it at 40 Hz; a slowly wandering bias none). The best L0: K_GL flown on the
 fitted model (:func:`sweep_lookahead`) for each L0 of ``--l0-sweep``.
