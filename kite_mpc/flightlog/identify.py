@@ -46,9 +46,10 @@ time, lag and rate limit are chosen on the high-passed windows (``TurnRateFit.so
 closed loop the slow model mismatch correlates with the commands and would pull them), K,
 G, b, K' then from the full band. ``K(v) = K + K' (v - v_median)``: K is the gain at the
 flight's median speed. Each value's quality: its standard error (K, G) or the interval
-where the residual stays within the 95 % profile bound (T_d, T_r). Noise: the white part of the position and velocity noise from the
-residual of each sample against the line through its neighbours (the motion contributes
-about 1 % of it at 40 Hz; a slowly wandering bias none). The best L0: K_GL flown on the
+where the residual stays within the 95 % profile bound (T_d, T_r). Noise: the white part
+of the position and velocity noise from the residual of each sample against the line
+through its neighbours (the motion contributes about 1 % of it at 40 Hz; a slowly
+wandering bias none). The best L0: K_GL flown on the
 fitted model (:func:`sweep_lookahead`) for each L0 of ``--l0-sweep``.
 
 Refused (exit code 2, naming what is missing): no kite_state or no velocities in it, no
