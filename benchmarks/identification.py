@@ -28,7 +28,6 @@ plant's mass of kite + half tether), the gravity term and the white noise.
 
 import argparse
 from dataclasses import replace
-import math
 import os
 import tempfile
 import time
