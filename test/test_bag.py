@@ -120,6 +120,31 @@ def test_bag_has_rosbag2s_layout_and_reads_back_with_the_mcap_ros2_decoder(tmp_p
     assert topics == {'/kite_state', '/roll_cmd', '/mpc_decision', '/mpc_prediction'}
 
 
+def test_a_zstd_compressed_bag_as_ros2_bag_record_can_write_it_reads_the_same(tmp_path):
+    # ros2 bag record --storage-preset-profile zstd_fast: compressed chunks
+    from mcap.writer import CompressionType, Writer
+    plain = tmp_path / 'plain.mcap'
+    _write_small_bag(plain)
+    packed = tmp_path / 'zstd.mcap'
+    with open(plain, 'rb') as source, open(packed, 'wb') as handle:
+        reader = make_reader(source)
+        summary = reader.get_summary()
+        w = Writer(handle, compression=CompressionType.ZSTD, chunk_size=4096)
+        w.start(profile='ros2', library='test')
+        schemas = {s.id: w.register_schema(s.name, s.encoding, s.data)
+                   for s in summary.schemas.values()}
+        channels = {c.id: w.register_channel(c.topic, c.message_encoding,
+                                             schemas[c.schema_id], c.metadata)
+                    for c in summary.channels.values()}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            w.add_message(channels[channel.id], message.log_time, message.data,
+                          message.publish_time)
+        w.finish()
+    a = [(m.topic, m.log_time, repr(m.message)) for m in bag.read_messages(plain)]
+    b = [(m.topic, m.log_time, repr(m.message)) for m in bag.read_messages(packed)]
+    assert len(a) == 200 and a == b
+
+
 def test_a_truncated_bag_yields_its_complete_chunks_and_says_so(tmp_path):
     path = tmp_path / 'small.mcap'
     _write_small_bag(path, flush_period=0.0)     # a chunk per message
