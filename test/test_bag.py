@@ -120,6 +120,31 @@ def test_bag_has_rosbag2s_layout_and_reads_back_with_the_mcap_ros2_decoder(tmp_p
     assert topics == {'/kite_state', '/roll_cmd', '/mpc_decision', '/mpc_prediction'}
 
 
+def test_a_zstd_compressed_bag_as_ros2_bag_record_can_write_it_reads_the_same(tmp_path):
+    # ros2 bag record --storage-preset-profile zstd_fast: compressed chunks
+    from mcap.writer import CompressionType, Writer
+    plain = tmp_path / 'plain.mcap'
+    _write_small_bag(plain)
+    packed = tmp_path / 'zstd.mcap'
+    with open(plain, 'rb') as source, open(packed, 'wb') as handle:
+        reader = make_reader(source)
+        summary = reader.get_summary()
+        w = Writer(handle, compression=CompressionType.ZSTD, chunk_size=4096)
+        w.start(profile='ros2', library='test')
+        schemas = {s.id: w.register_schema(s.name, s.encoding, s.data)
+                   for s in summary.schemas.values()}
+        channels = {c.id: w.register_channel(c.topic, c.message_encoding,
+                                             schemas[c.schema_id], c.metadata)
+                    for c in summary.channels.values()}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            w.add_message(channels[channel.id], message.log_time, message.data,
+                          message.publish_time)
+        w.finish()
+    a = [(m.topic, m.log_time, repr(m.message)) for m in bag.read_messages(plain)]
+    b = [(m.topic, m.log_time, repr(m.message)) for m in bag.read_messages(packed)]
+    assert len(a) == 200 and a == b
+
+
 def test_a_truncated_bag_yields_its_complete_chunks_and_says_so(tmp_path):
     path = tmp_path / 'small.mcap'
     _write_small_bag(path, flush_period=0.0)     # a chunk per message
@@ -237,6 +262,45 @@ def test_report_of_the_bag_equals_the_report_of_the_csv_of_the_same_run(recorded
     assert (tmp_path / 'run.png').read_bytes()[:4] == b'\x89PNG'
 
 
+@pytest.mark.integration
+def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(
+        recorded, tmp_path):
+    from kite_mpc.flightlog import replay as rp
+    from kite_mpc.flightlog.identify import load_values
+    flight = read_flight(recorded / 'run.mcap')
+    values = load_values('', flight)       # the recorded parameters
+    summary = rp.replay(str(recorded / 'run.mcap'), values, str(tmp_path / 'replay.mcap'))
+    assert summary['ticks'] == summary['recorded_ticks'] > 100
+    assert summary['k_gl_max_difference'] == 0.0          # the same law on the same states
+    laws = [m.message.status[0] for m in bag.read_messages(tmp_path / 'replay.mcap',
+                                                           ('/replay/mpc_decision',))]
+    same = [abs(float(v['difference'])) for v in
+            ({kv.key: kv.value for kv in s.values} for s in laws)
+            if v['law'] == v['recorded_law']]
+    assert len(same) >= 0.9 * len(laws)        # a live 'late' fallback is the MPC offline
+    assert max(same) < 2e-6                    # mpc_decision's 6 digits
+    assert rp.main([str(recorded / 'run.csv')]) == 2   # a CSV has no kite_state to replay
+
+
+def test_tools_refuse_bad_input_with_exit_code_2(tmp_path, capsys):
+    from kite_mpc.flightlog import replay as rp
+    text = tmp_path / 'x.mcap'
+    text.write_text('not a bag')
+    assert rp.main([str(text)]) == 2
+    assert 'not an MCAP bag' in capsys.readouterr().err
+    path = tmp_path / 'small.mcap'
+    _write_small_bag(path)
+    assert rp.main([str(path), '--budget', '0']) == 2
+    assert '--budget' in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_recorder_without_a_bag_file_exits_with_code_2_naming_it():
+    from ros_processes import run_to_exit
+    code, output = run_to_exit('recorder', {}, timeout=30.0, namespace='/it_bag_empty')
+    assert code == 2 and 'bag_file' in output
+
+
 def _head(tr, n):
     from dataclasses import fields, replace
     cut = {f.name: getattr(tr, f.name)[:n] for f in fields(tr)
@@ -266,3 +330,46 @@ def test_sigkill_of_the_controller_leaves_a_readable_bag(tmp_path):
     assert (killed_ns - max(m.log_time for m in messages)) * 1e-9 < 1.0
     assert flight_report.report(tmp_path / 'killed.mcap', tmp_path)[0]['ticks'] == \
         len(decisions)
+
+
+@pytest.mark.integration
+def test_excite_flies_k_gl_plus_roll_steps_and_the_recorder_records_it(tmp_path):
+    namespace = NAMESPACE + '_excite'
+    amplitude = math.radians(4.0)
+    common = {'plant.initial_elevation': 0.4537856055185257}
+    processes = [
+        RosProcess('recorder', namespace, {'bag_file': str(tmp_path / 'excite.mcap')},
+                   log_dir=tmp_path),
+        RosProcess('plant', namespace, common, log_dir=tmp_path),
+        RosProcess('guidance', namespace, common, log_dir=tmp_path),
+        RosProcess('excite', namespace, {'excitation.amplitude': amplitude,
+                                         'excitation.duration': 60.0,
+                                         'excitation.max_distance': 1000.0},
+                   log_dir=tmp_path)]
+    try:
+        deadline = time.monotonic() + 60.0
+        while 'excitation:' not in processes[3].output() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(8.0)
+    finally:
+        codes = [p.stop(signal.SIGINT, timeout=15.0) for p in reversed(processes)]
+    assert codes[-1] == 0, processes[0].output()[-2000:]     # the recorder closed its bag
+    messages = list(bag.read_messages(tmp_path / 'excite.mcap', ('roll_cmd', 'guidance')))
+    guidance = [(m.log_time, dict(zip(m.message.name, m.message.position))['K_GL'])
+                for m in messages if m.topic.endswith('/guidance')]
+    rolls = [(m.log_time, m.message.data) for m in messages if m.topic.endswith('/roll_cmd')]
+    assert len(rolls) > 60, processes[3].output()[-2000:]
+    times = [t for t, _ in guidance]
+    psi_max = math.radians(15.0)
+    offsets, on_levels = [], []
+    for t, roll in rolls:
+        # the excite node took the newest guidance it had: one of the last few recorded
+        k = int(np.searchsorted(times, t))
+        candidates = [roll - g for _, g in guidance[max(0, k - 3):k]] or [math.nan]
+        level = [c for c in candidates
+                 if np.isclose(abs(c), amplitude, atol=1e-9) or abs(c) < 1e-12]
+        on_levels.append(bool(level) or math.isclose(abs(roll), psi_max, abs_tol=1e-9))
+        offsets.append(level[0] if level else candidates[-1])
+    offsets = np.array(offsets)
+    assert np.mean(on_levels) > 0.9          # K_GL + a level (or clipped at psi_max)
+    assert np.any(offsets > 0.5 * amplitude) and np.any(offsets < -0.5 * amplitude)

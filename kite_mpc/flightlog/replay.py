@@ -43,7 +43,6 @@ import numpy as np
 
 from kite_mpc import bag
 from kite_mpc.flightlog.log import FlightLogError, is_bag
-from kite_mpc.nodes.messages import GUIDANCE_NAMES
 
 EXIT_BAD_INPUT = 2
 #: [s] default solve budget of a replayed tick (offline: not a real-time deadline)
@@ -149,6 +148,7 @@ def _guidance_values(out):
 
 def replay(path, values, out_path, budget=None):
     """Replay ``path`` with ``values``; write ``out_path``; return the comparison dict."""
+    from kite_mpc.nodes.messages import GUIDANCE_NAMES   # the guidance topic's names
     if not is_bag(path):
         raise FlightLogError(f'{path}: not an MCAP bag (replay needs kite_state)')
     wanted = ('kite_state', 'roll_cmd', 'guidance', 'mpc_decision')
@@ -202,8 +202,8 @@ def replay(path, values, out_path, budget=None):
             writer.write('/kite_state', msg, m.log_time, m.publish_time)
             named = dict(zip(msg.name, msg.position))
             rates = dict(zip(msg.name, msg.velocity))
-            g = rep.on_state(stamp, named['azimuth'], named['elevation'], rates['azimuth'],
-                          rates['elevation'])
+            g = rep.on_state(stamp, named['azimuth'], named['elevation'],
+                             rates['azimuth'], rates['elevation'])
             if g is None:
                 continue
             writer.write('/replay/guidance', bag.joint_state_dict(
@@ -272,6 +272,8 @@ def main(argv=None):
         from kite_mpc.flightlog.identify import load_values
         from kite_mpc.flightlog.log import read_flight
         from kite_mpc.nodes import parameters as params
+        if not is_bag(args.log):
+            raise FlightLogError(f'{args.log}: not an MCAP bag (replay needs kite_state)')
         flight = read_flight(args.log, topics=('mpc_decision',))
         values = load_values(args.params_file, flight)
         try:
