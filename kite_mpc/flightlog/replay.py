@@ -76,6 +76,7 @@ class Replayer:
             self.estimator = EstimatorStream(params.estimator_params(values), self.kite,
                                              self.radius, values['guidance.reset_gap'])
         self.budget = values['mpc.solve_budget'] if budget is None else float(budget)
+        self.stage = _output_stage(values)
         self.delay = values['guidance.command_delay']
         self.reset_gap = values['guidance.reset_gap']
         self.last_command = 0.0
@@ -97,6 +98,10 @@ class Replayer:
                 self.reset_gap:
             self.law.reset()
         self._last_stamp = stamp_ns
+        if self.stage is not None:   # the mpc node's output stage sees the raw kite_state
+            from kite_mpc.command_output import heading_from_rates, Pose
+            self.stage.observe(Pose(phi, beta, heading_from_rates(beta, phi_dot, beta_dot),
+                                    stamp_ns * 1e-9))
         meas = KiteMeasurement(phi=phi, beta=beta, phi_dot=phi_dot, beta_dot=beta_dot,
                                speed=math.nan, heading=math.nan, roll=math.nan,
                                time=stamp_ns * 1e-9, at_edge=False)
@@ -115,8 +120,8 @@ class Replayer:
         out = self.law.compute(meas.phi, meas.beta, meas.phi_dot, meas.beta_dot)
         return out if out.valid else None
 
-    def tick(self, g):
-        """Return (roll, law, reason) of one MPC tick on the GuidanceOutput ``g``."""
+    def tick(self, g, now=None):
+        """Return (roll, law, reason) of one MPC tick on the guidance ``g`` at ``now`` [s]."""
         from kite_mpc import speed_profile
         try:
             ahead = speed_profile.for_controller(self.mpc, self.path, g.s_q, g.speed)
@@ -125,13 +130,35 @@ class Replayer:
         r = self.mpc.step(g.d, g.eta2, g.speed, g.lift, self.budget, curvature=g.curvature,
                           guidance_accel=g.a_s, speed_ahead=ahead)
         reason = '' if r.reason is None else str(getattr(r.reason, 'value', r.reason))
-        if r.law == 'mpc':
-            return float(r.roll), 'mpc', reason
-        return float(g.roll), 'guidance', reason
+        roll, law = (float(r.roll), 'mpc') if r.law == 'mpc' else (float(g.roll), 'guidance')
+        if self.stage is None:
+            return roll, law, reason
+        # what the node sends: the output stage (clip, rate limit, envelope), and the MPC
+        # takes the command that went out as its last one
+        from kite_mpc.command_output import SOURCE_MODE
+        out = self.stage.decide(roll, law, reason, now, g.d)
+        self.mpc.command_sent(out.roll, out.source != SOURCE_MODE)
+        return float(out.roll), out.law, out.reason
 
     def close(self):
         """Release the solver."""
         self.mpc.close()
+
+
+def _output_stage(values):
+    """
+    Return the mpc node's output stage of this version (None if it has none).
+
+    Versions with ``kite_mpc.command_output`` send every command through it (envelope,
+    manual, clip and rate limit to kite.roll_rate_max); the replay does the same, so that
+    its commands are what the node would have sent.
+    """
+    try:
+        from kite_mpc.command_output import CommandOutput
+        from kite_mpc.nodes.parameters import output_params
+    except ImportError:
+        return None
+    return CommandOutput(output_params(values))
 
 
 def replace_measurement(meas, estimate):
@@ -169,8 +196,11 @@ def replay(path, values, out_path, budget=None):
             for s in m.message.status:
                 if s.name.endswith('decision'):
                     values_ = {kv.key: kv.value for kv in s.values}
-                    ticks[_stamp_ns(m.message)] = (m.log_time, float(values_['roll_cmd']),
-                                                   values_.get('law', ''))
+                    stamp = _stamp_ns(m.message)
+                    age = float(values_.get('input_age', 'nan'))
+                    tick_time = stamp * 1e-9 + age if math.isfinite(age) else m.log_time * 1e-9
+                    ticks[stamp] = (m.log_time, float(values_['roll_cmd']),
+                                    values_.get('law', ''), tick_time)
     recorded_kgl = {_stamp_ns(m.message): dict(zip(m.message.name, m.message.position))['K_GL']
                     for m in events if bag.topic_matches(m.topic, 'guidance')}
     rep = Replayer(values, budget)
@@ -213,13 +243,14 @@ def replay(path, values, out_path, budget=None):
             if ticks:
                 if stamp not in ticks:
                     continue
-                at, recorded, recorded_law = ticks[stamp]
+                at, recorded, recorded_law, tick_time = ticks[stamp]
             else:
                 if next_tick is not None and stamp < next_tick:
                     continue
                 next_tick = stamp + period_ns
                 at, recorded, recorded_law = m.log_time, math.nan, ''
-            roll, law, reason = rep.tick(g)
+                tick_time = m.log_time * 1e-9
+            roll, law, reason = rep.tick(g, tick_time)
             rows.append((roll, recorded, law, recorded_law))
             writer.write('/replay/roll_cmd', {'data': roll}, at, stamp)
             writer.write('/replay/mpc_decision', bag.diagnostic_dict(
