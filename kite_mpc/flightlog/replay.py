@@ -131,8 +131,6 @@ class Replayer:
                           guidance_accel=g.a_s, speed_ahead=ahead)
         reason = '' if r.reason is None else str(getattr(r.reason, 'value', r.reason))
         roll, law = (float(r.roll), 'mpc') if r.law == 'mpc' else (float(g.roll), 'guidance')
-        if self.stage is None:
-            return roll, law, reason
         # what the node sends: the output stage (clip, rate limit, envelope), and the MPC
         # takes the command that went out as its last one
         from kite_mpc.command_output import SOURCE_MODE
@@ -146,18 +144,9 @@ class Replayer:
 
 
 def _output_stage(values):
-    """
-    Return the mpc node's output stage of this version (None if it has none).
-
-    Versions with ``kite_mpc.command_output`` send every command through it (envelope,
-    manual, clip and rate limit to kite.roll_rate_max); the replay does the same, so that
-    its commands are what the node would have sent.
-    """
-    try:
-        from kite_mpc.command_output import CommandOutput
-        from kite_mpc.nodes.parameters import output_params
-    except ImportError:
-        return None
+    """Return the mpc node's output stage (envelope, clip, rate limit): what it would send."""
+    from kite_mpc.command_output import CommandOutput
+    from kite_mpc.nodes.parameters import output_params
     return CommandOutput(output_params(values))
 
 
