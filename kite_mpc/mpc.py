@@ -142,9 +142,9 @@ class MpcParams:
     weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
     terminal_weight_distance: float = 1.0  # [-] quadratic terminal cost: (d / L0)^2
     terminal_weight_heading: float = 1.0   # [-] quadratic terminal cost: (2 sin(eta2/2))^2
-    dead_time: float = 0.0             # [s] actuator dead time: x0 propagated through it with
+    dead_time: float = 0.05            # [s] actuator dead time: x0 propagated through it with
     #                                    the commands already sent (kite_mpc.prediction_model)
-    rate_limit: bool = False           # [-] the roll command's rate limit kite.roll_rate_max
+    rate_limit: bool = True            # [-] the roll command's rate limit kite.roll_rate_max
     #                                    in the model (held commands, a constraint on steps)
     gravity: float = 0.0               # [m/s^2] g of gravity's turn rate (0: none; 9.80665)
     disturbance: bool = False          # [-] the estimator's lateral acceleration bias in the

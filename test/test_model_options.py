@@ -40,8 +40,9 @@ from kite_mpc.prediction_model import gravity_profile, STANDARD_GRAVITY
 KITE = KiteParams()
 L0 = 20.0
 DELTA = 0.05
+#: a small OCP, not compiled (fast to build), without the shipped dead time and rate limit
 SMALL = replace(MpcParams(), intervals=10, horizon=1.0, jit=False, generated_solver=False,
-                native_handoff=False)   # a small OCP, not compiled: fast to build
+                native_handoff=False, dead_time=0.0, rate_limit=False)
 
 
 def straight_response(d0, eta2_0, accel, v, t):

@@ -33,7 +33,9 @@ KITE = lm.KiteParams()
 L0 = 20.0            # [m] config/kite_mpc.yaml
 DELTA = 0.05         # [s]
 BUDGET = 2.0         # [s] generous: only the deadline tests are about time
-PARAMS = replace(MpcParams(), cost='lyapunov')   # the shipped MPC with the paper's cost pair
+#: the shipped MPC with the paper's cost pair and model (no dead time, no rate limit:
+#: test_model_options.py tests those)
+PARAMS = replace(MpcParams(), cost='lyapunov', dead_time=0.0, rate_limit=False)
 
 
 @pytest.fixture(scope='module')
@@ -620,7 +622,8 @@ def test_iteration_mode_is_checked():
 
 
 def test_roll_lag_model_starts_from_the_roll_the_sent_commands_give():
-    prm = replace(MpcParams(), roll_lag=0.25, roll_rate_weight=0.1)
+    prm = replace(MpcParams(), roll_lag=0.25, roll_rate_weight=0.1, dead_time=0.0,
+                  rate_limit=False)
     lift = KITE.lift_force(25.0)
     with MpcController(prm, KITE, L0, DELTA) as ctrl:
         assert ctrl.ocp.nx == 3
@@ -649,7 +652,8 @@ def test_roll_lag_model_starts_from_the_roll_the_sent_commands_give():
 
 
 def test_command_rate_cost_starts_from_the_last_command_this_controller_returned():
-    prm = replace(MpcParams(), command_rate_weight=0.5, jit=False)   # no compile needed
+    prm = replace(MpcParams(), command_rate_weight=0.5, jit=False,   # no compile needed
+                  dead_time=0.0, rate_limit=False)
     lift = KITE.lift_force(25.0)
     with MpcController(prm, KITE, L0, DELTA) as ctrl:
         assert ctrl.ocp.nx == 3
