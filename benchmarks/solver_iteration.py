@@ -54,8 +54,8 @@ def time_functions(ctrl, prm, calls=3000):
     from kite_mpc.ocp import KiteOcp
     from kite_mpc.solvers import Buffered as _Buffered
     ocp, out = ctrl.ocp, {}
-    plugin = ocp if ocp.solver_code == 'plugin' else KiteOcp(replace(prm,
-                                                                     generated_solver=False))
+    plugin = ocp if ocp.solver_code == 'plugin' else KiteOcp(
+        replace(prm, generated_solver=False), ocp.prediction)   # the same model
     for name in FUNCTIONS:
         fn = plugin.solver.get_function(name)
         buf = _Buffered(fn)
