@@ -368,7 +368,9 @@ def test_wind_window_speed_model_gives_the_ocp_the_speed_along_the_path(ros, tmp
     namespace = f'{NAMESPACE}_speed'
     probe = Probe(namespace, floor_period=checks.DELTA)
     record = tmp_path / 'speed.csv'
+    # no dead time, no rate limit: the node's x0 is then the state itself, whatever it sent
     node = RosProcess('mpc', namespace, {'mpc.speed_model': 'wind_window',
+                                         'mpc.dead_time': 0.0, 'mpc.rate_limit': False,
                                          'record_file': str(record)}, log_dir=tmp_path)
     path = make_path(params.path_params(_SHIPPED), _SHIPPED['kite.tether_length'])
     out = _Output(d=3.0, eta2=0.1)
@@ -384,7 +386,8 @@ def test_wind_window_speed_model_gives_the_ocp_the_speed_along_the_path(ros, tmp
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle) if r['law'] == 'mpc']
     assert rows, node.output()
-    prm = replace(params.mpc_params(_SHIPPED), speed_model='wind_window')
+    prm = replace(params.mpc_params(_SHIPPED), speed_model='wind_window', dead_time=0.0,
+                  rate_limit=False)
     kite = params.kite_params(_SHIPPED)
     with MpcController(prm, kite, _SHIPPED['guidance.lookahead'],
                        _SHIPPED['mpc.sample_period']) as ctrl:
