@@ -65,10 +65,12 @@ Equations (one per line, numbered as in the code):
          F_D = 1/2 rho (A C_D + C_D,t d_t r / 4) |v_a| v_a
 
 (D6) gravity of the kite and of half the tether (the usual lumping: Fagiano et al. 2010,
-     Fechner 2015 KPS3 with one segment), ``m_t = rho_t pi d_t^2 / 4 r``,
-     ``m = m_k + m_t / 2`` (also the inertia)::
+     Fechner 2015 KPS3 with one segment), ``m_t = rho_t pi d_t^2 / 4 r``; the inertia
+     of the kite and a third of the tether. Both are what a straight rigid tether
+     turning about the ground station gives: its potential energy m_t g h / 2 and its
+     kinetic energy (m_t / 3) v^2 / 2 (a rod about its end), so energy is conserved::
 
-         F_G = -m g z_hat = -m g (0, cb, sb)
+         m_g = m_k + m_t / 2,   m_i = m_k + m_t / 3,   F_G = -m_g g (0, cb, sb)
 
 (D7) motion on the sphere (Lagrange's equations of a point mass at fixed radius, in the
      components of the tangential velocity; Fagiano et al. 2010 eq. 1 with
@@ -76,19 +78,20 @@ Equations (one per line, numbered as in the code):
 
          phi_dot  = v_e / (r cb)
          beta_dot = v_n / r
-         v_e_dot  = F_e / m + tan(beta) v_e v_n / r
-         v_n_dot  = F_n / m - tan(beta) v_e^2 / r
+         v_e_dot  = F_e / m_i + tan(beta) v_e v_n / r
+         v_n_dot  = F_n / m_i - tan(beta) v_e^2 / r
 
      With F = 0 this is the great circle of :func:`kite_mpc.plant.kinematics`
      (chi_dot = (v / r) tan(beta) sin(chi)); a lateral force F_y turns the velocity at
-     F_y / (m v): the package's model (turn radius m / (1/2 rho A C_L sin psi) when the
+     F_y / (m_i v): the package's model (turn radius m / (1/2 rho A C_L sin psi) when the
      lift is the only force) is the limit of no drag, no gravity and no wind.
 (D8) the tether is the constraint: its tension T (pulling the kite towards the ground
      station) is what keeps the kite on the sphere, the radial force balance::
 
-         T = F_r + m (v_e^2 + v_n^2) / r        (F_r: outward part of F_L + F_D + F_G)
+         T = F_r + m_i (v_e^2 + v_n^2) / r      (F_r: outward part of F_L + F_D + F_G)
 
-     T < 0 would need a pushing tether: ``slack`` is flagged (the simulation keeps the
+     T < 0 would need a pushing tether: ``slack`` is flagged in the measurement and
+     ``slack_seen`` after any advance() that ended slack (the simulation keeps the
      constraint, so what follows a slack tether is not physical).
 (D9) actuator (roll): the command reaches the kite after the dead time T_d (a buffer of
      the commands sent), then a first-order lag tau with a rate limit (Erhard & Strauch
@@ -102,7 +105,7 @@ Equations (one per line, numbered as in the code):
       velocity plus white noise (std sigma_v per axis).
 
 Integration: fixed-step RK4 (roll command and gust held over a step, at most
-``step_size``). One kite is integrated with float math (about 40 us a step), an array of
+``step_size``). One kite is integrated with float math (about 70 us a step), an array of
 kites (``reset(phi=array, ...)``) with numpy, from the same expressions.
 
 Stops: a kite that reaches the ground (beta < ``min_elevation``) or whose state becomes
@@ -124,6 +127,8 @@ _A_T_FLOOR = 1e-9
 
 
 class _Scalar:
+    """The elementary functions for one kite (floats: several times faster than numpy)."""
+
     sin, cos, sqrt, tan, atan2, hypot = (math.sin, math.cos, math.sqrt, math.tan,
                                          math.atan2, math.hypot)
 
@@ -141,23 +146,25 @@ class _Scalar:
 
 
 class _Array:
+    """The same for an array of kites (numpy)."""
+
     sin, cos, sqrt, tan, atan2, hypot = np.sin, np.cos, np.sqrt, np.tan, np.arctan2, np.hypot
     clip, maximum, power = staticmethod(np.clip), staticmethod(np.maximum), \
         staticmethod(np.power)
 
 
 def _wrap(a, ops):
+    """Wrap an angle to [-pi, pi) (float % is np.mod)."""
     if ops is _Scalar:
-        w = (a + math.pi) % (2.0 * math.pi) - math.pi
-        return w
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
     return np.mod(a + np.pi, 2.0 * np.pi) - np.pi
 
 
 class DynamicPlant:
     """Point-mass kite on a rigid tether, driven by forces (see the module docstring)."""
 
-    realistic = True   # noisy: callers judge by the true state (simulate_guidance)
-    noisy = True
+    noisy = True       # [-] measure() != true_state(): judge runs by the true state
+    realistic = True   # [-] KitePlant's name of the same (not the paper plant)
 
     def __init__(self, params, kite):
         """Check the parameters and reset to the initial state."""
@@ -167,7 +174,8 @@ class DynamicPlant:
         p = params
         r = p.tether_length
         self.tether_mass = p.tether_density * math.pi * 0.25 * p.tether_diameter ** 2 * r
-        self.mass = kite.mass + 0.5 * self.tether_mass                          # (D6)
+        self.mass = kite.mass + self.tether_mass / 3.0                          # (D6) m_i
+        self.weight_mass = kite.mass + 0.5 * self.tether_mass                   # (D6) m_g
         half_rho = 0.5 * kite.air_density
         self._k_lift = half_rho * kite.wing_area * kite.lift_coefficient        # (D4)
         self._drag_area = (kite.wing_area * p.drag_coefficient
@@ -220,7 +228,7 @@ class DynamicPlant:
         lift = self._k_lift * va                                                 # (D4)
         c, s = ops.cos(psi) * lift / a_t, ops.sin(psi) * lift * va / a_t
         drag = self._k_drag * va                                                 # (D5)
-        mg = self.mass * self.params.gravity                                     # (D6)
+        mg = self.weight_mass * self.params.gravity                              # (D6)
         f_e = -c * a_r * a_e - s * a_n + drag * a_e
         f_n = -c * a_r * a_n + s * a_e + drag * a_n - mg * cb
         f_r = c * a_t * a_t + drag * a_r - mg * sb
@@ -246,21 +254,27 @@ class DynamicPlant:
         _, _, f_r, _ = self._forces(phi, beta, ve, vn, psi, self.gust, ops)
         return f_r + self.mass * (ve * ve + vn * vn) / self.params.tether_length
 
+    @property
+    def glide_ratio(self):
+        """Return E_eff = C_L A / (C_D A + C_D,t d_t r / 4) [-] (inf without drag): (D4), (D5)."""
+        lift_area = self.kite.lift_coefficient * self.kite.wing_area
+        return lift_area / self._drag_area if self._drag_area > 0.0 else math.inf
+
     def equilibrium_speed(self, phi, beta, gust=0.0):
         """
         Return Loyd's crosswind speed E_eff (W cos(beta) cos(phi) - v_r) [m/s], >= min_speed.
 
-        E_eff = C_L A / (C_D A + C_D,t d_t r / 4): the glide ratio with the tether's drag;
-        the speed a kite without gravity settles to when the wind's tangential part is
-        small (Loyd 1980). Used as the speed at reset.
+        The speed a kite without gravity settles to where the wind's tangential part is
+        small (Loyd 1980), E_eff the :attr:`glide_ratio` with the tether's drag; the
+        speed at reset. Without drag (E_eff infinite) it is min_speed.
         """
         ops = _Array if np.ndim(phi) or np.ndim(beta) else _Scalar
-        e_eff = self.kite.lift_coefficient * self.kite.wing_area / self._drag_area \
-            if self._drag_area > 0.0 else math.inf
-        w = self.wind_at(beta, gust, ops)
-        window = w * ops.cos(beta) * ops.cos(phi) - self.reel_out_speed
-        return ops.maximum(self.params.min_speed, e_eff * window) if math.isfinite(e_eff) \
-            else ops.maximum(self.params.min_speed, window * 0.0 + self.params.min_speed)
+        floor = self.params.min_speed
+        if math.isinf(self.glide_ratio):
+            return floor + 0.0 * phi * beta
+        window = self.wind_at(beta, gust, ops) * ops.cos(beta) * ops.cos(phi) \
+            - self.reel_out_speed
+        return ops.maximum(floor, self.glide_ratio * window)
 
     # ------------------------------------------------------------------ state
     def reset(self, phi=None, beta=None, heading=None, roll=0.0, speed=None):
@@ -305,7 +319,7 @@ class DynamicPlant:
 
     @property
     def state(self):
-        """Return (phi, beta, heading, roll) like KitePlant.state (shape (4,) or (N, 4))."""
+        """Return the state as KitePlant has it: phi, beta, heading, roll, shape (4,) or (N, 4)."""
         phi, beta, ve, vn, psi = self._x
         return np.stack(np.broadcast_arrays(phi, beta, np.arctan2(ve, vn), psi), axis=-1)
 
