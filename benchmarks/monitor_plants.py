@@ -27,7 +27,8 @@ the controllers believe, or a command delay) three laws fly the same seeds, ever
 Printed per case and law: steady RMS d [m] (true state, t >= --steady s; mean and spread
 over the seeds), the ratio to K_GL's, the steady RMS roll-command rate ratio, the share
 of MPC commands, the monitor's trips / returns, and its mismatch statistic over the
-steady window (median and 95th percentile; the bound is mpc.monitor_bound).
+steady window (median and 95th percentile; the bound is mpc.monitor_bound; for the
+``guidance`` law the model's error for K_GL's commands, the monitor's reference).
 
 Run: ``. scripts/env.sh && nice -n 5 python benchmarks/monitor_plants.py --seeds 3``
 (``--cases``, ``--duration``, ``--set mpc.monitor_bound=0.2`` for other values).
@@ -77,7 +78,9 @@ class Recording:
     def command(self, obs):
         dec = self.adapter.command(obs)
         mon = self.adapter._mpc.monitor
-        self.mismatch.append(mon.mismatch)
+        # the MPC's prediction error; K_GL's (the reference) when only K_GL flies
+        self.mismatch.append(mon.reference if self.adapter.params.mode == 'guidance'
+                             else mon.mismatch)
         self.tripped.append(mon.tripped)
         return dec
 

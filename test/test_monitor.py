@@ -326,3 +326,44 @@ def test_live_parameters_need_no_rebuild_in_the_mpc_node():
     with monitored() as ctrl:
         assert set(diag.monitor_values(ctrl)) >= {'monitor_trips', 'monitor_returns',
                                                   'monitor_state', 'monitor_mismatch'}
+
+
+#: run in a process of its own: an rclpy node in the test process leaves threads behind
+#: that make later forks (flake8's workers) crash
+_NODE_CHECK = """
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from kite_mpc.nodes import parameters as params
+from kite_mpc.nodes.mpc_node import MpcNode
+shipped = params.load_yaml_values(params.default_params_file())
+context = Context()
+rclpy.init(args=[], context=context)
+node = MpcNode(context=context, namespace='/test_monitor_live',
+               parameter_overrides=[Parameter(k, value=v) for k, v in shipped.items()])
+ctrl = node._controller
+assert ctrl.mode == 'auto'
+def set_(name, value):
+    return node.set_parameters([Parameter(name, value=value)])[0]
+assert set_('mpc.mode', 'guidance').successful and ctrl.mode == 'guidance'
+refused = set_('mpc.mode', 'bogus')
+assert not refused.successful and 'mpc.mode' in refused.reason, refused.reason
+assert ctrl.mode == 'guidance'
+assert set_('mpc.monitor_bound', 0.5).successful and ctrl.monitor.bound == 0.5
+assert not set_('mpc.monitor_ratio', 0.5).successful          # below its range
+assert ctrl.monitor.ratio == 1.5
+assert set_('mpc.mode', 'mpc').successful and ctrl.mode == 'mpc'
+assert node._controller is ctrl and node._rebuilds == 0 and not node._building
+node.close()
+node.destroy_node()
+rclpy.shutdown(context=context)
+print('LIVE CHANGES OK')
+"""
+
+
+def test_ros_param_set_of_mode_and_monitor_reaches_the_running_controller_without_rebuild():
+    import subprocess
+    import sys
+    run = subprocess.run([sys.executable, '-c', _NODE_CHECK], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0 and 'LIVE CHANGES OK' in run.stdout, run.stderr[-3000:]
