@@ -354,6 +354,13 @@ assert not set_('mpc.monitor_ratio', 0.5).successful          # below its range
 assert ctrl.monitor.ratio == 1.5
 assert set_('mpc.mode', 'mpc').successful and ctrl.mode == 'mpc'
 assert node._controller is ctrl and node._rebuilds == 0 and not node._building
+published = []
+node._diag_pub.publish = published.append           # what /diagnostics would carry
+ctrl.monitor.trips, ctrl.monitor.returns = 3, 2
+node._on_diagnostics()
+values = {kv.key: kv.value for kv in published[-1].status[0].values}
+assert (values['monitor_trips'], values['monitor_returns']) == ('3', '2'), values
+assert values['monitor_state'] == 'ok' and 'monitor_mismatch' in values
 node.close()
 node.destroy_node()
 rclpy.shutdown(context=context)
@@ -362,6 +369,7 @@ print('LIVE CHANGES OK')
 
 
 def test_ros_param_set_of_mode_and_monitor_reaches_the_running_controller_without_rebuild():
+    """And the monitor's counts are in the node's /diagnostics."""
     import subprocess
     import sys
     run = subprocess.run([sys.executable, '-c', _NODE_CHECK], capture_output=True, text=True,
