@@ -119,7 +119,7 @@ import math
 
 import numpy as np
 
-from kite_mpc.plant import KiteMeasurement, PlantFailure
+from kite_mpc.plant import KiteMeasurement, PlantFailure, reset_state
 
 #: [m/s] a_t below this is taken as this in (D4): the apparent wind exactly along the
 #: tether leaves the lift's direction undefined (a numerical guard, not physics)
@@ -285,16 +285,7 @@ class DynamicPlant:
         :meth:`equilibrium_speed` there; the dead-time buffer holds ``roll``.
         """
         p = self.params
-        phi = p.initial_azimuth if phi is None else phi
-        beta = p.initial_elevation if beta is None else beta
-        heading = p.initial_heading if heading is None else heading
-        arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float)
-                                       for x in (phi, beta, heading, roll)))
-        if not all(np.all(np.isfinite(a)) for a in arrays):
-            raise ValueError('initial state must be finite')
-        phi, beta, heading, roll = arrays
-        beta = np.clip(beta, p.min_elevation, p.max_elevation)
-        roll = np.clip(roll, -self.kite.psi_max, self.kite.psi_max)
+        phi, beta, heading, roll = reset_state(p, self.kite, phi, beta, heading, roll)
         self._scalar = phi.ndim == 0
         v = self.equilibrium_speed(phi, beta) if speed is None else \
             np.broadcast_to(np.asarray(speed, dtype=float), phi.shape)

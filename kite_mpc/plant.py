@@ -173,6 +173,25 @@ def kinematics(beta, chi, psi, speed, radius, lift, mass):
             lateral / speed + (speed / radius) * (sb / cb) * sc)
 
 
+def reset_state(params, kite, phi, beta, heading, roll):
+    """
+    Return (phi, beta, heading, roll) [rad] of a reset, broadcast to one shape.
+
+    None takes the ``initial_*`` parameter; beta is clamped to the plant's elevation range
+    and the roll to +-psi_max; a non-finite value raises ValueError (both plants' reset).
+    """
+    phi = params.initial_azimuth if phi is None else phi
+    beta = params.initial_elevation if beta is None else beta
+    heading = params.initial_heading if heading is None else heading
+    arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float)
+                                   for x in (phi, beta, heading, roll)))
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise ValueError('initial state must be finite')
+    phi, beta, heading, roll = (np.array(a) for a in arrays)
+    return (phi, np.clip(beta, params.min_elevation, params.max_elevation), heading,
+            np.clip(roll, -kite.psi_max, kite.psi_max))
+
+
 class KitePlant:
     """Fixed-step RK4 simulation of one kite or of an array of kites."""
 
@@ -206,16 +225,7 @@ class KitePlant:
     def reset(self, phi=None, beta=None, heading=None, roll=0.0):
         """Set the state (defaults: the initial_* parameters); arrays give N kites."""
         p = self.params
-        phi = p.initial_azimuth if phi is None else phi
-        beta = p.initial_elevation if beta is None else beta
-        heading = p.initial_heading if heading is None else heading
-        arrays = np.broadcast_arrays(*(np.asarray(x, dtype=float)
-                                       for x in (phi, beta, heading, roll)))
-        state = np.stack(arrays, axis=-1)
-        if not np.all(np.isfinite(state)):
-            raise ValueError('initial state must be finite')
-        state[..., 1] = np.clip(state[..., 1], p.min_elevation, p.max_elevation)
-        state[..., 3] = np.clip(state[..., 3], -self.kite.psi_max, self.kite.psi_max)
+        state = np.stack(reset_state(p, self.kite, phi, beta, heading, roll), axis=-1)
         self.state = state
         self.time = 0.0
         self.at_edge = np.zeros(state.shape[:-1], dtype=bool)
