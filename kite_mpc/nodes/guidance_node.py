@@ -26,7 +26,10 @@ first (issue 15 item 3): predicted from the previous state's stamp with the roll
 as they were sent (``roll_cmd``, subscribed best effort like the plant), then fused; the
 guidance law, and through the ``guidance`` message the MPC, work on that estimate, so
 both laws see the same state. The estimate is published on ``kite_state_estimate``
-(with its standard deviations). A gap longer than guidance.reset_gap or a diverged
+(with its standard deviations). With ``estimator.bias_noise`` > 0 the filter also
+estimates a lateral acceleration bias (issue 23 item 2): it goes out as ``a_bias`` in
+the ``guidance`` message (NaN without an estimator or a bias state), for the MPC's
+``mpc.disturbance``. A gap longer than guidance.reset_gap or a diverged
 update restarts the filter from the measurement (logged, counted); stale, out-of-order
 and non-finite states are rejected before (logged, counted). Run-time changes of
 estimator.* rebuild the filter, which continues from its estimate.
@@ -85,6 +88,19 @@ def make_estimator(values, previous=None):
     if previous is not None:
         stream.carry_over(previous)
     return stream
+
+
+def accel_bias(estimator):
+    """
+    Return the estimator's lateral acceleration bias [m/s^2] for ``guidance``, or NaN.
+
+    NaN: no estimator, no bias state (``estimator.bias_noise`` 0) or no estimate yet.
+    """
+    if estimator is None or not estimator.filter.params.bias_noise > 0.0:
+        return math.nan
+    if estimator.filter.x is None:
+        return math.nan
+    return estimator.filter.accel_bias
 
 
 def _measurement(s):
@@ -208,7 +224,7 @@ class GuidanceNode(Node):
             self._invalid_log.reject(out.reason, 'no guidance message published for this '
                                                  'kite state')
             return
-        self._pub.publish(msgs.guidance_message(s.stamp_ns, out))
+        self._pub.publish(msgs.guidance_message(s.stamp_ns, out, accel_bias(estimator)))
         self._published += 1
 
     def _on_roll_cmd(self, msg):
@@ -347,6 +363,9 @@ class GuidanceNode(Node):
                 'estimator_std_heading': float(std[2]), 'estimator_std_speed': float(std[3]),
                 'estimator_std_roll': float(std[4]), 'estimator_speed': float(x[3]),
                 'estimator_roll': float(x[4])})
+            if math.isfinite(accel_bias(estimator)):
+                values.update({'estimator_accel_bias': accel_bias(estimator),
+                               'estimator_std_accel_bias': estimator.filter.bias_std})
         self._nis.reset()
         self._innovation.reset()
         if counts['update'] and not self._commands.accepted:

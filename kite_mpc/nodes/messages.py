@@ -34,7 +34,10 @@ estimate                                      guidance law used, effort = standa
                                               deviation of each position (the filter's)
 guidance        sensor_msgs/JointState        name GUIDANCE_NAMES, position = values
                                               (m, rad, m/s^2, -, N, m, 1/m), stamp =
-                                              the stamp of the state they come from
+                                              the stamp of the state they come from;
+                                              then a_bias [m/s^2] (the estimator's
+                                              lateral acceleration bias, NaN: none),
+                                              optional for readers
 roll_cmd        std_msgs/Float64              roll command psi [rad], + turns right
 reference_path  nav_msgs/Path                 frame ``ground``, transient local
 kite_trail      nav_msgs/Path                 frame ``ground``, bounded length
@@ -71,6 +74,11 @@ GUIDANCE_NAMES = ('d', 'eta', 'eta2', 'L1', 'a_s', 'eta_bar', 'region', 'K_GL', 
 GUIDANCE_UNITS = {'d': 'm', 'eta': 'rad', 'eta2': 'rad', 'L1': 'm', 'a_s': 'm/s^2',
                   'eta_bar': 'rad', 'region': '-', 'K_GL': 'rad', 'speed': 'm/s',
                   'lift': 'N', 's_q': 'm', 'curvature': '1/m'}
+#: guidance values a reader takes when present and does without when not (publishers
+#: from before they existed): name -> unit. ``a_bias`` [m/s^2]: the EKF's lateral
+#: acceleration bias (> 0 turns right, issue 23 item 2), NaN when the estimator is off or
+#: has no bias state; it reaches MpcController.step as ``accel_bias``.
+GUIDANCE_OPTIONAL_UNITS = {'a_bias': 'm/s^2'}
 
 #: kite_state, guidance, roll_cmd publishers: reliable, volatile, keep last 10.
 CONTROL_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -139,6 +147,8 @@ class GuidanceSample:
     lift: float       # [N] lift force used
     s_q: float        # [m] arc length of the projection Q on the path
     curvature: float  # [1/m] geodesic curvature of the path at Q, > 0 turning left
+    a_bias: Optional[float] = None   # [m/s^2] estimator's lateral acceleration bias (> 0
+    #                                  turns right); None: none (NaN or not in the message)
 
 
 def stamp_to_ns(stamp: Time) -> int:
@@ -241,8 +251,13 @@ def parse_full_state(msg: JointState) -> FullStateSample:
                            speed=w['speed'], roll=w['roll'], std=std)
 
 
-def guidance_message(stamp_ns: int, out) -> JointState:
-    """Return the guidance JointState of a core GuidanceOutput (stamp of its state)."""
+def guidance_message(stamp_ns: int, out, a_bias: Optional[float] = None) -> JointState:
+    """
+    Return the guidance JointState of a core GuidanceOutput (stamp of its state).
+
+    ``a_bias`` [m/s^2]: the estimator's lateral acceleration bias, appended as the value
+    ``a_bias`` (NaN: the estimator has none); None: the message has only GUIDANCE_NAMES.
+    """
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = FRAME
@@ -251,12 +266,34 @@ def guidance_message(stamp_ns: int, out) -> JointState:
                     float(out.a_s), float(out.eta_bar), float(out.region), float(out.roll),
                     float(out.speed), float(out.lift), float(out.s_q),
                     float(out.curvature)]
+    if a_bias is not None:
+        msg.name.append('a_bias')
+        msg.position.append(float(a_bias))
     return msg
+
+
+def _accel_bias(msg: JointState) -> Optional[float]:
+    """
+    Return the a_bias [m/s^2] of a guidance message (lengths already checked), or None.
+
+    Missing (a publisher from before it) or NaN (no bias state): None, no bias; +-inf is a
+    broken publisher and rejected like any other non-finite value.
+    """
+    names = list(msg.name)
+    if 'a_bias' not in names:
+        return None
+    value = float(msg.position[names.index('a_bias')])
+    if math.isnan(value):
+        return None
+    if not math.isfinite(value):
+        raise Rejected('non_finite', f'a_bias = {value!r}')
+    return value
 
 
 def parse_guidance(msg: JointState) -> GuidanceSample:
     """Return the checked content of a guidance message or raise Rejected."""
     v = {k: p for k, (p, _) in _by_name(msg, GUIDANCE_NAMES, with_velocity=False).items()}
+    a_bias = _accel_bias(msg)
     region = v['region']
     if region not in (1.0, 2.0, 3.0):
         raise Rejected('bad_value', f'region {region!r} is not 1, 2 or 3')
@@ -266,7 +303,8 @@ def parse_guidance(msg: JointState) -> GuidanceSample:
     return GuidanceSample(stamp_ns=stamp_to_ns(msg.header.stamp), d=v['d'], eta=v['eta'],
                           eta2=v['eta2'], L1=v['L1'], a_s=v['a_s'], eta_bar=v['eta_bar'],
                           region=int(region), K_GL=v['K_GL'], speed=v['speed'],
-                          lift=v['lift'], s_q=v['s_q'], curvature=v['curvature'])
+                          lift=v['lift'], s_q=v['s_q'], curvature=v['curvature'],
+                          a_bias=a_bias)
 
 
 class StampGate:

@@ -458,8 +458,8 @@ class MpcNode(LifecycleNode):
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=sample.curvature, guidance_accel=sample.a_s,
-                                 speed_ahead=ahead, gravity=self._gravity(controller, sample,
-                                                                          ahead))
+                                 speed_ahead=ahead, accel_bias=sample.a_bias,
+                                 gravity=self._gravity(controller, sample, ahead))
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)
