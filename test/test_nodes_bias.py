@@ -205,8 +205,8 @@ class RawGuidance:
 
 
 @pytest.mark.integration
-def test_guidance_node_publishes_the_bias_of_an_unmodelled_turn_and_nan_without(ros,
-                                                                               tmp_path):
+def test_guidance_node_publishes_the_bias_of_an_unmodelled_turn_and_nan_without(
+        ros, tmp_path):
     from kite_mpc import local_model as lm
     from kite_mpc.nodes import parameters as params
     from kite_mpc.plant import KitePlant, PlantParams
