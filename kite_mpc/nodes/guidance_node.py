@@ -16,8 +16,8 @@
 ``guidance``: the guidance law K_GL (core GuidanceLaw) on every kite state.
 
 Subscribes ``kite_state``; for each accepted state publishes ``guidance`` (d, eta, eta2,
-L1, a_s, eta_bar, region, K_GL, speed, lift, s_q, curvature) stamped with the state's
-stamp. A state for which the core reports no valid output (e.g. speed below
+L1, a_s, eta_bar, region, K_GL, speed, lift, s_q, curvature, a_bias) stamped with the
+state's stamp. A state for which the core reports no valid output (e.g. speed below
 guidance.min_speed) gives no guidance message: the MPC node then sees its input go stale
 and applies its stale policy; the reason is counted and logged here.
 
