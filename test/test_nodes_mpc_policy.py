@@ -42,7 +42,11 @@ LOITER = _SHIPPED['mpc.stale_roll']   # [rad]
 @pytest.fixture(scope='module')
 def node(ros, tmp_path_factory):
     probe = Probe(NAMESPACE, floor_period=checks.DELTA)
-    process = RosProcess('mpc', NAMESPACE, log_dir=tmp_path_factory.mktemp('mpc_alone'))
+    # the feeds are synthetic guidance (a state that does not move as any kite would): the
+    # policy under test is the deadline's and the acceptance's, not the model monitor's
+    # (mode auto would hand over to K_GL with model_mismatch; test_monitor.py tests that)
+    process = RosProcess('mpc', NAMESPACE, params={'mpc.mode': 'mpc'},
+                         log_dir=tmp_path_factory.mktemp('mpc_alone'))
     process.probe = probe
     try:
         yield process

@@ -273,6 +273,8 @@ def test_the_mpc_step_benchmark_exits_2_on_a_typo(tmp_path):
 # -- running nodes: WARN, node sections, dump round trip -------------------------------
 
 NAMESPACE = '/it_param_files'
+#: the nodes the controller process runs (without bag_file): the ones dumped
+CONTROLLER_NODES = ('plant', 'guidance', 'mpc', 'controller')
 
 
 @pytest.fixture(scope='module')
@@ -299,7 +301,7 @@ def running(ros, tmp_path_factory):
                       ros_args=[a for f in (first, second, typos) for a in ('--params-file', f)])
     try:
         texts, dumps = {}, {}
-        for node in params.NODES:
+        for node in CONTROLLER_NODES:
             texts[node] = dump(probe, node)
             dumps[node] = folder / f'dump_{node}.yaml'
             dumps[node].write_text(texts[node])

@@ -112,7 +112,7 @@ class Replayer:
                 return None
             if self.estimator.filter.x is not None:
                 meas = replace_measurement(meas, e)
-                roll = float(self.estimator.filter.x[-1])
+                roll = float(self.estimator.filter.estimate().roll)
                 tau = self.estimator.filter.params.roll_time_constant
         if self.delay > 0.0:
             meas = predict_measurement(meas, self.last_command, self.delay, self.kite,
