@@ -184,8 +184,10 @@ def test_manual_override_wins_while_fresh_and_hands_back_bumplessly(loop):
                           for v in during), during[:3]
     held = [float(v['roll_cmd']) for v in during if float(v['tick_time']) > w0 + ramp + 0.2]
     assert len(held) >= 10 and all(r == pytest.approx(-PSI, rel=1e-5) for r in held)
-    # the mode's law ran underneath: its own roll is in the decision
-    assert all(abs(float(v['law_roll']) + PSI) > 2 * STEP for v in during)
+    # the mode's law ran underneath: the MPC kept solving (its model knows the command that
+    # went out, so with mpc.rate_limit its own roll stays within reach of the pilot's)
+    assert all(math.isfinite(float(v['step_time'])) for v in during)
+    assert sum(int(v['iterations']) > 0 for v in during) >= 0.5 * len(during), during[:3]
     after = [v for v in seen if float(v['tick_time']) > w1 + TIMEOUT + 0.2]
     assert after and all(v['source'] == 'mode' for v in after), after[:3]   # stale: no win
     last = after[-1]
