@@ -28,4 +28,4 @@ echo "[kite_mpc] ROS_DOMAIN_ID=$ROS_DOMAIN_ID: flying the closed loop for ${dura
      "($prefix/lib/kite_mpc/controller, the executable 'ros2 run kite_mpc controller' starts)"
 "$prefix/lib/kite_mpc/controller" --ros-args \
     -p "run_duration:=${duration}" -p "record_file:=${out}/closed_loop.csv" "$@"
-python -m kite_mpc.evaluation.run_report "${out}/closed_loop.csv" --out "$out"
+"$prefix/lib/kite_mpc/report" "${out}/closed_loop.csv" --out "$out"   # ros2 run kite_mpc report

@@ -219,10 +219,11 @@ def test_run_report_summarises_a_controller_csv(tmp_path, capsys):
         assert handle.read(8) == b'\x89PNG\r\n\x1a\n'
 
 
-def test_run_report_cli_rejects_a_csv_without_the_controller_columns(tmp_path):
+def test_report_cli_rejects_a_csv_without_the_controller_columns(tmp_path):
+    from kite_mpc.flightlog import report
     bad = tmp_path / 'bad.csv'
     bad.write_text('a,b\n1,2\n')
-    assert run_report.main([str(bad), '--out', str(tmp_path)]) == 1
+    assert report.main([str(bad), '--out', str(tmp_path)]) == 2
 
 
 def test_csv_round_trip_keeps_every_column(tmp_path):

@@ -15,20 +15,18 @@
 """
 Summarise a per-tick flight record and plot it (the CSV of the ROS ``controller``, or a bag).
 
-    python -m kite_mpc.evaluation.run_report closed_loop.csv --out DIR
+    ros2 run kite_mpc report closed_loop.csv --out DIR     (kite_mpc.flightlog.report)
 
 prints duration, ticks, the share of MPC commands, fallbacks by reason, the capture time,
 the cross-track RMS after capture and in the steady state (capture + ``SETTLE``), the
 RMS roll-command rate (whole run and steady state), the solve-time median / p99 and the
 state-to-command latency, and writes ``DIR/<stem>.png`` (d(t), eta2(t), roll(t) and the
 path view). Tick times count from the first command (the stamp of the state it
-answered). ``report`` (:mod:`kite_mpc.flightlog.report`) prints the same from a bag.
+answered). The same from a bag: the one ``report`` command reads both.
 """
 
-import argparse
 import math
 from pathlib import Path
-import sys
 
 import numpy as np
 
@@ -118,31 +116,3 @@ def report(csv_file, out_dir, capture=CaptureParams()):
     from kite_mpc.flightlog.log import read_tick_csv   # flightlog reads with metrics too
     flight = read_tick_csv(csv_file)
     return render(flight.ticks, out_dir, str(csv_file), capture, flight.latency)
-
-
-def main(argv=None):
-    """Run the report CLI: ``run_report FILE.csv --out DIR``."""
-    parser = argparse.ArgumentParser(
-        prog='python -m kite_mpc.evaluation.run_report',
-        description='Summarise and plot a per-tick CSV recorded by the kite_mpc controller.')
-    parser.add_argument('csv', help='per-tick CSV (record_file of the controller)')
-    parser.add_argument('--out', default='.', help='folder for the PNG (default: .)')
-    parser.add_argument('--d-cap', type=float, default=CaptureParams.d_cap,
-                        help='[m] capture threshold on |d| (default %(default)s)')
-    parser.add_argument('--eta-cap', type=float, default=math.degrees(CaptureParams.eta_cap),
-                        help='[deg] capture threshold on |eta2| (default %(default)s)')
-    parser.add_argument('--dwell', type=float, default=CaptureParams.dwell,
-                        help='[s] time both thresholds must hold (default %(default)s)')
-    args = parser.parse_args(argv)
-    capture = CaptureParams(d_cap=args.d_cap, eta_cap=math.radians(args.eta_cap),
-                            dwell=args.dwell)
-    try:
-        report(args.csv, args.out, capture)
-    except (OSError, ValueError) as err:
-        print(f'run_report: {err}', file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
