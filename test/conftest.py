@@ -92,13 +92,18 @@ def pytest_collection_finish(session):
     if not any(item.get_closest_marker('integration') for item in session.items):
         return
     from dataclasses import replace
-    from kite_mpc.nodes.parameters import default_params_file, load_yaml_values, mpc_params
+    from kite_mpc.nodes.parameters import (default_params_file, kite_params, load_yaml_values,
+                                           mpc_params)
     from kite_mpc.ocp import KiteOcp
-    params = mpc_params(load_yaml_values(default_params_file()))
+    from kite_mpc.prediction_model import PredictionModel
+    values = load_yaml_values(default_params_file())
+    params = mpc_params(values)
     if not params.jit:
         return
-    for intervals in _NODE_TEST_INTERVALS:
-        KiteOcp(replace(params, intervals=intervals))
+    for intervals in _NODE_TEST_INTERVALS:   # the NLP the nodes build: with their model
+        prm = replace(params, intervals=intervals)
+        KiteOcp(prm, PredictionModel.from_params(prm, kite_params(values),
+                                                 values['mpc.sample_period']))
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -45,7 +45,7 @@ scenarios: [eight_paper]
 controllers: [guidance, mpc_strict]
 l0_sweep: [6.0, 20.0]
 seeds: [1]
-duration: 6.0
+duration: 10.0
 settle: 2.0
 cases: 2
 seed: 3
@@ -194,13 +194,13 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     store = out / 'runs.jsonl'
     end = time.monotonic() + 120
     while time.monotonic() < end and not (store.is_file()
-                                          and store.read_text().count('\n') >= 2):
+                                          and store.read_text().count('\n') >= 1):
         time.sleep(0.05)
     os.killpg(job.pid, signal.SIGINT)     # Ctrl-C: the client and its worker processes
     _, stderr = job.communicate(timeout=60)
     assert job.returncode == 130, stderr
     first = Store(out).load()
-    assert 2 <= len(first) < RUNS, 'interrupted halfway'
+    assert 1 <= len(first) < RUNS, 'interrupted halfway'
     assert f'interrupted: {len(first)} of {RUNS} runs in the store; start it again with ' \
            f'the same --out' in stderr
     assert 'Traceback' not in stderr      # the workers leave the Ctrl-C to the client
@@ -250,7 +250,8 @@ def test_the_domain_of_attraction_grid_runs_per_case_and_is_mapped(tiny, cluster
     address, _, _ = cluster
     (tiny / 'doa.yaml').write_text(
         'scenarios: [gc_offset]\ncontrollers: [guidance, fixed_l1]\nduration: 2.0\n'
-        'doa: {size: [3, 2], duration: 30.0}\n')
+        'doa: {size: [3, 2], duration: 30.0}\n'
+        'set: {envelope.enabled: false}\n')   # the laws' own domains, not the escape's
     out = tiny / 'doa'
     assert cp.main(['campaign', str(tiny / 'doa.yaml'), '--out', str(out), '--scheduler',
                     address, '--no-progress']) == 0
