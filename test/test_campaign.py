@@ -45,7 +45,7 @@ scenarios: [eight_paper]
 controllers: [guidance, mpc_strict]
 l0_sweep: [6.0, 20.0]
 seeds: [1]
-duration: 10.0
+duration: 6.0
 settle: 2.0
 cases: 2
 seed: 3
@@ -59,6 +59,12 @@ def _free_port():
     with socket.socket() as s:
         s.bind(('127.0.0.1', 0))
         return s.getsockname()[1]
+
+
+def _default_sigint():
+    # a suite started in the background of a non-interactive shell ignores SIGINT, and an
+    # ignored SIGINT is inherited through exec: Python then installs no Ctrl-C handler
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _evaluate(args, cwd, **kw):
@@ -190,17 +196,17 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
     job = subprocess.Popen([str(EVALUATE), 'campaign', 'tiny.yaml', '--out', str(out),
                             '--workers', '1', '--no-progress'], cwd=tiny,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)
+                           start_new_session=True, preexec_fn=_default_sigint)
     store = out / 'runs.jsonl'
     end = time.monotonic() + 120
     while time.monotonic() < end and not (store.is_file()
-                                          and store.read_text().count('\n') >= 1):
+                                          and store.read_text().count('\n') >= 2):
         time.sleep(0.05)
     os.killpg(job.pid, signal.SIGINT)     # Ctrl-C: the client and its worker processes
     _, stderr = job.communicate(timeout=60)
     assert job.returncode == 130, stderr
     first = Store(out).load()
-    assert 1 <= len(first) < RUNS, 'interrupted halfway'
+    assert 2 <= len(first) < RUNS, 'interrupted halfway'
     assert f'interrupted: {len(first)} of {RUNS} runs in the store; start it again with ' \
            f'the same --out' in stderr
     assert 'Traceback' not in stderr      # the workers leave the Ctrl-C to the client
