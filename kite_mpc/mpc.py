@@ -66,9 +66,12 @@ from kite_mpc import local_model as lm, workers
 from kite_mpc.estimator import CommandHistory
 from kite_mpc.monitor import ModelMonitor
 from kite_mpc.local_model import roll_from_accel, wrap_angle
-from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, OFFSET_INDEX, SOLVERS
+from kite_mpc.mpc_inputs import StepInputs
+# the parameters and their choices are kite_mpc.mpc's names too
+from kite_mpc.mpc_params import ITERATION_MODES, LIVE_FIELDS, MODES, MpcParams  # noqa: F401
+from kite_mpc.ocp import KiteOcp, OFFSET_INDEX
+from kite_mpc.ocp_types import OcpRequest
 from kite_mpc.prediction_model import PredictionModel
-from kite_mpc.speed_profile import SPEED_MODELS
 
 
 class FallbackReason(str, enum.Enum):
@@ -82,142 +85,6 @@ class FallbackReason(str, enum.Enum):
     EXCEPTION = 'exception'          # the solver (or the step) raised
     MODE = 'mode'                    # mpc.mode 'guidance': K_GL every tick, no solve
     MODEL_MISMATCH = 'model_mismatch'  # mode 'auto': the model monitor handed over to K_GL
-
-
-#: Inputs outside this envelope are not given to the solver (reason NON_FINITE, K_GL goes
-#: out): far outside, the scaled NLP is so badly conditioned that solvers have been seen
-#: to spin without returning (Fatrop with a lift of 1e-9 N), which would block the worker.
-_ENVELOPE = {
-    'speed': (0.1, 1000.0),      # [m/s] v
-    'turn': (1e-3, 1e3),         # [-] L0 abar / v^2: lookahead over full-roll turn radius
-    'distance': 1e4,             # [-] |d| / L0
-    'turn_angle': 2.5,           # [rad] |kappa| L0: the path turns less than this within L0
-}
-
-
-#: how much the solver does per tick (MpcParams.iteration_mode)
-ITERATION_MODES = ('converged', 'rti')
-#: who commands: K_GL alone, the MPC whenever accepted, the MPC under the model monitor
-MODES = ('guidance', 'mpc', 'auto')
-#: MpcParams fields a running controller takes without a rebuild (MpcController.retune)
-LIVE_FIELDS = ('mode', 'monitor_lead', 'monitor_window', 'monitor_bound', 'monitor_clear',
-               'monitor_ratio', 'monitor_hold')
-
-
-@dataclass(frozen=True)
-class MpcParams:
-    """Parameters of the MPC (OCP, solver, acceptance, deadline)."""
-
-    mode: str = 'auto'                 # [-] 'guidance' | 'mpc' | 'auto' (MODES)
-    horizon: float = 2.0               # [s] T, prediction horizon
-    intervals: int = 20                # [-] N, shooting intervals (h = T / N)
-    rk4_substeps: int = 1              # [-] RK4 steps per interval
-    solver: str = 'fatrop'             # [-] 'fatrop' | 'ipopt' | 'sqpmethod' (qrqp)
-    cost: str = 'strict_lyapunov'      # [-] 'lyapunov' (G = V, L = -Vdot) | 'quadratic' |
-    #                                    'strict_lyapunov' (G = V_eps, L = -dV_eps/dt, notes §5)
-    cost_epsilon: float = 0.75         # [-] eps of V_eps (strict_lyapunov), in [0, 1]
-    cost_control_weight: float = 0.03  # [-] w of (v^3 / L0) w (u / abar)^2 added to L_eps
-    guidance_saturation: str = 'published'  # [-] K_GL in S2/S3 the model assumes
-    #                                    (local_model.SATURATIONS; the guidance law's own)
-    max_iterations: int = 50           # [-] solver iteration limit
-    iteration_mode: str = 'converged'  # [-] 'converged' | 'rti': at most rti_iterations per
-    #                                    tick from the shifted previous solution, the iterate
-    #                                    used if it passes the exact checks (converged or not)
-    rti_iterations: int = 1            # [-] solver iterations per tick in 'rti' mode
-    roll_lag: float = 0.0              # [s] first-order roll lag of the model (0: none, the
-    #                                    paper's); the actual acceleration is a third state
-    roll_rate_weight: float = 0.0      # [-] w_r of (v^3 / L0) w_r ((command - a) / abar)^2,
-    #                                    the lagged roll's rate (roll_lag > 0 only)
-    speed_model: str = 'held'          # [-] 'held' | 'wind_window': the speed along the
-    #                                    horizon (kite_mpc.speed_profile; given by the caller)
-    reel_out_factor: float = 1.0 / 3.0  # [-] f of the wind-window speed model
-    command_rate_weight: float = 0.0   # [-] w_c of (v^3 / L0) h w_c (step / abar)^2 per
-    #                                    interval, step = its command - the one before (the
-    #                                    first: - the last command sent)
-    tolerance: float = 1e-3            # [-] solver tolerance (scaled NLP)
-    barrier_init: float = 1e-3         # [-] initial barrier parameter (fatrop, ipopt)
-    smoothing: float = 0.05            # [-] half-width of the C1 corners in the solver
-    terminal_margin: float = 0.0       # [-] tightening of x(T) in S1 inside the solver
-    terminal_tolerance: float = 1e-3   # [rad] accept |eta(T)| <= eta_bar(T) + this
-    bound_tolerance: float = 0.05      # [-] accept |a_s + u| <= (1 + this) abar per node
-    jit: bool = True                   # [-] compile the NLP to C (cached on disk)
-    jit_compiler: str = 'gcc'          # [-] C compiler for jit
-    jit_flags: str = '-O1'             # [-] compiler flags for jit, space separated (cache key)
-    cache_dir: str = ''                # [-] compiled-code cache ('' = ~/.cache/kite_mpc)
-    solver_wall_time: float = 0.05     # [s] Ipopt max_wall_time (others: max_iterations)
-    acceptance_reserve: float = 2e-4   # [s] budget kept back for the acceptance check
-    switch_interval: float = 1e-4      # [s] sys.setswitchinterval set by the controller
-    spin_wait: float = 2e-3            # [s] poll for the answer this long, then block (and the
-    #                                    native worker's spin when armed, see kite_mpc.handoff)
-    native_handoff: bool = True        # [-] solve in a worker that never leaves C (handoff.py)
-    generated_solver: bool = True      # [-] fatrop + jit: the whole solver as generated C code
-    wake_ahead: bool = True            # [-] native worker: awake around the next periodic step
-    weight_distance: float = 1.0       # [1/s] quadratic cost: (d / L0)^2
-    weight_heading: float = 1.0        # [1/s] quadratic cost: (2 sin(eta2 / 2))^2
-    weight_control: float = 0.1        # [1/s] quadratic cost: (u / abar)^2
-    terminal_weight_distance: float = 1.0  # [-] quadratic terminal cost: (d / L0)^2
-    terminal_weight_heading: float = 1.0   # [-] quadratic terminal cost: (2 sin(eta2/2))^2
-    dead_time: float = 0.05            # [s] actuator dead time: x0 propagated through it with
-    #                                    the commands already sent (kite_mpc.prediction_model)
-    rate_limit: bool = True            # [-] the roll command's rate limit kite.roll_rate_max
-    #                                    in the model (held commands, a constraint on steps)
-    gravity: float = 0.0               # [m/s^2] g of gravity's turn rate (0: none; 9.80665)
-    disturbance: bool = False          # [-] the estimator's lateral acceleration bias in the
-    #                                    model (offset-free; step's accel_bias)
-    monitor_lead: float = 1.0          # [s] the model monitor checks the prediction this far
-    #                                    ahead (kite_mpc.monitor; at most the horizon)
-    monitor_window: float = 6.0        # [s] its RMS error is over this long
-    monitor_bound: float = 0.3         # [-] trip (mode auto: hand over to K_GL) above this
-    monitor_clear: float = 0.5         # [-] return below this x monitor_bound (hysteresis)
-    monitor_ratio: float = 1.5         # [-] trip also when the MPC's error exceeds this x the
-    #                                    model's error for K_GL's own commands (once known)
-    monitor_hold: float = 20.0         # [s] at least this long handed over (x4 for a trip
-    #                                    that follows a return closely)
-
-    def __post_init__(self):
-        checks = [
-            (self.mode in MODES, f'mode must be one of {MODES}'),
-            (self.horizon > 0.0, 'horizon must be > 0'),
-            (self.intervals >= 1, 'intervals must be >= 1'),
-            (self.rk4_substeps >= 1, 'rk4_substeps must be >= 1'),
-            (self.solver in SOLVERS, f'solver must be one of {SOLVERS}'),
-            (self.cost in COSTS, f'cost must be one of {COSTS}'),
-            (0.0 <= self.cost_epsilon <= 1.0, 'cost_epsilon must be in [0, 1]'),
-            (self.cost_control_weight >= 0.0, 'cost_control_weight must be >= 0'),
-            (self.guidance_saturation in lm.SATURATIONS,
-             f'guidance_saturation must be one of {lm.SATURATIONS}'),
-            (self.max_iterations >= 1, 'max_iterations must be >= 1'),
-            (self.iteration_mode in ITERATION_MODES,
-             f'iteration_mode must be one of {ITERATION_MODES}'),
-            (self.rti_iterations >= 1, 'rti_iterations must be >= 1'),
-            (self.speed_model in SPEED_MODELS, f'speed_model must be one of {SPEED_MODELS}'),
-            (0.0 <= self.reel_out_factor < 1.0, 'reel_out_factor must be in [0, 1)'),
-            (min(self.roll_lag, self.roll_rate_weight, self.command_rate_weight) >= 0.0,
-             'roll_lag, roll_rate_weight and command_rate_weight must be >= 0'),
-            (self.tolerance > 0.0 and self.barrier_init > 0.0,
-             'tolerance and barrier_init must be > 0'),
-            (0.0 < self.smoothing < 1.0, 'smoothing must be in (0, 1)'),
-            (0.0 <= self.terminal_margin < 0.5, 'terminal_margin must be in [0, 0.5)'),
-            (self.terminal_tolerance >= 0.0 and self.bound_tolerance >= 0.0,
-             'terminal_tolerance and bound_tolerance must be >= 0'),
-            (self.solver_wall_time > 0.0, 'solver_wall_time must be > 0'),
-            (min(self.acceptance_reserve, self.switch_interval, self.spin_wait) >= 0.0,
-             'acceptance_reserve, switch_interval and spin_wait must be >= 0'),
-            (0.0 <= self.dead_time < 1.0, 'dead_time must be in [0, 1) s'),
-            (0.0 <= self.gravity <= 100.0, 'gravity must be in [0, 100] m/s^2'),
-            (min(self.weight_distance, self.weight_heading, self.weight_control,
-                 self.terminal_weight_distance, self.terminal_weight_heading) >= 0.0,
-             'quadratic cost weights must be >= 0'),
-            (self.monitor_lead > 0.0, 'monitor_lead must be > 0'),
-            (self.monitor_window > 0.0 and self.monitor_bound > 0.0,
-             'monitor_window and monitor_bound must be > 0'),
-            (0.0 < self.monitor_clear <= 1.0, 'monitor_clear must be in (0, 1]'),
-            (self.monitor_ratio >= 1.0, 'monitor_ratio must be >= 1'),
-            (self.monitor_hold >= 0.0, 'monitor_hold must be >= 0'),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
 
 
 @dataclass(frozen=True)
@@ -274,6 +141,9 @@ class MpcController:
         self.model = PredictionModel.from_params(params, kite, self.sample_period)
         self.ocp = KiteOcp(params, self.model)
         self.intervals = self.ocp.intervals
+        #: builds each step's x0 and NLP parameters (kite_mpc.mpc_inputs)
+        self.inputs = StepInputs(params, kite, self.lookahead, self.sample_period, self.model,
+                                 self.ocp)
         self._solve_fn = solve_fn
         #: accelerators asked for that could not be made ready (the portable path runs)
         self.degraded = list(self.ocp.degraded)
@@ -305,7 +175,7 @@ class MpcController:
             self._epoch = getattr(self, '_epoch', 0) + 1
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
-            self._roll = None            # (actual roll [rad], step index) of the lag model
+            self.inputs.reset()          # the lag model's actual roll
             self._sent = None            # roll [rad] of the last command this step returned
             #: the commands returned, at the step's time (k delta): the dead time's buffer
             self._history = CommandHistory(keep=self.model.dead_time + 4.0 * self.sample_period)
@@ -430,11 +300,11 @@ class MpcController:
         (``mpc.gravity``, ``mpc.disturbance``); None: 0.
         """
         t0 = time.perf_counter()
-        self._disturbance = (accel_bias, gravity)
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
-                result = self._step(t0, d, eta2, speed, lift, budget, curvature,
-                                    guidance_accel, actual_roll, speed_ahead)
+                result = self._step(t0, budget, d, eta2, speed, lift, curvature,
+                                    guidance_accel, actual_roll, speed_ahead, accel_bias,
+                                    gravity)
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
         self._sent = result.roll
@@ -447,76 +317,8 @@ class MpcController:
             self.monitor.forget()
         return result
 
-    def _actual_accel(self, k, lift, roll_g, actual_roll):
-        """
-        Return the actual lateral acceleration [m/s^2] at step k for the lag model.
-
-        ``actual_roll`` [rad] when known (an estimate); else the commands this controller
-        sent, through the dead time and the first-order lag (mpc.roll_lag) since the last
-        step; the first step assumes the roll settled on the guidance law's ``roll_g``.
-        """
-        kite, delta = self.kite, self.sample_period
-        if actual_roll is not None and math.isfinite(actual_roll):
-            psi = float(actual_roll)
-        elif self._roll is None:
-            psi = roll_g
-        else:             # a step that set _roll has returned a command since: _history
-            was, j = self._roll
-            psi = self.model.actual_roll(was, j * delta, k * delta, self._history)
-        psi = min(kite.psi_max, max(-kite.psi_max, psi))
-        self._roll = (psi, k)
-        return lm.accel_from_roll(psi, lift, kite.mass, kite.psi_max)
-
-    def _disturbance_inputs(self):
-        """Return (accel_bias [m/s^2], gravity (2, N) or None) of this step, non-finite: 0."""
-        bias, gravity = getattr(self, '_disturbance', (None, None))
-        bias = float(bias) if bias is not None and math.isfinite(float(bias)) else 0.0
-        if gravity is not None:
-            gravity = np.asarray(gravity, dtype=float)
-            if gravity.shape != (2, self.intervals) or not np.all(np.isfinite(gravity)):
-                gravity = None
-        return bias, gravity
-
-    def _through_dead_time(self, x0, k, lift, par):
-        """Return x0 propagated over the dead time with the commands already sent."""
-        if self._sent is None:       # nothing sent yet: the measured state
-            return x0
-        kite = self.kite
-        for roll, duration in self.model.delayed_segments(self._history,
-                                                          k * self.sample_period):
-            accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
-            x0 = np.asarray(self.ocp.dead_time_fn(x0, accel, duration, par)).reshape(-1)
-        return x0
-
-    def _curvatures(self, curvature):
-        """Return (the N curvatures [1/m], max |kappa|); (None, nan) if not finite or misshapen."""
-        if isinstance(curvature, (float, int)):         # the node's case: kappa at Q
-            c = float(curvature)
-            return (np.full(self.intervals, c), abs(c)) if math.isfinite(c) else (None, math.nan)
-        try:
-            kappa = np.array(curvature, dtype=float).reshape(-1)
-        except (TypeError, ValueError):
-            return None, math.nan
-        if kappa.size == 1:
-            kappa = np.full(self.intervals, kappa[0])
-        if kappa.size != self.intervals or not np.all(np.isfinite(kappa)):
-            return None, math.nan
-        return kappa, float(np.max(np.abs(kappa)))
-
-    def _speed_ratios(self, speed_ahead, speed):
-        """Return the N speed ratios of ``speed_ahead`` [m/s] to ``speed``; None if unusable."""
-        if speed_ahead is None:
-            return 1.0
-        try:
-            ratio = np.array(speed_ahead, dtype=float).reshape(-1) / speed
-        except (TypeError, ValueError):
-            return None
-        if ratio.size != self.intervals or not np.all((ratio > 0.1) & (ratio < 10.0)):
-            return None          # NaN, <= 0 or absurd: not a speed of this kite
-        return ratio
-
-    def _step(self, t0, d, eta2, speed, lift, budget, curvature, guidance_accel, actual_roll,
-              speed_ahead):
+    def _step(self, t0, budget, *measured):
+        """Take the paper's steps: build x0, solve (warm-started), accept, else fall back."""
         mode = self._mode        # read once: a change takes effect at the next step
         self._baseline_states = None
         solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped)
@@ -526,68 +328,39 @@ class MpcController:
             self._step_index += 1
             k = self._step_index
             epoch = self._epoch
-        kite, L0 = self.kite, self.lookahead
         untimed = budget is None    # deterministic mode (step): no deadline, see _await
-        d, eta2, speed, lift = (float(x) for x in (d, eta2, speed, lift))
         budget = math.inf if untimed else float(budget)
-        if guidance_accel is not None:
-            guidance_accel = float(guidance_accel)
-        if (not all(map(math.isfinite, (d, eta2, speed, lift))) or speed <= 0.0
-                or lift <= 0.0 or not math.isfinite(guidance_accel or 0.0)):
-            return self._unusable(t0)
         budget = budget if untimed or math.isfinite(budget) else 0.0
-        x0 = np.array([d, wrap_angle(eta2)])
-        kappa, max_kappa = self._curvatures(curvature)
-        ratio = self._speed_ratios(speed_ahead, speed)
-        usable_path = (kappa is not None and max_kappa * L0 <= _ENVELOPE['turn_angle']
-                       and ratio is not None)
-        if not usable_path:
-            kappa, ratio = self._zeros, 1.0     # for the fallback's prediction only
-        # the model's K_GL at x0 (eq. 11 at the curved eta) and the offset to the law's
-        a_model = lm.guidance_accel(float(x0[0]), float(x0[1]), speed, L0, lift, kite.mass,
-                                    kite.psi_max, self.params.guidance_saturation,
-                                    lm.chord_terms(float(kappa[0]) * L0))
-        accel_g, offset = a_model, 0.0
-        if guidance_accel is not None:
-            accel_g = guidance_accel
-            offset = accel_g - a_model
-            if not abs(offset) <= lift * math.sin(kite.psi_max) / kite.mass:   # abar
-                # only at eta = +-pi, where the law's sign jumps: the law and the model chose
-                # opposite turns; the model keeps its own (a constant offset would turn forever)
-                offset = 0.0
-        bias, gravity = self._disturbance_inputs()
-        par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset,
-                                  ratio, bias, gravity)
-        roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
-        if self.ocp.roll_lag > 0.0:    # the actual acceleration, lagging the commands
-            x0 = np.append(x0, self._actual_accel(
-                k, lift, roll_g if math.isfinite(roll_g) else 0.0, actual_roll))
-        if self.model.command_state:   # the last command sent (first: K_GL's)
-            sent = self._sent if self._sent is not None and math.isfinite(self._sent) \
-                else roll_g
-            x0 = np.append(x0, lm.accel_from_roll(sent if math.isfinite(sent) else 0.0, lift,
-                                                  kite.mass, kite.psi_max))
-        x0 = self._through_dead_time(x0, k, lift, par)   # the OCP starts when u_0 acts
+        # 1. x0: the measured state with the model's states, through the dead time
+        inputs = self.inputs.build(k, *measured, sent=self._sent, history=self._history)
+        if inputs is None:
+            return self._unusable(t0)               # no state to compute K_GL from
+        if not inputs.usable:
+            return self._fallback(t0, inputs, FallbackReason.NON_FINITE)  # no solve
+        if not solving:     # K_GL by the mode, or handed over by the monitor: no solve
+            return self._fallback(t0, inputs, FallbackReason.MODE if mode == 'guidance'
+                                  else FallbackReason.MODEL_MISMATCH)
+        # 2. solve within the budget (the u = 0 rollout meanwhile)
+        deadline = t0 + budget - self.params.acceptance_reserve
+        job, baseline, reason = self._solve(inputs, k, epoch, deadline, untimed)
+        if reason is not None:
+            return self._fallback(t0, inputs, reason, baseline)
+        # 3. accept the answer if its exact rollout passes (b)-(d); 4. else fall back
+        return self._accept(job, inputs, baseline, t0)
+
+    def _solve(self, inputs, k, epoch, deadline, untimed):
+        """
+        Hand the OCP to the worker from the best guess; wait for it up to ``deadline``.
+
+        Return (the harvested job, the u = 0 rollout, None), or (None, the rollout if
+        made, the FallbackReason) when there is no answer to judge.
+        """
+        x0, par = inputs.x0, inputs.parameters
         evaluate = self.ocp.evaluate
         baseline = None            # the u = 0 rollout
-
-        def fallback(reason, solve_time=math.nan, iterations=-1):
-            base = baseline if baseline is not None else evaluate(x0, self._zeros, par)
-            return MpcResult(
-                roll=roll_g, law='guidance', reason=reason, guidance_roll=roll_g,
-                accel=accel_g, solve_time=solve_time, step_time=time.perf_counter() - t0,
-                objective=math.nan, baseline_objective=base.objective,
-                predicted=base.states[:, :2], iterations=iterations,
-                controls=self._zeros.copy(), speeds=_interval_speeds(par, self.intervals))
-
-        if not (usable_path and self._plausible(x0, par) and math.isfinite(roll_g)):
-            return fallback(FallbackReason.NON_FINITE)  # no solve on a non-physical input
-        if not solving:     # K_GL by the mode, or handed over by the monitor: no solve
-            return fallback(FallbackReason.MODE if mode == 'guidance'
-                            else FallbackReason.MODEL_MISMATCH)
         job = self._job
         if self._closed or (job is not None and not job.finished):
-            return fallback(FallbackReason.LATE)        # worker busy: never queue a 2nd solve
+            return None, None, FallbackReason.LATE      # worker busy: never queue a 2nd solve
         if job is not None:
             self._harvest(job)
         guess = None
@@ -599,24 +372,23 @@ class MpcController:
         if guess is None:                                # or the u = 0 rollout (paper, §3.2)
             baseline = evaluate(x0, self._zeros, par)
             if not math.isfinite(baseline.objective):
-                return fallback(FallbackReason.NON_FINITE)
+                return None, baseline, FallbackReason.NON_FINITE
             guess = (baseline.states, self._zeros)
-        deadline = t0 + budget - self.params.acceptance_reserve
         if time.perf_counter() >= deadline:
-            return fallback(FallbackReason.LATE)
+            return None, baseline, FallbackReason.LATE
         job = self._submit(OcpRequest(x0, par, *guess), k, epoch)
         if baseline is None:    # the u = 0 rollout, computed while the worker solves
             baseline = evaluate(x0, self._zeros, par)
         if untimed:
             _await(job, self.params.spin_wait)
         elif not job.wait(deadline - time.perf_counter(), self.params.spin_wait):
-            return fallback(FallbackReason.LATE)
+            return None, baseline, FallbackReason.LATE
         if job.end_time > deadline:     # done by now, but after the deadline (a stalled
-            return fallback(FallbackReason.LATE)   # caller): harvested by the next step
+            return None, baseline, FallbackReason.LATE   # caller): harvested by the next step
         self._harvest(job)
         if not math.isfinite(baseline.objective):
-            return fallback(FallbackReason.NON_FINITE)
-        return self._accept(job, x0, par, baseline, roll_g, fallback, t0)
+            return None, baseline, FallbackReason.NON_FINITE
+        return job, baseline, None
 
     def _submit(self, request, step_index, epoch):
         """Hand one solve to the worker; the worker only runs C code (kite_mpc.workers)."""
@@ -630,42 +402,53 @@ class MpcController:
         self._worker.submit(job)
         return job
 
-    def _accept(self, job, x0, par, baseline, roll_g, fallback, t0):
+    def _accept(self, job, inputs, baseline, t0):
+        """Return the MPC's command if the exact rollout of its answer passes (b)-(d)."""
         prm = self.params
+        x0, par = inputs.x0, inputs.parameters
+
+        def fallback(reason, iterations=-1):
+            return self._fallback(t0, inputs, reason, baseline, job.solve_time, iterations)
+
         if job.error is not None:
-            return fallback(FallbackReason.EXCEPTION, job.solve_time)
+            return fallback(FallbackReason.EXCEPTION)
         sol = job.solution
         iterations = int(getattr(sol, 'iterations', -1))
         controls = np.asarray(sol.controls, dtype=float).reshape(self.intervals)
         if not np.all(np.isfinite(controls)):
-            return fallback(FallbackReason.NON_FINITE, job.solve_time, iterations)
+            return fallback(FallbackReason.NON_FINITE, iterations)
         ev = self.ocp.evaluate(x0, controls, par)
         if not (math.isfinite(ev.objective) and np.all(np.isfinite(ev.states))):
-            return fallback(FallbackReason.NON_FINITE, job.solve_time, iterations)
+            return fallback(FallbackReason.NON_FINITE, iterations)
         if (np.max(np.abs(ev.accel_ratio)) > 1.0 + prm.bound_tolerance
                 or not ev.terminal_in_s1(prm.terminal_tolerance)):
-            return fallback(FallbackReason.INFEASIBLE, job.solve_time, iterations)
+            return fallback(FallbackReason.INFEASIBLE, iterations)
         if not bool(sol.success) and prm.iteration_mode != 'rti':
-            return fallback(FallbackReason.SOLVER_FAILED, job.solve_time, iterations)
+            return fallback(FallbackReason.SOLVER_FAILED, iterations)
         if not ev.objective <= baseline.objective:
-            return fallback(FallbackReason.NOT_BETTER, job.solve_time, iterations)
+            return fallback(FallbackReason.NOT_BETTER, iterations)
         kite = self.kite
         roll = roll_from_accel(ev.accel, float(par[2]), kite.mass, kite.psi_max)
         self._baseline_states = baseline.states[:, :2]   # K_GL's rollout, for the monitor
         return MpcResult(
-            roll=roll, law='mpc', reason=None, guidance_roll=roll_g, accel=ev.accel,
-            solve_time=job.solve_time, step_time=time.perf_counter() - t0,
+            roll=roll, law='mpc', reason=None, guidance_roll=inputs.guidance_roll,
+            accel=ev.accel, solve_time=job.solve_time, step_time=time.perf_counter() - t0,
             objective=ev.objective, baseline_objective=baseline.objective,
             predicted=ev.states[:, :2], iterations=iterations, controls=controls,
             speeds=_interval_speeds(par, self.intervals))
 
-    def _plausible(self, x0, par):
-        """Return True if the scaled NLP is well posed for this input (see _ENVELOPE)."""
-        v, L0 = par[0], par[1]
-        q = L0 * float(par[2]) * math.sin(par[4]) / float(par[3]) / (v * v)   # L0 abar / v^2
-        return (_ENVELOPE['speed'][0] <= v <= _ENVELOPE['speed'][1]
-                and _ENVELOPE['turn'][0] <= q <= _ENVELOPE['turn'][1]
-                and abs(x0[0]) <= _ENVELOPE['distance'] * L0)
+    def _fallback(self, t0, inputs, reason, baseline=None, solve_time=math.nan,
+                  iterations=-1):
+        """Return K_GL's command with ``reason``, its u = 0 rollout as the prediction."""
+        x0, par = inputs.x0, inputs.parameters
+        base = baseline if baseline is not None else self.ocp.evaluate(x0, self._zeros, par)
+        return MpcResult(
+            roll=inputs.guidance_roll, law='guidance', reason=reason,
+            guidance_roll=inputs.guidance_roll, accel=inputs.guidance_accel,
+            solve_time=solve_time, step_time=time.perf_counter() - t0, objective=math.nan,
+            baseline_objective=base.objective, predicted=base.states[:, :2],
+            iterations=iterations, controls=self._zeros.copy(),
+            speeds=_interval_speeds(par, self.intervals))
 
     # -- warm start --------------------------------------------------------------------
 

@@ -25,13 +25,14 @@ alike.  How the NLP is solved (portable, compiled, generated) is :mod:`kite_mpc.
 choice.  Full account: docs/design.md.
 """
 
-from dataclasses import dataclass
 import math
 
 import casadi as ca
 import numpy as np
 
 from kite_mpc import codegen, local_model as lm, solvers
+# the request, answer and rollout types live with the names of the solvers and costs
+from kite_mpc.ocp_types import COSTS, Evaluation, OcpRequest, OcpSolution, SOLVERS  # noqa: F401
 from kite_mpc.prediction_model import PredictionModel
 
 #: order of the kite/law parameters (units: m/s, m, N, kg, rad); the NLP parameter vector
@@ -40,9 +41,6 @@ from kite_mpc.prediction_model import PredictionModel
 PARAMETERS = ('speed', 'lookahead', 'lift', 'mass', 'psi_max')
 #: index of a_offset in the NLP parameter vector; the curvatures follow it
 OFFSET_INDEX = len(PARAMETERS)
-
-SOLVERS = ('fatrop', 'ipopt', 'sqpmethod')
-COSTS = ('lyapunov', 'quadratic', 'strict_lyapunov')
 
 _NX, _NU = 2, 1   # state and control dimensions
 
@@ -59,48 +57,6 @@ def _rk4(f, x, u, h, substeps):
         x = x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         q = q + dt / 6.0 * (l1 + 2.0 * l2 + 2.0 * l3 + l4)
     return x, q
-
-
-# --------------------------------------------------------------------------------------
-# Data passed to and from a solver
-# --------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class OcpRequest:
-    """One solve: the measured state, the parameters and the initial guess."""
-
-    x0: np.ndarray              # [m, rad] (2,) measured (d, eta2), eta2 wrapped
-    parameters: np.ndarray      # [-] (6 + N,) see KiteOcp.parameters
-    guess_states: np.ndarray    # [m, rad] (N+1, 2) initial guess of the shooting nodes
-    guess_controls: np.ndarray  # [m/s^2] (N,) initial guess of u
-
-
-@dataclass(frozen=True)
-class OcpSolution:
-    """What a solver returned (not yet checked: the controller does that)."""
-
-    controls: np.ndarray   # [m/s^2] (N,) u on each interval
-    states: np.ndarray     # [m, rad] (N+1, 2) shooting nodes (solver's smooth model)
-    success: bool          # [-] the solver reported success
-    status: str            # [-] the solver's return status
-    iterations: int        # [-] iterations taken
-    objective: float       # [-] the solver's own objective (smooth model), unscaled
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """Exact rollout of a control sequence (eq. 11 for a_s, total accel clipped to U)."""
-
-    states: np.ndarray      # [m, rad] (N+1, 2) predicted (d, eta2)
-    objective: float        # [-] sum of RK4 integrals of L plus G(x(T)) (eq. 8)
-    eta_final: float        # [rad] eta at T (model's, curved_eta), wrapped to (-pi, pi]
-    eta_bar_final: float    # [rad] eta_bar at T (eq. 4)
-    accel_ratio: np.ndarray  # [-] (N,) (a(x_k) + u_k) / abar before clipping
-    accel: float            # [m/s^2] total accel applied on the first interval (clipped)
-
-    def terminal_in_s1(self, tolerance):
-        """Return True if |eta(T)| <= eta_bar(T) + tolerance [rad] (x(T) in S1, eq. 13)."""
-        return bool(abs(self.eta_final) <= self.eta_bar_final + tolerance)
 
 
 # --------------------------------------------------------------------------------------
