@@ -41,56 +41,17 @@ first configuration (1 local worker by default).
 import argparse
 from pathlib import Path
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
 from kite_mpc.evaluation import campaign as cp
+from kite_mpc.evaluation.campaign.cluster import start_processes, stop_processes
 from kite_mpc.evaluation.store import Store
 
 #: the overhead bound of issue 24: Dask's dispatch overhead per run / a run's time
 OVERHEAD_BOUND = 0.05
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
-
-
-def start_cluster(workers, cwd):
-    """Start `dask scheduler` and ``workers`` `dask worker` processes; return (address, procs)."""
-    dask = str(Path(sys.executable).parent / 'dask')
-    port = _free_port()
-    address = f'tcp://127.0.0.1:{port}'
-    procs = [subprocess.Popen([dask, 'scheduler', '--host', '127.0.0.1', '--port', str(port),
-                               '--no-dashboard'], cwd=cwd, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)]
-    from distributed import Client
-    with Client(address, timeout='60s') as client:
-        for _ in range(workers):
-            procs.append(subprocess.Popen(
-                [dask, 'worker', address, '--nthreads', '1', '--no-nanny', '--no-dashboard',
-                 '--host', '127.0.0.1'], cwd=cwd, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL))
-        client.wait_for_workers(workers, timeout=120)
-    return address, procs
-
-
-def stop(procs):
-    """Terminate the processes (the workers first)."""
-    for p in reversed(procs):
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
 
 
 def measure(plan, out, workers, scheduler=None):
@@ -139,13 +100,14 @@ def main(argv=None):
             folder = root / f'local_{workers}'
             shutil.rmtree(folder, ignore_errors=True)
             results[label] = measure(plan, folder, workers)
-        address, procs = (args.scheduler, []) if args.scheduler else start_cluster(2, root)
+        address, procs = (args.scheduler, []) if args.scheduler else \
+            start_processes(2, root, timeout=120.0)
         try:
             shutil.rmtree(root / 'scheduler_2workers', ignore_errors=True)
             results['scheduler, 2 workers'] = measure(plan, root / 'scheduler_2workers', 2,
                                                       scheduler=address)
         finally:
-            stop(procs)
+            stop_processes(procs)
     finally:
         if not args.out:
             shutil.rmtree(root, ignore_errors=True)

@@ -36,7 +36,8 @@ first is the lateral acceleration a_l = F sin(psi) / m of eq. (1) turning the
 velocity. The turn radius v^2 / a_l = m / (1/2 rho A C_L sin psi) does not depend on v.
 
 Fidelities (this module; ``'dynamic'``, the point mass driven by forces, is
-:mod:`kite_mpc.dynamic_plant`: build any of them with :func:`make_plant`):
+:mod:`kite_mpc.dynamic_plant`: build any of them with
+:func:`kite_mpc.plants.make_plant`):
 
 * ``'paper'``: constant speed ``speed``, roll = command at once, no gusts, no noise.
 * ``'realistic'``: speed from the wind window, Loyd's crosswind speed with reel-out
@@ -201,7 +202,7 @@ class KitePlant:
             raise ValueError(f'fidelity must be one of {FIDELITIES}, got {params.fidelity!r}')
         if params.fidelity == 'dynamic':
             raise ValueError("fidelity 'dynamic' is kite_mpc.dynamic_plant.DynamicPlant: "
-                             'build plants with kite_mpc.plant.make_plant')
+                             'build plants with kite_mpc.plants.make_plant')
         positive = ['tether_length', 'step_size']
         positive += ['speed'] if params.fidelity == 'paper' else \
             ['wind_speed', 'glide_ratio', 'min_speed', 'roll_time_constant',
@@ -328,19 +329,6 @@ class KitePlant:
         if self.state.ndim == 1:
             out = {k: np.asarray(val).item() for k, val in out.items()}
         return KiteMeasurement(time=self.time, **out)
-
-
-def make_plant(params: PlantParams, kite):
-    """
-    Return the plant of ``params.fidelity``: KitePlant ('paper', 'realistic') or DynamicPlant.
-
-    Both have reset(phi, beta, heading, roll), advance(roll_command, duration), measure(),
-    true_state() (KiteMeasurement), time, at_edge, params, state and ``noisy``.
-    """
-    if params.fidelity == 'dynamic':
-        from kite_mpc.dynamic_plant import DynamicPlant
-        return DynamicPlant(params, kite)
-    return KitePlant(params, kite)
 
 
 def simulate_guidance(plant, law, duration, control_period, monitor=None, record_from=0.0):

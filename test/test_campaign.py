@@ -25,19 +25,17 @@ import json
 import os
 from pathlib import Path
 import signal
-import socket
 import subprocess
-import sys
 import time
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 import pytest
 
 from kite_mpc.evaluation import campaign as cp
+from kite_mpc.evaluation.campaign.cluster import free_port, start_processes, stop_processes
 from kite_mpc.evaluation.store import Store
 
 EVALUATE = Path(get_package_prefix('kite_mpc')) / 'lib' / 'kite_mpc' / 'evaluate'
-DASK = Path(sys.executable).parent / 'dask'
 
 TINY = """\
 name: tiny
@@ -53,12 +51,6 @@ parameters:
   kite.mass: [15.0, 30.0]
 """
 RUNS = 2 * (2 + 1)      # cases x (L0 sweep + the MPC at the best L0)
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(('127.0.0.1', 0))
-        return s.getsockname()[1]
 
 
 def _default_sigint():
@@ -106,36 +98,16 @@ def reference(tiny):
 @pytest.fixture(scope='module')
 def cluster(tiny):
     """Start a real `dask scheduler` and two `dask worker` processes (no nanny) on 127.0.0.1."""
-    port = _free_port()
-    address = f'tcp://127.0.0.1:{port}'
-    procs = [subprocess.Popen([str(DASK), 'scheduler', '--host', '127.0.0.1', '--port',
-                               str(port), '--no-dashboard'], cwd=tiny,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    from distributed import Client
-    client = Client(address, timeout='30s')
-    for _ in range(2):
-        procs.append(subprocess.Popen(
-            [str(DASK), 'worker', address, '--nthreads', '1', '--no-nanny', '--no-dashboard',
-             '--host', '127.0.0.1'], cwd=tiny, stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL))
-    client.wait_for_workers(2, timeout=60)
+    address, procs = start_processes(2, tiny)
     try:
-        yield address, procs, client
+        yield address, procs
     finally:
-        client.close()
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs)
 
 
 def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
         tiny, reference, cluster):
-    address, _, _ = cluster
+    address, _ = cluster
     out = tiny / 'remote'
     r = _evaluate(['campaign', 'tiny.yaml', '--out', out, '--scheduler', address,
                    '--no-progress', '--save-runs'], tiny)
@@ -157,7 +129,7 @@ def test_scheduler_run_equals_the_local_run_and_runs_the_installed_package(
 
 def test_the_campaign_benchmark_prints_its_configurations_side_by_side(cluster, capsys):
     import campaign as bench        # benchmarks/campaign.py (conftest puts it on the path)
-    address, _, _ = cluster
+    address, _ = cluster
     code = bench.main(['--cases', '2', '--duration', '1', '--controllers', 'guidance',
                        '--scheduler', address, '--local', '1'])
     out = capsys.readouterr().out
@@ -169,7 +141,7 @@ def test_the_campaign_benchmark_prints_its_configurations_side_by_side(cluster, 
 
 
 def test_a_killed_worker_loses_nothing_and_changes_nothing(tiny, reference, cluster):
-    address, procs, client = cluster
+    address, procs = cluster
     out = tiny / 'killed'
     job = subprocess.Popen([str(EVALUATE), 'campaign', 'tiny.yaml', '--out', str(out),
                             '--scheduler', address, '--no-progress'], cwd=tiny,
@@ -228,7 +200,7 @@ def test_an_interrupted_campaign_resumes_without_running_again(tiny, reference):
 
 def test_a_run_that_raises_is_recorded_and_the_campaign_goes_on(tiny, cluster):
     # a path of 69 deg height around a low centre leaves the kite's domain in some cases
-    address, _, _ = cluster
+    address, _ = cluster
     (tiny / 'errors.yaml').write_text(
         'scenarios: [eight_paper]\ncontrollers: [guidance, mpc_strict]\nduration: 2.0\n'
         'mode: wall_clock\ncases: 4\nseed: 1\nset: {path.height: 1.2}\n'
@@ -253,7 +225,7 @@ def test_the_domain_of_attraction_grid_runs_per_case_and_is_mapped(tiny, cluster
     # 3 x 2 starts (d = -120, 0, 120 m; eta = 0, 180 deg): K_GL captures from all (the
     # paper's global domain), fixed L1 = L0 = 20 m from none of the starts flying away
     # (eta = 180 deg: wings level, as it has no reference point, never turns back)
-    address, _, _ = cluster
+    address, _ = cluster
     (tiny / 'doa.yaml').write_text(
         'scenarios: [gc_offset]\ncontrollers: [guidance, fixed_l1]\nduration: 2.0\n'
         'doa: {size: [3, 2], duration: 30.0}\n'
@@ -321,7 +293,7 @@ def test_bad_input_exits_2_naming_it_and_writes_nothing(tmp_path, capsys, change
 
 
 def test_an_unreachable_scheduler_exits_2_naming_it_and_writes_nothing(tmp_path, tiny, capsys):
-    address = f'tcp://127.0.0.1:{_free_port()}'       # nobody listens there
+    address = f'tcp://127.0.0.1:{free_port()}'       # nobody listens there
     out = tmp_path / 'out'
     assert cp.main(['campaign', str(tiny / 'tiny.yaml'), '--out', str(out), '--scheduler',
                     address, '--connect-timeout', '1']) == 2

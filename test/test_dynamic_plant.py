@@ -28,7 +28,8 @@ from kite_mpc.evaluation import controllers as ctl
 from kite_mpc.evaluation import scenarios as sc
 from kite_mpc.local_model import KiteParams
 from kite_mpc.path import to_cartesian
-from kite_mpc.plant import KitePlant, make_plant, PlantFailure, PlantParams
+from kite_mpc.plant import KitePlant, PlantFailure, PlantParams
+from kite_mpc.plants import make_plant
 from kite_mpc.sphere import local_basis
 import numpy as np
 import pytest

@@ -140,7 +140,7 @@ def build_parser():
 def main(argv=None):
     """Run ``evaluate`` (console script); return the exit code."""
     words = sys.argv[1:] if argv is None else list(argv)
-    if words and words[0] in ('campaign', 'report'):    # subcommands: campaign.py
+    if words and words[0] in ('campaign', 'report'):    # subcommands: the campaign package
         from kite_mpc.evaluation import campaign
         return campaign.main(words)
     args = build_parser().parse_args(argv)

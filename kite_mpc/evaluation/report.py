@@ -15,7 +15,7 @@
 """
 ``evaluate report OUT``: the tables and figures of a campaign, made from its store alone.
 
-Per (case, scenario): K_GL's best L0 (:func:`kite_mpc.evaluation.campaign.best_lookahead`)
+Per (case, scenario): K_GL's best L0 (:func:`kite_mpc.evaluation.store.best_lookahead`)
 and, for every other controller flown on top of it, the ratios of the means over the
 seeds, controller / best K_GL, of the steady-state RMS d and of the steady-state RMS
 roll-command rate. Their distribution over the cases (min, p10, median, p90, max and the
@@ -40,9 +40,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
 import numpy as np
 
-from kite_mpc.evaluation.campaign import best_lookahead, PLAN_FILE
 from kite_mpc.evaluation.figures import COLORS, LABELS
-from kite_mpc.evaluation.store import metric, Store
+from kite_mpc.evaluation.store import best_lookahead, metric, PLAN_FILE, Store
 
 #: (store metric, column of ratios.csv) of the two ratios the report is about
 RATIOS = (('steady_rms_d', 'steady_d_ratio'), ('steady_rms_roll_rate', 'steady_roll_rate_ratio'))

@@ -15,7 +15,7 @@
 """
 Closed-loop scenarios, run headless on the core (no ROS) and faster than real time.
 
-One run: the plant (:func:`kite_mpc.plant.make_plant`: the kinematic
+One run: the plant (:func:`kite_mpc.plants.make_plant`: the kinematic
 :class:`kite_mpc.plant.KitePlant`, or :class:`kite_mpc.dynamic_plant.DynamicPlant` for
 the ``*_dynamic`` scenarios) starts at a chosen offset from the path; at every tick
 ``t_k = k delta`` the guidance law evaluates the measurement ``plant.measure()``, the
@@ -47,7 +47,8 @@ from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
 from kite_mpc.guidance import GuidanceLaw, GuidanceParams
 from kite_mpc.local_model import KiteParams
 from kite_mpc.path import make_path, PathParams
-from kite_mpc.plant import make_plant, NOISY_FIDELITIES, PlantFailure, PlantParams
+from kite_mpc.plant import NOISY_FIDELITIES, PlantFailure, PlantParams
+from kite_mpc.plants import make_plant
 
 #: [m] tether of the great-circle scenarios: a 40 s run at 25 m/s stays above the ground
 #: (a great circle reaches the horizon 90 deg = pi r / 2 from its highest point).

@@ -27,6 +27,8 @@ Why JSON lines (``runs.jsonl``) and not CSV or Parquet:
   fixed set of columns and quoting of the nested parts.
 
 The last row of a key wins (a run retried with ``--retry-errors`` supersedes its error).
+Beside the store, OUT holds the campaign's plan (:data:`PLAN_FILE`); what both the campaign
+and its report read from the rows (:func:`best_lookahead`) is here, below them both.
 """
 
 import json
@@ -38,6 +40,8 @@ import numpy as np
 
 #: the store's file name inside the campaign's output folder
 STORE_FILE = 'runs.jsonl'
+#: the campaign description written into OUT (the plan a restart must match)
+PLAN_FILE = 'campaign.json'
 
 
 def clean(value):
@@ -131,3 +135,21 @@ def metric(row, name, group='metrics'):
     """Return the float ``row[group][name]``, NaN where it is missing or None."""
     value = (row.get(group) or {}).get(name)
     return math.nan if value is None else float(value)
+
+
+def best_lookahead(sweep_rows):
+    """
+    Return the best L0 of K_GL from {L0: [store rows over the seeds]}.
+
+    The lowest mean steady-state RMS d among the L0 that capture on every seed (as
+    ``evaluate --l0-sweep``, kite_mpc.evaluation.tuned); the smallest L0 of the sweep
+    when none does.
+    """
+    def score(l0):
+        rows = sweep_rows[l0]
+        d = [(r.get('metrics') or {}).get('steady_rms_d') for r in rows]
+        if not rows or any(r.get('status') != 'ok' for r in rows) or any(
+                x is None or not math.isfinite(x) for x in d):
+            return math.inf
+        return float(np.mean(d))
+    return min(sorted(sweep_rows), key=score)

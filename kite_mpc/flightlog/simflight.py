@@ -15,7 +15,7 @@
 """
 A simulated flight written as a bag, with the timing of the ROS loop (for identification).
 
-The plant (:func:`kite_mpc.plant.make_plant`, any fidelity) is measured every
+The plant (:func:`kite_mpc.plants.make_plant`, any fidelity) is measured every
 1 / ``state_rate`` s (``kite_state`` with its noise, ``kite_state_true``); every
 ``control_period`` the guidance law on the newest measurement gives K_GL, the excitation
 (:mod:`~kite_mpc.flightlog.excitation`) adds its offset, and the command is sent
@@ -32,7 +32,7 @@ from kite_mpc import bag
 from kite_mpc.evaluation.scenarios import cached_path, initial_state
 from kite_mpc.flightlog.excitation import Excitation
 from kite_mpc.guidance import GuidanceLaw
-from kite_mpc.plant import make_plant
+from kite_mpc.plants import make_plant
 
 #: [ns] epoch of the simulated flights' clock (2026-12-18 00:00 UTC)
 EPOCH_NS = 1_797_552_000 * 1_000_000_000

@@ -111,7 +111,7 @@ class PlantNode(Node):
                 'time' if self._sim_time else ''))
 
     def _make_plant(self, values, previous=None):
-        from kite_mpc.plant import make_plant
+        from kite_mpc.plants import make_plant
         try:
             plant = make_plant(params.plant_params(values), params.kite_params(values))
         except params.ParameterError:
