@@ -60,7 +60,7 @@ def base_values(campaign):
 
 def case_values(base, overlay):
     """Return the resolved values of a case; raise CampaignError naming a bad value."""
-    from kite_mpc.nodes.parameters import check_values
+    from kite_mpc.nodes.parameter_checks import check_values
     values = dict(base)
     values.update(overlay)
     try:

@@ -258,7 +258,7 @@ def _doa(value):
 
 
 def _check_value(name, value):
-    from kite_mpc.nodes.parameters import check_value   # ROS-free
+    from kite_mpc.nodes.parameter_checks import check_value   # ROS-free
     try:
         check_value(parameter_spec(name), value)
     except ValueError as err:
