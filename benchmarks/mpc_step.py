@@ -40,6 +40,13 @@ of steps that sent the MPC command, the mean
 objective improvement over the u = 0 rollout (over all steps, a fallback counting 0),
 solver iterations (median), and the fallback reasons.
 
+The step is timed in ``mpc.mode`` ``mpc`` (``--mode``; the shipped ``auto`` hands over to
+K_GL, with no solve, whenever the model monitor trips, and this synthetic loop trips it:
+its rows would time fallbacks instead of solves).  Every row says which mode it timed and
+its MPC share; a row whose share of steps that solved and sent the MPC command is below
+``--min-mpc-share`` makes the run fail (exit 1, the rows named): its times are not those
+of the solve.
+
 Every configuration starts from the shipped parameters: ``config/kite_mpc.yaml``
 (``--params-file``) read through ``kite_mpc.nodes.parameters`` (``mpc.*`` into
 MpcParams, ``kite.*``, ``guidance.lookahead``, ``mpc.sample_period`` and, as the step
@@ -78,6 +85,7 @@ SAMPLE_PERIOD = 0.05        # [s] delta (overwritten from the parameters file in
 PACED = False               # steps delta apart, as the node's timer calls them (--paced)
 KICK_PERIOD = 2.0           # [s] heading kick in the closed loops
 KICK_STD = 0.6              # [rad] std of the kick
+MIN_MPC_SHARE = 0.5         # [-] a row below this share of MPC commands fails the run
 
 
 def random_states(rng, n, lookahead):
@@ -223,7 +231,7 @@ def override(prm, items):
 
 
 def main(argv=None):
-    """Run the benchmark and print the table."""
+    """Run the benchmark and print the table; return 0, 1 (a row of few MPC commands) or 2."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[1],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--quick', action='store_true', help='few steps, N = 20 only')
@@ -254,6 +262,13 @@ def main(argv=None):
                          'mpc.solver, +jit if mpc.jit, +native if mpc.native_handoff)')
     ap.add_argument('--set', action='append', default=[], metavar='FIELD=VALUE',
                     help='override an MpcParams field for every configuration')
+    ap.add_argument('--mode', choices=('mpc', 'auto', 'guidance'), default='mpc',
+                    help="mpc.mode of every configuration (default mpc: every step solves; "
+                         "the file's, e.g. the shipped auto, falls back without a solve "
+                         'while the model monitor has handed over)')
+    ap.add_argument('--min-mpc-share', type=float, default=MIN_MPC_SHARE,
+                    help='fail (exit 1) if a row sent the MPC command on fewer than this '
+                         'share of its steps (default %(default)s)')
     ap.add_argument('--paced', action='store_true',
                     help='start the steps delta apart, as the mpc node\'s timer does (the '
                          'machine idles in between; the replays of --repeats follow at once)')
@@ -278,14 +293,14 @@ def main(argv=None):
     if args.cache_dir is not None:
         defaults = replace(defaults, cache_dir=args.cache_dir)
     default_label = args.default or config_label(defaults)
-    defaults = override(defaults, args.set)
+    defaults = override(replace(defaults, mode=args.mode), args.set)
     names = [s.strip() for s in args.solvers.split(',') if s.strip()]
     if default_label not in names:
         names.insert(0, default_label)
     print(f'# kite_mpc MPC step benchmark: {" ".join(sys.argv[1:]) or "(defaults)"}')
     print(f'# default: {default_label}; L0 = {LOOKAHEAD} m, delta = {SAMPLE_PERIOD} s, '
           f'v in {SPEEDS} m/s, budget {args.budget * 1e3:.0f} ms, cost {defaults.cost}, '
-          f'T = {defaults.horizon} s; load average {os.getloadavg()[0]:.2f} at start; '
+          f'T = {defaults.horizon} s, mode {defaults.mode}; load average {os.getloadavg()[0]:.2f} at start; '
           + ('steps delta apart (--paced)' if PACED else 'steps back to back'))
     print(f"# parameters from {' then '.join([str(PARAMS_FILE)] + args.params_file)}: {kite}")
     print('# MpcParams: ' + ', '.join(f'{f.name}={getattr(defaults, f.name)!r}'
@@ -314,21 +329,29 @@ def main(argv=None):
             print(f'# done N={n_int} {label} (build {build:.1f} s'
                   f'{", compiled" if compiled else ""})', flush=True)
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
-    head = (f'{"solver":<22}{"N":>4} {"scenario":<8}{"steps":>6}{"med ms":>8}{"p90 ms":>8}'
-            f'{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}{"med bst":>8}'
-            f'{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
+    head = (f'{"solver":<22}{"N":>4} {"scenario":<8}{"mode":>5}{"steps":>6}{"med ms":>8}'
+            f'{"p90 ms":>8}{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}'
+            f'{"med bst":>8}{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
     print(head)
     print('-' * len(head))
     for n_int, label, sc, s, build, compiled in rows:
         reasons = ' '.join(f'{k}={v}' for k, v in sorted(s['reasons'].items())) or '-'
         ratio = s['p99'] / ref[(n_int, sc)] if (n_int, sc) in ref else math.nan
-        print(f'{label:<22}{n_int:>4} {sc:<8}{s["n"]:>6}{s["median"]:>8.3f}{s["p90"]:>8.3f}'
-              f'{s["p99"]:>8.3f}{s["max"]:>8.2f}{100 * s["within"]:>8.1f}{ratio:>8.2f}'
-              f'{s["med_best"]:>8.3f}{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}'
-              f'{100 * s["impr"]:>7.1f}'
+        print(f'{label:<22}{n_int:>4} {sc:<8}{defaults.mode:>5}{s["n"]:>6}'
+              f'{s["median"]:>8.3f}{s["p90"]:>8.3f}{s["p99"]:>8.3f}{s["max"]:>8.2f}'
+              f'{100 * s["within"]:>8.1f}{ratio:>8.2f}{s["med_best"]:>8.3f}'
+              f'{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}{100 * s["impr"]:>7.1f}'
               f'{s["iters"]:>6.0f}  {reasons}')
     late = sum(s['reasons'].get(FallbackReason.LATE.value, 0) for *_, s, _, _ in rows)
     print(f'# late steps in total: {late}')
+    low = [f'{label} N={n_int} {sc} ({100 * s["accept"]:.1f} %)'
+           for n_int, label, sc, s, _, _ in rows if not s['accept'] >= args.min_mpc_share]
+    if low:
+        print(f'mpc_step: FAILED: the MPC command went out on fewer than '
+              f'{100 * args.min_mpc_share:.0f} % of the steps of {len(low)} row(s), whose '
+              f'times are mostly fallbacks, not solves: {"; ".join(low)}', file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == '__main__':

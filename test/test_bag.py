@@ -262,6 +262,43 @@ def test_report_of_the_bag_equals_the_report_of_the_csv_of_the_same_run(recorded
     assert (tmp_path / 'run.png').read_bytes()[:4] == b'\x89PNG'
 
 
+#: [rad] how far two answers of the same OCP, each converged to mpc.tolerance from another
+#: warm start, may lie apart (0.0073 rad seen on a loaded machine): 1 deg
+CHAIN_TOLERANCE = math.radians(1.0)
+
+
+def _replay_decisions(path):
+    """Return the replay's decisions in tick order: (law, recorded law, |difference|)."""
+    out = []
+    for m in bag.read_messages(path, ('/replay/mpc_decision',)):
+        v = {kv.key: kv.value for kv in m.message.status[0].values}
+        out.append((v['law'], v['recorded_law'], abs(float(v['difference']))))
+    return out
+
+
+def _replay_verdict(decisions):
+    """
+    Return '' if the replay reproduced the live commands, else why not.
+
+    Up to the first tick where the live law differs (a late tick: no solve, or one
+    harvested later), live and replay share one warm-start chain: the same commands to
+    mpc_decision's 6 digits. After it the chains differ and each answer is the solver's
+    to its tolerance: within CHAIN_TOLERANCE. Ticks of different laws are too few.
+    """
+    same = [(i, diff) for i, (law, rec, diff) in enumerate(decisions) if law == rec]
+    first = next((i for i, (law, rec, _) in enumerate(decisions) if law != rec),
+                 len(decisions))
+    chained = [diff for i, diff in same if i < first]
+    apart = [diff for i, diff in same if i >= first]
+    if len(same) < 0.9 * len(decisions):      # a live 'late' fallback is the MPC offline
+        return f'{len(same)} of {len(decisions)} ticks of the same law'
+    if chained and max(chained) >= 2e-6:
+        return f'one chain ({first} ticks), yet {max(chained):.3g} rad apart'
+    if apart and max(apart) >= CHAIN_TOLERANCE:
+        return f'after tick {first}: {max(apart):.3g} rad apart'
+    return ''
+
+
 @pytest.mark.integration
 def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(
         recorded, tmp_path):
@@ -272,13 +309,11 @@ def test_replay_of_the_controller_bag_with_its_settings_gives_the_live_commands(
     summary = rp.replay(str(recorded / 'run.mcap'), values, str(tmp_path / 'replay.mcap'))
     assert summary['ticks'] == summary['recorded_ticks'] > 100
     assert summary['k_gl_max_difference'] == 0.0          # the same law on the same states
-    laws = [m.message.status[0] for m in bag.read_messages(tmp_path / 'replay.mcap',
-                                                           ('/replay/mpc_decision',))]
-    same = [abs(float(v['difference'])) for v in
-            ({kv.key: kv.value for kv in s.values} for s in laws)
-            if v['law'] == v['recorded_law']]
-    assert len(same) >= 0.9 * len(laws)        # a live 'late' fallback is the MPC offline
-    assert max(same) < 2e-6                    # mpc_decision's 6 digits
+    assert _replay_verdict(_replay_decisions(tmp_path / 'replay.mcap')) == ''
+    # a replay that ignored a recorded setting of the MPC alone (the same K_GL, no new NLP)
+    other = dict(values, **{'mpc.dead_time': 2.0 * values['mpc.dead_time']})
+    rp.replay(str(recorded / 'run.mcap'), other, str(tmp_path / 'other.mcap'))
+    assert _replay_verdict(_replay_decisions(tmp_path / 'other.mcap')) != ''
     assert rp.main([str(recorded / 'run.csv')]) == 2   # a CSV has no kite_state to replay
 
 

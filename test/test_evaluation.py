@@ -201,8 +201,9 @@ def _write_controller_csv(filename, n=200, dt=0.05):
 def test_run_report_summarises_a_controller_csv(tmp_path, capsys):
     csv_file = tmp_path / 'closed_loop.csv'
     _write_controller_csv(csv_file)
-    summary, png = run_report.report(csv_file, tmp_path / 'out',
-                                     m.CaptureParams(d_cap=5.0, eta_cap=0.1, dwell=1.0))
+    from kite_mpc.flightlog import report as flight_report   # a CSV as a flight log
+    summary, png = flight_report.report(csv_file, tmp_path / 'out',
+                                        m.CaptureParams(d_cap=5.0, eta_cap=0.1, dwell=1.0))
     # d = 20 exp(-t) < 5 m from t > ln 4 = 1.386 s: first tick 1.40 s
     assert summary['capture_time_s'] == pytest.approx(1.40)
     assert summary['ticks'] == 200

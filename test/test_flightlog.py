@@ -24,13 +24,14 @@ import pytest
 from kite_mpc import bag
 from kite_mpc.evaluation import metrics as mt
 from kite_mpc.evaluation import run_report
+from kite_mpc.evaluation.run_bag import trajectory_bag
 from kite_mpc.evaluation.scenarios import default_config_file
 from kite_mpc.flightlog import identify as idf
 from kite_mpc.flightlog import replay as rp
 from kite_mpc.flightlog import report as flight_report
 from kite_mpc.flightlog.excitation import Excitation, ExcitationParams
 from kite_mpc.flightlog.log import read_flight
-from kite_mpc.flightlog.simflight import simulate_flight, trajectory_bag
+from kite_mpc.flightlog.simflight import simulate_flight
 from kite_mpc.nodes import parameters as params
 
 

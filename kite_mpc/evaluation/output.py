@@ -80,7 +80,7 @@ def write_outputs(result, setup, out_dir, seed, argv_text, save_runs=False, sett
     files += write_figures(result, setup, out)
     if save_runs:
         (out / 'runs').mkdir(exist_ok=True)
-        from kite_mpc.flightlog.simflight import trajectory_bag   # the run as a bag too
+        from kite_mpc.evaluation.run_bag import trajectory_bag   # the run as a bag too
         for (s, n), tr in result['runs'].items():
             mt.write_csv(tr, out / 'runs' / f'{s}__{n}.csv')
             trajectory_bag(tr, out / 'runs' / f'{s}__{n}.mcap', setup.command_delay)

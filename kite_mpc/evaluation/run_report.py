@@ -109,10 +109,3 @@ def render(trajectory, out_dir, name, capture=CaptureParams(), latency=None):
     print(format_summary(summary, Path(name).name))
     print(f'  figure              {png}')
     return summary, png
-
-
-def report(csv_file, out_dir, capture=CaptureParams()):
-    """Read ``csv_file``, print its summary and write the PNG; return (summary, png path)."""
-    from kite_mpc.flightlog.log import read_tick_csv   # flightlog reads with metrics too
-    flight = read_tick_csv(csv_file)
-    return render(flight.ticks, out_dir, str(csv_file), capture, flight.latency)

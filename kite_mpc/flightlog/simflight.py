@@ -29,13 +29,12 @@ from dataclasses import replace
 import math
 
 from kite_mpc import bag
+from kite_mpc.evaluation.run_bag import EPOCH_NS   # the simulated clock of evaluate's bags too
 from kite_mpc.evaluation.scenarios import cached_path, initial_state
 from kite_mpc.flightlog.excitation import Excitation
 from kite_mpc.guidance import GuidanceLaw
 from kite_mpc.plants import make_plant
 
-#: [ns] epoch of the simulated flights' clock (2026-12-18 00:00 UTC)
-EPOCH_NS = 1_797_552_000 * 1_000_000_000
 #: [s] plant integration step between events
 STEP = 0.005
 
@@ -101,47 +100,3 @@ def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, see
         t += STEP
     writer.close()
     return sent
-
-
-def trajectory_bag(trajectory, path_out, command_delay=0.0):
-    """
-    Write an evaluation run (a metrics.Trajectory) as a bag of the package's topics.
-
-    One message per tick on /kite_state (phi, beta as measured; no rates), /kite_state_true
-    (phi, beta, roll where known), /guidance (d, eta, eta2, region, K_GL, speed),
-    /roll_cmd (received ``command_delay`` s after the state) and /mpc_decision (law,
-    reason, solve and step time, objectives), stamped at the tick time.
-    """
-    from kite_mpc.nodes import messages as names   # the JointState names (imports rclpy)
-    tr = trajectory
-    writer = bag.BagWriter(path_out, metadata={'kite_mpc_run': {
-        k: repr(v) for k, v in tr.meta.items()}})
-    for topic in ('kite_state', 'kite_state_true', 'guidance', 'roll_cmd', 'mpc_decision'):
-        writer.add_topic('/' + topic, bag.TOPICS[topic])
-    nan = math.nan
-    guidance_names = ('d', 'eta', 'eta2', 'region', 'K_GL', 'speed')
-
-    def col(name, k):
-        values = getattr(tr, name)
-        return float(values[k]) if values is not None else nan
-    for k in range(len(tr)):
-        stamp = EPOCH_NS + int(round(float(tr.time[k]) * 1e9))
-        sent = stamp + int(round(command_delay * 1e9))
-        writer.write('/kite_state', bag.joint_state_dict(
-            stamp, names.STATE_NAMES, (col('phi', k), col('beta', k))), stamp)
-        writer.write('/kite_state_true', bag.joint_state_dict(
-            stamp, names.FULL_STATE_NAMES, (col('phi_true', k), col('beta_true', k), nan, nan,
-                                            col('roll', k))), stamp)
-        writer.write('/guidance', bag.joint_state_dict(
-            stamp, guidance_names, [col(a, k) for a in ('d', 'eta', 'eta2', 'region', 'k_gl',
-                                                        'speed')]), stamp)
-        writer.write('/roll_cmd', {'data': col('roll_cmd', k)}, sent, sent)
-        law = str(tr.law[k])
-        writer.write('/mpc_decision', bag.diagnostic_dict(
-            stamp, 'evaluate: decision', 0 if law == 'mpc' else 1, law,
-            {'law': law, 'reason': str(tr.reason[k]) or 'none',
-             'roll_cmd': repr(col('roll_cmd', k)), 'K_GL': repr(col('k_gl', k)),
-             'solve_time': repr(col('solve_time', k)), 'step_time': repr(col('step_time', k)),
-             'objective': repr(col('objective', k)),
-             'baseline_objective': repr(col('baseline_objective', k))}), sent)
-    writer.close()
