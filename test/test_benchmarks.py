@@ -16,6 +16,7 @@
 
 import re
 
+import mpc_step
 import pytest
 import solver_iteration
 import step_phases
@@ -37,3 +38,15 @@ def test_solver_iteration_prints_the_functions_and_the_fit(capsys):
     out = capsys.readouterr().out
     for name in solver_iteration.FUNCTIONS + solver_iteration.TIMERS + ('time_total',):
         assert re.search(rf'^{name}\s+-?\d+\.\d+', out, re.M), name
+
+
+def test_mpc_step_times_solves_and_fails_loudly_on_a_row_of_fallbacks(capsys):
+    args = ['--solvers', 'fatrop+jit+gen+native', '--intervals', '20', '--loops', '1',
+            '--loop-steps', '40', '--states', '20', '--repeats', '1']
+    assert mpc_step.main(args) == 0            # mode mpc: every row times the solve
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()
+            if line.startswith('fatrop+jit+gen+native ')]
+    assert [row[2:4] for row in rows] == [['loop', 'mpc'], ['random', 'mpc']]
+    assert mpc_step.main(args + ['--mode', 'guidance']) == 1   # K_GL every step, no solve
+    err = capsys.readouterr().err
+    assert 'FAILED' in err and 'N=20 loop (0.0 %)' in err and 'N=20 random (0.0 %)' in err
