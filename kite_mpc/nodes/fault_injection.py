@@ -37,6 +37,7 @@ import time
 from dataclasses import replace
 
 from kite_mpc.nodes import parameters as params
+from kite_mpc.ocp_types import OcpSolution
 
 #: environment variable that switches the solver fault injector on (tests only).
 FAULT_INJECTION_ENV = 'KITE_MPC_FAULT_INJECTION'
@@ -88,15 +89,17 @@ class FaultySolver:
         if self.mode == 'hang':
             time.sleep(FAULT_HANG)
             return self.solve(request)
-        sol = self.solve(request)
-        n = len(sol.controls)
         kind = self.calls % 4
         if kind == 2:   # the real answer with a failed status
-            return replace(sol, success=False)
+            return replace(self.solve(request), success=False)
+        # the other answers are garbage at once: no real solve thrown away (on a loaded
+        # machine that CPU was the test's, not the fault handling's)
+        n = len(request.guess_controls)
         controls = ([math.nan] * n if kind == 0 else      # not finite
                     [1e6] * n if kind == 1 else           # far outside U
                     [0.0] * (n + 3))                       # wrongly shaped
-        return replace(sol, controls=controls, success=True, objective=-1e9)
+        return OcpSolution(controls=controls, states=request.guess_states, success=True,
+                           status='injected garbage', iterations=0, objective=-1e9)
 
 
 #: environment variable of the tick fault (tests only): skip:K or delay:K:S
