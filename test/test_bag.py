@@ -176,13 +176,26 @@ _WRITER = textwrap.dedent('''
 ''')
 
 
+def _wait_for_readable(path, wanted, count, timeout=60.0):
+    """Wait until more than ``count`` messages of the bag being written are ``wanted``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            if sum(map(wanted, bag.read_messages(path, result=bag.ReadResult()))) > count:
+                return
+        except bag.BagError:       # not there yet, or not even its magic written
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f'{path}: not {count} readable messages within {timeout} s')
+
+
 def test_sigkill_of_a_writer_leaves_a_bag_missing_at_most_the_last_second(tmp_path):
     path = tmp_path / 'killed.mcap'
     proc = subprocess.Popen([sys.executable, '-c', _WRITER, str(path)], stdout=subprocess.PIPE,
                             env=dict(os.environ))
     try:
         assert proc.stdout.readline().strip() == b'ready'
-        time.sleep(3.0)
+        _wait_for_readable(path, lambda m: True, 100)   # not a fixed wait: as the writer goes
         killed_ns = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
@@ -351,7 +364,8 @@ def test_sigkill_of_the_controller_leaves_a_readable_bag(tmp_path):
         deadline = time.monotonic() + 40.0
         while 'active: commanding' not in p.output() and time.monotonic() < deadline:
             time.sleep(0.2)
-        time.sleep(4.0)
+        _wait_for_readable(tmp_path / 'killed.mcap',
+                           lambda m: m.topic.endswith('/mpc_decision'), 40)
         killed_ns = time.time_ns()
         p.proc.send_signal(signal.SIGKILL)
         p.proc.wait(timeout=10)
