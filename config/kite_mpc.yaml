@@ -134,6 +134,21 @@
       monitor_clear: 0.5            # [-] model monitor: return below this x monitor_bound
       monitor_ratio: 1.5            # [-] model monitor: trip above this x its error for K_GL
       monitor_hold: 20.0            # [s] model monitor: handed over at least this long
+    learning:                       # the lap-indexed residual learner (docs/learning.md)
+      enabled: false                # [-] learn r(s / L) and v(s / L), compose them into the MPC
+      basis: hat                    # [-] hat | fourier (periodic in s / L)
+      size: 40                      # [-] basis functions (hat: path segments)
+      window: 0.5                   # [s] one equation per tick over this long
+      memory: 90.0                  # [s] forgetting time constant
+      ridge: 0.5                    # [-] eps of (R + eps I)
+      min_samples: 5.0              # [-] information per segment before it acts
+      max_fraction: 0.5             # [-] correction clipped to this x abar
+      gate: 4.0                     # [-] refuse innovations beyond this x their RMS
+      eta2_max: 0.6                 # [rad] learn only while |eta2| is below this
+      min_speed: 3.0                # [m/s] learn only above this speed
+      speed: true                   # [-] the learned speed along the horizon
+      file: ''                      # [-] profile loaded at start, saved ('' = none)
+      save_period: 60.0             # [s] save this often (0: at shutdown only)
     record_file: ''                 # [-] per-tick CSV written by the mpc node ('' = off)
     autostart: true                 # [-] mpc node: configure + activate itself (simulation)
     input:

@@ -68,6 +68,7 @@ from kite_mpc.monitor import ModelMonitor
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.ocp import COSTS, KiteOcp, OcpRequest, OFFSET_INDEX, SOLVERS
 from kite_mpc.prediction_model import PredictionModel
+from kite_mpc.residual import make_learner
 from kite_mpc.speed_profile import SPEED_MODELS
 
 
@@ -173,6 +174,7 @@ class MpcParams:
     #                                    model's error for K_GL's own commands (once known)
     monitor_hold: float = 20.0         # [s] at least this long handed over (x4 for a trip
     #                                    that follows a return closely)
+    learning: object = None            # [-] residual.LearningParams (learning.*; None: off)
 
     def __post_init__(self):
         checks = [
@@ -287,6 +289,8 @@ class MpcController:
         #: the model-mismatch monitor (kite_mpc.monitor): its logger may be replaced
         self.monitor = ModelMonitor(params, self.lookahead, self.sample_period, self.ocp.step)
         self.monitor.mode = params.mode
+        #: the lap-indexed residual learner (kite_mpc.residual; None: learning off)
+        self.learner = make_learner(params, self.sample_period, self.lookahead)
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
@@ -341,6 +345,9 @@ class MpcController:
         """Take over the live fields and the monitor's verdict and counts of ``other``."""
         self.retune(other.params)
         self.monitor.take_over(other.monitor)
+        if self.learner is not None and other.learner is not None \
+                and self.learner.params == other.learner.params:
+            self.learner = other.learner     # what was learned survives a rebuild
 
     @property
     def handoff(self):

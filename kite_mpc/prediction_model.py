@@ -45,7 +45,11 @@ the state and the right-hand side instead of into ``if``s of the step:
   ``chi = chi_path - eta2`` along the horizon from the path's heading and elevation
   where the kite will be (:func:`gravity_profile`).  The bias is the estimator's
   (``estimator.bias_noise``), the same for the whole horizon: a steady side force the
-  model does not explain (offset-free MPC, Pannocchia and Rawlings 2003).
+  model does not explain (offset-free MPC, Pannocchia and Rawlings 2003);
+* ``learned`` (``learning.enabled``, :mod:`kite_mpc.residual`): the residual r(s / L)
+  learned lap after lap at the path position each shooting interval reaches, a side
+  force across the path added to gravity's g_sin (so a_dist += r cos(eta2)), and the
+  learned speed v(s / L) as the speed along the horizon (:func:`horizon_inputs`).
 
 Pure maths (numpy, CasADi expressions through :mod:`kite_mpc.local_model`), no ROS.
 """
@@ -72,6 +76,7 @@ class PredictionModel:
     disturbance: bool = False      # [-] a lateral acceleration bias (offset-free input)
     command_period: float = 0.0    # [s] the first command goes out this long after the last
     #                                sent (the sample period; 0: an interval)
+    learned: bool = False          # [-] the learned residual profile in a_dist (residual.py)
 
     @classmethod
     def from_params(cls, params, kite=None, sample_period=0.0):
@@ -86,7 +91,8 @@ class PredictionModel:
                    dead_time=float(getattr(params, 'dead_time', 0.0)),
                    gravity=float(getattr(params, 'gravity', 0.0)),
                    disturbance=bool(getattr(params, 'disturbance', False)),
-                   command_period=float(sample_period))
+                   command_period=float(sample_period),
+                   learned=bool(getattr(getattr(params, 'learning', None), 'enabled', False)))
 
     # -- states ------------------------------------------------------------------------
 
@@ -107,8 +113,8 @@ class PredictionModel:
 
     @property
     def has_disturbance(self):
-        """Return True if the NLP parameters carry a_dist (gravity profile and bias)."""
-        return self.gravity > 0.0 or self.disturbance
+        """Return True if the NLP parameters carry a_dist (gravity, bias, learned residual)."""
+        return self.gravity > 0.0 or self.disturbance or self.learned
 
     def disturbance_parameters(self, intervals):
         """Return how many NLP parameters a_dist takes: 1 bias + N g_sin + N g_cos (or 0)."""
@@ -181,6 +187,19 @@ class PredictionModel:
         return psi
 
 
+def positions_ahead(length, s_q, speeds, step, start=0.0):
+    """
+    Return the arc lengths [m] of the midpoints of the N = len(``speeds``) intervals.
+
+    The kite is taken along a path of ``length`` [m] from Q (arc length ``s_q`` [m]) at
+    ``speeds`` [m/s] (each interval's) over intervals of ``step`` [s] after ``start`` [s]
+    (the dead time, at the first interval's speed).
+    """
+    speeds = np.asarray(speeds, dtype=float)
+    flown = np.cumsum(speeds * step) - 0.5 * speeds * step + speeds[0] * start
+    return np.mod(s_q + flown, length)
+
+
 def gravity_profile(path, s_q, speeds, step, gravity, start=0.0):
     """
     Return (g_sin, g_cos) [m/s^2], (N,) each: g cos(beta) sin / cos(chi) ahead on the path.
@@ -191,9 +210,7 @@ def gravity_profile(path, s_q, speeds, step, gravity, start=0.0):
     elevation and heading there (the kite flies them up to its cross-track offset and
     eta2, which the model adds).
     """
-    speeds = np.asarray(speeds, dtype=float)
-    flown = np.cumsum(speeds * step) - 0.5 * speeds * step + speeds[0] * start
-    s = np.mod(s_q + flown, path.length)
+    s = positions_ahead(path.length, s_q, speeds, step, start)
     _, beta = path.point(s)
     chi = path.heading(s)
     scale = gravity * np.cos(beta)
@@ -202,15 +219,52 @@ def gravity_profile(path, s_q, speeds, step, gravity, start=0.0):
 
 def gravity_for_controller(controller, path, s_q, speed, speed_ahead=None):
     """
-    Return the (g_sin, g_cos) profile of ``controller``'s horizon, or None (gravity off).
+    Return the (g_sin, g_cos) profile of ``controller``'s horizon, or None (no a_dist profile).
 
-    None unless its model has gravity and the path and Q (``s_q`` [m]) are known;
-    ``speed`` [m/s] measured, ``speed_ahead`` [m/s] each interval's (None: held).
+    Gravity's (``mpc.gravity``) plus the learned residual r(s) in g_sin (``learned``,
+    once the learner is active: :mod:`kite_mpc.residual`), at the path position each
+    interval reaches; None unless one of them is on and the path and Q (``s_q`` [m]) are
+    known.  ``speed`` [m/s] measured, ``speed_ahead`` [m/s] each interval's (None: held).
     """
     model = controller.model
-    if not model.gravity > 0.0 or path is None or not math.isfinite(s_q):
+    learner = getattr(controller, 'learner', None)
+    learning = model.learned and learner is not None and learner.active
+    if not (model.gravity > 0.0 or learning) or path is None or not math.isfinite(s_q):
         return None
     n = controller.intervals
     speeds = np.full(n, float(speed)) if speed_ahead is None else speed_ahead
-    return gravity_profile(path, s_q, speeds, controller.ocp.step, model.gravity,
-                           model.dead_time)
+    step = controller.ocp.step
+    if model.gravity > 0.0:
+        g_sin, g_cos = gravity_profile(path, s_q, speeds, step, model.gravity,
+                                       model.dead_time)
+    else:
+        g_sin, g_cos = np.zeros(n), np.zeros(n)
+    if learning:
+        kite = controller.kite
+        abar = kite.lift_force(float(speed)) * math.sin(kite.psi_max) / kite.mass
+        s = positions_ahead(path.length, s_q, speeds, step, model.dead_time)
+        g_sin = g_sin + learner.residual_at(s, abar if math.isfinite(abar) else 0.0)
+    return g_sin, g_cos
+
+
+def learned_speeds(controller, path, s_q, speed, speed_ahead=None):
+    """
+    Return the speeds [m/s] of the horizon's intervals from the learned speed profile.
+
+    The measured ``speed`` [m/s] times the learned v(s_k) / v(s_Q) (clipped to [0.5, 2]),
+    two passes (the positions depend on the speeds); ``speed_ahead`` (the speed model's,
+    or None: held) when learning is off or not yet active.
+    """
+    learner = getattr(controller, 'learner', None)
+    if not (controller.model.learned and learner is not None and learner.active
+            and learner.params.speed and path is not None and math.isfinite(s_q)):
+        return speed_ahead
+    n, step = controller.intervals, controller.ocp.step
+    here = float(learner.speed_at(s_q)[0])
+    if not here > 0.0:
+        return speed_ahead
+    speeds = np.full(n, float(speed)) if speed_ahead is None else np.asarray(speed_ahead)
+    for _ in range(2):
+        s = positions_ahead(path.length, s_q, speeds, step, controller.model.dead_time)
+        speeds = float(speed) * np.clip(learner.speed_at(s) / here, 0.5, 2.0)
+    return speeds

@@ -43,7 +43,7 @@ import time as _time
 
 import numpy as np
 
-from kite_mpc import prediction_model, speed_profile
+from kite_mpc import prediction_model, residual, speed_profile
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.path import local_basis, to_cartesian
 
@@ -188,8 +188,12 @@ class MpcAdapter:
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget)
         else:
             a_s = float(obs.a_s)
-            ahead = speed_profile.for_controller(self._mpc, obs.path, obs.s_q, obs.speed)
             bias = float(obs.accel_bias)
+            residual.observe_controller(self._mpc, obs.path, obs.s_q, obs.d, obs.eta2,
+                                        obs.speed, obs.lift, obs.curvature, bias)
+            ahead = prediction_model.learned_speeds(
+                self._mpc, obs.path, obs.s_q, obs.speed,
+                speed_profile.for_controller(self._mpc, obs.path, obs.s_q, obs.speed))
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget,
                                curvature=self._curvature(obs),
                                guidance_accel=a_s if math.isfinite(a_s) else None,

@@ -437,6 +437,35 @@ SPECS: Tuple[Spec, ...] = (
          change=START),
     Spec('excitation.f_end', float, 'Hz', 'excite, chirp: last frequency', 0.001, 50.0,
          change=START),
+    # -- the lap-indexed residual learner (LearningParams; kite_mpc.residual) ---------
+    Spec('learning.enabled', bool, '-', 'learn the lateral-acceleration residual and the speed '
+         'as functions of the position on the path (lap after lap) and compose them into the '
+         "MPC's prediction model (docs/learning.md)"),
+    Spec('learning.basis', str, '-', 'periodic basis in s / L: hat (piecewise linear on '
+         'learning.size nodes) or fourier (learning.size = 2 harmonics + 1)',
+         choices=('hat', 'fourier')),
+    Spec('learning.size', int, '-', 'basis functions M (hat: path segments)', 4, 400),
+    Spec('learning.window', float, 's', 'one least-squares equation per tick over the heading '
+         'change of the last this long', 0.01, 10.0),
+    Spec('learning.memory', float, 's', 'forgetting time constant of the least squares',
+         1.0, 1e6),
+    Spec('learning.ridge', float, '-', 'regularisation eps of (R + eps I): an uncovered '
+         'weight decays to 0', 1e-6, 1e6),
+    Spec('learning.min_samples', float, '-', 'coverage: information per segment before the '
+         'correction acts (all segments needed)', 0.0, 1e6),
+    Spec('learning.max_fraction', float, '-', 'the correction is clipped to this x abar (what '
+         'the lift can do)', 0.0, 2.0),
+    Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '
+         'RMS (outliers)', 0.1, 100.0),
+    Spec('learning.eta2_max', float, 'rad', 'learn only while |eta2| is below this (tracking)',
+         0.01, math.pi),
+    Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0),
+    Spec('learning.speed', bool, '-', 'the learned speed profile is the speed along the '
+         'horizon (else mpc.speed_model)'),
+    Spec('learning.file', str, '-', "learned profile loaded at start and saved on reset, "
+         "shutdown and every learning.save_period ('' = none)", change=START),
+    Spec('learning.save_period', float, 's', 'save the learned profile this often (0: only at '
+         'shutdown)', 0.0, 1e6, change=LIVE),
     Spec('excitation.max_distance', float, 'm', 'excite: no offset while |d| is above this '
          '(the law alone brings the kite back)', 0.1, 1000.0, change=START),
     Spec('excitation.min_elevation', float, 'rad', 'excite: no offset while the kite is '
@@ -457,7 +486,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.'
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart',
-                   'manual.', 'envelope.')
+                   'manual.', 'envelope.', 'learning.')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor', 'bag_file')
 EXCITE_NODE = KITE + ('mpc.sample_period', 'mpc.state_timeout', 'excitation.')
 

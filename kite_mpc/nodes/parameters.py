@@ -29,7 +29,7 @@ docs/parameter-files.md): the evaluation and the benchmarks through
 logs a WARN for such a name (:func:`warn_unknown_overrides`, called by :func:`declare`).
 """
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 import difflib
 import math
 import os
@@ -408,7 +408,9 @@ NOT_PARAMETERS = {
     'PathParams': {},
     'GuidanceParams': {},
     'MpcParams': {'switch_interval': 'process-wide GIL switch interval: every kite_mpc '
-                                     'process sets it (runtime.SWITCH_INTERVAL)'},
+                                     'process sets it (runtime.SWITCH_INTERVAL)',
+                  'learning': 'the learning.* group (LearningParams)'},
+    'LearningParams': {},
     'KiteParams': {},
     'EstimatorParams': {},
 }
@@ -427,6 +429,7 @@ CORE = {
     'EstimatorParams': ('kite_mpc.estimator', 'estimator.'),
     'PlantParams': ('kite_mpc.plant', 'plant.'),
     'MpcParams': ('kite_mpc.mpc', 'mpc.'),
+    'LearningParams': ('kite_mpc.residual', 'learning.'),
 }
 
 
@@ -495,8 +498,9 @@ def plant_params(values):
 
 
 def mpc_params(values):
-    """Return the core MpcParams from the mpc.* parameters and guidance.saturation."""
-    return _build_core('MpcParams', values)
+    """Return the core MpcParams from mpc.*, guidance.saturation and learning.*."""
+    return replace(_build_core('MpcParams', values),
+                   learning=_build_core('LearningParams', values))
 
 
 def manual_params(values):
