@@ -141,7 +141,7 @@
       window: 0.5                   # [s] one equation per tick over this long
       memory: 90.0                  # [s] forgetting time constant
       ridge: 0.5                    # [-] eps of (R + eps I)
-      min_samples: 5.0              # [-] information per segment before it acts
+      min_samples: 10.0             # [-] samples per segment before it acts
       max_fraction: 0.5             # [-] correction clipped to this x abar
       gate: 4.0                     # [-] refuse innovations beyond this x their RMS
       eta2_max: 0.6                 # [rad] learn only while |eta2| is below this

@@ -68,7 +68,7 @@ class LearningParams:
     window: float = 0.5            # [s] W: one equation per tick over the last W seconds
     memory: float = 90.0           # [s] forgetting time constant of the least squares
     ridge: float = 0.5             # [-] eps of (R + eps I): pulls uncovered weights to 0
-    min_samples: float = 5.0       # [-] coverage: information per segment before it acts
+    min_samples: float = 10.0      # [-] coverage: samples per segment before it acts
     max_fraction: float = 0.5      # [-] |r| <= this x abar (what the lift can do)
     gate: float = 4.0              # [-] refuse an innovation beyond gate x its RMS
     eta2_max: float = 0.6          # [rad] learn only while |eta2| is below this
@@ -186,6 +186,7 @@ class ResidualLearner:
         self.path_length = float(path_length)
         self.accel = _Channel(p.size, p.ridge)
         self.speed = _Channel(p.size, p.ridge)
+        self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
         self.accepted = 0
         self.restart()
@@ -260,6 +261,7 @@ class ResidualLearner:
                 self.refused += 1
                 return 'outlier'
         self.accel.add(reg, y, forget)
+        self.counts = forget * self.counts + basis('hat', p.size, sigma)[0]
         self.speed.add(self._ticks[-1][4], float(self._ticks[-1][3]), forget)
         self.accepted += 1
         return 'ok'
@@ -267,8 +269,8 @@ class ResidualLearner:
     # -- what the model uses -----------------------------------------------------------
 
     def coverage(self):
-        """Return (M,) the information per basis function (hat: per segment)."""
-        return np.diag(self.accel.R).copy()
+        """Return (M,) the forgetting count of the samples per path segment (of M)."""
+        return self.counts.copy()
 
     @property
     def coverage_fraction(self):
@@ -319,7 +321,8 @@ class ResidualLearner:
         p = self.params
         data = dict(format=FORMAT, basis=p.basis, size=p.size, ridge=p.ridge,
                     path_length=self.path_length, accepted=self.accepted,
-                    accel=self.accel.state(), speed=self.speed.state())
+                    counts=self.counts.tolist(), accel=self.accel.state(),
+                    speed=self.speed.state())
         with open(filename, 'w', encoding='utf-8') as f:
             json.dump(data, f)
 
@@ -335,6 +338,10 @@ class ResidualLearner:
         self.accel.load(data['accel'])
         self.speed.load(data['speed'])
         self.accepted = int(data['accepted'])
+        counts = np.asarray(data['counts'], dtype=float)
+        if counts.shape != (p.size,) or not np.all(np.isfinite(counts)):
+            raise ValueError(f'{filename}: its coverage does not match the basis')
+        self.counts = counts
 
 
 def make_learner(params, sample_period, lookahead):

@@ -451,8 +451,8 @@ SPECS: Tuple[Spec, ...] = (
          1.0, 1e6),
     Spec('learning.ridge', float, '-', 'regularisation eps of (R + eps I): an uncovered '
          'weight decays to 0', 1e-6, 1e6),
-    Spec('learning.min_samples', float, '-', 'coverage: information per segment before the '
-         'correction acts (all segments needed)', 0.0, 1e6),
+    Spec('learning.min_samples', float, '-', 'coverage: samples (ticks, forgetting) per path '
+         'segment before the correction acts (all segments needed)', 0.0, 1e6),
     Spec('learning.max_fraction', float, '-', 'the correction is clipped to this x abar (what '
          'the lift can do)', 0.0, 2.0),
     Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '

@@ -1,0 +1,168 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The lap-indexed residual learner (issue 31, kite_mpc/residual.py)."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from kite_mpc import local_model as lm
+from kite_mpc.evaluation import scenarios as sc
+from kite_mpc.residual import basis, LearningParams, ResidualLearner
+
+DT, V, LENGTH, L0 = 0.05, 20.0, 200.0, 20.0
+ABAR = 40.0                                  # [m/s^2] the lift's bound in the synthetic runs
+
+
+def true_residual(s):
+    """Return the synthetic plant's residual [m/s^2] (what the model lacks), periodic."""
+    sigma = np.asarray(s) / LENGTH
+    return 8.0 * np.sin(2 * np.pi * sigma) + 4.0 * np.cos(4 * np.pi * sigma + 0.5)
+
+
+def fly_synthetic(learner, seconds, noise=0.0, seed=0, length=LENGTH):
+    """Feed ``learner`` a kinematic kite turning with the residual; a = K_GL-like feedback."""
+    rng = np.random.default_rng(seed)
+    s, d, eta2 = 0.0, 0.5, 0.05
+    for k in range(int(seconds / DT)):
+        a = 0.8 * V * eta2 + 0.3 * V * V / L0 * d / L0      # a stabilising turn command
+        learner.observe(k, s, d, eta2 + noise * rng.standard_normal(), V, a / V, 0.0,
+                        ABAR, length)
+        for _ in range(5):                                  # the plant (Euler, 10 ms)
+            r = float(true_residual(s))
+            d += DT / 5 * V * math.sin(eta2)
+            eta2 -= DT / 5 * (a + r * math.cos(eta2)) / V
+            s = (s + DT / 5 * V * math.cos(eta2)) % length
+    return s
+
+
+def test_basis_is_periodic_and_a_partition():
+    for kind, size in (('hat', 12), ('fourier', 9)):
+        a, b = basis(kind, size, [0.1, 0.999999]), basis(kind, size, [1.1, -1e-6])
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    np.testing.assert_allclose(basis('hat', 12, np.linspace(0, 1, 50)).sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize('kind,size', [('hat', 40), ('fourier', 11)])
+def test_recovers_a_known_periodic_residual(kind, size):
+    """Eight laps with eta2 noise of 5 mrad: the profile within 10 % RMS of the truth."""
+    learner = ResidualLearner(LearningParams(enabled=True, basis=kind, size=size), DT, L0)
+    assert not learner.active
+    fly_synthetic(learner, 80.0, noise=0.005)
+    assert learner.active and learner.refused == 0
+    s = np.linspace(0.0, LENGTH, 400, endpoint=False)
+    error = learner.residual_at(s, ABAR) - true_residual(s)
+    truth = np.sqrt(np.mean(true_residual(s) ** 2))
+    assert np.sqrt(np.mean(error ** 2)) < 0.10 * truth
+    info = learner.summary()
+    assert info['residual_rms_after'] < 0.5 * info['residual_rms_before']
+    assert info['correction_rms'] == pytest.approx(truth, rel=0.15)
+
+
+def test_refuses_bad_data_and_bounds_the_correction():
+    learner = ResidualLearner(LearningParams(enabled=True, max_fraction=0.1), DT, L0)
+    fly_synthetic(learner, 40.0)
+    theta = learner.accel.theta.copy()
+    assert learner.observe(10 ** 6, 0.0, 0.0, math.nan, V, 0.0, 0.0, ABAR, LENGTH) == \
+        'non_finite'
+    assert learner.observe(10 ** 6, 0.0, 0.0, 2.0, V, 0.0, 0.0, ABAR, LENGTH) == 'not_tracking'
+    # a heading jump the learned model does not explain (a glitch): refused
+    verdicts = [learner.observe(10 ** 6 + k, 1.0 + V * DT * k, 0.0, 0.5 if k > 5 else 0.0,
+                                V, 0.0, 0.0, ABAR, LENGTH) for k in range(12)]
+    assert 'outlier' in verdicts
+    assert learner.observe(10 ** 6 + 40, 0.0, 0.0, 0.0, V, 0.0, 0.0, ABAR, LENGTH) == \
+        'discontinuity'
+    assert learner.refused >= 2
+    np.testing.assert_allclose(learner.accel.theta, theta, atol=0.5)   # barely moved
+    r = learner.residual_at(np.linspace(0, LENGTH, 100), ABAR)
+    assert np.max(np.abs(r)) <= 0.1 * ABAR + 1e-12
+
+
+def test_drops_on_a_path_change_and_reset():
+    learner = ResidualLearner(LearningParams(enabled=True), DT, L0)
+    fly_synthetic(learner, 40.0)
+    assert learner.active
+    learner.observe(0, 0.0, 0.0, 0.0, V, 0.0, 0.0, ABAR, 1.5 * LENGTH)   # another path
+    assert not learner.active and learner.accepted == 0
+    assert np.all(learner.residual_at([0.0, 50.0], ABAR) == 0.0)
+    fly_synthetic(learner, 40.0)
+    learner.reset()
+    assert not learner.active and learner.accepted == 0
+
+
+def test_saved_profile_round_trips(tmp_path):
+    params = LearningParams(enabled=True)
+    learner = ResidualLearner(params, DT, L0)
+    fly_synthetic(learner, 40.0)
+    learner.save(tmp_path / 'profile.json')
+    again = ResidualLearner(params, DT, L0)
+    again.load(tmp_path / 'profile.json')
+    s = np.linspace(0.0, LENGTH, 57)
+    np.testing.assert_array_equal(again.residual_at(s, ABAR), learner.residual_at(s, ABAR))
+    np.testing.assert_array_equal(again.speed_at(s), learner.speed_at(s))
+    assert again.active and again.path_length == LENGTH
+    with pytest.raises(ValueError):
+        ResidualLearner(replace(params, size=12), DT, L0).load(tmp_path / 'profile.json')
+
+
+class _Path:
+    """A closed straight path of the synthetic runs: only its length matters (no gravity)."""
+
+    length = LENGTH
+
+
+def _closed_loop(learning, seconds=45.0):
+    """
+    Fly the MPC (shipped config, learning on/off) on the local model with the residual.
+
+    The plant: d' = v sin(eta2), eta2' = -(a + r(s) cos(eta2)) / v on a straight closed
+    path, a the roll command acting after the model's dead time; return RMS d of the
+    last 15 s and the learner's summary.
+    """
+    from kite_mpc.mpc import MpcController
+    setup = sc.load_setup()
+    kite = setup.kite
+    params = replace(setup.mpc, mode='mpc', learning=replace(setup.mpc.learning,
+                                                             enabled=learning))
+    lift = kite.lift_force(V)
+    delay = int(round(params.dead_time / DT))
+    with MpcController(params, kite, L0, DT) as mpc:
+        s, d, eta2, queue, ds = 0.0, 3.0, 0.1, [0.0] * delay, []
+        from kite_mpc.prediction_model import gravity_for_controller
+        from kite_mpc.residual import observe_controller
+        for k in range(int(seconds / DT)):
+            observe_controller(mpc, _Path, s, d, eta2, V, lift, 0.0)
+            result = mpc.step(d, eta2, V, lift, None,
+                              gravity=gravity_for_controller(mpc, _Path, s, V))
+            queue.append(result.roll)
+            a = float(lm.accel_from_roll(queue.pop(0), lift, kite.mass, kite.psi_max))
+            for _ in range(5):
+                d += DT / 5 * V * math.sin(eta2)
+                eta2 -= DT / 5 * (a + float(true_residual(s)) * math.cos(eta2)) / V
+                s = (s + DT / 5 * V * math.cos(eta2)) % LENGTH
+            ds.append(d)
+        summary = mpc.learner.summary() if mpc.learner is not None else None
+    tail = np.asarray(ds[-int(15.0 / DT):])
+    return float(np.sqrt(np.mean(tail ** 2))), summary
+
+
+def test_closed_loop_tracks_better_with_the_learned_residual():
+    """The same MPC and plant: the learned term must be used, and halve the error."""
+    nominal, none = _closed_loop(False)
+    learned, summary = _closed_loop(True)
+    assert none is None and summary['active'] and summary['correction_rms'] > 3.0
+    assert learned < 0.5 * nominal, (learned, nominal)
