@@ -44,6 +44,15 @@ Trip and return, with hysteresis (measurements: docs/monitor.md):
   smooth K_GL well but not the MPC's sharper commands (a dead time) would otherwise make
   the controller switch back and forth.
 
+Like with like (issue 31): the tracking of both laws is kept too, the RMS of d / L0 over
+the last ``monitor_tracking_window`` seconds each flew (``tracking_mpc``,
+``tracking_kgl``; K_GL's is the last full window of its flight, kept across trips).  Once
+K_GL's is known, a prediction error (bound or ratio) trips only while the MPC's
+tracking over at least ``RATIO_MIN_SHARE`` of that window is no better than K_GL's: a
+model that is off but lets the MPC track better than the law is not taken away; and the
+MPC's tracking above ``monitor_tracking`` x K_GL's over a full tracking window (about a
+lap) trips by itself (0: off), the promise that switching is never much worse than not.
+
 What the controller does with a trip is its ``mpc.mode``'s business (:mod:`kite_mpc.mpc`):
 'auto' sends K_GL (reason ``model_mismatch``), 'mpc' only reports it; in 'guidance' the
 MPC's commands never go out, so there is nothing to trip on (K_GL's reference is kept).
@@ -159,6 +168,13 @@ class ModelMonitor:
         self.clear = float(params.monitor_clear)
         self.ratio = float(params.monitor_ratio)
         self.hold = float(params.monitor_hold)
+        self.tracking = float(getattr(params, 'monitor_tracking', 0.0))
+        tracking = max(1, int(round(getattr(params, 'monitor_tracking_window', 20.0) / delta)))
+        if getattr(self, '_track_size', None) != tracking:
+            self._track_size = tracking
+            self._track_mpc = _Window(tracking)   # (d / L0)^2 while the MPC's commands fly
+            self._track_kgl = _Window(tracking)   # ... while K_GL's fly
+            self._kgl_record = math.nan           # RMS of K_GL's last full window
         # a lead beyond the horizon is the horizon (the prediction ends there)
         lead = max(1, int(math.floor(min(params.monitor_lead, params.horizon) / delta + 1e-9)))
         window = max(1, int(round(params.monitor_window / delta)))
@@ -181,6 +197,9 @@ class ModelMonitor:
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()
+        self._track_mpc.clear()
+        self._track_kgl.clear()
+        self._kgl_record = math.nan
         self.forget()
 
     def take_over(self, other):
@@ -189,6 +208,9 @@ class ModelMonitor:
         self._streak, self._since, self._k = other._streak, other._since, other._k
         if other._window == self._window:
             self._mpc, self._kgl = other._mpc, other._kgl
+        if other._track_size == self._track_size:
+            self._track_mpc, self._track_kgl = other._track_mpc, other._track_kgl
+            self._kgl_record = other._kgl_record
 
     # -- the statistic ---------------------------------------------------------------------
     @property
@@ -202,6 +224,20 @@ class ModelMonitor:
         return self._kgl.rms()
 
     @property
+    def tracking_mpc(self):
+        """Return the RMS d / L0 [-] of the MPC's flight over the tracking window (nan: short)."""
+        return self._track_mpc.rms(RATIO_MIN_SHARE * self._track_size)
+
+    @property
+    def tracking_kgl(self):
+        """Return the RMS d / L0 [-] of K_GL's last full tracking window (nan: none yet)."""
+        return self._kgl_record
+
+    def _tracks_better(self):
+        """Return True if the MPC tracks better than K_GL did (both known)."""
+        return self.tracking_mpc < self._kgl_record
+
+    @property
     def current_hold(self):
         """Return the hold [s] in force for the present (or next) trip."""
         return self.hold * BACKOFF ** self._streak
@@ -211,7 +247,9 @@ class ModelMonitor:
         return {'monitor_state': 'tripped' if self.tripped else 'ok',
                 'monitor_mismatch': self.mismatch, 'monitor_reference': self.reference,
                 'monitor_bound': self.bound, 'monitor_trips': self.trips,
-                'monitor_returns': self.returns, 'monitor_hold': self.current_hold}
+                'monitor_returns': self.returns, 'monitor_hold': self.current_hold,
+                'monitor_tracking_mpc': self.tracking_mpc,
+                'monitor_tracking_kgl': self.tracking_kgl}
 
     def observe(self, d, eta2, speed, predicted, law):
         """
@@ -233,6 +271,10 @@ class ModelMonitor:
             self._last = x if all(map(math.isfinite, x)) else None
             return self.tripped
         self._last = x
+        track = self._track_mpc if law == 'mpc' else self._track_kgl
+        track.add((x[0] / self.lookahead) ** 2)
+        if law != 'mpc' and len(self._track_kgl) >= self._track_size:
+            self._kgl_record = self._track_kgl.rms()
         pending = self._pending
         while pending and pending[0][0] <= k:
             due, made, by, dp, ep = pending.popleft()
@@ -258,7 +300,13 @@ class ModelMonitor:
         if not self.tripped:
             m, ref = self.mismatch, self.reference
             early = self._mpc.rms(RATIO_MIN_SHARE * self._window)
-            if m > self.bound:
+            worse = self._track_mpc.rms()
+            if self.tracking > 0.0 and worse > self.tracking * self._kgl_record:
+                why = (f'tracking RMS d / L0 {worse:.3f} > mpc.monitor_tracking '
+                       f'{self.tracking:g} x K_GL\'s {self._kgl_record:.3f}')
+            elif self._tracks_better():
+                return          # a model that is off, but the MPC flies better: keep it
+            elif m > self.bound:
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
             elif early > self.ratio * ref:
                 why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
@@ -279,11 +327,14 @@ class ModelMonitor:
                 f'{self.current_hold:g} s (trip {self.trips})')
             self._mpc.clear()       # judged afresh after a return
             self._kgl.clear()       # the return is judged on K_GL's flight from now on
+            self._track_mpc.clear()
+            self._track_kgl.clear()
             self._pending.clear()   # (the MPC's predictions still waiting included)
         elif held >= self.current_hold and self.reference < self.clear * self.bound:
             self.tripped, self._since = False, k
             self.returns += 1
             self._mpc.clear()       # the MPC is judged on its flight from now on only
+            self._track_mpc.clear()
             self.logger.info(
                 f'model mismatch cleared (RMS error {self.reference:.3f} of the model\'s '
                 f'prediction of K_GL < {self.clear:g} x mpc.monitor_bound {self.bound:g}) '

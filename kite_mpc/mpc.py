@@ -102,7 +102,7 @@ ITERATION_MODES = ('converged', 'rti')
 MODES = ('guidance', 'mpc', 'auto')
 #: MpcParams fields a running controller takes without a rebuild (MpcController.retune)
 LIVE_FIELDS = ('mode', 'monitor_lead', 'monitor_window', 'monitor_bound', 'monitor_clear',
-               'monitor_ratio', 'monitor_hold')
+               'monitor_ratio', 'monitor_hold', 'monitor_tracking', 'monitor_tracking_window')
 
 
 @dataclass(frozen=True)
@@ -174,6 +174,9 @@ class MpcParams:
     #                                    model's error for K_GL's own commands (once known)
     monitor_hold: float = 20.0         # [s] at least this long handed over (x4 for a trip
     #                                    that follows a return closely)
+    monitor_tracking: float = 1.05     # [-] trip when the MPC tracks worse than this x K_GL
+    #                                    did (RMS d over the tracking window; 0: off)
+    monitor_tracking_window: float = 20.0  # [s] the tracking RMS of each law is over this long
     learning: object = None            # [-] residual.LearningParams (learning.*; None: off)
 
     def __post_init__(self):
@@ -216,6 +219,8 @@ class MpcParams:
             (0.0 < self.monitor_clear <= 1.0, 'monitor_clear must be in (0, 1]'),
             (self.monitor_ratio >= 1.0, 'monitor_ratio must be >= 1'),
             (self.monitor_hold >= 0.0, 'monitor_hold must be >= 0'),
+            (self.monitor_tracking >= 0.0 and self.monitor_tracking_window > 0.0,
+             'monitor_tracking must be >= 0 and monitor_tracking_window > 0'),
         ]
         for ok, message in checks:
             if not ok:

@@ -350,6 +350,12 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.monitor_hold', float, 's',
          'model-mismatch monitor: handed over at least this long after a trip; x4 (up to '
          '64x) for a relapse, a trip within 4 holds after a return', 0.0, 3600.0, change=LIVE),
+    Spec('mpc.monitor_tracking', float, '-', 'model monitor, like with like: trip when the '
+         "MPC's RMS d over mpc.monitor_tracking_window exceeds this x K_GL's (its last full "
+         "window); while the MPC tracks better than K_GL, a prediction error does not trip "
+         '(0: off, the prediction error alone)', 0.0, 100.0, change=LIVE),
+    Spec('mpc.monitor_tracking_window', float, 's', "model monitor: each law's tracking RMS "
+         'is over this long (about a lap)', 0.1, 3600.0, change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
     Spec('autostart', bool, '-',
