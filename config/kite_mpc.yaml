@@ -139,12 +139,13 @@
     learning:                       # the lap-indexed residual learner (docs/learning.md)
       enabled: false                # [-] learn r(s / L) and v(s / L), compose them into the MPC
       basis: hat                    # [-] hat | fourier (periodic in s / L)
-      size: 40                      # [-] basis functions (hat: path segments)
+      size: 20                      # [-] basis functions (hat: path segments)
       window: 0.5                   # [s] one equation per tick over this long
       memory: 90.0                  # [s] forgetting time constant
       ridge: 0.5                    # [-] eps of (R + eps I)
       min_samples: 10.0             # [-] samples per segment before it acts
       max_fraction: 0.5             # [-] correction clipped to this x abar
+      min_correction: 0.05          # [-] acts only if its RMS is at least this x abar
       gate: 4.0                     # [-] refuse innovations beyond this x their RMS
       eta2_max: 0.6                 # [rad] learn only while |eta2| is below this
       min_speed: 3.0                # [m/s] learn only above this speed

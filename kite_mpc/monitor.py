@@ -159,6 +159,7 @@ class ModelMonitor:
         self._since = 0             # [-] step of the last trip or return
         self._window = None
         self.configure(params)
+        self.tripped = self.start_handed_over
 
     # -- parameters and life cycle -------------------------------------------------------
     def configure(self, params):
@@ -169,6 +170,8 @@ class ModelMonitor:
         self.ratio = float(params.monitor_ratio)
         self.hold = float(params.monitor_hold)
         self.tracking = float(getattr(params, 'monitor_tracking', 0.0))
+        self.start_handed_over = self.tracking > 0.0 and bool(
+            getattr(getattr(params, 'learning', None), 'enabled', False))
         tracking = max(1, int(round(getattr(params, 'monitor_tracking_window', 20.0) / delta)))
         if getattr(self, '_track_size', None) != tracking:
             self._track_size = tracking
@@ -191,9 +194,16 @@ class ModelMonitor:
         self._last_mpc = -1         # step of the last MPC command
 
     def reset(self):
-        """Forget everything, the verdict, the windows and the counters too (a new run)."""
+        """
+        Forget everything, the verdict, the windows and the counters too (a new run).
+
+        With learning on (``learning.enabled``) and the tracking test (``monitor_tracking``
+        > 0) a run starts handed over: K_GL (its proven domain of attraction) flies while
+        the residual is learned, until its tracking is known (one tracking window) and the
+        model predicts it well (the return); then the MPC is judged against it.
+        """
         self.trips = self.returns = 0
-        self.tripped = False
+        self.tripped = self.start_handed_over
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()
@@ -332,7 +342,8 @@ class ModelMonitor:
             self._track_mpc.clear()
             self._track_kgl.clear()
             self._pending.clear()   # (the MPC's predictions still waiting included)
-        elif held >= self.current_hold and self.reference < self.clear * self.bound:
+        elif (held >= self.current_hold and self.reference < self.clear * self.bound
+              and (self.tracking <= 0.0 or math.isfinite(self._kgl_record))):
             self.tripped, self._since = False, k
             self.returns += 1
             self._mpc.clear()       # the MPC is judged on its flight from now on only

@@ -252,13 +252,15 @@ def learned_speeds(controller, path, s_q, speed, speed_ahead=None):
     Return the speeds [m/s] of the horizon's intervals from the learned speed profile.
 
     The measured ``speed`` [m/s] times the learned v(s_k) / v(s_Q) (clipped to [0.5, 2]),
-    two passes (the positions depend on the speeds); ``speed_ahead`` (the speed model's,
-    or None: held) when learning is off or not yet active.
+    two passes (the positions depend on the speeds), in place of a held speed
+    (``speed_ahead`` None); ``speed_ahead`` itself (the speed model's) otherwise, or when
+    learning is off or not yet active.
     """
     learner = getattr(controller, 'learner', None)
     if not (controller.model.learned and learner is not None and learner.active
-            and learner.params.speed and path is not None and math.isfinite(s_q)):
-        return speed_ahead
+            and learner.params.speed and speed_ahead is None and path is not None
+            and math.isfinite(s_q)):
+        return speed_ahead      # (a speed model of the config's, mpc.speed_model, stays)
     n, step = controller.intervals, controller.ocp.step
     here = float(learner.speed_at(s_q)[0])
     if not here > 0.0:

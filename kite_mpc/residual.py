@@ -64,12 +64,13 @@ class LearningParams:
 
     enabled: bool = False          # [-] learn and compose the residual into the model
     basis: str = 'hat'             # [-] 'hat' | 'fourier' (BASES), periodic in s / L
-    size: int = 40                 # [-] M: hat nodes, or 2 x harmonics + 1 (fourier)
+    size: int = 20                 # [-] M: hat nodes, or 2 x harmonics + 1 (fourier)
     window: float = 0.5            # [s] W: one equation per tick over the last W seconds
     memory: float = 90.0           # [s] forgetting time constant of the least squares
     ridge: float = 0.5             # [-] eps of (R + eps I): pulls uncovered weights to 0
     min_samples: float = 10.0      # [-] coverage: samples per segment before it acts
     max_fraction: float = 0.5      # [-] |r| <= this x abar (what the lift can do)
+    min_correction: float = 0.05   # [-] acts only if its RMS is at least this x abar
     gate: float = 4.0              # [-] refuse an innovation beyond gate x its RMS
     eta2_max: float = 0.6          # [rad] learn only while |eta2| is below this
     min_speed: float = 3.0         # [m/s] learn only above this speed
@@ -83,7 +84,8 @@ class LearningParams:
             (self.window > 0.0 and self.memory > 0.0, 'window and memory must be > 0'),
             (self.ridge > 0.0 and self.min_samples >= 0.0,
              'ridge must be > 0 and min_samples >= 0'),
-            (0.0 <= self.max_fraction <= 2.0, 'max_fraction must be in [0, 2]'),
+            (0.0 <= self.max_fraction <= 2.0 and 0.0 <= self.min_correction <= 1.0,
+             'max_fraction must be in [0, 2] and min_correction in [0, 1]'),
             (self.gate > 0.0 and 0.0 < self.eta2_max <= math.pi,
              'gate must be > 0 and eta2_max in (0, pi]'),
             (self.min_speed >= 0.0, 'min_speed must be >= 0'),
@@ -188,6 +190,7 @@ class ResidualLearner:
         self.speed = _Channel(p.size, p.ridge)
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
+        self.roll_state = None     # (actual roll [rad], step) of the lag model (observe_controller)
         self.accepted = 0
         self.restart()
 
@@ -228,19 +231,19 @@ class ResidualLearner:
                 or abs(eta2) > p.eta2_max:
             self.restart()
             return 'not_tracking'
-        last, self._last = self._last, (index, s, eta2)
+        last, self._last = self._last, (index, s, eta2, turn, speed)
         if last is None:
             return 'window'
         flown = (s - last[1] + 0.5 * length) % length - 0.5 * length
         if index != last[0] + 1 or abs(flown - speed * dt) > 0.5 * speed * dt + 1.0:
             self.restart()               # a gap, a jump back or forth: no equation spans it
-            self._last = (index, s, eta2)
+            self._last = (index, s, eta2, turn, speed)
             return 'discontinuity'
         d_eta2 = math.remainder(eta2 - last[2], 2.0 * math.pi)
         sigma = ((s - 0.5 * flown) % length) / length
         phi = basis(p.basis, p.size, sigma)[0]
-        inv_v = dt / speed
-        self._ticks.append((d_eta2 + accel_over_v * dt + turn * dt, inv_v,
+        inv_v = 0.5 * dt * (1.0 / speed + 1.0 / last[4])        # trapezoids over the period
+        self._ticks.append((d_eta2 + accel_over_v * dt + 0.5 * (turn + last[3]) * dt, inv_v,
                             phi * math.cos(eta2) * inv_v, speed, phi))
         width = max(1, int(round(p.window / dt)))
         while len(self._ticks) > width:
@@ -284,10 +287,23 @@ class ResidualLearner:
         """Return True once every segment is covered (the correction acts)."""
         return self.accepted > 0 and self.coverage_fraction >= 1.0
 
-    def residual_at(self, s, lift_bound):
-        """Return r [m/s^2] at arc lengths ``s`` [m], clipped to max_fraction abar; 0 if inactive."""
-        s = np.atleast_1d(np.asarray(s, dtype=float))
+    def correction_rms(self):
+        """Return the RMS [m/s^2] of the learned profile over the path (0 if inactive)."""
         if not self.active:
+            return 0.0
+        p = self.params
+        grid = basis(p.basis, p.size, np.linspace(0.0, 1.0, 200, endpoint=False))
+        return float(np.sqrt(np.mean((grid @ self.accel.theta) ** 2)))
+
+    def applies(self, lift_bound):
+        """Return True if the correction acts: active, and its RMS >= min_correction abar."""
+        return self.active and self.correction_rms() >= \
+            self.params.min_correction * float(lift_bound)
+
+    def residual_at(self, s, lift_bound):
+        """Return r [m/s^2] at arc lengths ``s`` [m], clipped to max_fraction abar; 0 if not on."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if not self.applies(lift_bound):
             return np.zeros(s.size)
         p = self.params
         r = basis(p.basis, p.size, s / self.path_length) @ self.accel.theta
@@ -305,10 +321,7 @@ class ResidualLearner:
     def summary(self):
         """Return the learning state: coverage, RMS before/after, correction size [m/s^2]."""
         before, after = self.accel.rms
-        theta = self.accel.theta if self.active else np.zeros(1)
-        grid = basis(self.params.basis, self.params.size, np.linspace(0.0, 1.0, 200,
-                                                                      endpoint=False))
-        size = float(np.sqrt(np.mean((grid @ theta) ** 2))) if self.active else 0.0
+        size = self.correction_rms()
         return dict(active=self.active, coverage=self.coverage_fraction,
                     residual_rms_before=before, residual_rms_after=after,
                     correction_rms=size, accepted=self.accepted, refused=self.refused,
@@ -374,11 +387,20 @@ def observe_controller(controller, path, s_q, d, eta2, speed, lift, curvature,
         kite, model = controller.kite, controller.model
         index = controller._step_index + 1           # the step about to run
         now = index * controller.sample_period
-        dead = model.dead_time
-        acting = controller._history.segments(now - controller.sample_period - dead,
-                                              now - dead)
-        accel = sum(float(lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)) * span
-                    for roll, span in acting) / controller.sample_period
+        dead, delta = model.dead_time, controller.sample_period
+        history = controller._history
+        if model.lagged:        # the actual roll through the lag: trapezoid over the period
+            was = getattr(learner, 'roll_state', None)
+            if was is None or was[1] != index - 1:
+                was = (history.held(now - delta - dead), index - 1)
+            psi = model.actual_roll(was[0], now - delta, now, history)
+            learner.roll_state = (psi, index)
+            accel = 0.5 * sum(float(lm.accel_from_roll(r, lift, kite.mass, kite.psi_max))
+                              for r in (was[0], psi))
+        else:                   # the commands sent one dead time earlier, as they acted
+            accel = sum(float(lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)) * span
+                        for roll, span in history.segments(now - delta - dead, now - dead)
+                        ) / delta
         dist = 0.0
         if model.gravity > 0.0 and math.isfinite(s_q):
             _, beta = path.point(s_q)

@@ -167,8 +167,10 @@ class MpcAdapter:
         self._ahead = (np.arange(n) + 0.5) * self._mpc.ocp.step   # [s] interval midpoints
 
     def reset(self):
-        """Drop the warm start and the model monitor's verdict (a new run)."""
+        """Drop the warm start, the model monitor's verdict and what was learned (a new run)."""
         self._mpc.reset(monitor=True)
+        if self._mpc.learner is not None:
+            self._mpc.learner.reset()
 
     def close(self):
         """Release the solver."""

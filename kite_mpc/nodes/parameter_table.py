@@ -461,6 +461,8 @@ SPECS: Tuple[Spec, ...] = (
          'segment before the correction acts (all segments needed)', 0.0, 1e6),
     Spec('learning.max_fraction', float, '-', 'the correction is clipped to this x abar (what '
          'the lift can do)', 0.0, 2.0),
+    Spec('learning.min_correction', float, '-', 'the correction acts only if its RMS over '
+         'the path is at least this x abar (smaller: the model is right enough)', 0.0, 1.0),
     Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '
          'RMS (outliers)', 0.1, 100.0),
     Spec('learning.eta2_max', float, 'rad', 'learn only while |eta2| is below this (tracking)',
