@@ -47,9 +47,10 @@ Trip and return, with hysteresis (measurements: docs/monitor.md):
 Like with like (issue 31): the tracking of both laws is kept too, the RMS of d / L0 over
 the last ``monitor_tracking_window`` seconds each flew (``tracking_mpc``,
 ``tracking_kgl``; K_GL's is the last full window of its flight, kept across trips).  Once
-K_GL's is known, a prediction error (bound or ratio) trips only once the MPC's
-tracking over at least ``RATIO_MIN_SHARE`` of that window is known and no better: a
-model that is off but lets the MPC track better than the law is not taken away; and the
+K_GL's is known, a prediction error does not trip while the MPC's tracking (over at least
+``RATIO_MIN_SHARE`` of that window) is better, and the absolute bound waits for it (the
+ratio test, the relapse's, does not): a model that is off but lets the MPC track
+better than the law is not taken away; and the
 MPC's tracking above ``monitor_tracking`` x K_GL's over a full tracking window (about a
 lap) trips by itself (0: off), the promise that switching is never much worse than not.
 
@@ -314,11 +315,11 @@ class ModelMonitor:
             if self.tracking > 0.0 and worse > self.tracking * self._kgl_record:
                 why = (f'tracking RMS d / L0 {worse:.3f} > mpc.monitor_tracking '
                        f'{self.tracking:g} x K_GL\'s {self._kgl_record:.3f}')
-            elif self._tracks_better() or (math.isfinite(self._kgl_record)
-                                           and not math.isfinite(self.tracking_mpc)):
+            elif self._tracks_better():
                 return          # a model that is off, but the MPC flies better: keep it
-                #               (or its flight is not judged yet, while K_GL's is known)
-            elif m > self.bound:
+            elif m > self.bound and not (math.isfinite(self._kgl_record)
+                                         and not math.isfinite(self.tracking_mpc)):
+                # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
             elif early > self.ratio * ref:
                 why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
