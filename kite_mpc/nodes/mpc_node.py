@@ -47,6 +47,7 @@ from kite_mpc import speed_profile
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
+from kite_mpc.nodes.learning import NodeLearning
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.operating import Operating
@@ -100,7 +101,8 @@ class MpcNode(LifecycleNode):
         self._lifecycle = 'unconfigured'
         self._active = False                   # roll_cmd goes out only while active
         self._inactive_ticks = 0
-        self._rebuild_names = _ocp_parameter_names() | set(params.KITE) | {'guidance.lookahead'}
+        self._rebuild_names = _ocp_parameter_names() | set(params.KITE) | {'guidance.lookahead'} \
+            | {s.name for s in params.select(('learning.',)) if s.change == 'rebuild'}
         self._path_names = {'kite.tether_length'} | {
             s.name for s in params.select(('path.',))}
         self._needs_reset = False
@@ -126,6 +128,7 @@ class MpcNode(LifecycleNode):
         input_group = MutuallyExclusiveCallbackGroup()
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
+        self._learning = NodeLearning(self, self._values)     # the residual learner's side
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self._record = None                   # TickRecorder of record_file
@@ -241,6 +244,7 @@ class MpcNode(LifecycleNode):
         if injector is not None:
             injector.solve = controller.ocp.solve
         controller.monitor.logger = self.get_logger()   # its trip WARN and return INFO
+        self._learning.attach(controller)               # the saved profile (learning.file)
         for item in controller.degraded:   # an accelerator that is not ready: say so, once
             self.get_logger().warning(
                 f'{item.parameter} is true but cannot be used ({item.reason}); running the '
@@ -454,7 +458,9 @@ class MpcNode(LifecycleNode):
         # thread and deadline, notes §1.6); the node only publishes what it returns.
         # the path's curvature at Q and the law's a_s (eq. 11 on the sphere): u = 0 at x0
         # is then exactly the K_GL the guidance node published
-        ahead = self._speed_ahead(controller, sample)
+        self._learning.observe(controller, self._outputs.path, sample)   # every mode
+        ahead = self._learning.speeds(controller, self._outputs.path, sample,
+                                      self._speed_ahead(controller, sample))
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=sample.curvature, guidance_accel=sample.a_s,
@@ -510,6 +516,7 @@ class MpcNode(LifecycleNode):
         }
         values.update(self._health.values())
         values.update(diag.monitor_values(controller))
+        values.update(self._learning.values(controller))
         values.update(self._operating.values(now_ns))   # mode, manual, envelope, rate limit
         values['fault_injection'] = self._fault_mode or 'off'
         values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'
@@ -562,6 +569,7 @@ class MpcNode(LifecycleNode):
         with self._lock:
             controller = self._controller
         if controller is not None:
+            self._learning.save(controller)
             controller.close()
         if self._record is not None:
             self._record.close()

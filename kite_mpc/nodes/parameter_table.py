@@ -470,10 +470,11 @@ SPECS: Tuple[Spec, ...] = (
     Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0),
     Spec('learning.speed', bool, '-', 'the learned speed profile is the speed along the '
          'horizon (else mpc.speed_model)'),
-    Spec('learning.file', str, '-', "learned profile loaded at start and saved on reset, "
-         "shutdown and every learning.save_period ('' = none)", change=START),
+    Spec('learning.file', str, '-', "learned profile (JSON) loaded at start, saved every "
+         "learning.save_period and at shutdown, removed by ~/reset_learning ('' = none)",
+         change=START),
     Spec('learning.save_period', float, 's', 'save the learned profile this often (0: only at '
-         'shutdown)', 0.0, 1e6, change=LIVE),
+         'shutdown)', 0.0, 1e6, change=START),
     Spec('excitation.max_distance', float, 'm', 'excite: no offset while |d| is above this '
          '(the law alone brings the kite back)', 0.1, 1000.0, change=START),
     Spec('excitation.min_elevation', float, 'rad', 'excite: no offset while the kite is '
