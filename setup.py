@@ -30,6 +30,7 @@ EXECUTABLES = {
     'recorder': 'kite_mpc.nodes.bag_recorder:main',
     'report': 'kite_mpc.flightlog.report:main',
     'identify': 'kite_mpc.flightlog.identify:main',
+    'learn': 'kite_mpc.flightlog.learn:main',
     'replay': 'kite_mpc.flightlog.replay:main',
     'excite': 'kite_mpc.flightlog.excite_node:main',
 }

@@ -77,3 +77,48 @@ def test_second_flight_starts_learned_and_reset_drops_it(tmp_path):
     first.attach(off)
     assert not reset(Trigger.Request(), Trigger.Response()).success
     assert first.values(off) == {'learning': 'off'}
+
+
+def test_learn_from_a_bag_writes_the_profile_the_node_loads(tmp_path):
+    """The offline learner on a recorded (synthetic) flight recovers the residual."""
+    import math
+    import numpy as np
+    from kite_mpc import bag
+    from kite_mpc.flightlog import learn
+    from kite_mpc.nodes.messages import GUIDANCE_NAMES
+    from test_learning import true_residual, V
+    values = params.load_layered(params.default_params_file())
+    kite = params.kite_params(values)
+    length = 434.8786256853004              # [m] the shipped eight
+    lift = kite.lift_force(V)
+    delay = int(round(values['mpc.dead_time'] / DT))
+    writer = bag.BagWriter(str(tmp_path / 'flight.mcap'))
+    writer.add_topic('/guidance', bag.TOPICS['guidance'])
+    writer.add_topic('/roll_cmd', bag.TOPICS['roll_cmd'])
+    s, d, eta2, queue = 0.0, 0.5, 0.05, [0.0] * delay
+    for k in range(int(60.0 / DT)):
+        t_ns = int(k * DT * 1e9) + 1_000_000_000
+        g = dict(d=d, eta=0.0, eta2=eta2, L1=L0, a_s=0.0, eta_bar=1.0, region=1, K_GL=0.0,
+                 speed=V, lift=lift, s_q=s, curvature=0.0)
+        writer.write('/guidance', bag.joint_state_dict(
+            t_ns, GUIDANCE_NAMES, [g[n] for n in GUIDANCE_NAMES]), t_ns, t_ns)
+        a = 2.0 * V * eta2 + 0.5 * V * V / L0 * d / L0     # firm: |eta2| stays small
+        roll = math.asin(max(-1.0, min(1.0, a * kite.mass / lift)))
+        writer.write('/roll_cmd', {'data': roll}, t_ns + 1000, t_ns + 1000)
+        queue.append(roll)
+        acting = kite.lift_force(V) * math.sin(queue.pop(0)) / kite.mass
+        for _ in range(5):
+            r = float(true_residual(s / length * 200.0))
+            d += DT / 5 * V * math.sin(eta2)
+            eta2 -= DT / 5 * (acting + r * math.cos(eta2)) / V
+            s = (s + DT / 5 * V * math.cos(eta2)) % length
+    writer.close()
+    out = tmp_path / 'learned.json'
+    assert learn.main([str(tmp_path / 'flight.mcap'), '--out', str(out)]) == 0
+    learner = ResidualLearner(params.mpc_params(values).learning, DT, L0)
+    learner.load(str(out))
+    grid = np.linspace(0.0, length, 100, endpoint=False)
+    truth = true_residual(grid / length * 200.0)
+    error = learner.residual_at(grid, 40.0) - truth
+    assert learner.active and np.sqrt(np.mean(error ** 2)) < 0.25 * np.sqrt(np.mean(truth ** 2))
+    assert learn.main([str(tmp_path / 'missing.mcap'), '--out', str(out)]) == 2
