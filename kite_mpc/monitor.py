@@ -160,7 +160,7 @@ class ModelMonitor:
         self._since = 0             # [-] step of the last trip or return
         self._window = None
         self.configure(params)
-        self.tripped = self.start_handed_over
+        self.tripped = self._first_return = self.start_handed_over
 
     # -- parameters and life cycle -------------------------------------------------------
     def configure(self, params):
@@ -204,7 +204,7 @@ class ModelMonitor:
         model predicts it well (the return); then the MPC is judged against it.
         """
         self.trips = self.returns = 0
-        self.tripped = self.start_handed_over
+        self.tripped = self._first_return = self.start_handed_over
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()
@@ -216,6 +216,7 @@ class ModelMonitor:
     def take_over(self, other):
         """Continue the verdict, windows and counts of ``other`` (a replaced controller's)."""
         self.trips, self.returns, self.tripped = other.trips, other.returns, other.tripped
+        self._first_return = other._first_return
         self._streak, self._since, self._k = other._streak, other._since, other._k
         if other._window == self._window:
             self._mpc, self._kgl = other._mpc, other._kgl
@@ -326,12 +327,14 @@ class ModelMonitor:
                        f'error {ref:.3f} for K_GL')
             else:
                 return
-            if self.returns and held < RESTREAK_HOLDS * self.current_hold:
+            if self.returns and held < RESTREAK_HOLDS * self.current_hold \
+                    and not self._first_return:   # (the start's hand-over is no relapse)
                 self._streak = min(self._streak + 1, MAX_BACKOFF)
             elif self.returns:
                 self._streak = 0
             self.tripped, self._since = True, k
             self.trips += 1
+            self._first_return = False
             action = ('handing over to K_GL' if self.mode == 'auto' else
                       f'mode {self.mode}: reported only')
             self.logger.warning(

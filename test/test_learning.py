@@ -166,3 +166,16 @@ def test_closed_loop_tracks_better_with_the_learned_residual():
     learned, summary = _closed_loop(True)
     assert none is None and summary['active'] and summary['correction_rms'] > 3.0
     assert learned < 0.5 * nominal, (learned, nominal)
+
+
+def test_learning_curve_per_lap_and_its_figure(tmp_path):
+    from kite_mpc.evaluation.figures import learning_curve_figure
+    from kite_mpc.evaluation.metrics import lap_rms
+    t = np.arange(0.0, 50.0, DT)
+    d = np.where(t < 20.0, 2.0, 0.5)                         # learned after two laps of 10 s
+    lap, laps = lap_rms(t, d, np.full(t.size, V), V * 10.0)
+    assert lap == pytest.approx(10.0) and laps.size == 5
+    np.testing.assert_allclose(laps, [2.0, 2.0, 0.5, 0.5, 0.5])
+    out = learning_curve_figure(tmp_path / 'curve.png', {'learning': [laps, laps]},
+                                {'K_GL': [laps * 0 + 2.0]})
+    assert (tmp_path / 'curve.png').stat().st_size > 1000 and str(out).endswith('.png')

@@ -253,3 +253,30 @@ def run_report_figure(filename, trajectory, capture=None, title=''):
     ax_p.grid(True, alpha=0.3)
     ax_p.set_title(title or 'Closed-loop run', fontsize=9)
     return _save(fig, filename)
+
+
+def learning_curve_figure(filename, curves, baseline=None, title=''):
+    """
+    Plot the RMS cross-track distance per lap (the learning curve; docs/learning.md).
+
+    ``curves``: {label: (seeds, laps) array of per-lap RMS d [m]} (mean and spread over the
+    seeds drawn); ``baseline``: {label: same} drawn dashed (K_GL).
+    """
+    fig = _new_figure(6.4, 3.6)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, (group, style) in enumerate(((curves, '-'), (baseline or {}, '--'))):
+        for j, (label, laps) in enumerate(group.items()):
+            laps = np.atleast_2d(np.asarray(laps, dtype=float))
+            x = np.arange(1, laps.shape[1] + 1)
+            mean, std = np.nanmean(laps, axis=0), np.nanstd(laps, axis=0)
+            color = f'C{(j + 3 * i) % 10}'
+            ax.plot(x, mean, style, marker='o', color=color, label=label)
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15)
+    ax.axvline(2.5, color='0.6', lw=0.8)
+    ax.set_xlabel('lap')
+    ax.set_ylabel('RMS d per lap [m]')
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_title(title or 'learning curve (mean +- std over seeds; steady from lap 3)')
+    ax.legend(fontsize=8)
+    return _save(fig, filename)
+

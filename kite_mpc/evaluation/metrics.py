@@ -268,6 +268,24 @@ def rate(time, values):
     return np.diff(values) / np.diff(time)
 
 
+def lap_rms(time, values, speed, path_length):
+    """
+    Return (lap duration [s], (n,) RMS of ``values`` per whole lap): the learning curve.
+
+    A lap is ``path_length`` [m] at the run's mean ``speed`` [m/s]; the steady window
+    of the learning runs starts at the third lap (``2 * duration``; docs/learning.md).
+    """
+    time, values = np.asarray(time, dtype=float), np.asarray(values, dtype=float)
+    v = float(np.nanmean(np.asarray(speed, dtype=float)))
+    if not (v > 0.0 and path_length > 0.0) or time.size == 0:
+        return math.nan, np.zeros(0)
+    lap = path_length / v
+    laps = int((time[-1] - time[0]) // lap)
+    start = time[0]
+    return lap, np.array([rms(values[(time >= start + i * lap) & (time < start + (i + 1) * lap)])
+                          for i in range(laps)])
+
+
 def mpc_share(law):
     """Return the share of ticks whose command came from the MPC ('mpc')."""
     law = np.asarray(law, dtype=object)
