@@ -171,7 +171,7 @@ def test_closed_loop_tracks_better_with_the_learned_residual():
 def test_learning_curve_per_lap_and_its_figure(tmp_path):
     from kite_mpc.evaluation.figures import learning_curve_figure
     from kite_mpc.evaluation.metrics import lap_rms
-    t = np.arange(0.0, 50.0, DT)
+    t = np.arange(0.0, 50.0 + DT / 2, DT)
     d = np.where(t < 20.0, 2.0, 0.5)                         # learned after two laps of 10 s
     lap, laps = lap_rms(t, d, np.full(t.size, V), V * 10.0)
     assert lap == pytest.approx(10.0) and laps.size == 5
