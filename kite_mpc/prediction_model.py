@@ -262,7 +262,8 @@ def learned_speeds(controller, path, s_q, speed, speed_ahead=None):
             and math.isfinite(s_q)):
         return speed_ahead      # (a speed model of the config's, mpc.speed_model, stays)
     n, step = controller.intervals, controller.ocp.step
-    here = float(learner.speed_at(s_q)[0])
+    here = learner.speed_at(s_q)
+    here = float(here[0]) if here is not None else math.nan
     if not here > 0.0:
         return speed_ahead
     speeds = np.full(n, float(speed)) if speed_ahead is None else np.asarray(speed_ahead)

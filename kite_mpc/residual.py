@@ -196,8 +196,11 @@ class ResidualLearner:
 
     def restart(self):
         """Forget the window (a discontinuity): the next equation starts afresh."""
-        self._ticks = deque()       # per tick: (dtheta-free terms, regressor, speed, sigma)
-        self._last = None           # (step index, s, eta2) of the last tick
+        self._ticks = deque()       # per tick: (known terms, weight, regressor, speed, phi)
+        self._last = None           # (step index, s, eta2, turn, speed) of the last tick
+        #: the kite tracks (its last tick was usable): the correction acts only then, a
+        #: kite far from the path (a gust, a re-capture) flies the nominal model
+        self.tracking = False
 
     def _path(self, length):
         """Drop what was learned on another path (a change of its length)."""
@@ -232,12 +235,14 @@ class ResidualLearner:
             self.restart()
             return 'not_tracking'
         last, self._last = self._last, (index, s, eta2, turn, speed)
+        self.tracking = True
         if last is None:
             return 'window'
         flown = (s - last[1] + 0.5 * length) % length - 0.5 * length
         if index != last[0] + 1 or abs(flown - speed * dt) > 0.5 * speed * dt + 1.0:
             self.restart()               # a gap, a jump back or forth: no equation spans it
             self._last = (index, s, eta2, turn, speed)
+            self.tracking = True
             return 'discontinuity'
         d_eta2 = math.remainder(eta2 - last[2], 2.0 * math.pi)
         sigma = ((s - 0.5 * flown) % length) / length
@@ -297,7 +302,7 @@ class ResidualLearner:
 
     def applies(self, lift_bound):
         """Return True if the correction acts: active, and its RMS >= min_correction abar."""
-        return self.active and self.correction_rms() >= \
+        return self.active and self.tracking and self.correction_rms() >= \
             self.params.min_correction * float(lift_bound)
 
     def residual_at(self, s, lift_bound):
@@ -312,7 +317,7 @@ class ResidualLearner:
 
     def speed_at(self, s):
         """Return the learned speed [m/s] at arc lengths ``s`` [m] (None if inactive)."""
-        if not self.active:
+        if not (self.active and self.tracking):
             return None
         p = self.params
         return basis(p.basis, p.size, np.asarray(s, dtype=float) / self.path_length) \
@@ -350,6 +355,7 @@ class ResidualLearner:
         self.reset(float(data['path_length']))
         self.accel.load(data['accel'])
         self.speed.load(data['speed'])
+        self.tracking = True         # until a tick says otherwise
         self.accepted = int(data['accepted'])
         counts = np.asarray(data['counts'], dtype=float)
         if counts.shape != (p.size,) or not np.all(np.isfinite(counts)):
