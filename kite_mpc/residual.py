@@ -190,7 +190,7 @@ class ResidualLearner:
         self.speed = _Channel(p.size, p.ridge)
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
-        self.roll_state = None     # (actual roll [rad], step) of the lag model (observe_controller)
+        self.roll_state = None     # (actual roll [rad], step) of the lag model
         self.accepted = 0
         self.restart()
 

@@ -279,4 +279,3 @@ def learning_curve_figure(filename, curves, baseline=None, title=''):
     ax.set_title(title or 'learning curve (mean +- std over seeds; steady from lap 3)')
     ax.legend(fontsize=8)
     return _save(fig, filename)
-
