@@ -127,7 +127,8 @@ class _Channel:
     def clear(self):
         self.R = np.zeros((self.size, self.size))
         self.b = np.zeros(self.size)
-        self.theta = np.zeros(self.size)
+        self._theta = np.zeros(self.size)
+        self._dirty = False      # theta is solved when asked for, once per update
         self.sq = 0.0            # forgetting sum of squared innovations (and its weight)
         self.sq_weight = 0.0
         self.before = 0.0        # ... of the targets themselves (the residual before)
@@ -141,8 +142,16 @@ class _Channel:
         self.sq = forget * self.sq + innovation * innovation
         self.before = forget * self.before + y * y
         self.sq_weight = forget * self.sq_weight + 1.0
-        self.theta = np.linalg.solve(self.R + self.ridge * np.eye(self.size), self.b)
+        self._dirty = True
         return innovation
+
+    @property
+    def theta(self):
+        """Return the weights (R + eps I)^-1 b (solved once per update)."""
+        if self._dirty:
+            self._theta = np.linalg.solve(self.R + self.ridge * np.eye(self.size), self.b)
+            self._dirty = False
+        return self._theta
 
     @property
     def rms(self):
@@ -162,7 +171,7 @@ class _Channel:
         self.R, self.b = R, b
         self.sq, self.before = float(data['sq']), float(data['before'])
         self.sq_weight = float(data['sq_weight'])
-        self.theta = np.linalg.solve(self.R + self.ridge * np.eye(self.size), self.b)
+        self._dirty = True
 
 
 class ResidualLearner:
@@ -178,6 +187,9 @@ class ResidualLearner:
         self.params = params
         self.sample_period = float(sample_period)
         self.lookahead = float(lookahead)
+        #: the basis on 200 points of the path (the correction's RMS)
+        self._grid = basis(params.basis, params.size, np.linspace(0.0, 1.0, 200,
+                                                                  endpoint=False))
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
@@ -188,6 +200,7 @@ class ResidualLearner:
         self.path_length = float(path_length)
         self.accel = _Channel(p.size, p.ridge)
         self.speed = _Channel(p.size, p.ridge)
+        self._rms_of, self._rms = None, 0.0
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
         self.roll_state = None     # (actual roll [rad], step) of the lag model
@@ -296,9 +309,11 @@ class ResidualLearner:
         """Return the RMS [m/s^2] of the learned profile over the path (0 if inactive)."""
         if not self.active:
             return 0.0
-        p = self.params
-        grid = basis(p.basis, p.size, np.linspace(0.0, 1.0, 200, endpoint=False))
-        return float(np.sqrt(np.mean((grid @ self.accel.theta) ** 2)))
+        theta = self.accel.theta
+        if self._rms_of is not theta:     # once per update of theta
+            self._rms_of = theta
+            self._rms = float(np.sqrt(np.mean((self._grid @ theta) ** 2)))
+        return self._rms
 
     def applies(self, lift_bound):
         """Return True if the correction acts: active, and its RMS >= min_correction abar."""
