@@ -136,7 +136,8 @@
       monitor_hold: 20.0            # [s] model monitor: handed over at least this long
       monitor_tracking: 1.05        # [-] model monitor: trip when the MPC tracks worse than this x K_GL
       monitor_tracking_window: 20.0  # [s] model monitor: tracking RMS of each law over this long
-    learning:                       # the lap-indexed residual learner (docs/learning.md)
+    # the lap-indexed residual learner (docs/learning.md)
+    learning:
       enabled: false                # [-] learn r(s / L) and v(s / L), compose them into the MPC
       basis: hat                    # [-] hat | fourier (periodic in s / L)
       size: 20                      # [-] basis functions (hat: path segments)

@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: imported top-level module -> its rosdep key (rosdistro's rosdep/*.yaml, ROS packages)
 ROSDEP_KEY = {
     'rclpy': 'rclpy', 'rcl_interfaces': 'rcl_interfaces',
-    'builtin_interfaces': 'builtin_interfaces', 'std_msgs': 'std_msgs',
+    'builtin_interfaces': 'builtin_interfaces', 'std_msgs': 'std_msgs', 'std_srvs': 'std_srvs',
     'sensor_msgs': 'sensor_msgs', 'geometry_msgs': 'geometry_msgs', 'nav_msgs': 'nav_msgs',
     'diagnostic_msgs': 'diagnostic_msgs', 'rosgraph_msgs': 'rosgraph_msgs',
     'lifecycle_msgs': 'lifecycle_msgs', 'ament_index_python': 'ament_index_python',
