@@ -246,8 +246,8 @@ class ModelMonitor:
         return self._kgl_record
 
     def _tracks_better(self):
-        """Return True if the MPC tracks better than K_GL did (both known)."""
-        return self.tracking_mpc < self._kgl_record
+        """Return True if the MPC tracks better than K_GL did (both known; test on)."""
+        return self.tracking > 0.0 and self.tracking_mpc < self._kgl_record
 
     @property
     def current_hold(self):
@@ -318,7 +318,8 @@ class ModelMonitor:
                        f'{self.tracking:g} x K_GL\'s {self._kgl_record:.3f}')
             elif self._tracks_better():
                 return          # a model that is off, but the MPC flies better: keep it
-            elif m > self.bound and not (math.isfinite(self._kgl_record)
+            elif m > self.bound and not (self.tracking > 0.0
+                                         and math.isfinite(self._kgl_record)
                                          and not math.isfinite(self.tracking_mpc)):
                 # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'

@@ -179,3 +179,32 @@ def test_learning_curve_per_lap_and_its_figure(tmp_path):
     out = learning_curve_figure(tmp_path / 'curve.png', {'learning': [laps, laps]},
                                 {'K_GL': [laps * 0 + 2.0]})
     assert (tmp_path / 'curve.png').stat().st_size > 1000 and str(out).endswith('.png')
+
+
+def test_monitor_compares_like_with_like():
+    """A prediction error does not take the MPC away while it tracks better than K_GL did."""
+    from kite_mpc.mpc import MpcParams
+    from kite_mpc.monitor import ModelMonitor
+    params = MpcParams()
+    monitor = ModelMonitor(params, L0, DT, params.horizon / params.intervals)
+
+    def fly(seconds, law, d, predicted_eta2):
+        tripped_at = None
+        for k in range(int(seconds / DT)):
+            rows = np.tile([d, predicted_eta2], (params.intervals + 1, 1))
+            if monitor.observe(d, 0.0, V, rows, law) and tripped_at is None:
+                tripped_at = k * DT
+        return tripped_at
+
+    # K_GL's record: 2 m, the model off by 0.4 rad for it too (a kite unlike the model)
+    assert fly(25.0, 'guidance', 2.0, 0.4) is None
+    assert monitor.tracking_kgl == pytest.approx(2.0 / L0)
+    # the MPC tracks to 1 m while its predictions are off by 0.5 rad (> the bound 0.3)
+    assert fly(30.0, 'mpc', 1.0, 0.5) is None and monitor.mismatch > monitor.bound
+    # then it tracks to 3 m, predicting well: handed back within about one window
+    late = fly(30.0, 'mpc', 3.0, 0.0)
+    assert late is not None and late <= params.monitor_tracking_window + 1.0
+    assert monitor.tripped and monitor.trips == 1
+    before = ModelMonitor(replace(params, monitor_tracking=0.0), L0, DT, monitor.step)
+    monitor = before                                         # the monitor before: it trips
+    assert fly(25.0, 'guidance', 2.0, 0.4) is None and fly(30.0, 'mpc', 1.0, 0.5) is not None
