@@ -44,6 +44,16 @@ Trip and return, with hysteresis (measurements: docs/monitor.md):
   smooth K_GL well but not the MPC's sharper commands (a dead time) would otherwise make
   the controller switch back and forth.
 
+Like with like (issue 31): the tracking of both laws is kept too, the RMS of d / L0 over
+the last ``monitor_tracking_window`` seconds each flew (``tracking_mpc``,
+``tracking_kgl``; K_GL's is the last full window of its flight, kept across trips).  Once
+K_GL's is known, a prediction error does not trip while the MPC's tracking (over at least
+``RATIO_MIN_SHARE`` of that window) is better, and the absolute bound waits for it (the
+ratio test, the relapse's, does not): a model that is off but lets the MPC track
+better than the law is not taken away; and the
+MPC's tracking above ``monitor_tracking`` x K_GL's over a full tracking window (about a
+lap) trips by itself (0: off), the promise that switching is never much worse than not.
+
 What the controller does with a trip is its ``mpc.mode``'s business (:mod:`kite_mpc.mpc`):
 'auto' sends K_GL (reason ``model_mismatch``), 'mpc' only reports it; in 'guidance' the
 MPC's commands never go out, so there is nothing to trip on (K_GL's reference is kept).
@@ -150,6 +160,7 @@ class ModelMonitor:
         self._since = 0             # [-] step of the last trip or return
         self._window = None
         self.configure(params)
+        self.tripped = self._first_return = self.start_handed_over
 
     # -- parameters and life cycle -------------------------------------------------------
     def configure(self, params):
@@ -159,6 +170,15 @@ class ModelMonitor:
         self.clear = float(params.monitor_clear)
         self.ratio = float(params.monitor_ratio)
         self.hold = float(params.monitor_hold)
+        self.tracking = float(getattr(params, 'monitor_tracking', 0.0))
+        self.start_handed_over = self.tracking > 0.0 and bool(
+            getattr(getattr(params, 'learning', None), 'enabled', False))
+        tracking = max(1, int(round(getattr(params, 'monitor_tracking_window', 20.0) / delta)))
+        if getattr(self, '_track_size', None) != tracking:
+            self._track_size = tracking
+            self._track_mpc = _Window(tracking)   # (d / L0)^2 while the MPC's commands fly
+            self._track_kgl = _Window(tracking)   # ... while K_GL's fly
+            self._kgl_record = math.nan           # RMS of K_GL's last full window
         # a lead beyond the horizon is the horizon (the prediction ends there)
         lead = max(1, int(math.floor(min(params.monitor_lead, params.horizon) / delta + 1e-9)))
         window = max(1, int(round(params.monitor_window / delta)))
@@ -175,20 +195,34 @@ class ModelMonitor:
         self._last_mpc = -1         # step of the last MPC command
 
     def reset(self):
-        """Forget everything, the verdict, the windows and the counters too (a new run)."""
+        """
+        Forget everything, the verdict, the windows and the counters too (a new run).
+
+        With learning on (``learning.enabled``) and the tracking test (``monitor_tracking``
+        > 0) a run starts handed over: K_GL (its proven domain of attraction) flies while
+        the residual is learned, until its tracking is known (one tracking window) and the
+        model predicts it well (the return); then the MPC is judged against it.
+        """
         self.trips = self.returns = 0
-        self.tripped = False
+        self.tripped = self._first_return = self.start_handed_over
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()
+        self._track_mpc.clear()
+        self._track_kgl.clear()
+        self._kgl_record = math.nan
         self.forget()
 
     def take_over(self, other):
         """Continue the verdict, windows and counts of ``other`` (a replaced controller's)."""
         self.trips, self.returns, self.tripped = other.trips, other.returns, other.tripped
+        self._first_return = other._first_return
         self._streak, self._since, self._k = other._streak, other._since, other._k
         if other._window == self._window:
             self._mpc, self._kgl = other._mpc, other._kgl
+        if other._track_size == self._track_size:
+            self._track_mpc, self._track_kgl = other._track_mpc, other._track_kgl
+            self._kgl_record = other._kgl_record
 
     # -- the statistic ---------------------------------------------------------------------
     @property
@@ -202,6 +236,20 @@ class ModelMonitor:
         return self._kgl.rms()
 
     @property
+    def tracking_mpc(self):
+        """Return the RMS d / L0 [-] of the MPC's flight over the tracking window (nan: short)."""
+        return self._track_mpc.rms(RATIO_MIN_SHARE * self._track_size)
+
+    @property
+    def tracking_kgl(self):
+        """Return the RMS d / L0 [-] of K_GL's last full tracking window (nan: none yet)."""
+        return self._kgl_record
+
+    def _tracks_better(self):
+        """Return True if the MPC tracks better than K_GL did (both known; test on)."""
+        return self.tracking > 0.0 and self.tracking_mpc < self._kgl_record
+
+    @property
     def current_hold(self):
         """Return the hold [s] in force for the present (or next) trip."""
         return self.hold * BACKOFF ** self._streak
@@ -211,7 +259,9 @@ class ModelMonitor:
         return {'monitor_state': 'tripped' if self.tripped else 'ok',
                 'monitor_mismatch': self.mismatch, 'monitor_reference': self.reference,
                 'monitor_bound': self.bound, 'monitor_trips': self.trips,
-                'monitor_returns': self.returns, 'monitor_hold': self.current_hold}
+                'monitor_returns': self.returns, 'monitor_hold': self.current_hold,
+                'monitor_tracking_mpc': self.tracking_mpc,
+                'monitor_tracking_kgl': self.tracking_kgl}
 
     def observe(self, d, eta2, speed, predicted, law):
         """
@@ -233,6 +283,10 @@ class ModelMonitor:
             self._last = x if all(map(math.isfinite, x)) else None
             return self.tripped
         self._last = x
+        track = self._track_mpc if law == 'mpc' else self._track_kgl
+        track.add((x[0] / self.lookahead) ** 2)
+        if law != 'mpc' and len(self._track_kgl) >= self._track_size:
+            self._kgl_record = self._track_kgl.rms()
         pending = self._pending
         while pending and pending[0][0] <= k:
             due, made, by, dp, ep = pending.popleft()
@@ -258,19 +312,30 @@ class ModelMonitor:
         if not self.tripped:
             m, ref = self.mismatch, self.reference
             early = self._mpc.rms(RATIO_MIN_SHARE * self._window)
-            if m > self.bound:
+            worse = self._track_mpc.rms()
+            if self.tracking > 0.0 and worse > self.tracking * self._kgl_record:
+                why = (f'tracking RMS d / L0 {worse:.3f} > mpc.monitor_tracking '
+                       f'{self.tracking:g} x K_GL\'s {self._kgl_record:.3f}')
+            elif self._tracks_better():
+                return          # a model that is off, but the MPC flies better: keep it
+            elif m > self.bound and not (self.tracking > 0.0
+                                         and math.isfinite(self._kgl_record)
+                                         and not math.isfinite(self.tracking_mpc)):
+                # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
             elif early > self.ratio * ref:
                 why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
                        f'error {ref:.3f} for K_GL')
             else:
                 return
-            if self.returns and held < RESTREAK_HOLDS * self.current_hold:
+            if self.returns and held < RESTREAK_HOLDS * self.current_hold \
+                    and not self._first_return:   # (the start's hand-over is no relapse)
                 self._streak = min(self._streak + 1, MAX_BACKOFF)
             elif self.returns:
                 self._streak = 0
             self.tripped, self._since = True, k
             self.trips += 1
+            self._first_return = False
             action = ('handing over to K_GL' if self.mode == 'auto' else
                       f'mode {self.mode}: reported only')
             self.logger.warning(
@@ -279,11 +344,15 @@ class ModelMonitor:
                 f'{self.current_hold:g} s (trip {self.trips})')
             self._mpc.clear()       # judged afresh after a return
             self._kgl.clear()       # the return is judged on K_GL's flight from now on
+            self._track_mpc.clear()
+            self._track_kgl.clear()
             self._pending.clear()   # (the MPC's predictions still waiting included)
-        elif held >= self.current_hold and self.reference < self.clear * self.bound:
+        elif (held >= self.current_hold and self.reference < self.clear * self.bound
+              and (self.tracking <= 0.0 or math.isfinite(self._kgl_record))):
             self.tripped, self._since = False, k
             self.returns += 1
             self._mpc.clear()       # the MPC is judged on its flight from now on only
+            self._track_mpc.clear()
             self.logger.info(
                 f'model mismatch cleared (RMS error {self.reference:.3f} of the model\'s '
                 f'prediction of K_GL < {self.clear:g} x mpc.monitor_bound {self.bound:g}) '

@@ -72,6 +72,7 @@ from kite_mpc.mpc_params import ITERATION_MODES, LIVE_FIELDS, MODES, MpcParams  
 from kite_mpc.ocp import KiteOcp, OFFSET_INDEX
 from kite_mpc.ocp_types import OcpRequest
 from kite_mpc.prediction_model import PredictionModel
+from kite_mpc.residual import make_learner
 
 
 class FallbackReason(str, enum.Enum):
@@ -157,6 +158,8 @@ class MpcController:
         #: the model-mismatch monitor (kite_mpc.monitor): its logger may be replaced
         self.monitor = ModelMonitor(params, self.lookahead, self.sample_period, self.ocp.step)
         self.monitor.mode = params.mode
+        #: the lap-indexed residual learner (kite_mpc.residual; None: learning off)
+        self.learner = make_learner(params, self.sample_period, self.lookahead)
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
@@ -211,6 +214,9 @@ class MpcController:
         """Take over the live fields and the monitor's verdict and counts of ``other``."""
         self.retune(other.params)
         self.monitor.take_over(other.monitor)
+        if self.learner is not None and other.learner is not None \
+                and self.learner.params == other.learner.params:
+            self.learner = other.learner     # what was learned survives a rebuild
 
     @property
     def handoff(self):

@@ -102,7 +102,9 @@ NOT_PARAMETERS = {
     'PathParams': {},
     'GuidanceParams': {},
     'MpcParams': {'switch_interval': 'process-wide GIL switch interval: every kite_mpc '
-                                     'process sets it (runtime.SWITCH_INTERVAL)'},
+                                     'process sets it (runtime.SWITCH_INTERVAL)',
+                  'learning': 'the learning.* group (LearningParams)'},
+    'LearningParams': {},
     'KiteParams': {},
     'EstimatorParams': {},
 }
@@ -121,6 +123,7 @@ CORE = {
     'EstimatorParams': ('kite_mpc.estimator', 'estimator.'),
     'PlantParams': ('kite_mpc.plant', 'plant.'),
     'MpcParams': ('kite_mpc.mpc', 'mpc.'),
+    'LearningParams': ('kite_mpc.residual', 'learning.'),
 }
 
 

@@ -350,6 +350,12 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.monitor_hold', float, 's',
          'model-mismatch monitor: handed over at least this long after a trip; x4 (up to '
          '64x) for a relapse, a trip within 4 holds after a return', 0.0, 3600.0, change=LIVE),
+    Spec('mpc.monitor_tracking', float, '-', 'model monitor, like with like: trip when the '
+         "MPC's RMS d over mpc.monitor_tracking_window exceeds this x K_GL's (its last full "
+         "window); while the MPC tracks better than K_GL, a prediction error does not trip "
+         '(0: off, the prediction error alone)', 0.0, 100.0, change=LIVE),
+    Spec('mpc.monitor_tracking_window', float, 's', "model monitor: each law's tracking RMS "
+         'is over this long (about a lap)', 0.1, 3600.0, change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
     Spec('autostart', bool, '-',
@@ -437,6 +443,38 @@ SPECS: Tuple[Spec, ...] = (
          change=START),
     Spec('excitation.f_end', float, 'Hz', 'excite, chirp: last frequency', 0.001, 50.0,
          change=START),
+    # -- the lap-indexed residual learner (LearningParams; kite_mpc.residual) ---------
+    Spec('learning.enabled', bool, '-', 'learn the lateral-acceleration residual and the speed '
+         'as functions of the position on the path (lap after lap) and compose them into the '
+         "MPC's prediction model (docs/learning.md)"),
+    Spec('learning.basis', str, '-', 'periodic basis in s / L: hat (piecewise linear on '
+         'learning.size nodes) or fourier (learning.size = 2 harmonics + 1)',
+         choices=('hat', 'fourier')),
+    Spec('learning.size', int, '-', 'basis functions M (hat: path segments)', 4, 400),
+    Spec('learning.window', float, 's', 'one least-squares equation per tick over the heading '
+         'change of the last this long', 0.01, 10.0),
+    Spec('learning.memory', float, 's', 'forgetting time constant of the least squares',
+         1.0, 1e6),
+    Spec('learning.ridge', float, '-', 'regularisation eps of (R + eps I): an uncovered '
+         'weight decays to 0', 1e-6, 1e6),
+    Spec('learning.min_samples', float, '-', 'coverage: samples (ticks, forgetting) per path '
+         'segment before the correction acts (all segments needed)', 0.0, 1e6),
+    Spec('learning.max_fraction', float, '-', 'the correction is clipped to this x abar (what '
+         'the lift can do)', 0.0, 2.0),
+    Spec('learning.min_correction', float, '-', 'the correction acts only if its RMS over '
+         'the path is at least this x abar (smaller: the model is right enough)', 0.0, 1.0),
+    Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '
+         'RMS (outliers)', 0.1, 100.0),
+    Spec('learning.eta2_max', float, 'rad', 'learn only while |eta2| is below this (tracking)',
+         0.01, math.pi),
+    Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0),
+    Spec('learning.speed', bool, '-', 'the learned speed profile is the speed along the '
+         'horizon (else mpc.speed_model)'),
+    Spec('learning.file', str, '-', "learned profile (JSON) loaded at start, saved every "
+         "learning.save_period and at shutdown, removed by ~/reset_learning ('' = none)",
+         change=START),
+    Spec('learning.save_period', float, 's', 'save the learned profile this often (0: only at '
+         'shutdown)', 0.0, 1e6, change=START),
     Spec('excitation.max_distance', float, 'm', 'excite: no offset while |d| is above this '
          '(the law alone brings the kite back)', 0.1, 1000.0, change=START),
     Spec('excitation.min_elevation', float, 'rad', 'excite: no offset while the kite is '
@@ -457,7 +495,7 @@ GUIDANCE_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.', 'estimator.'
                         'diagnostics.', 'visual.')
 MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidance.saturation',
                    'mpc.', 'input.', 'diagnostics.', 'record_file', 'autostart',
-                   'manual.', 'envelope.')
+                   'manual.', 'envelope.', 'learning.')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor', 'bag_file')
 EXCITE_NODE = KITE + ('mpc.sample_period', 'mpc.state_timeout', 'excitation.')
 

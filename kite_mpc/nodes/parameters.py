@@ -29,7 +29,7 @@ values are :mod:`kite_mpc.nodes.parameter_checks`; this module builds the core's
 dataclasses from the values and declares them on a node.
 """
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Dict, Iterable, Mapping
 
 # what this module hands on: params.SPECS, params.check_values, params.load_layered, ...
@@ -97,8 +97,9 @@ def plant_params(values):
 
 
 def mpc_params(values):
-    """Return the core MpcParams from the mpc.* parameters and guidance.saturation."""
-    return _build_core('MpcParams', values)
+    """Return the core MpcParams from mpc.*, guidance.saturation and learning.*."""
+    return replace(_build_core('MpcParams', values),
+                   learning=_build_core('LearningParams', values))
 
 
 def manual_params(values):
