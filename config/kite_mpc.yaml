@@ -165,7 +165,7 @@
       loiter_roll: 0.1308996938995747  # [rad] roll of the loiter at the escape point (7.5 deg)
     bag_file: ''                    # [-] MCAP bag of the package's topics ('' = off; recorder, controller)
     excitation:
-      kind: steps                   # [-] excite: steps | chirp, the roll offset added to K_GL
+      kind: steps                   # [-] excite: steps | rate | chirp, the roll offset added to K_GL
       amplitude: 0.08726646259971647  # [rad] size of the offset (5 deg)
       start: 0.0                    # [s] after the first command
       duration: 20.0                # [s] length of the manoeuvre, then K_GL alone

@@ -25,6 +25,7 @@ from kite_mpc import bag
 from kite_mpc.evaluation import metrics as mt
 from kite_mpc.evaluation import run_report
 from kite_mpc.evaluation.scenarios import default_config_file
+from kite_mpc.flightlog import fit as ft
 from kite_mpc.flightlog import identify as idf
 from kite_mpc.flightlog import replay as rp
 from kite_mpc.flightlog import report as flight_report
@@ -139,7 +140,7 @@ def test_identify_refuses_a_dead_time_the_flight_cannot_pin_down(values, tmp_pat
     path = tmp_path / 'weak.mcap'
     simulate_flight(path, values, plant, duration=35.0, excitation=ExcitationParams(
         amplitude=math.radians(1.5), dwell=4.0, duration=35.0))
-    monkeypatch.setattr(idf, 'MIN_EXCITATION', math.radians(0.5))
+    monkeypatch.setattr(ft, "MIN_EXCITATION", math.radians(0.5))
     with pytest.raises(idf.FlightLogError, match='cannot identify the (dead time|roll lag)'):
         idf.identify(read_flight(path), values, sweep=False)
 

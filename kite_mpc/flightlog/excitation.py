@@ -23,6 +23,10 @@ outside the safe bounds (|d| above ``max_distance`` or the elevation below
 
 * ``steps``: a seeded random sequence of +-``amplitude`` held ``dwell`` to 3 ``dwell`` s
   each (a random binary sequence: flat spectrum up to about 1 / dwell);
+* ``rate``: the steps with every level the opposite of the one before (each step
+  ``2 amplitude``): with ``amplitude`` above ``R T_r / 2`` (R the actuator's rate limit,
+  T_r its lag; 10 deg for 0.7 rad/s and 0.25 s) every step drives the actuator into its
+  rate limit, which ``identify`` then fits;
 * ``chirp``: ``amplitude sin(2 pi f(t) t)``, f sweeping from ``f_start`` to ``f_end``
   exponentially over the duration.
 
@@ -34,14 +38,14 @@ import math
 
 import numpy as np
 
-KINDS = ('steps', 'chirp')
+KINDS = ('steps', 'chirp', 'rate')
 
 
 @dataclass(frozen=True)
 class ExcitationParams:
     """The manoeuvre (defaults: 5 deg steps for 20 s, only within 10 m of the path)."""
 
-    kind: str = 'steps'                      # [-] 'steps' | 'chirp'
+    kind: str = 'steps'                      # [-] 'steps' | 'chirp' | 'rate'
     amplitude: float = math.radians(5.0)     # [rad] size of the roll offset
     start: float = 0.0                       # [s] from the first command
     duration: float = 20.0                   # [s] length of the manoeuvre
@@ -76,7 +80,8 @@ class Excitation:
             signs.append(sign)
             t += p.dwell * (1.0 + 2.0 * rng.random())
             edges.append(t)
-            sign = -sign if rng.random() < 0.7 else sign
+            flip = rng.random() < 0.7 or p.kind == 'rate'
+            sign = -sign if flip else sign
         self._edges = np.array(edges)
         self._signs = np.array(signs)
 

@@ -42,13 +42,15 @@ STEP = 0.005
 
 def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, seed=0,
                     state_rate=40.0, control_period=0.05, latency=0.005,
-                    transport_delay=0.0, d0=3.0):
+                    transport_delay=0.0, d0=3.0, actuator=None):
     """
     Fly K_GL (+ excitation) on ``plant`` (PlantParams) and write the bag ``path_out``.
 
     ``values``: the parameter values (dotted names, e.g. from parameters.load_layered)
     for the kite, the path and the guidance law; ``excitation`` an ExcitationParams
-    (None: none). Returns the number of roll commands sent.
+    (None: none); ``actuator`` an :class:`~kite_mpc.flightlog.actuators.ActuatorModel`
+    in place of the dynamic plant's own (None: the plant's). Returns the number of roll
+    commands sent.
     """
     from kite_mpc.nodes import messages as names   # the JointState names (imports rclpy)
     from kite_mpc.nodes import parameters as params
@@ -56,7 +58,12 @@ def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, see
     radius = values['kite.tether_length']
     path = cached_path(params.path_params(values), radius)
     law = GuidanceLaw(path, kite, params.guidance_params(values), radius)
-    plant = make_plant(replace(plant, tether_length=radius, seed=int(seed)), kite)
+    plant = replace(plant, tether_length=radius, seed=int(seed))
+    if actuator is not None:
+        from kite_mpc.flightlog.actuators import ActuatedPlant
+        plant = ActuatedPlant(replace(plant, fidelity='dynamic'), kite, actuator)
+    else:
+        plant = make_plant(plant, kite)
     phi0, beta0, chi0 = initial_state(path, 0.0, d0, 0.0)
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
     excite = Excitation(excitation) if excitation is not None else None

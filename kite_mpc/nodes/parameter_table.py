@@ -423,8 +423,9 @@ SPECS: Tuple[Spec, ...] = (
          change=START),
     # -- excite executable (kite_mpc.flightlog.excitation) ---------------------------
     Spec('excitation.kind', str, '-', 'excite: the roll offset added to K_GL: steps (random '
-         '+-amplitude levels) or chirp (exponential sweep f_start -> f_end)',
-         choices=('steps', 'chirp'), change=START),
+         '+-amplitude levels), rate (the levels alternating: steps of 2 amplitude that drive '
+         'the actuator into its rate limit) or chirp (exponential sweep f_start -> f_end)',
+         choices=('steps', 'chirp', 'rate'), change=START),
     Spec('excitation.amplitude', float, 'rad', 'excite: size of the roll offset', 0.001,
          30.0 * _DEG, change=START),
     Spec('excitation.start', float, 's', 'excite: the manoeuvre starts this long after the '

@@ -1,0 +1,164 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Kites whose steering actuator is not the package plant's: test kites for ``identify``.
+
+:class:`ActuatedPlant` is the dynamic plant (:mod:`kite_mpc.dynamic_plant`, untouched) with
+its actuator (D9) replaced by an :class:`ActuatorModel`: the kite side samples the command
+every ``tick`` s (a driver's timer, 0: continuously), applies it after ``dead_time`` and
+moves the roll by one of
+
+* ``lag``: ``psi_dot = clip((u - psi) / lag, +-rate_limit)`` (the package plant's form);
+* ``servo``: a second-order servo ``psi_ddot = w^2 (u - psi) - 2 zeta w psi_dot`` with
+  ``w = 1 / lag``, ``zeta = damping``, its rate ``psi_dot`` limited to ``rate_limit``;
+* ``slew``: the command slew-limited to ``rate_limit``, then a first-order ``lag``;
+* ``integrator``: a rate-limited integrator with a smooth limit,
+  ``psi_dot = rate_limit tanh((u - psi) / (rate_limit lag))``.
+
+What ``identify`` should find on such a kite (:meth:`ActuatorModel.equivalent`): the dead
+time and lag of the first-order-plus-dead-time response closest to its small-signal step
+response (least squares; ``lag`` and ``slew``: their own), the dead time with the mean
+sample-and-hold delay ``tick / 2``, and the rate limit (of the actual roll; ``slew``: of
+the command).
+"""
+
+from bisect import bisect_right
+from dataclasses import dataclass, replace
+import math
+
+import numpy as np
+
+from kite_mpc.dynamic_plant import DynamicPlant
+
+KINDS = ('lag', 'servo', 'slew', 'integrator')
+#: [s] integration step of the actuator
+STEP = 0.001
+
+
+@dataclass(frozen=True)
+class ActuatorModel:
+    """A steering actuator: the kite side's sampling, dead time and roll dynamics."""
+
+    kind: str = 'lag'
+    dead_time: float = 0.05      # [s] after the kite side sampled the command
+    lag: float = 0.25            # [s] lag (servo: 1 / natural frequency)
+    rate_limit: float = 0.7      # [rad/s] largest rate of the actual roll
+    damping: float = 0.8         # [-] servo only
+    tick: float = 0.0            # [s] the kite side samples the command this often (0: always)
+    tick_phase: float = 0.0      # [s] first sample after the start
+
+    def __post_init__(self):
+        """Check the kind (ValueError)."""
+        if self.kind not in KINDS:
+            raise ValueError(f'kind must be one of {KINDS}, got {self.kind!r}')
+
+    def rate(self, u, psi, psi_dot, u_slew):
+        """Return (psi_dot, psi_ddot, u_slew_dot) of the roll dynamics at one instant."""
+        r, lag = self.rate_limit, self.lag
+        if self.kind == 'lag':
+            return min(r, max(-r, (u - psi) / lag)), 0.0, 0.0
+        if self.kind == 'integrator':
+            return r * math.tanh((u - psi) / (r * lag)), 0.0, 0.0
+        if self.kind == 'slew':
+            return (u_slew - psi) / lag, 0.0, min(r, max(-r, (u - u_slew) / STEP))
+        w = 1.0 / lag
+        return psi_dot, w * w * (u - psi) - 2.0 * self.damping * w * psi_dot, 0.0
+
+    def response(self, u, step=STEP, linear=False, psi0=0.0):
+        """Return the roll for the command samples ``u`` (every ``step`` s, no dead time)."""
+        model = replace(self, rate_limit=math.inf) if linear else self
+        state = Roll(model, psi0)
+        out = np.empty(len(u))
+        for k, uk in enumerate(u):
+            out[k] = state.psi
+            state.advance(float(uk), step)
+        return out
+
+    def equivalent(self):
+        """Return (dead time [s], lag [s]) of the closest first-order-plus-dead-time response."""
+        if self.kind in ('lag', 'slew'):     # slew: a lag after a rate-limited command
+            return self.dead_time + 0.5 * self.tick, self.lag
+        t = np.arange(0.0, 8.0 * self.lag + 0.5, STEP)
+        y = self.response(np.full(t.size, 0.01), linear=True) / 0.01
+        best = (math.inf, 0.0, self.lag)
+        for td in np.arange(0.0, 2.0 * self.lag, 0.001):
+            for lag in np.geomspace(0.3, 3.0, 91) * self.lag:
+                fopdt = np.where(t > td, 1.0 - np.exp(-(t - td) / lag), 0.0)
+                err = float(np.sum((fopdt - y) ** 2))
+                if err < best[0]:
+                    best = (err, td, lag)
+        return self.dead_time + 0.5 * self.tick + best[1], best[2]
+
+
+class Roll:
+    """The state of one actuator model's roll."""
+
+    def __init__(self, model, psi=0.0):
+        """Start at rest at ``psi`` [rad]."""
+        self.model, self.psi, self.psi_dot, self.u_slew = model, psi, 0.0, psi
+
+    def advance(self, u, duration):
+        """Move the roll for ``duration`` s under the command ``u`` (semi-implicit Euler)."""
+        n = max(1, int(math.ceil(duration / STEP - 1e-9)))
+        h = duration / n
+        m = self.model
+        for _ in range(n):
+            rate, accel, slew = m.rate(u, self.psi, self.psi_dot, self.u_slew)
+            if m.kind == 'servo':
+                self.psi_dot = min(m.rate_limit, max(-m.rate_limit, self.psi_dot + h * accel))
+                self.psi += h * self.psi_dot
+            else:
+                self.psi += h * rate
+            self.u_slew += h * slew
+
+
+class ActuatedPlant(DynamicPlant):
+    """The dynamic plant with the roll of an ActuatorModel (its own actuator switched off)."""
+
+    def __init__(self, params, kite, model: ActuatorModel):
+        """Build the plant (``params``: PlantParams of the dynamic plant)."""
+        self.model = model
+        super().__init__(replace(params, actuator_dead_time=0.0), kite)
+
+    def reset(self, *args, **kwargs):
+        """Reset the plant and the actuator (at the initial roll, at rest)."""
+        super().reset(*args, **kwargs)
+        self._roll = Roll(self.model, float(self._x[4]))
+        self._sent = [(-math.inf, float(self._x[4]))]   # (time sent [s], command)
+
+    def _derivative(self, x, command, gust, ops):
+        dx = super()._derivative(x, command, gust, ops)
+        return dx[:4] + (0.0 * dx[4],)      # the roll moves in advance(), not here
+
+    def _command_at_kite(self, t):
+        m = self.model
+        s = t - m.dead_time
+        if m.tick > 0.0:
+            s = m.tick_phase + math.floor((s - m.tick_phase) / m.tick + 1e-9) * m.tick
+        return self._sent[max(0, bisect_right(self._sent, (s, math.inf)) - 1)][1]
+
+    def advance(self, roll_command, duration):
+        """Send ``roll_command`` [rad] now and integrate ``duration`` [s]."""
+        u = float(roll_command)
+        u = 0.0 if not math.isfinite(u) else min(self.kite.psi_max, max(-self.kite.psi_max, u))
+        self._sent.append((self.time, u))
+        if len(self._sent) > 4000:
+            del self._sent[:2000]
+        n = max(1, int(math.ceil(duration / 0.0025 - 1e-9)))
+        h = duration / n
+        for _ in range(n):
+            self._roll.advance(self._command_at_kite(self.time), h)
+            self._x = self._x[:4] + (self._roll.psi,)
+            super().advance(self._roll.psi, h)

@@ -1,0 +1,418 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+The fits of ``identify``: the actuator (dead time, lag, rate limit) and the turn rate.
+
+**Model.** Heading chi and speed v from the measured velocity (``v_east = r cos(beta)
+phi_dot = v sin(chi)``, ``v_north = r beta_dot = v cos(chi)``). The actual roll follows the
+command through a dead time T_d and a first-order lag T_r whose rate is limited to R::
+
+    psi_dot = clip((u(t - T_d) - psi) / T_r, -R, R)
+
+and the turn rate is eq. (1) with the geodesic term of the sphere and gravity's::
+
+    chi_dot = K(v) v sin(psi) + (v / r) tan(beta) sin(chi) + G cos(beta) sin(chi) / v + b
+
+``K = F_lift / (m v^2)`` [1/m] is the turn-rate gain, ``G`` [m/s^2] the gravity term, ``b``
+[rad/s] a constant turn-rate bias; ``K(v) = K + K' (v - v_median)``.
+
+**Joint fit.** Integrated over windows of ``WINDOW`` s the law is linear in (K, G, b, K')
+for given (T_d, T_r, R): least squares per point. The three actuator values are searched
+jointly (:func:`fit_actuator_and_turn_rate`): the simulated actuator carries the rate
+limit inside it (one pass simulates every (T_r, R) pair of a stage at once; the dead time
+shifts it), on a grid that zooms in three stages to 1 ms, 6 % of the lag and 8 % of the
+limit around the best, on the high-passed windows (:meth:`TurnRateFit.solve`: in closed
+loop the slow model mismatch correlates with the commands). Intervals: the profile
+likelihood -- every point evaluated whose residual lies within the 95 % bound, projected
+on each value. The rate limit is *not identifiable* when the bound holds a point without
+limit (the log never drives the actuator into it): ``rate_limit`` is then inf.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from kite_mpc.flightlog.log import FlightLogError, require
+
+#: [s] least length of flight with both kite_state and roll_cmd
+MIN_DURATION = 30.0
+#: [rad] least range (5th to 95th percentile) of the roll command
+MIN_EXCITATION = math.radians(2.0)
+#: [s] integration window of the turn-rate fit
+WINDOW = 0.2
+#: [s] moving average removed before the dead time and lag are fitted (TurnRateFit.solve)
+HIGHPASS = 1.0
+#: [s] resolution of the simulated actuator response
+ACTUATOR_STEP = 0.0025
+#: [s] dead times tried first (then refined)
+DEAD_TIMES = np.arange(0.0, 0.3001, 0.01)
+#: [s] roll lags tried first (then refined)
+LAGS = np.geomspace(0.03, 1.5, 24)
+#: [rad/s] rate limits of the actual roll of the joint search's first stage (and none)
+RATE_GRID = np.geomspace(0.2, 4.0, 14)
+#: [m/s] samples slower than this are left out (the heading is undefined)
+MIN_SPEED = 3.0
+#: [-] chi-square quantile (1 degree of freedom, 95 %) of the profile intervals
+CHI2_95 = 3.84
+
+# --------------------------------------------------------------------------- data
+
+@dataclass
+class FlightData:
+    """The arrays the fit uses."""
+
+    t: np.ndarray        # [s] state stamps, from the first command
+    phi: np.ndarray      # [rad]
+    beta: np.ndarray     # [rad]
+    chi: np.ndarray      # [rad] heading, unwrapped
+    v: np.ndarray        # [m/s]
+    v_east: np.ndarray   # [m/s] measured
+    v_north: np.ndarray  # [m/s] measured
+    cmd_t: np.ndarray    # [s] roll_cmd receive times, same origin
+    cmd_u: np.ndarray    # [rad]
+    radius: float        # [m]
+
+
+def flight_data(flight, radius):
+    """Return the FlightData of a Flight (FlightLogError naming what is missing)."""
+    require(flight, 'kite_state', 'states')
+    require(flight, 'roll_cmd', 'commands')
+    s, c = flight.states, flight.commands
+    rates = s['azimuth_rate'], s['elevation_rate']
+    if not (np.all(np.isfinite(rates[0])) and np.all(np.isfinite(rates[1]))):
+        raise FlightLogError(f'{flight.source}: kite_state has no velocities (azimuth and '
+                             'elevation rates are needed for the heading)')
+    t0 = float(c.time[0])
+    t = s.time - t0
+    keep = t >= 0.0
+    if keep.sum() < 10:
+        raise FlightLogError(f'{flight.source}: no kite_state after the first roll_cmd')
+    phi, beta = s['azimuth'][keep], s['elevation'][keep]
+    ve = radius * np.cos(beta) * rates[0][keep]
+    vn = radius * rates[1][keep]
+    chi = np.unwrap(np.arctan2(ve, vn))
+    return FlightData(t=t[keep], phi=phi, beta=beta, chi=chi, v=np.hypot(ve, vn), v_east=ve,
+                      v_north=vn, cmd_t=c.time - t0, cmd_u=c['roll'], radius=float(radius))
+
+
+def check_excitation(data, source):
+    """Raise FlightLogError unless the log is long enough and the roll command varies."""
+    span = min(data.t[-1], data.cmd_t[-1])
+    if span < MIN_DURATION:
+        raise FlightLogError(f'{source}: too short: {span:.1f} s of kite_state with roll_cmd, '
+                             f'identification needs at least {MIN_DURATION:g} s')
+    lo, hi = np.percentile(data.cmd_u, [5, 95])
+    if hi - lo < MIN_EXCITATION:
+        raise FlightLogError(
+            f'{source}: no excitation: the roll command spans {math.degrees(hi - lo):.2f} deg '
+            f'(5-95 %), identification needs {math.degrees(MIN_EXCITATION):g} deg; fly the '
+            'excitation manoeuvre (ros2 run kite_mpc excite)')
+    return float(hi - lo)
+
+
+# --------------------------------------------------------------------------- actuator
+
+def actuator_response(cmd_t, cmd_u, t_end, lags, rate_limits=math.inf, step=ACTUATOR_STEP,
+                      on_command=False):
+    """
+    Return (grid [s], psi [len(lags), len(grid)]): the actual roll for each lag, no dead time.
+
+    The command is held between its receive times (0 before the first); psi starts at the
+    first command; each step is exact for the lag (``psi += (u - psi)(1 - exp(-h/T))``),
+    then limited to the rate limit [rad/s] (one per lag, or one for all; inf: none).
+    ``on_command``: the limit acts on the command before the lag instead (a slew-limited
+    command, as the MPC's model has ``kite.roll_rate_max``).
+    """
+    grid = np.arange(0.0, t_end + step, step)
+    idx = np.searchsorted(cmd_t, grid, side='right') - 1
+    u = np.where(idx >= 0, cmd_u[np.maximum(idx, 0)], 0.0)
+    lags = np.asarray(lags, dtype=float)
+    a = 1.0 - np.exp(-step / lags)
+    limit = np.broadcast_to(np.asarray(rate_limits, dtype=float), lags.shape) * step
+    psi = np.empty((grid.size, lags.size))
+    x = np.full(lags.size, float(u[0]))
+    slewed = x.copy()
+    limited = bool(np.any(np.isfinite(limit)))
+    for k in range(grid.size):
+        psi[k] = x
+        if on_command and limited:
+            slewed = slewed + np.clip(u[k] - slewed, -limit, limit)
+            x = x + (slewed - x) * a
+            continue
+        dx = (u[k] - x) * a
+        x = x + (np.clip(dx, -limit, limit) if limited else dx)
+    return grid, np.ascontiguousarray(psi.T)
+
+
+def _cumulative(t, y):
+    out = np.zeros_like(y)
+    out[1:] = np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))
+    return out
+
+
+class TurnRateFit:
+    """The windows of the turn-rate fit and the least squares for one actuator response."""
+
+    def __init__(self, data: FlightData, window=WINDOW, highpass=HIGHPASS):
+        """Precompute the windows and the regressors that do not depend on the roll."""
+        self.data = d = data
+        dt = float(np.median(np.diff(d.t)))
+        self.m = m = max(1, int(round(window / dt)))
+        ok = d.v > MIN_SPEED
+        i = np.arange(len(d.t) - m)
+        i = i[ok[i] & ok[i + m]]
+        self.i, self.j = i, i + m
+        geo = (d.v / d.radius) * np.tan(d.beta) * np.sin(d.chi)
+        grav = np.cos(d.beta) * np.sin(d.chi) / np.maximum(d.v, MIN_SPEED)
+        cg, cgrav = _cumulative(d.t, geo), _cumulative(d.t, grav)
+        self.y = (d.chi[self.j] - d.chi[self.i]) - (cg[self.j] - cg[self.i])
+        self.x_grav = cgrav[self.j] - cgrav[self.i]
+        self.x_time = d.t[self.j] - d.t[self.i]
+        self.independent = max(1, len(self.i) // m)   # windows that do not overlap
+        self.speed = float(np.median(d.v[ok]))       # [m/s] v_ref: K is the gain there
+        self._half = max(1, int(round(0.5 * highpass / dt)))
+        self._y_hp = self._highpass(self.y)
+        self._grav_hp = self._highpass(self.x_grav)
+
+    def _highpass(self, x):
+        """Return x minus its centred moving average over about ``highpass`` s (last axis)."""
+        h = self._half
+        n = x.shape[-1]
+        c = np.concatenate((np.zeros(x.shape[:-1] + (1,)), np.cumsum(x, axis=-1)), axis=-1)
+        k = np.arange(n)
+        lo, hi = np.maximum(k - h, 0), np.minimum(k + h + 1, n)
+        return x - (c[..., hi] - c[..., lo]) / (hi - lo)
+
+    def highpass_rss(self, psi_rows):
+        """
+        Return the residual sum of squares of the high-passed fit for each row of rolls.
+
+        ``psi_rows`` [n, states]: the actual roll at the states for n candidates; the same
+        least squares as ``solve(..., highpass=True)``, by the normal equations at once.
+        """
+        d = self.data
+        lateral = d.v * np.sin(psi_rows)
+        dt = np.diff(d.t)
+
+        def windows(y):
+            c = np.zeros_like(y)
+            c[:, 1:] = np.cumsum(0.5 * (y[:, 1:] + y[:, :-1]) * dt, axis=1)
+            return self._highpass(c[:, self.j] - c[:, self.i])
+        x0, x2 = windows(lateral), windows(lateral * (d.v - self.speed))
+        g, y = self._grav_hp, self._y_hp
+        cols = (x0, np.broadcast_to(g, x0.shape), x2)
+        gram = np.empty((len(x0), 3, 3))
+        rhs = np.empty((len(x0), 3))
+        for a in range(3):
+            rhs[:, a] = cols[a] @ y
+            for b in range(a, 3):
+                gram[:, a, b] = gram[:, b, a] = np.einsum('ij,ij->i', cols[a], cols[b])
+        coef = np.linalg.solve(gram + 1e-12 * np.eye(3), rhs[..., None])[..., 0]
+        return float(y @ y) - np.einsum('ij,ij->i', coef, rhs)
+
+    def solve(self, psi_at_states, highpass=False):
+        """
+        Return (coefficients (K, G, b, K'), residual sum of squares, covariance).
+
+        ``highpass``: fit the windows with their moving average over ``HIGHPASS`` s removed
+        (no bias then): the fast response to the roll only, where the slow mismatch of
+        the model (wind, speed changes), which the closed loop correlates with the
+        commands, cannot pull the dead time and the lag.
+        """
+        d = self.data
+        lateral = d.v * np.sin(psi_at_states)
+        c = _cumulative(d.t, lateral)
+        c_slope = _cumulative(d.t, lateral * (d.v - self.speed))
+        X = np.column_stack([c[self.j] - c[self.i], self.x_grav, self.x_time,
+                             c_slope[self.j] - c_slope[self.i]])
+        y = self.y
+        if highpass:
+            X = np.column_stack([self._highpass(X[:, 0]), self._grav_hp,
+                                 self._highpass(X[:, 3])])
+            y = self._y_hp
+        coef, _, _, _ = np.linalg.lstsq(X, y, rcond=None)
+        resid = y - X @ coef
+        rss = float(resid @ resid)
+        dof = max(1, len(self.y) - X.shape[1])
+        # overlapping windows: scale the covariance to the independent ones
+        cov = np.linalg.pinv(X.T @ X) * (rss / dof) * self.m
+        return coef, rss, cov
+
+
+@dataclass
+class ActuatorFit:
+    """The joint fit's result: each actuator value with its 95 % profile interval."""
+
+    dead_time: float                     # [s]
+    dead_time_interval: tuple
+    roll_lag: float                      # [s]
+    roll_lag_interval: tuple
+    rate_limit: float                    # [rad/s] inf: none found (or not identifiable)
+    rate_limit_interval: tuple           # (low, inf): not identifiable
+    rate_on_command: bool                # [-] the limit fits best on the command (slew)
+    saturation: float                    # [-] share of the flight the limit binds
+    coef: np.ndarray                     # (K, G, b, K') of the full band
+    se: np.ndarray                       # their standard errors
+    r2: float                            # [-] of the full-band fit
+
+    @property
+    def rate_identifiable(self):
+        """Return True when the log pins the rate limit down (its interval is bounded)."""
+        return math.isfinite(self.rate_limit_interval[1])
+
+
+def _evaluate(fit, data, dead_times, lags, rates, on_command=False):
+    """
+    Return the rows (T_d, T_r, R, RSS) of every dead time with every (lag, rate) pair.
+
+    One actuator pass simulates all pairs; each dead time shifts it (shift-invariant).
+    """
+    dead_times = np.unique(np.clip(np.asarray(dead_times, dtype=float), 0.0, None))
+    lags, rates = (np.asarray(a, dtype=float) for a in (lags, rates))
+    grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], lags, rates,
+                                  on_command=on_command)
+    rows = []
+    step = grid[1] - grid[0]
+    for td in dead_times:
+        # linear interpolation on the uniform grid: one index and weight for all pairs
+        at = np.clip((data.t - td) / step, 0.0, grid.size - 1.000001)
+        k = at.astype(int)
+        w = at - k
+        rss = fit.highpass_rss(psi[:, k] * (1.0 - w) + psi[:, k + 1] * w)
+        rows.extend(zip(np.full(len(lags), td), lags, rates, rss))
+    return np.array(rows, dtype=float)
+
+
+def _pairs(lags, rates):
+    lag, rate = np.meshgrid(np.asarray(lags, float), np.asarray(rates, float), indexing='ij')
+    return lag.ravel(), rate.ravel()
+
+
+def _around(rate, factors):
+    """Return the rates of a zoom stage around ``rate`` (around no limit: the largest)."""
+    if not math.isfinite(rate):
+        return np.concatenate((RATE_GRID[-3:], [math.inf]))
+    return rate * np.asarray(factors)
+
+
+def _interval(values, inside):
+    v = values[inside]
+    return (float(v.min()), float(v.max())) if v.size else (math.nan, math.nan)
+
+
+def _joint(fit, data, start, rate_limit, on_command):
+    """Return (every row evaluated, the best (T_d, T_r, R)) of the joint search."""
+    given = rate_limit is not None
+    rates0 = [rate_limit] if given else np.concatenate((RATE_GRID, [math.inf]))
+    # a rate limit delays like a dead time: the first stage reaches down to none
+    stages = ((np.arange(-start[0], 0.0401, 0.01), np.geomspace(0.4, 2.5, 13), None),
+              (np.arange(-0.015, 0.01501, 0.0025), np.geomspace(0.8, 1.25, 7),
+               np.geomspace(0.75, 1.33, 7)),
+              (np.arange(-0.004, 0.00401, 0.001), np.geomspace(0.94, 1.06, 5),
+               np.geomspace(0.92, 1.08, 5)))
+    rows, best = [], start + (math.inf,)
+    for shifts, lag_factors, rate_factors in stages:
+        rates = rates0 if rate_factors is None or given else _around(best[2], rate_factors)
+        lags, rs = _pairs(best[1] * lag_factors, rates)
+        rows.append(_evaluate(fit, data, best[0] + shifts, lags, rs, on_command))
+        allrows = np.concatenate(rows)
+        best = tuple(allrows[int(np.argmin(allrows[:, 3])), :3])
+    # one-dimensional scans at the best, so that wide intervals are not cut by the zoom
+    td, lag, rate = best
+    rows.append(_evaluate(fit, data, DEAD_TIMES, [lag], [rate], on_command))
+    rows.append(_evaluate(fit, data, [td], LAGS, np.full(len(LAGS), rate), on_command))
+    if not given:
+        scan = np.concatenate((RATE_GRID, [math.inf]))
+        rows.append(_evaluate(fit, data, [td], np.full(len(scan), lag), scan, on_command))
+    return np.concatenate(rows), best
+
+
+def _saturation(data, lag, rate, on_command):
+    """Return the share of the flight the rate limit binds (of the roll or the command)."""
+    if not math.isfinite(rate):
+        return 0.0
+    if not on_command:
+        _, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate])
+        return float(np.mean(np.abs(np.diff(psi[0])) >= 0.999 * rate * ACTUATOR_STEP))
+    grid = np.arange(0.0, data.t[-1] + ACTUATOR_STEP, ACTUATOR_STEP)
+    idx = np.maximum(np.searchsorted(data.cmd_t, grid, side='right') - 1, 0)
+    u, x, bound, step = data.cmd_u[idx], float(data.cmd_u[0]), 0, rate * ACTUATOR_STEP
+    for uk in u:
+        bound += abs(uk - x) > step
+        x += min(step, max(-step, uk - x))
+    return bound / len(u)
+
+
+def fit_actuator_and_turn_rate(data, rate_limit=None):
+    """
+    Return the ActuatorFit of a flight: T_d, T_r, R jointly, then K, G, b, K'.
+
+    ``rate_limit`` [rad/s]: None fits it, a value (inf: none) holds it. A coarse (T_d, T_r)
+    grid without a limit sets the high-pass; then three joint stages, each around the best
+    of the one before, for the limit on the roll and on the command (the better one
+    wins); the intervals from every point evaluated (profile likelihood).
+    """
+    first = TurnRateFit(data)
+    coarse = _evaluate(first, data, DEAD_TIMES, LAGS, np.full(len(LAGS), math.inf))
+    td0, lag0 = coarse[int(np.argmin(coarse[:, 3])), :2]
+    # the high-pass scaled to the response found: slow actuators keep their slow part
+    fit = TurnRateFit(data, highpass=float(np.clip(4.0 * (td0 + lag0), HIGHPASS,
+                                                   3.0 * HIGHPASS)))
+    searches = [_joint(fit, data, (td0, lag0), rate_limit, on) + (on,) for on in (False, True)]
+    allrows, (td, lag, rate), on_command = min(searches, key=lambda s: s[0][:, 3].min())
+    if not math.isfinite(rate):
+        on_command = False
+    best_rss = float(allrows[:, 3].min())
+    inside = allrows[:, 3] <= best_rss * (1.0 + CHI2_95 / max(fit.independent, 1))
+    rate_int = _interval(allrows[:, 2], inside)
+    grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate],
+                                  on_command=on_command)
+    coef, rss, cov = fit.solve(np.interp(data.t - td, grid, psi[0]))
+    total = float(np.sum((fit.y - fit.y.mean()) ** 2))
+    return ActuatorFit(
+        dead_time=float(td), dead_time_interval=_interval(allrows[:, 0], inside),
+        roll_lag=float(lag), roll_lag_interval=_interval(allrows[:, 1], inside),
+        rate_limit=float(rate) if math.isfinite(rate_int[1]) else math.inf,
+        rate_limit_interval=rate_int, rate_on_command=bool(on_command),
+        saturation=_saturation(data, lag, rate, on_command), coef=coef,
+        se=np.sqrt(np.maximum(np.diag(cov), 0.0)),
+        r2=1.0 - rss / total if total > 0 else math.nan)
+
+# --------------------------------------------------------------------------- noise
+
+def _line_residual(t, x):
+    """Return (residual of x_k against the line through its neighbours, variance factor)."""
+    h1, h2 = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    wa, wb = h2 / (h1 + h2), h1 / (h1 + h2)
+    e = x[1:-1] - (wa * x[:-2] + wb * x[2:])
+    return e, 1.0 + wa ** 2 + wb ** 2
+
+
+def white_noise(data):
+    """Return (position noise [m], velocity noise [m/s], samples): the white part, per axis."""
+    d = data
+    east = d.radius * np.cos(d.beta) * np.unwrap(d.phi)
+    north = d.radius * d.beta
+    out = []
+    for a, b in ((east, north), (d.v_east, d.v_north)):
+        parts = []
+        for x in (a, b):
+            e, f = _line_residual(d.t, x)
+            parts.append(e ** 2 / f)
+        # robust to outliers: the median of a chi-square(1) sample is 0.455 of its mean
+        out.append(math.sqrt(float(np.median(np.concatenate(parts))) / 0.4549))
+    return out[0], out[1], 2 * (len(d.t) - 2)

@@ -1,0 +1,269 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+The profile ``identify`` writes: the law checked on the fitted model, the parameter file.
+
+**The fitted model** (:func:`fly_law`): the package's kinematic plant (``realistic``) with
+the fitted lag, rate limit, turn-rate gain (as its lift coefficient), gravity's turn rate
+G, noise and dead time, the speed scaled to the log's. **The law's check**
+(:func:`law_check`): K_GL flown on it with the parameters the log was flown with (its lift
+coefficient and L0) and with the fitted lift coefficient, for each L0 of the sweep; the
+law's lift coefficient and L0 are written only where that flight shows the law no worse
+than with the flown ones (the fallback is never detuned); the fitted gain goes to the
+MPC's model on its own line. **The file** (:func:`parameter_file`): the partial parameter
+file of ``config/realistic_kite.yaml``'s layout, each value with its quality.
+"""
+
+from dataclasses import dataclass, field, replace
+import datetime
+import math
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+from kite_mpc.plant import KitePlant
+
+#: [m] look-ahead distances of the L0 sweep by default
+LOOKAHEADS = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+
+def fly_law(values, found, lookaheads, law_lift=None, duration=40.0, seeds=(0, 1),
+            speed=None):
+    """
+    Return [(L0, steady RMS d)] of K_GL flown on the fitted model for each L0.
+
+    The fitted model: the package's kinematic plant (``realistic``: wind-window speed
+    scaled to the log's median ``speed``, gusts of the file) with the fitted lag and rate
+    limit, the lift coefficient that gives the fitted K, gravity's turn rate G, the fitted
+    noise and the commands delayed by the fitted dead time. The law uses ``law_lift``
+    (None: the fitted lift coefficient).
+    """
+    from kite_mpc.evaluation.metrics import capture_time, CaptureParams, rms, steady_state
+    from kite_mpc.evaluation.scenarios import cached_path, initial_state
+    from kite_mpc.guidance import GuidanceLaw
+    from kite_mpc.nodes import parameters as params
+    from kite_mpc.speed_profile import wind_window
+    kite = fitted_kite(params.kite_params(values), found.turn_gain)
+    law_kite = kite if law_lift is None else replace(kite, lift_coefficient=float(law_lift))
+    radius = values['kite.tether_length']
+    path = cached_path(params.path_params(values), radius)
+    base = replace(params.plant_params(values), fidelity='realistic', tether_length=radius,
+                   roll_time_constant=found.roll_lag, position_noise=found.position_noise,
+                   velocity_noise=found.velocity_noise)
+    if speed is not None:
+        window = float(wind_window(path.center_azimuth if hasattr(path, 'center_azimuth')
+                                   else 0.0, values['path.center_elevation'],
+                                   base.reel_out_factor))
+        base = replace(base, wind_speed=speed / (base.glide_ratio * max(window, 0.05)))
+    delta = values['mpc.sample_period']
+    delay_ticks = found.dead_time / delta
+    out = []
+    for L0 in lookaheads:
+        g = replace(params.guidance_params(values), lookahead=float(L0))
+        results = []
+        for seed in seeds:
+            plant = GravityPlant(replace(base, seed=int(seed)), kite, found.gravity,
+                                 found.rate_limit)
+            law = GuidanceLaw(path, law_kite, g, radius)
+            truth = GuidanceLaw(path, kite, g, radius)
+            phi0, beta0, chi0 = initial_state(path, 0.0, 5.0, 0.0)
+            plant.reset(phi=phi0, beta=beta0, heading=chi0)
+            fifo = [0.0] * (int(math.ceil(delay_ticks)) + 1)
+            frac = math.ceil(delay_ticks) - delay_ticks
+            times, ds, eta2s = [], [], []
+            for k in range(int(duration / delta)):
+                m = plant.measure()
+                out_g = law.compute(m.phi, m.beta, m.phi_dot, m.beta_dot)
+                tr = plant.true_state()
+                gt = truth.compute(tr.phi, tr.beta, tr.phi_dot, tr.beta_dot)
+                times.append(k * delta)
+                ds.append(gt.d if gt.valid else math.nan)
+                eta2s.append(gt.eta2 if gt.valid else math.nan)
+                fifo.append(out_g.roll if out_g.valid else 0.0)
+                fifo.pop(0)
+                # the dead time: the command of ceil(D / delta) ticks ago, then the next
+                plant.advance(fifo[0], frac * delta)
+                plant.advance(fifo[1], (1.0 - frac) * delta)
+            t_c = capture_time(times, ds, eta2s, CaptureParams())
+            results.append(rms(steady_state(times, ds, t_c, 5.0)) if math.isfinite(t_c)
+                           else math.inf)
+        out.append((float(L0), float(np.mean(results))))
+    return out
+
+
+def fitted_kite(kite, turn_gain):
+    """Return ``kite`` with the lift coefficient that gives F_lift / (m v^2) = turn_gain."""
+    c_l = 2.0 * kite.mass * turn_gain / (kite.air_density * kite.wing_area)
+    return replace(kite, lift_coefficient=float(c_l))
+
+
+class GravityPlant(KitePlant):
+    """The kinematic plant with gravity's turn rate G cos(beta) sin(chi) / v and a rate limit."""
+
+    def __init__(self, params, kite, gravity, rate_limit=math.inf):
+        """Build the plant; ``gravity`` [m/s^2] is G, ``rate_limit`` [rad/s] the roll's."""
+        self.gravity = float(gravity)
+        self.rate_limit = float(rate_limit)
+        super().__init__(params, kite)
+
+    def _derivative(self, x, command, gust):
+        dx = super()._derivative(x, command, gust)
+        beta = np.clip(x[..., 1], self.params.min_elevation, self.params.max_elevation)
+        v = self.speed_at(x[..., 0], beta, gust)
+        dx[..., 2] = dx[..., 2] + self.gravity * np.cos(beta) * np.sin(x[..., 2]) / v
+        dx[..., 3] = np.clip(dx[..., 3], -self.rate_limit, self.rate_limit)
+        return dx
+
+
+@dataclass
+class LawCheck:
+    """K_GL on the fitted model: flown parameters against fitted ones (steady RMS d [m])."""
+
+    flown_lift: float                 # [-] the log's kite.lift_coefficient
+    flown_lookahead: float            # [m] the log's guidance.lookahead
+    flown: float                      # [m] K_GL with both
+    fitted_lift: float                # [-] from the fitted turn-rate gain
+    sweep_flown_lift: List[Tuple[float, float]] = field(default_factory=list)
+    sweep_fitted_lift: List[Tuple[float, float]] = field(default_factory=list)
+    lift: float = math.nan            # [-] what the law gets (nan: keep the flown)
+    lookahead: float = math.nan       # [m] what the law gets (nan: keep the flown)
+    best: float = math.nan            # [m] K_GL with lift and lookahead
+
+
+def law_check(values, found, lookaheads, speed=None, **flight):
+    """
+    Return the LawCheck: the law's lift coefficient and L0 no worse than the flown ones.
+
+    K_GL on the fitted model for each L0 of ``lookaheads`` and the flown L0, with the
+    flown and with the fitted lift coefficient; the best pair wins, the flown pair on a
+    tie. ``lift``/``lookahead`` stay nan where the flown value wins.
+    """
+    from kite_mpc.nodes import parameters as params
+    flown_lift = float(values['kite.lift_coefficient'])
+    flown_l0 = float(values['guidance.lookahead'])
+    fitted = fitted_kite(params.kite_params(values), found.turn_gain).lift_coefficient
+    grid = sorted(set(float(x) for x in lookaheads) | {flown_l0})
+    by_flown = fly_law(values, found, grid, flown_lift, speed=speed, **flight)
+    by_fitted = fly_law(values, found, grid, None, speed=speed, **flight)
+    flown = dict(by_flown)[flown_l0]
+    check = LawCheck(flown_lift=flown_lift, flown_lookahead=flown_l0, flown=flown,
+                     fitted_lift=float(fitted), sweep_flown_lift=by_flown,
+                     sweep_fitted_lift=by_fitted, best=flown)
+    candidates = [(d, 1, L0, flown_lift) for L0, d in by_flown] + \
+        [(d, 2, L0, fitted) for L0, d in by_fitted]
+    d, _, L0, lift = min(candidates)   # on a tie the flown lift coefficient
+    if d < flown:
+        check.best = d
+        check.lookahead = L0 if L0 != flown_l0 else math.nan
+        check.lift = lift if lift != flown_lift else math.nan
+    return check
+
+
+def _actuator_entries(found, lag_name, gravity_note):
+    """Return the lag, dead-time and gravity entries of one model (estimator, mpc)."""
+    td, lag = found.dead_time_interval, found.roll_lag_interval
+    return [(lag_name, round(found.roll_lag, 4),
+             f'[s] roll lag, 95 % interval {lag[0]:.3f}-{lag[1]:.3f} s'),
+            ('dead_time', round(found.dead_time, 4),
+             f'[s] actuator dead time, 95 % interval {td[0] * 1e3:.0f}-{td[1] * 1e3:.0f} ms'),
+            ('gravity', round(max(found.gravity, 0.0), 3),
+             f'[m/s^2] {gravity_note}, +- {found.gravity_se:.2f} (1 sigma)')]
+
+
+def _rate_entries(found):
+    """Return the kite's rate-limit entries, or the note that the log cannot give it."""
+    lo, hi = found.rate_limit_interval
+    if not math.isfinite(found.rate_limit):
+        return [('roll_rate_max', None,
+                 'not identifiable: the log never drives the actuator into its rate limit '
+                 f'(no limit fits as well; 95 % interval {lo:.2f} rad/s-none); fly '
+                 '`excite` with excitation.kind: rate')]
+    return [('roll_rate_max', round(found.rate_limit, 3),
+             f'[rad/s] actuator rate limit, 95 % interval {lo:.2f}-{hi:.2f} rad/s; binds '
+             f'{100 * found.saturation:.1f} % of the flight')]
+
+
+def _law_entries(found, kite):
+    """Return the law's L0 and lift coefficient where the check found them no worse."""
+    c = found.law
+    if c is None:
+        return [], []
+    per = '; '.join(f'C_L {lift:.3f}: ' + ', '.join(f'{L0:g}: {d:.2f}' for L0, d in sweep)
+                    for lift, sweep in ((c.flown_lift, c.sweep_flown_lift),
+                                        (c.fitted_lift, c.sweep_fitted_lift)))
+    head = (f'K_GL on the fitted model, steady RMS d [m] per L0 ({per}); flown C_L '
+            f'{c.flown_lift:g}, L0 {c.flown_lookahead:g}: {c.flown:.2f} m')
+    guidance = [('lookahead', float(c.lookahead),
+                 f'[m] {head}; this L0: {c.best:.2f} m')] if math.isfinite(c.lookahead) \
+        else [('lookahead', None, f'kept {c.flown_lookahead:g} m (no L0 better): {head}')]
+    kite_lines = [('lift_coefficient', round(c.lift, 4),
+                   '[-] the fitted one: the law flies no worse with it')] \
+        if math.isfinite(c.lift) else [('lift_coefficient', None, (
+            f'kept {c.flown_lift:g}: the law flies worse with the fitted '
+            f'{kite.lift_coefficient:.4f} (see guidance.lookahead)'))]
+    return guidance, kite_lines
+
+
+def parameter_file(found, values, source):
+    """Return the partial parameter file (YAML text) of ``found``, quality in comments."""
+    from kite_mpc.nodes import parameters as params
+    kite = fitted_kite(params.kite_params(values), found.turn_gain)
+    rel = found.turn_gain_se / abs(found.turn_gain) if found.turn_gain else math.inf
+    delay = found.dead_time + (found.latency if math.isfinite(found.latency) else 0.0)
+    noise_rel = 1.0 / math.sqrt(max(found.noise_samples / 2, 1))
+    gain = (f'[-] from the turn-rate gain K = F_lift / (m v^2) = {found.turn_gain:.4f} '
+            f'1/m +- {100 * rel:.1f} % (1 sigma; R^2 {found.r2:.3f}) with mass '
+            f'{kite.mass:g} kg, area {kite.wing_area:g} m^2, rho {kite.air_density:g}')
+    law_guidance, law_kite = _law_entries(found, kite)
+    if found.law is None:   # no check flown: the fitted value, as before
+        law_kite = [('lift_coefficient', round(kite.lift_coefficient, 4), gain)]
+    latency = (f'[s] latency {found.latency * 1e3:.1f} ms + dead time '
+               f'{found.dead_time * 1e3:.1f} ms (delay compensation)'
+               if math.isfinite(found.latency) else
+               '[s] dead time (the log has no tick latency)')
+    entries: Dict[str, List[Tuple[str, object, str]]] = {
+        'kite': law_kite + _rate_entries(found),
+        'guidance': law_guidance + [('command_delay', round(delay, 4), latency)],
+        'estimator': [
+            ('position_noise', round(found.position_noise, 4),
+             f'[m] white part per axis, +- {100 * noise_rel:.1f} % from '
+             f'{found.noise_samples} residuals'),
+            ('velocity_noise', round(found.velocity_noise, 4),
+             f'[m/s] white part per axis, +- {100 * noise_rel:.1f} %'),
+        ] + _actuator_entries(found, 'roll_time_constant', 'gravity term G of the turn rate'),
+        'mpc': _actuator_entries(found, 'roll_lag', 'gravity term G') + [
+            ('lift_coefficient', round(kite.lift_coefficient, 4),
+             gain + "; the OCP's own, apart from the law's")],
+    }
+    if math.isfinite(found.rate_limit):
+        entries['mpc'].append(('rate_limit', True, '[-] kite.roll_rate_max in the OCP'))
+    today = datetime.date.today().isoformat()
+    lines = [f'# kite_mpc: identified by `identify {source}` on {today}',
+             f'# from {found.duration:.1f} s of flight, {found.commands} roll commands, '
+             f'excitation {math.degrees(found.excitation):.1f} deg (5-95 %)',
+             f'# turn-rate bias b = {found.bias:+.4f} rad/s (not a parameter)',
+             '# a partial parameter file: load it over config/kite_mpc.yaml (--params-file)',
+             '/**:', '  ros__parameters:']
+    for group, items in entries.items():
+        lines.append(f'    {group}:')
+        for name, value, comment in items:
+            text = f'{name}: {value!r}'
+            if value is None:
+                lines.append(f'      # {name}: {comment}')
+            elif f'{group}.{name}' not in params.SPEC_BY_NAME:   # not a parameter here
+                lines.append(f'      # {text:<28} # {comment} (no such parameter here)')
+            else:
+                lines.append(f'      {text:<30} # {comment}')
+    return '\n'.join(lines) + '\n'
