@@ -16,6 +16,7 @@
 How well ``identify`` recovers known kites: simulated flights on a plant, fitted, compared.
 
     python benchmarks/identification.py [--fidelity dynamic] [--seeds 2] [--quick]
+    python benchmarks/identification.py --kites actuators --kind rate --amplitude 10
 
 Each case flies K_GL for ``--flight`` s, then ``--excitation`` s of roll steps
 (5 deg, the ``excite`` manoeuvre) on the plant with the case's kite and actuator
@@ -24,7 +25,13 @@ sweep and prints each value against the truth: the dead time (plant.actuator_dea
 on the realistic plant the simulated command delay), the roll lag
 (plant.roll_time_constant), the turn-rate gain (1/2 rho A C_L / m with the dynamic
 plant's mass of kite + half tether), the gravity term and the white noise.
+``--kites actuators``: kites whose actuator is not the package plant's
+(:mod:`kite_mpc.flightlog.actuators`: a second-order servo, a slew-limited command, a
+smooth rate-limited integrator, each sampled by a 40 Hz driver) beside the dynamic plant's
+own with other dead times, lags and rate limits; the rate limit against its truth too
+(or "not identifiable").
 """
+import math
 
 import argparse
 from dataclasses import replace
@@ -34,6 +41,7 @@ import time
 
 from kite_mpc.evaluation.scenarios import default_config_file
 from kite_mpc.flightlog import identify as idf
+from kite_mpc.flightlog.actuators import ActuatorModel
 from kite_mpc.flightlog.excitation import ExcitationParams
 from kite_mpc.flightlog.log import FlightLogError, read_flight
 from kite_mpc.flightlog.simflight import simulate_flight
@@ -49,8 +57,23 @@ CASES = (
     ('noisy sensor', {}, {'position_noise': 0.6, 'velocity_noise': 0.5}),
 )
 
+#: (name, kite.* changes, plant.* changes, ActuatorModel or None: the plant's own)
+ACTUATOR_CASES = (
+    ('dynamic 50ms/0.25s/0.7', {}, {}, None),
+    ('dynamic 100ms/0.4s/0.4', {}, {'actuator_dead_time': 0.1, 'roll_time_constant': 0.4,
+                                    'actuator_rate_limit': 0.4}, None),
+    ('dynamic 20ms/0.15s/1.2', {}, {'actuator_dead_time': 0.02, 'roll_time_constant': 0.15,
+                                    'actuator_rate_limit': 1.2}, None),
+    ('servo 2nd order', {}, {}, ActuatorModel('servo', dead_time=0.03, lag=0.1, damping=0.8,
+                                              rate_limit=0.8, tick=0.025)),
+    ('slew + lag', {}, {}, ActuatorModel('slew', dead_time=0.06, lag=0.3, rate_limit=0.5,
+                                         tick=0.025, tick_phase=0.01)),
+    ('integrator 15kg', {'kite.mass': 15.0}, {}, ActuatorModel(
+        'integrator', dead_time=0.04, lag=0.25, rate_limit=0.7, tick=0.025)),
+)
 
-def truth(values, plant_params):
+
+def truth(values, plant_params, actuator=None):
     """Return the known values of a case: dead time, lag, gain, noise."""
     kite = params.kite_params(values)
     if plant_params.fidelity == 'dynamic':
@@ -60,27 +83,65 @@ def truth(values, plant_params):
     else:
         mass = kite.mass
     gain = 0.5 * kite.air_density * kite.wing_area * kite.lift_coefficient / mass
-    return dict(dead_time=getattr(plant_params, 'actuator_dead_time', 0.0),
-                roll_lag=plant_params.roll_time_constant, turn_gain=gain,
+    dead_time = getattr(plant_params, 'actuator_dead_time', 0.0)
+    lag, rate = plant_params.roll_time_constant, plant_params.actuator_rate_limit
+    if actuator is not None:
+        (dead_time, lag), rate = actuator.equivalent(), actuator.rate_limit
+    return dict(dead_time=dead_time, roll_lag=lag, rate_limit=rate, turn_gain=gain,
                 position_noise=plant_params.position_noise,
                 velocity_noise=plant_params.velocity_noise)
 
 
+def flown_gain(path, values, plant_params):
+    """
+    Return the dynamic plant's own turn-rate gain at the flight's median speed [1/m].
+
+    From the true states of the bag (gusts left out): the lateral acceleration per
+    sin(roll) over v^2, ``K_inst = k_lift v_a^2 (-a_n v_n - a_e v_e) / (a_t m v^3)`` (the
+    roll's term of (D4) across the velocity), fitted as ``K + K' (v - v_median)`` like
+    identify's K(v): K is what eq. (1) has at the median speed. nan off the dynamic plant.
+    """
+    import numpy as np
+    from kite_mpc.dynamic_plant import DynamicPlant
+    if plant_params.fidelity != 'dynamic':
+        return math.nan
+    tr = read_flight(path).true_states
+    p = DynamicPlant(replace(plant_params, tether_length=values['kite.tether_length']),
+                     params.kite_params(values))
+    phi, beta, chi, v = (np.asarray(tr[k]) for k in ('azimuth', 'elevation', 'heading',
+                                                      'speed'))
+    ok = v > 3.0
+    phi, beta, chi, v = phi[ok], beta[ok], chi[ok], v[ok]
+    ve, vn = v * np.sin(chi), v * np.cos(chi)
+    w = np.array([p.wind_at(b) for b in beta])
+    a_e = -w * np.sin(phi) - ve
+    a_n = -w * np.sin(beta) * np.cos(phi) - vn
+    a_r = w * np.cos(beta) * np.cos(phi) - p.reel_out_speed
+    a_t = np.hypot(a_e, a_n)
+    va = np.hypot(a_t, a_r)
+    k = p._k_lift * va ** 2 * (-a_n * vn - a_e * ve) / (a_t * p.mass * v ** 3)
+    x = np.column_stack([np.ones_like(v), v - np.median(v)])
+    return float(np.linalg.lstsq(x, k, rcond=None)[0][0])
+
+
 def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitation, folder,
-             transport_delay, strict=True):
+             transport_delay, strict=True, actuator=None, kind='steps', amplitude=5.0):
     """Fly, identify and return (truth, Identified, seconds)."""
     values = params.load_layered(default_config_file())
     values.update(kite_changes)
     plant = replace(params.plant_params(values), fidelity=fidelity, **plant_changes)
-    known = truth(values, plant)
+    known = truth(values, plant, actuator)
     if fidelity != 'dynamic':
         known['dead_time'] = transport_delay
-    path = os.path.join(folder, f"{name.replace(' ', '_')}_{seed}.mcap")
+    path = os.path.join(folder, f"{name.replace(' ', '_').replace('/', '_')}_{seed}.mcap")
     start = time.perf_counter()
     simulate_flight(path, values, plant, duration=flight + excitation, seed=seed,
-                    excitation=ExcitationParams(start=flight, duration=excitation, seed=seed),
-                    transport_delay=0.0 if fidelity == 'dynamic' else transport_delay)
+                    excitation=ExcitationParams(start=flight, duration=excitation, seed=seed,
+                                                kind=kind, amplitude=math.radians(amplitude)),
+                    transport_delay=0.0 if fidelity == 'dynamic' else transport_delay,
+                    actuator=actuator)
     found = idf.identify(read_flight(path), values, sweep=False, strict=strict)
+    known['flown_gain'] = flown_gain(path, values, plant)
     return known, found, time.perf_counter() - start
 
 
@@ -94,22 +155,31 @@ def main(argv=None):
     p.add_argument('--transport-delay', type=float, default=0.05,
                    help='[s] simulated command delay on the realistic plant')
     p.add_argument('--quick', action='store_true', help='first case, one seed')
+    p.add_argument('--kites', default='masses', choices=('masses', 'actuators'),
+                   help='masses: the dynamic plant with other masses, actuators, noise; '
+                        'actuators: kites with other actuators (ACTUATOR_CASES)')
+    p.add_argument('--kind', default='steps', choices=('steps', 'rate', 'chirp'),
+                   help='the excitation manoeuvre (rate: into the rate limit)')
+    p.add_argument('--amplitude', type=float, default=5.0, help='[deg] of the excitation')
     p.add_argument('--report-all', action='store_true',
                    help='print the values identify would refuse (interval too wide) too')
     args = p.parse_args(argv)
-    cases = CASES[:1] if args.quick else CASES
+    cases = [c + (None,) for c in CASES] if args.kites == 'masses' else list(ACTUATOR_CASES)
+    cases = cases[:1] if args.quick else cases
     seeds = range(1 if args.quick else args.seeds)
     worst = {}
     folder = tempfile.mkdtemp(prefix='kite_mpc_identification_')
     print(f'{args.fidelity} plant, {args.flight:g} s flight + {args.excitation:g} s '
           'excitation; value identified (truth)')
-    for name, kite_changes, plant_changes in cases:
+    passed = 0
+    for name, kite_changes, plant_changes, actuator in cases:
         for seed in seeds:
             try:
                 known, found, wall = run_case(name, kite_changes, plant_changes,
                                               args.fidelity, seed, args.flight,
                                               args.excitation, folder, args.transport_delay,
-                                              not args.report_all)
+                                              not args.report_all, actuator, args.kind,
+                                              args.amplitude)
             except FlightLogError as exc:
                 print(f'{name:14s} seed {seed}: REFUSED: {exc}', flush=True)
                 worst['refused'] = worst.get('refused', 0) + 1
@@ -118,23 +188,38 @@ def main(argv=None):
                 'dead_time_ms': 1e3 * (found.dead_time - known['dead_time']),
                 'roll_lag_%': 100 * (found.roll_lag / known['roll_lag'] - 1),
                 'turn_gain_%': 100 * (found.turn_gain / known['turn_gain'] - 1),
+                'flown_gain_%': 100 * (found.turn_gain / known['flown_gain'] - 1),
                 'position_noise_%': 100 * (found.position_noise / known['position_noise'] - 1),
                 'velocity_noise_%': 100 * (found.velocity_noise / known['velocity_noise'] - 1),
+                'rate_limit_%': 100 * (found.rate_limit / known['rate_limit'] - 1),
             }
+            gain = 'flown_gain_%' if math.isfinite(known['flown_gain']) else 'turn_gain_%'
+            limits = {'dead_time_ms': 20, 'roll_lag_%': 25, gain: 15,
+                      'position_noise_%': 30, 'velocity_noise_%': 30, 'rate_limit_%': 30}
+            ok = all(abs(errors[k]) <= v for k, v in limits.items())
+            passed += ok
             for k, v in errors.items():
-                worst[k] = max(worst.get(k, 0.0), abs(v))
+                if math.isfinite(v):
+                    worst[k] = max(worst.get(k, 0.0), abs(v))
             print(f"{name:14s} seed {seed}: dead time {found.dead_time * 1e3:5.1f} ms "
                   f"({known['dead_time'] * 1e3:.0f}), lag {found.roll_lag:.3f} s "
-                  f"({known['roll_lag']:.3f}), rate limit {found.rate_limit:g} rad/s, gain "
-                  f"{found.turn_gain:.4f} 1/m ({known['turn_gain']:.4f}), G "
+                  f"({known['roll_lag']:.3f}), rate limit {found.rate_limit:.3f} "
+                  f"[{found.rate_limit_interval[0]:.2f}-{found.rate_limit_interval[1]:.2f}] "
+                  f"({known['rate_limit']:g}) rad/s"
+                  f"{' on the command' if found.rate_on_command else ''}, gain "
+                  f"{found.turn_gain:.4f} 1/m ({known['turn_gain']:.4f}; flown at the "
+                  f"median speed {known['flown_gain']:.4f}), G "
                   f"{found.gravity:.2f} m/s^2, noise {found.position_noise:.3f} m "
                   f"({known['position_noise']:g}), {found.velocity_noise:.3f} m/s "
                   f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; dead time interval "
                   f"{found.dead_time_interval[0] * 1e3:.0f}-"
-                  f"{found.dead_time_interval[1] * 1e3:.0f} ms; {wall:.1f} s",
+                  f"{found.dead_time_interval[1] * 1e3:.0f} ms, lag interval "
+                  f"{found.roll_lag_interval[0]:.3f}-{found.roll_lag_interval[1]:.3f} s; "
+                  f"{'all targets' if ok else 'MISSED'}; {wall:.1f} s",
                   flush=True)
     print('worst |error|: ' + ', '.join(f'{k} {v:.1f}' for k, v in worst.items()))
-    print('targets: dead_time_ms 20, roll_lag_% 25, turn_gain_% 15, noise_% 30')
+    print('targets: dead_time_ms 20, roll_lag_% 25, turn_gain_% 15, noise_% 30, '
+          f'rate_limit_% 30; all met in {passed} of {len(cases) * len(seeds)}')
 
 
 if __name__ == '__main__':

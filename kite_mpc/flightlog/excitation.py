@@ -25,7 +25,7 @@ outside the safe bounds (|d| above ``max_distance`` or the elevation below
   each (a random binary sequence: flat spectrum up to about 1 / dwell);
 * ``rate``: the steps with every level the opposite of the one before (each step
   ``2 amplitude``): with ``amplitude`` above ``R T_r / 2`` (R the actuator's rate limit,
-  T_r its lag; 10 deg for 0.7 rad/s and 0.25 s) every step drives the actuator into its
+  T_r its lag; 10 deg for 0.7 rad/s and 0.25 s) the steps drive the actuator into its
   rate limit, which ``identify`` then fits;
 * ``chirp``: ``amplitude sin(2 pi f(t) t)``, f sweeping from ``f_start`` to ``f_end``
   exponentially over the duration.

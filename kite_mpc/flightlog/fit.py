@@ -363,8 +363,9 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
 
     ``rate_limit`` [rad/s]: None fits it, a value (inf: none) holds it. A coarse (T_d, T_r)
     grid without a limit sets the high-pass; then three joint stages, each around the best
-    of the one before, for the limit on the roll and on the command (the better one
-    wins); the intervals from every point evaluated (profile likelihood).
+    of the one before, for the limit on the roll and on the command (the command's where
+    it fits better beyond the 95 % bound); the intervals from every point evaluated
+    (profile likelihood).
     """
     first = TurnRateFit(data)
     coarse = _evaluate(first, data, DEAD_TIMES, LAGS, np.full(len(LAGS), math.inf))
@@ -372,12 +373,14 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     # the high-pass scaled to the response found: slow actuators keep their slow part
     fit = TurnRateFit(data, highpass=float(np.clip(4.0 * (td0 + lag0), HIGHPASS,
                                                    3.0 * HIGHPASS)))
-    searches = [_joint(fit, data, (td0, lag0), rate_limit, on) + (on,) for on in (False, True)]
-    allrows, (td, lag, rate), on_command = min(searches, key=lambda s: s[0][:, 3].min())
-    if not math.isfinite(rate):
-        on_command = False
+    bound = 1.0 + CHI2_95 / max(fit.independent, 1)
+    roll, command = (_joint(fit, data, (td0, lag0), rate_limit, on) for on in (False, True))
+    # the limit on the command only where it fits clearly better (beyond the 95 % bound)
+    on_command = command[0][:, 3].min() * bound < roll[0][:, 3].min() and \
+        math.isfinite(command[1][2])
+    allrows, (td, lag, rate) = command if on_command else roll
     best_rss = float(allrows[:, 3].min())
-    inside = allrows[:, 3] <= best_rss * (1.0 + CHI2_95 / max(fit.independent, 1))
+    inside = allrows[:, 3] <= best_rss * bound
     rate_int = _interval(allrows[:, 2], inside)
     grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate],
                                   on_command=on_command)
