@@ -32,7 +32,10 @@ and ``rosbag2_cpp/.../local_message_definition_source.cpp``):
   flushed at least every ``flush_period`` (0.5 s) of wall time, so a process killed with
   SIGKILL leaves a bag whose complete chunks all read back (:func:`read_messages` stops at
   the cut). ``close()`` writes the summary (statistics, chunk indexes) that
-  ``ros2 bag info`` needs; a killed bag gets it back from ``mcap recover``.
+  ``ros2 bag info`` needs; a killed bag gets it back from :func:`kite_mpc.bag_folder.recover`
+  (or ``mcap recover``);
+* a path without ``.mcap``: a rosbag2 folder (``NAME/NAME_0.mcap`` + ``metadata.yaml``,
+  :mod:`kite_mpc.bag_folder`).
 """
 
 from dataclasses import dataclass
@@ -203,11 +206,20 @@ class BagWriter:
                  metadata: Optional[Dict[str, Dict[str, str]]] = None):
         from mcap.writer import CompressionType, Writer
         import mcap
+        from kite_mpc import bag_folder
+        # a path without .mcap: a rosbag2 folder, NAME/NAME_0.mcap + metadata.yaml
+        self.folder = str(path) if bag_folder.is_folder_path(path) else None
         try:
+            if self.folder is not None:
+                os.makedirs(self.folder, exist_ok=True)
+                path = os.path.join(self.folder, os.path.basename(
+                    os.path.normpath(self.folder)) + bag_folder.SPLIT)
             self._file = open(path, 'wb')
         except OSError as exc:
             raise BagError(f'cannot write the bag {path!r}: {exc}') from exc
         self.path = str(path)
+        self.counts: Dict[str, int] = {}
+        self._times = [None, 0]            # first and last log time [ns]
         self._writer = Writer(self._file, chunk_size=int(chunk_size),
                               compression=CompressionType.NONE, enable_crcs=False)
         self._writer.start(profile='ros2', library=f'kite_mpc; python mcap {mcap.__version__}')
@@ -217,6 +229,7 @@ class BagWriter:
         self._channels: Dict[str, int] = {}
         self._header: Dict[str, bool] = {}
         self._types: Dict[str, str] = {}
+        self._qos: Dict[str, str] = {}
         self._encoders = {}
         self.count = 0
         for name, values in (metadata or {}).items():
@@ -230,10 +243,10 @@ class BagWriter:
             self._schemas[type_name] = self._writer.register_schema(
                 type_name, 'ros2msg', message_definition(type_name).encode())
             self._header[type_name] = _has_header(type_name)
+        self._qos[topic] = qos if qos is not None else qos_yaml()
         channel = self._writer.register_channel(
             topic, 'cdr', self._schemas[type_name],
-            {'offered_qos_profiles': qos if qos is not None else qos_yaml(),
-             'topic_type_hash': type_hash(type_name)})
+            {'offered_qos_profiles': self._qos[topic], 'topic_type_hash': type_hash(type_name)})
         self._channels[topic] = channel
         self._header[topic] = self._header[type_name]
         self._types[topic] = type_name
@@ -247,6 +260,10 @@ class BagWriter:
         self._writer.add_message(self._channels[topic], int(log_time_ns), bytes(data),
                                  int(publish_time_ns))
         self.count += 1
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        first = self._times[0]
+        self._times = [int(log_time_ns) if first is None else min(first, int(log_time_ns)),
+                       max(self._times[1], int(log_time_ns))]
         if time.monotonic() - self._last_flush >= self._flush_period:
             self.flush()
 
@@ -272,11 +289,17 @@ class BagWriter:
             self.flush()
 
     def close(self):
-        """Write the summary and close the file (idempotent)."""
+        """Write the summary (and a folder's metadata.yaml), close the file (idempotent)."""
         if self._file is not None:
             self._writer.finish()
             self._file.close()
             self._file = None
+            if self.folder is not None:
+                from kite_mpc import bag_folder
+                topics = {t: (self._types[t], self._qos[t], type_hash(self._types[t]))
+                          for t in self._channels}
+                bag_folder.write_metadata(self.folder, os.path.basename(self.path), topics,
+                                          self.counts, self._times[0] or 0, self._times[1])
 
 
 # --------------------------------------------------------------------------- helpers for dicts
@@ -341,21 +364,28 @@ def _string(data, pos, order):
     return data[pos:pos + max(n - 1, 0)].decode('utf-8', 'replace'), pos + n
 
 
-def _strings(data, pos, order):
+def _count(data, pos, order):
+    """Return (the sequence length at ``pos`` (4-aligned first), the position after it)."""
     pos = (pos + 3) & ~3
-    count = struct.unpack_from(order + 'I', data, pos)[0]
-    pos += 4
+    return struct.unpack_from(order + 'I', data, pos)[0], pos + 4
+
+
+def _sequence(data, pos, order, element):
+    """Return (the sequence at ``pos`` of ``element(data, pos, order)`` items, the end)."""
+    count, pos = _count(data, pos, order)
     out = []
     for _ in range(count):
-        text, pos = _string(data, pos, order)
-        out.append(text)
+        item, pos = element(data, pos, order)
+        out.append(item)
     return out, pos
 
 
+def _strings(data, pos, order):
+    return _sequence(data, pos, order, _string)
+
+
 def _doubles(data, pos, order):
-    pos = (pos + 3) & ~3
-    count = struct.unpack_from(order + 'I', data, pos)[0]
-    pos += 4
+    count, pos = _count(data, pos, order)
     if count:
         pos += (-(pos - 4)) % 8           # 8-aligned after the encapsulation header
     return list(struct.unpack_from(f'{order}{count}d', data, pos)), pos + 8 * count
@@ -386,28 +416,26 @@ def _float64(data):
     return _Fields(data=struct.unpack_from(_order(data) + 'd', data, 4)[0])
 
 
+def _key_value(data, pos, order):
+    key, pos = _string(data, pos, order)
+    value, pos = _string(data, pos, order)
+    return _Fields(key=key, value=value), pos
+
+
+def _status(data, pos, order):
+    level = data[pos]
+    name, pos = _string(data, pos + 1, order)
+    message, pos = _string(data, pos, order)
+    hardware, pos = _string(data, pos, order)
+    values, pos = _sequence(data, pos, order, _key_value)
+    return _Fields(level=level, name=name, message=message, hardware_id=hardware,
+                   values=values), pos
+
+
 def _diagnostic_array(data):
     order = _order(data)
     header, pos = _header(data, order)
-    pos = (pos + 3) & ~3
-    count = struct.unpack_from(order + 'I', data, pos)[0]
-    pos += 4
-    status = []
-    for _ in range(count):
-        level = data[pos]
-        name, pos = _string(data, pos + 1, order)
-        message, pos = _string(data, pos, order)
-        hardware, pos = _string(data, pos, order)
-        pos = (pos + 3) & ~3
-        n = struct.unpack_from(order + 'I', data, pos)[0]
-        pos += 4
-        values = []
-        for _ in range(n):
-            key, pos = _string(data, pos, order)
-            value, pos = _string(data, pos, order)
-            values.append(_Fields(key=key, value=value))
-        status.append(_Fields(level=level, name=name, message=message, hardware_id=hardware,
-                              values=values))
+    status, _ = _sequence(data, pos, order, _status)
     return _Fields(header=header, status=status)
 
 
@@ -483,8 +511,9 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
     result = result if result is not None else ReadResult()
     result.topics, result.metadata = {}, {}
     wanted = list(topics) if topics is not None else None
+    from kite_mpc.bag_folder import storage_file
     try:
-        handle = open(path, 'rb')
+        handle = open(storage_file(path), 'rb')
     except OSError as exc:
         raise BagError(f'cannot read {path!r}: {exc}') from exc
     factory = DecoderFactory()

@@ -86,9 +86,10 @@ class Flight:
 
 
 def is_bag(path):
-    """Return whether ``path`` starts with the MCAP magic."""
+    """Return whether ``path`` (a file, or a rosbag2 folder's) starts with the MCAP magic."""
+    from kite_mpc.bag_folder import storage_file
     try:
-        with open(path, 'rb') as handle:
+        with open(storage_file(path), 'rb') as handle:
             return handle.read(len(bag.MCAP_MAGIC)) == bag.MCAP_MAGIC
     except OSError as exc:
         raise FlightLogError(f'cannot read {path!r}: {exc}') from exc
