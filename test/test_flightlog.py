@@ -66,23 +66,32 @@ def test_identify_recovers_the_dynamic_plants_actuator_gain_and_noise(dynamic_fl
     assert 0.5 * plant.gravity < found.gravity < 1.5 * plant.gravity
     lo, hi = found.dead_time_interval
     assert lo <= found.dead_time <= hi
+    assert not math.isfinite(found.rate_limit)          # 5 deg steps: never saturated
+    assert not math.isfinite(found.rate_limit_interval[1])
 
 
 def test_identify_writes_a_partial_parameter_file_with_each_fits_quality(
         dynamic_flight, values, tmp_path, capsys):
     path, _ = dynamic_flight
     out = tmp_path / 'my_kite.yaml'
-    assert idf.main([str(path), '--out', str(out), '--l0-sweep', '8', '15']) == 0
+    # the flown L0 (20 m) only: the law's check decides the lift coefficient
+    assert idf.main([str(path), '--out', str(out), '--l0-sweep', '20']) == 0
     written = params.load_yaml_values(str(out))
-    for name in ('kite.lift_coefficient', 'guidance.lookahead', 'guidance.command_delay',
-                 'estimator.position_noise', 'estimator.velocity_noise',
-                 'estimator.roll_time_constant', 'mpc.roll_lag'):
+    for name in ('guidance.command_delay', 'estimator.position_noise',
+                 'estimator.velocity_noise', 'estimator.roll_time_constant', 'mpc.roll_lag',
+                 'mpc.dead_time', 'estimator.dead_time', 'mpc.gravity'):
         assert name in written, name
         params.check_value(params.SPEC_BY_NAME[name], written[name])
-    assert written['guidance.lookahead'] in (8.0, 15.0)
     assert written['mpc.roll_lag'] == written['estimator.roll_time_constant']
     text = out.read_text()
     assert '95 % interval' in text and 'R^2' in text and 'steady RMS d' in text
+    # 5 deg steps never drive the 0.7 rad/s actuator into its limit: said, not written
+    assert 'kite.roll_rate_max' not in written and 'mpc.rate_limit' not in written
+    assert '# roll_rate_max: not identifiable' in text
+    assert '# lookahead: kept 20 m' in text          # no other L0 flown
+    # the law's lift coefficient only where its check found it no worse than the flown
+    assert ('kite.lift_coefficient' in written) != ('# lift_coefficient: kept' in text)
+    assert "the OCP's own" in text                  # the MPC's gain on its own line
     for line in text.splitlines():   # every value has its comment
         if ':' in line and not line.strip().startswith(('#', '/**', 'ros__')) \
                 and not line.strip().endswith(':'):
