@@ -92,6 +92,13 @@ def build_parser():
                    help='[s] delay from the sample to the command reaching the kite, for '
                         'every controller (default 0, the paper\'s sampled-data loop; the '
                         'ROS mpc node publishes when accepted, see docs/benchmarks.md)')
+    p.add_argument('--driver-tick', type=float, default=0.0,
+                   help='[s] the kite side takes a new command only at its own ticks, this '
+                        'often (a 40 Hz driver: 0.025; default 0: at once)')
+    p.add_argument('--loop-timing', default=None, metavar='BAG',
+                   help='fly the loop timing of a recorded flight: --command-delay from its '
+                        'median state-to-command latency, --driver-tick from its kite_state '
+                        'period (what controller --params-file flew)')
     p.add_argument('--compensate', choices=('on', 'off'), default='off',
                    help='delay compensation (kite_mpc.delay): every law sees the state '
                         'predicted over --command-delay with the command in effect '
@@ -146,10 +153,12 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     argv_text = 'evaluate ' + ' '.join(sys.argv[1:] if argv is None else argv)
     try:
-        if not 0.0 <= args.command_delay:
-            raise ValueError('--command-delay must be >= 0 [s]')
+        if not (0.0 <= args.command_delay and 0.0 <= args.driver_tick):
+            raise ValueError('--command-delay and --driver-tick must be >= 0 [s]')
+        if args.loop_timing:
+            args.command_delay, args.driver_tick = sc.bag_timing(args.loop_timing)
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
-                              command_delay=args.command_delay,
+                              command_delay=args.command_delay, driver_tick=args.driver_tick,
                               compensate_delay=args.compensate == 'on',
                               namespace=args.namespace)
         setup = sc.override(setup, saturation=args.saturation, epsilon=args.epsilon,

@@ -78,6 +78,9 @@ class Setup:
     #                                   node publishes when accepted, ~17 ms after the state)
     compensate_delay: bool = False    # [-] predict the state over command_delay with the
     #                                   command in effect before every law sees it (delay.py)
+    driver_tick: float = 0.0          # [s] the kite side takes a new command only at its own
+    #                                   ticks, this often (a driver's timer; 0: at once)
+    driver_phase: float = 0.0         # [s] its first tick after the start
     capture: CaptureParams = field(default_factory=CaptureParams)  # [-] capture thresholds
     estimator: EstimatorParams = field(default_factory=EstimatorParams)  # [-] state estimate
     #                                   before guidance and MPC (enabled: every scenario)
@@ -106,7 +109,7 @@ def default_config_file():
 
 
 def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
-               command_delay=0.0, compensate_delay=False, namespace=''):
+               command_delay=0.0, compensate_delay=False, namespace='', driver_tick=0.0):
     """
     Return the :class:`Setup` of ``config_file`` (default: the nodes' kite_mpc.yaml).
 
@@ -121,8 +124,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
     plant the same with fidelity 'dynamic'.
-    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay`` see
-    :class:`Setup`.
+    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay``,
+    ``driver_tick`` [s] see :class:`Setup` (the loop timing, e.g. :func:`bag_timing`).
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
     # a partial config changes only what it names: the rest is the shipped YAML
@@ -148,6 +151,7 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
                  command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
+                 driver_tick=float(driver_tick),
                  capture=capture or CaptureParams(), estimator=estimator,
                  envelope=params.envelope_params(values),
                  dynamic=replace(plant, fidelity='dynamic'))
@@ -306,6 +310,9 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     noisy = pp.fidelity in NOISY_FIDELITIES
     lag = min(setup.command_delay, setup.sample_period)
     compensate = setup.compensate_delay and lag > 0.0
+    # the commands with the time they act: at the kite (after its driver's tick), and as
+    # the estimator knows them (sent); each held until the next
+    at_kite, known = _Held(), _Held()
     # the true state's own law (metrics): the laws' input is noisy, or predicted ahead
     truth_law = GuidanceLaw(path, setup.kite, setup.guidance, tether) \
         if noisy or compensate else None
@@ -373,15 +380,13 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             if not gt.valid and bool(np.any(plant.at_edge)):
                 break
         if k + 1 < ticks:
-            try:
-                if lag > 0.0:   # the previous command stays on until the new one arrives
-                    plant.advance(previous, lag)
-                    if estimator is not None:
-                        estimator.predict(previous, lag)
-                if lag < delta:
-                    plant.advance(dec.roll, delta - lag)
-                    if estimator is not None:
-                        estimator.predict(dec.roll, delta - lag)
+            sent = k * delta + setup.command_delay
+            at_kite.send(driver_time(sent, setup.driver_tick, setup.driver_phase), dec.roll)
+            known.send(sent, dec.roll)
+            try:   # the previous command stays on until the new one arrives
+                at_kite.advance(plant.advance, k * delta, (k + 1) * delta)
+                if estimator is not None:
+                    known.advance(estimator.predict, k * delta, (k + 1) * delta)
             except PlantFailure as exc:   # the kite crashed: the run ends here (item 6)
                 failure = str(exc)
                 break
@@ -397,6 +402,54 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                 budget=setup.budget, sample_period=delta, failure=failure,
                 slack=bool(np.any(getattr(plant, 'slack_seen', False))))
     return Trajectory(meta=meta, **arrays)
+
+
+def driver_time(t, tick, phase=0.0):
+    """Return when a command sent at ``t`` [s] acts: the kite side's next tick (0: at t)."""
+    if tick <= 0.0:
+        return t
+    return phase + math.ceil((t - phase) / tick - 1e-9) * tick
+
+
+class _Held:
+    """Commands in the order they act, each held until the next (zero-order hold)."""
+
+    def __init__(self):
+        self.held, self.queue = 0.0, []
+
+    def send(self, at, roll):
+        self.queue.append((at, roll))
+
+    def advance(self, step, t0, t1):
+        """Call ``step(roll, duration)`` over [t0, t1) with the commands acting in it."""
+        t = t0
+        while self.queue and self.queue[0][0] < t1 - 1e-12:
+            at, roll = self.queue.pop(0)
+            if at > t + 1e-12:
+                step(self.held, at - t)
+                t = at
+            self.held = roll
+        if t1 - t > 1e-12:
+            step(self.held, t1 - t)
+
+
+def bag_timing(path):
+    """
+    Return (command delay [s], driver tick [s]) of the loop a bag was flown in.
+
+    The delay: the median state-to-command latency of its ticks (``mpc_decision``'s
+    stamp to the ``roll_cmd``'s receive time), else 0; the kite side's tick: the median
+    period of its ``kite_state`` stamps (the driver samples commands at its state rate).
+    """
+    from kite_mpc.flightlog.log import read_flight
+    flight = read_flight(path, topics=('kite_state', 'roll_cmd', 'mpc_decision'))
+    delay = 0.0
+    if flight.latency is not None and np.any(np.isfinite(flight.latency)):
+        delay = float(np.nanmedian(flight.latency))
+    tick = 0.0
+    if flight.states is not None and len(flight.states) > 2:
+        tick = float(np.median(np.diff(flight.states.time)))
+    return max(delay, 0.0), max(tick, 0.0)
 
 
 # ------------------------------------------------------------------ domain of attraction
