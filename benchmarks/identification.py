@@ -108,8 +108,8 @@ def flown_gain(path, values, plant_params):
     tr = read_flight(path).true_states
     p = DynamicPlant(replace(plant_params, tether_length=values['kite.tether_length']),
                      params.kite_params(values))
-    phi, beta, chi, v = (np.asarray(tr[k]) for k in ('azimuth', 'elevation', 'heading',
-                                                      'speed'))
+    names = ('azimuth', 'elevation', 'heading', 'speed')
+    phi, beta, chi, v = (np.asarray(tr[k]) for k in names)
     ok = v > 3.0
     phi, beta, chi, v = phi[ok], beta[ok], chi[ok], v[ok]
     ve, vn = v * np.sin(chi), v * np.cos(chi)

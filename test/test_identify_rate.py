@@ -78,12 +78,13 @@ def test_the_laws_lift_coefficient_and_l0_are_written_only_where_no_worse(
 
     def fly(values_, found, grid, law_lift=None, **_):
         # a made-up fitted model: the flown lift coefficient is best unless fitted_better;
-        # L0 12 m beats the flown 20 m
+        # L0 8 m does not capture, 10 m is best but at that edge (no margin), then 12 m
         penalty = 0.5 if (law_lift is None) != fitted_better else 0.0
-        return [(L0, 1.0 + penalty + (0.0 if L0 == 12.0 else 0.3)) for L0 in grid]
+        d = {8.0: math.inf, 10.0: 0.8, 12.0: 1.0, 15.0: 1.2, 20.0: 1.3}
+        return [(L0, d[L0] + penalty) for L0 in grid]
     monkeypatch.setattr(profile, 'fly_law', fly)
     found = _found()
-    found.law = profile.law_check(values, found, (12.0, 15.0))
+    found.law = profile.law_check(values, found, (8.0, 10.0, 12.0, 15.0))
     text = profile.parameter_file(found, values, 'x.mcap')
     assert found.law.lookahead == 12.0 and 'lookahead: 12.0' in text
     assert found.law.flown == pytest.approx(1.3 + (0.5 if fitted_better else 0.0))
@@ -94,4 +95,5 @@ def test_the_laws_lift_coefficient_and_l0_are_written_only_where_no_worse(
         assert math.isnan(found.law.lift)
         assert f'# lift_coefficient: kept {flown_lift:g}' in text
     # the MPC's model takes the fitted gain whatever the law's check says
-    assert f'lift_coefficient: {round(found.law.fitted_lift, 4)!r}' in text.split('\n    mpc:\n')[1]
+    mpc_part = text.split('\n    mpc:\n')[1]
+    assert f'lift_coefficient: {round(found.law.fitted_lift, 4)!r}' in mpc_part

@@ -69,7 +69,9 @@ MIN_SPEED = 3.0
 #: [-] chi-square quantile (1 degree of freedom, 95 %) of the profile intervals
 CHI2_95 = 3.84
 
+
 # --------------------------------------------------------------------------- data
+
 
 @dataclass
 class FlightData:
@@ -395,7 +397,9 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
         se=np.sqrt(np.maximum(np.diag(cov), 0.0)),
         r2=1.0 - rss / total if total > 0 else math.nan)
 
+
 # --------------------------------------------------------------------------- noise
+
 
 def _line_residual(t, x):
     """Return (residual of x_k against the line through its neighbours, variance factor)."""

@@ -127,6 +127,7 @@ def identify(flight, values, rate_limit=None, lookaheads=LOOKAHEADS, sweep=True,
         found.law = law_check(values, found, lookaheads, speed=float(np.median(data.v)))
     return found
 
+
 def load_values(params_file, flight):
     """Return the parameter values: the shipped YAML, the bag's recorded ones, the file."""
     from kite_mpc.evaluation.scenarios import default_config_file

@@ -39,6 +39,7 @@ from kite_mpc.plant import KitePlant
 #: [m] look-ahead distances of the L0 sweep by default
 LOOKAHEADS = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 
+
 def fly_law(values, found, lookaheads, law_lift=None, duration=40.0, seeds=(0, 1),
             speed=None):
     """
@@ -142,13 +143,31 @@ class LawCheck:
     best: float = math.nan            # [m] K_GL with lift and lookahead
 
 
+def _with_margin(sweep, flown_l0):
+    """
+    Return the (L0, d) of a sweep that keep a stability margin on the fitted model.
+
+    An L0 counts only where the next shorter L0 of the sweep also captured: the shortest
+    L0 that captures sits at the fitted model's edge, and a kite that is not the model
+    (a heavier response, a longer delay) falls off it (on the dynamic plant L0 8 m, best on
+    its fitted model, never captured in 3 of 5 seeds). The flown L0 always counts.
+    """
+    out = []
+    for k, (L0, d) in enumerate(sweep):
+        margin = k > 0 and math.isfinite(sweep[k - 1][1])
+        if math.isfinite(d) and (margin or L0 == flown_l0):
+            out.append((L0, d))
+    return out
+
+
 def law_check(values, found, lookaheads, speed=None, **flight):
     """
     Return the LawCheck: the law's lift coefficient and L0 no worse than the flown ones.
 
     K_GL on the fitted model for each L0 of ``lookaheads`` and the flown L0, with the
-    flown and with the fitted lift coefficient; the best pair wins, the flown pair on a
-    tie. ``lift``/``lookahead`` stay nan where the flown value wins.
+    flown and with the fitted lift coefficient; the best pair with a stability margin
+    (:func:`_with_margin`) wins, the flown pair on a tie. ``lift``/``lookahead`` stay nan
+    where the flown value wins.
     """
     from kite_mpc.nodes import parameters as params
     flown_lift = float(values['kite.lift_coefficient'])
@@ -161,8 +180,8 @@ def law_check(values, found, lookaheads, speed=None, **flight):
     check = LawCheck(flown_lift=flown_lift, flown_lookahead=flown_l0, flown=flown,
                      fitted_lift=float(fitted), sweep_flown_lift=by_flown,
                      sweep_fitted_lift=by_fitted, best=flown)
-    candidates = [(d, 1, L0, flown_lift) for L0, d in by_flown] + \
-        [(d, 2, L0, fitted) for L0, d in by_fitted]
+    candidates = [(d, 1, L0, flown_lift) for L0, d in _with_margin(by_flown, flown_l0)] + \
+        [(d, 2, L0, fitted) for L0, d in _with_margin(by_fitted, flown_l0)]
     d, _, L0, lift = min(candidates)   # on a tie the flown lift coefficient
     if d < flown:
         check.best = d

@@ -42,22 +42,25 @@ STEP = 0.005
 
 def simulate_flight(path_out, values, plant, duration=80.0, excitation=None, seed=0,
                     state_rate=40.0, control_period=0.05, latency=0.005,
-                    transport_delay=0.0, d0=3.0, actuator=None):
+                    transport_delay=0.0, d0=3.0, actuator=None, law_values=None):
     """
     Fly K_GL (+ excitation) on ``plant`` (PlantParams) and write the bag ``path_out``.
 
     ``values``: the parameter values (dotted names, e.g. from parameters.load_layered)
     for the kite, the path and the guidance law; ``excitation`` an ExcitationParams
     (None: none); ``actuator`` an :class:`~kite_mpc.flightlog.actuators.ActuatorModel`
-    in place of the dynamic plant's own (None: the plant's). Returns the number of roll
-    commands sent.
+    in place of the dynamic plant's own (None: the plant's); ``law_values`` the values
+    the guidance law flies with (its kite and L0; None: ``values``). Returns the number of
+    roll commands sent.
     """
     from kite_mpc.nodes import messages as names   # the JointState names (imports rclpy)
     from kite_mpc.nodes import parameters as params
     kite = params.kite_params(values)
     radius = values['kite.tether_length']
     path = cached_path(params.path_params(values), radius)
-    law = GuidanceLaw(path, kite, params.guidance_params(values), radius)
+    law_values = values if law_values is None else law_values
+    law = GuidanceLaw(path, params.kite_params(law_values), params.guidance_params(law_values),
+                      radius)
     plant = replace(plant, tether_length=radius, seed=int(seed))
     if actuator is not None:
         from kite_mpc.flightlog.actuators import ActuatedPlant
