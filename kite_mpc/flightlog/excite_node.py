@@ -24,17 +24,23 @@ Every ``mpc.sample_period`` it publishes ``clip(K_GL + e(t), +-kite.psi_max)`` f
 newest ``guidance`` (:class:`kite_mpc.flightlog.excitation.Excitation`: ``excitation.*``),
 the offset only while |d| <= ``excitation.max_distance`` and the elevation (from
 ``kite_state``) >= ``excitation.min_elevation``; after ``excitation.duration`` K_GL alone.
-Guidance older than ``mpc.state_timeout`` sends nothing (WARN). On a real kite: with the
+Each command also goes out as an ``mpc_decision`` record (law ``excite``, the command and
+K_GL; header stamp = the stamp of the state the guidance answered), so a bag holds the
+tick's state-to-command latency and ``identify`` writes ``guidance.command_delay`` as
+latency + dead time. Guidance older than ``mpc.state_timeout`` sends nothing (WARN). On a
+real kite: with the
 mpc node deactivated (``ros2 lifecycle set /mpc deactivate``) and a pilot ready.
 """
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from kite_mpc.flightlog.excitation import Excitation, ExcitationParams
+from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
@@ -63,6 +69,8 @@ class ExciteNode(Node):
         self._first_ns = None
         self._done = False
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
+        self._decision_pub = self.create_publisher(DiagnosticArray, 'mpc_decision', 10)
+        self._decision_name = f'{self.get_fully_qualified_name()}: decision'
         self.create_subscription(JointState, 'guidance', self._on_guidance, msgs.INPUT_QOS)
         self.create_subscription(JointState, 'kite_state', self._on_state,
                                  msgs.EXTERNAL_INPUT_QOS)
@@ -98,6 +106,10 @@ class ExciteNode(Node):
         beta = self._beta if math.isfinite(self._beta) else math.pi / 2
         roll = self._excitation.command(t, g.K_GL, g.d, beta, self._kite.psi_max)
         self._pub.publish(msgs.roll_message(roll))
+        self._decision_pub.publish(diag.array(msgs.ns_to_stamp(g.stamp_ns), [diag.status(
+            self._decision_name, diag.OK, 'excite', {
+                'law': 'excite', 'reason': 'none', 'roll_cmd': roll, 'K_GL': g.K_GL,
+                'offset': roll - g.K_GL})]))
         p = self._excitation.params
         if not self._done and t >= p.start + p.duration:
             self._done = True
