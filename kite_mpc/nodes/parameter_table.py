@@ -419,7 +419,8 @@ SPECS: Tuple[Spec, ...] = (
          change=LIVE),
     Spec('bag_file', str, '-',
          "MCAP bag (ROS 2 profile, as rosbag2 writes it) of the package's topics, written "
-         "by the recorder node (the controller adds it when set); '' = no bag",
+         "by the recorder node (the controller adds it when set); a name without .mcap: a "
+         "rosbag2 folder (NAME/NAME_0.mcap + metadata.yaml); '' = no bag",
          change=START),
     # -- excite executable (kite_mpc.flightlog.excitation) ---------------------------
     Spec('excitation.kind', str, '-', 'excite: the roll offset added to K_GL: steps (random '
