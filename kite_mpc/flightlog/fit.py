@@ -367,7 +367,8 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     grid without a limit sets the high-pass; then three joint stages, each around the best
     of the one before, for the limit on the roll and on the command (the command's where
     it fits better beyond the 95 % bound); the intervals from every point evaluated
-    (profile likelihood).
+    (profile likelihood). A limit the bound cannot tell from none is not identifiable:
+    then T_d and T_r are those of the model without a limit.
     """
     first = TurnRateFit(data)
     coarse = _evaluate(first, data, DEAD_TIMES, LAGS, np.full(len(LAGS), math.inf))
@@ -384,6 +385,11 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     best_rss = float(allrows[:, 3].min())
     inside = allrows[:, 3] <= best_rss * bound
     rate_int = _interval(allrows[:, 2], inside)
+    if not math.isfinite(rate_int[1]) and math.isfinite(rate):
+        # not identifiable: T_d and T_r of the model without a limit, as the file has it
+        allrows, (td, lag, rate) = _joint(fit, data, (td0, lag0), math.inf, False)
+        on_command = False
+        inside = allrows[:, 3] <= float(allrows[:, 3].min()) * bound
     grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate],
                                   on_command=on_command)
     coef, rss, cov = fit.solve(np.interp(data.t - td, grid, psi[0]))
