@@ -425,12 +425,14 @@ SPECS: Tuple[Spec, ...] = (
          change=LIVE),
     Spec('bag_file', str, '-',
          "MCAP bag (ROS 2 profile, as rosbag2 writes it) of the package's topics, written "
-         "by the recorder node (the controller adds it when set); '' = no bag",
+         "by the recorder node (the controller adds it when set); a name without .mcap: a "
+         "rosbag2 folder (NAME/NAME_0.mcap + metadata.yaml); '' = no bag",
          change=START),
     # -- excite executable (kite_mpc.flightlog.excitation) ---------------------------
     Spec('excitation.kind', str, '-', 'excite: the roll offset added to K_GL: steps (random '
-         '+-amplitude levels) or chirp (exponential sweep f_start -> f_end)',
-         choices=('steps', 'chirp'), change=START),
+         '+-amplitude levels), rate (the levels alternating: steps of 2 amplitude that drive '
+         'the actuator into its rate limit) or chirp (exponential sweep f_start -> f_end)',
+         choices=('steps', 'chirp', 'rate'), change=START),
     Spec('excitation.amplitude', float, 'rad', 'excite: size of the roll offset', 0.001,
          30.0 * _DEG, change=START),
     Spec('excitation.start', float, 's', 'excite: the manoeuvre starts this long after the '
