@@ -32,6 +32,8 @@ EXECUTABLES = {
     'identify': 'kite_mpc.flightlog.identify:main',
     'replay': 'kite_mpc.flightlog.replay:main',
     'excite': 'kite_mpc.flightlog.excite_node:main',
+    'link_emulator': 'kite_mpc.nodes.link_emulator:main',
+    'steering_buffer': 'kite_mpc.nodes.steering_buffer:main',
 }
 
 setup(

@@ -175,3 +175,35 @@
       max_distance: 10.0            # [m] no offset while |d| is above this
       min_elevation: 0.17453292519943295  # [rad] no offset below this elevation (10 deg)
       seed: 0                       # [-] steps: seed of the level sequence
+    # the link emulator (link_emulator) between a kite domain and this ground domain
+    link:
+      kite_domain: 1                # [-] ROS domain id of the kite side (ROS_DOMAIN_ID: ground)
+      uplink_topics: kite_state     # [-] kite -> ground: name[:type[:ground name]], comma separated
+      downlink_topics: roll_cmd,roll_plan  # [-] ground -> kite: name[:type[:kite name]]
+      seed: 0                       # [-] seed of the random numbers of both directions
+      outage_duration: 0.0          # [s] each outage (both directions; 0 = none)
+      outage_period: 0.0            # [s] an outage every this long (0 = a single one)
+      outage_start: 0.0             # [s] first outage after the start
+      max_queue: 1000               # [-] most packets in flight per direction
+      uplink:
+        loss: 0.0                   # [-] mean loss rate
+        loss_model: bernoulli       # [-] bernoulli | gilbert_elliott (bursts)
+        burst_length: 1.0           # [-] mean burst length in packets (gilbert_elliott)
+        delay: 0.0                  # [s] fixed delay
+        jitter: 0.0                 # [s] extra delay, uniform in [0, jitter]
+        duplicate: 0.0              # [-] probability of a second copy
+        reorder: true               # [-] delays may cross (false: FIFO)
+      downlink:
+        loss: 0.0                   # [-] mean loss rate
+        loss_model: bernoulli       # [-] bernoulli | gilbert_elliott (bursts)
+        burst_length: 1.0           # [-] mean burst length in packets (gilbert_elliott)
+        delay: 0.0                  # [s] fixed delay
+        jitter: 0.0                 # [s] extra delay, uniform in [0, jitter]
+        duplicate: 0.0              # [-] probability of a second copy
+        reorder: true               # [-] delays may cross (false: FIFO)
+    # the kite-side steering buffer (steering_buffer): plays roll_plan, bounded
+    steering:
+      rate: 40.0                    # [Hz] roll_cmd to the actuator
+      max_age: 1.0                  # [s] oldest plan (by state stamp) / command (by arrival) played
+      hold: 0.5                     # [s] then the last command held this long
+      safe_roll: 0.1308996938995747  # [rad] then this roll in the last turn direction (7.5 deg)

@@ -443,6 +443,51 @@ SPECS: Tuple[Spec, ...] = (
          'below this elevation', 0.0, 80.0 * _DEG, change=START),
     Spec('excitation.seed', int, '-', 'excite, steps: seed of the level sequence', 0,
          2 ** 31 - 1, change=START),
+    # -- link_emulator (kite_mpc.link) and steering_buffer (kite_mpc.steering) --------
+    Spec('link.kite_domain', int, '-', 'link_emulator: ROS domain id of the kite side (the '
+         'process\'s ROS_DOMAIN_ID is the ground side)', 0, 232, change=START),
+    Spec('link.uplink_topics', str, '-', 'link_emulator: kite -> ground topics, comma '
+         'separated, each name or name:type (sensor_msgs/msg/JointState) or '
+         'name:type:ground_name', change=START),
+    Spec('link.downlink_topics', str, '-', 'link_emulator: ground -> kite topics, as '
+         'link.uplink_topics (name:type:kite_name renames on the kite side)', change=START),
+    Spec('link.seed', int, '-', 'link_emulator: seed of both directions\' random numbers',
+         0, 2 ** 31 - 1, change=START),
+    Spec('link.outage_duration', float, 's', 'link_emulator: length of each outage (both '
+         'directions; 0: none)', 0.0, 3600.0, change=START),
+    Spec('link.outage_period', float, 's', 'link_emulator: an outage every this long (0: a '
+         'single one)', 0.0, 3600.0, change=START),
+    Spec('link.outage_start', float, 's', 'link_emulator: the first outage begins this long '
+         'after the start', 0.0, 3600.0, change=START),
+    Spec('link.max_queue', int, '-', 'link_emulator: most packets in flight per direction '
+         '(more are dropped, counted as overflow)', 1, 100000, change=START),
+) + tuple(
+    spec for side in ('uplink', 'downlink') for spec in (
+        Spec(f'link.{side}.loss', float, '-', f'link_emulator: {side} mean loss rate', 0.0,
+             0.99, change=START),
+        Spec(f'link.{side}.loss_model', str, '-', f'link_emulator: {side} loss process',
+             choices=('bernoulli', 'gilbert_elliott'), change=START),
+        Spec(f'link.{side}.burst_length', float, '-', f'link_emulator: {side} mean loss '
+             'burst [packets] (gilbert_elliott)', 1.0, 1000.0, change=START),
+        Spec(f'link.{side}.delay', float, 's', f'link_emulator: {side} fixed delay', 0.0,
+             10.0, change=START),
+        Spec(f'link.{side}.jitter', float, 's', f'link_emulator: {side} extra delay, '
+             'uniform in [0, jitter]', 0.0, 10.0, change=START),
+        Spec(f'link.{side}.duplicate', float, '-', f'link_emulator: {side} probability of '
+             'a second copy', 0.0, 1.0, change=START),
+        Spec(f'link.{side}.reorder', bool, '-', f'link_emulator: {side} delays may cross '
+             '(false: first in, first out)', change=START))
+) + (
+    Spec('steering.rate', float, 'Hz', 'steering_buffer: roll_cmd to the actuator this '
+         'often', 1.0, 1000.0, change=START),
+    Spec('steering.max_age', float, 's', 'steering_buffer: oldest plan (by the stamp of '
+         'the state it answers) or roll_cmd (by arrival) that is played', 0.01, 60.0,
+         change=LIVE),
+    Spec('steering.hold', float, 's', 'steering_buffer: then the last command is held '
+         'this long, then steering.safe_roll', 0.0, 60.0, change=LIVE),
+    Spec('steering.safe_roll', float, 'rad', 'steering_buffer: the safe command, this '
+         'roll in the last turn direction (a loiter circle; 0 = wings level); at most '
+         'kite.psi_max', 0.0, 80.0 * _DEG, change=LIVE),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}
@@ -460,6 +505,8 @@ MPC_NODE = KITE + ('kite.tether_length', 'path.', 'guidance.lookahead', 'guidanc
                    'manual.', 'envelope.')
 CONTROLLER_NODE = ('external_kite', 'run_duration', 'status_period', 'executor', 'bag_file')
 EXCITE_NODE = KITE + ('mpc.sample_period', 'mpc.state_timeout', 'excitation.')
+LINK_NODE = ('link.', 'diagnostics.')
+STEERING_NODE = ('kite.psi_max', 'kite.roll_rate_max', 'steering.', 'diagnostics.')
 
 
 def select(selectors: Iterable[str]) -> Tuple[Spec, ...]:

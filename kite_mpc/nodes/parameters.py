@@ -38,7 +38,8 @@ from typing import Dict, Iterable, List, Mapping, Sequence, Tuple
 
 # the range table; its names are re-exported (params.SPECS, params.MPC_NODE, ...)
 from kite_mpc.nodes.parameter_table import (  # noqa: F401
-    CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE, KITE, LIVE, MPC_NODE, PLANT_NODE, REBUILD,
+    CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE, KITE, LINK_NODE, LIVE, MPC_NODE, PLANT_NODE,
+    REBUILD, STEERING_NODE,
     select, Spec, SPEC_BY_NAME, SPECS, START)
 
 
@@ -138,6 +139,7 @@ def load_yaml_values(path: str) -> Dict[str, object]:
 NODES: Dict[str, Tuple[str, ...]] = {
     'plant': PLANT_NODE, 'guidance': GUIDANCE_NODE, 'mpc': MPC_NODE,
     'controller': CONTROLLER_NODE, 'excite': EXCITE_NODE,
+    'link_emulator': LINK_NODE, 'steering_buffer': STEERING_NODE,
     'bag_recorder': tuple(SPEC_BY_NAME)}   # the recorder keeps every value in the bag
 #: the nodes the headless evaluation and the benchmarks stand in for.
 EVALUATED_NODES = ('plant', 'guidance', 'mpc')
