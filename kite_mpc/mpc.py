@@ -238,6 +238,8 @@ class MpcResult:
     controls: np.ndarray            # [m/s^2] (N,) u of what went out (zeros for guidance)
     speeds: np.ndarray = None       # [m/s] (N,) each interval's speed in the prediction
     #                                 (None: no prediction was made)
+    accel_ratio: np.ndarray = None  # [-] (N,) (a_s + u) / abar of each interval of what
+    #                                 went out: the roll plan (None: no prediction)
 
 
 def _await(job, spin):
@@ -578,7 +580,8 @@ class MpcController:
                 accel=accel_g, solve_time=solve_time, step_time=time.perf_counter() - t0,
                 objective=math.nan, baseline_objective=base.objective,
                 predicted=base.states[:, :2], iterations=iterations,
-                controls=self._zeros.copy(), speeds=_interval_speeds(par, self.intervals))
+                controls=self._zeros.copy(), speeds=_interval_speeds(par, self.intervals),
+                accel_ratio=base.accel_ratio)
 
         if not (usable_path and self._plausible(x0, par) and math.isfinite(roll_g)):
             return fallback(FallbackReason.NON_FINITE)  # no solve on a non-physical input
@@ -657,7 +660,7 @@ class MpcController:
             solve_time=job.solve_time, step_time=time.perf_counter() - t0,
             objective=ev.objective, baseline_objective=baseline.objective,
             predicted=ev.states[:, :2], iterations=iterations, controls=controls,
-            speeds=_interval_speeds(par, self.intervals))
+            speeds=_interval_speeds(par, self.intervals), accel_ratio=ev.accel_ratio)
 
     def _plausible(self, x0, par):
         """Return True if the scaled NLP is well posed for this input (see _ENVELOPE)."""

@@ -17,8 +17,8 @@ The kite-side steering buffer: play the newest roll plan, bounded, then go safe 
 
 Packetized predictive control (Quevedo and Nesic): the ground sends the plan it commits
 to, not only its first command, and the kite's control unit plays it while the link is
-out. :class:`SteeringBuffer` keeps the newest plan (by its stamp: a late or repeated
-plan is refused) and answers, each tick at ``now``:
+out. :class:`SteeringBuffer` keeps the newest plan (by the time of its first point, the
+tick that sent it: a late or repeated plan is refused) and answers, each tick at ``now``:
 
 * ``plan``: the plan's command for ``now`` (the last point whose time has come), while
   ``now`` is before the plan's end (last point + one step) and the plan's age
@@ -70,6 +70,11 @@ class Plan:
     stamp: float                  # [s] stamp of the kite state it answers
     offsets: Tuple[float, ...]    # [s] increasing times of the points after ``stamp``
     rolls: Tuple[float, ...]      # [rad]
+
+    @property
+    def issued(self) -> float:
+        """Return the time of the plan's first point [s] (the tick that sent it)."""
+        return self.stamp + self.offsets[0]
 
     @property
     def end(self) -> float:
@@ -124,9 +129,9 @@ class SteeringBuffer:
         self.rejected[code] = self.rejected.get(code, 0) + 1
 
     def offer_plan(self, plan: Plan) -> bool:
-        """Take ``plan`` if it answers a newer state than the current one; return that."""
-        if self.plan is not None and plan.stamp <= self.plan.stamp:
-            self.reject('old_plan' if plan.stamp < self.plan.stamp else 'duplicate_plan')
+        """Take ``plan`` if it was issued after the current one; return that."""
+        if self.plan is not None and plan.issued <= self.plan.issued:
+            self.reject('old_plan' if plan.issued < self.plan.issued else 'duplicate_plan')
             return False
         self.plan = plan
         self.plans += 1

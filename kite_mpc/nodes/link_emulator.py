@@ -110,7 +110,7 @@ class LinkEmulator:
             topics = {side: parse_topics(values[f'link.{side}_topics']) for side in SIDES}
         except ValueError as exc:
             raise params.ParameterError('link', str(exc)) from exc
-        self.kite = Node('link_emulator', context=kite_context)
+        self.kite = Node('link_emulator', context=kite_context, enable_rosout=False)
         self._stop = stop
         self._cond = threading.Condition()
         self._outage = False

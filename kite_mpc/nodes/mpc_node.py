@@ -50,6 +50,7 @@ from kite_mpc.nodes.decision import DecisionOutputs
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.operating import Operating
+from kite_mpc.nodes.plan import PlanPublisher
 from kite_mpc.nodes import recorder, runtime
 from kite_mpc.nodes.stale_policy import is_stale, stale_command
 from kite_mpc.nodes.tick_stats import DeadlinePublisher, Tick, TickStats
@@ -126,6 +127,7 @@ class MpcNode(LifecycleNode):
         input_group = MutuallyExclusiveCallbackGroup()
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
+        self._plan = PlanPublisher(self, self._values)        # roll_plan (kite_mpc.nodes.plan)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self._record = None                   # TickRecorder of record_file
@@ -475,6 +477,7 @@ class MpcNode(LifecycleNode):
         self._stats.account(tick)
         self._last_tick = tick
         self._outputs.publish(tick, self._controller.ocp.step)
+        self._plan.publish(tick, self._controller.ocp.step)
         if self._record is not None:
             self._record.add_tick(tick)
         for listener in self._listeners:

@@ -1,0 +1,91 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``roll_plan``: the roll commands the mpc node commits to over the horizon, every tick.
+
+trajectory_msgs/msg/JointTrajectory, one joint ``roll`` [rad]: the standard message for
+"these set-points at these times", which rviz / Foxglove plot and a steering unit can
+read without kite_mpc. ``header.stamp`` = the stamp of the kite state the tick answered;
+point k has ``positions = [roll_k]`` and ``time_from_start`` = (tick time - that stamp)
++ k h (h = mpc.horizon / mpc.intervals), so the first point is the roll_cmd of the
+tick and its time is the tick's. The rolls are those of the rollout that went out: the
+MPC's controls, or on a fallback the guidance law's own rollout (u = 0), each
+interval's a_s + u turned into a roll (eq. 1: psi = arcsin((a_s + u) / abar sin
+psi_max)). When no rollout flies (stale input, manual or envelope command) the plan is
+that command held for one interval (two equal points). kite_mpc.steering plays it.
+"""
+
+import math
+
+from builtin_interfaces.msg import Duration
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from kite_mpc.command_output import SOURCE_MODE
+from kite_mpc.nodes import messages as msgs
+from kite_mpc.steering import check_plan, Plan
+
+JOINT = 'roll'
+
+
+def plan_rolls(tick, psi_max, step):
+    """Return (offsets [s] after the state stamp, rolls [rad]) of the plan of ``tick``."""
+    first = tick.tick_time - tick.sample.stamp_ns * 1e-9
+    r, o = tick.result, tick.output
+    ratio = getattr(r, 'accel_ratio', None)
+    if ratio is None or (o is not None and o.source != SOURCE_MODE) or \
+            tick.law not in ('mpc', 'guidance'):
+        return [first, first + step], [tick.roll, tick.roll]
+    s = math.sin(psi_max)
+    rolls = [tick.roll] + [math.asin(min(1.0, max(-1.0, float(q))) * s) for q in ratio[1:]]
+    return [first + k * step for k in range(len(rolls))], rolls
+
+
+def plan_message(stamp_ns, offsets, rolls):
+    """Return the JointTrajectory of a plan (stamp [ns], offsets [s], rolls [rad])."""
+    msg = JointTrajectory()
+    msg.header.stamp = msgs.ns_to_stamp(stamp_ns)
+    msg.joint_names = [JOINT]
+    for t, roll in zip(offsets, rolls):
+        ns = int(round(t * 1e9))
+        msg.points.append(JointTrajectoryPoint(
+            positions=[float(roll)], time_from_start=Duration(sec=ns // 10 ** 9,
+                                                              nanosec=ns % 10 ** 9)))
+    return msg
+
+
+def parse_plan(msg, psi_max) -> Plan:
+    """Return the checked Plan of a roll_plan message; raise msgs.Rejected if unusable."""
+    if list(msg.joint_names) != [JOINT] or any(len(p.positions) != 1 for p in msg.points):
+        raise msgs.Rejected('misnamed', f'joint_names {list(msg.joint_names)!r}: want '
+                                        f'[{JOINT!r}] with one position per point')
+    offsets = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]
+    try:
+        return check_plan(msgs.stamp_to_ns(msg.header.stamp) * 1e-9, offsets,
+                          [p.positions[0] for p in msg.points], psi_max)
+    except ValueError as exc:
+        raise msgs.Rejected(str(exc), f'roll plan of {len(offsets)} points refused') from exc
+
+
+class PlanPublisher:
+    """The mpc node's roll_plan publisher."""
+
+    def __init__(self, node, values):
+        self._values = values
+        self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
+
+    def publish(self, tick, step):
+        """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
+        offsets, rolls = plan_rolls(tick, self._values['kite.psi_max'], step)
+        self._pub.publish(plan_message(tick.sample.stamp_ns, offsets, rolls))

@@ -1,0 +1,143 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``steering_buffer``: the kite-side node between the radio and the steering actuator.
+
+What would run on the kite's control unit. Subscribes ``roll_plan``
+(trajectory_msgs/JointTrajectory from the mpc node, kite_mpc.nodes.plan) and
+``roll_cmd_ground`` (std_msgs/Float64: the ground's plain roll_cmd, e.g. relayed by
+link_emulator with ``roll_cmd::roll_cmd_ground``), both best effort; every
+1/``steering.rate`` s it publishes ``roll_cmd`` to the actuator: the newest plan's
+command for now, else the newest plain command, within ``steering.max_age``; then the
+last command held for ``steering.hold``; then ``steering.safe_roll`` in the last turn
+direction (kite_mpc.steering.SteeringBuffer), limited to kite.roll_rate_max. Before
+any input nothing is sent (the actuator's own default). Each change to hold or safe is
+logged (at most once a second per cause) and the counts of each mode, the plans and
+commands received and refused go to ``/diagnostics`` (WARN while holding, ERROR
+while safe). Plans are ordered by their time, so a late or repeated plan is refused.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
+
+from kite_mpc.nodes import diagnostics as diag
+from kite_mpc.nodes import messages as msgs
+from kite_mpc.nodes import parameters as params
+from kite_mpc.nodes import runtime
+from kite_mpc.nodes.plan import parse_plan
+from kite_mpc.steering import SteeringBuffer, SteeringParams
+
+
+def steering_params(values):
+    """Return the SteeringParams of the steering.* and kite.* values."""
+    try:
+        return SteeringParams(max_age=values['steering.max_age'], hold=values['steering.hold'],
+                              safe_roll=values['steering.safe_roll'],
+                              psi_max=values['kite.psi_max'],
+                              rate_max=values['kite.roll_rate_max'])
+    except ValueError as exc:
+        raise params.ParameterError('steering', str(exc)) from exc
+
+
+class SteeringBufferNode(Node):
+    """Play the newest roll plan to the actuator each tick; bounded hold, then safe."""
+
+    def __init__(self, **kwargs):
+        super().__init__('steering_buffer', **kwargs)
+        self._values = params.declare(self, params.STEERING_NODE)
+        self.buffer = SteeringBuffer(steering_params(self._values))
+        self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                               msgs.DIAGNOSTICS_QOS)
+        self.create_subscription(JointTrajectory, 'roll_plan', self._on_plan,
+                                 msgs.EXTERNAL_HISTORY_QOS)
+        self.create_subscription(Float64, 'roll_cmd_ground', self._on_command,
+                                 msgs.EXTERNAL_HISTORY_QOS)
+        self._plans = diag.InputHealth(self.get_logger(), 'roll_plan', log_period=1.0)
+        self._commands = diag.InputHealth(self.get_logger(), 'roll_cmd_ground', log_period=1.0)
+        self.create_timer(1.0 / self._values['steering.rate'], self._on_tick)
+        self.create_timer(self._values['diagnostics.period'], self._on_diagnostics)
+        self.add_on_set_parameters_callback(params.on_set_callback(self._values, self._apply))
+        p = self.buffer.params
+        self.get_logger().info(
+            f"steering at {self._values['steering.rate']:g} Hz -> "
+            f"{self.resolve_topic_name('roll_cmd')}: plays roll_plan / roll_cmd_ground up to "
+            f'{p.max_age:g} s old, holds {p.hold:g} s, then rolls {p.safe_roll:g} rad')
+
+    def _apply(self, values, changed):
+        self.buffer.params = steering_params(values)
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_plan(self, msg):
+        try:
+            plan = parse_plan(msg, self.buffer.params.psi_max)
+        except msgs.Rejected as exc:
+            self.buffer.reject(exc.code)
+            self._plans.reject(exc.code, exc.detail)
+            return
+        if self.buffer.offer_plan(plan):
+            self._plans.accepted += 1
+
+    def _on_command(self, msg):
+        try:
+            roll = msgs.parse_roll(msg)
+        except msgs.Rejected as exc:
+            self.buffer.reject('bad_command')
+            self._commands.reject(exc.code, exc.detail)
+            return
+        if self.buffer.offer_command(roll, self._now()):
+            self._commands.accepted += 1
+
+    def _on_tick(self):
+        before = self.buffer.mode
+        roll, mode = self.buffer.output(self._now())
+        if roll is not None:
+            self._pub.publish(msgs.roll_message(roll))
+        if mode != before and mode in ('hold', 'safe'):
+            p = self.buffer.params
+            text = (f'no plan or command younger than {p.max_age:g} s: holding the last '
+                    f'command for {p.hold:g} s' if mode == 'hold' else
+                    f'safe: rolling {p.safe_roll:g} rad in the last turn direction')
+            self.get_logger().warning(text, throttle_duration_sec=1.0)
+        elif mode != before and before in ('hold', 'safe'):
+            self.get_logger().info(f'{mode} again after {before}', throttle_duration_sec=1.0)
+
+    def _on_diagnostics(self):
+        b = self.buffer
+        values = {f'ticks_{m}': n for m, n in b.counts.items()}
+        values.update(mode=b.mode, plans=b.plans, commands=b.commands,
+                      safe_entered=b.safe_entered, safe_after=b.params.safe_after)
+        values.update({f'rejected_{k}': v for k, v in b.rejected.items()})
+        if b.plan is not None:
+            values['plan_age'] = self._now() - b.plan.stamp
+        values.update(self._plans.values())
+        values.update(self._commands.values())
+        level = {'safe': diag.ERROR, 'hold': diag.WARN, 'none': diag.WARN}.get(b.mode, diag.OK)
+        status = diag.status(f'{self.get_fully_qualified_name()}: steering', level, b.mode,
+                             values)
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), [status]))
+
+
+def main(args=None):
+    """Run the steering buffer until Ctrl-C / SIGTERM; return the exit code."""
+    return runtime.run(lambda stop: [SteeringBufferNode()], args=args, name='steering_buffer')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,127 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The steering buffer's core (kite_mpc.steering) and the roll plan (kite_mpc.nodes.plan)."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from kite_mpc.nodes import parameters as params
+from kite_mpc.nodes.plan import parse_plan, plan_message, plan_rolls
+from kite_mpc.nodes.steering_buffer import steering_params
+from kite_mpc.steering import check_plan, SteeringBuffer
+
+VALUES = params.load_yaml_values(params.default_params_file())
+P = replace(steering_params(VALUES), rate_max=math.inf)   # the logic, not the actuator
+H = VALUES['mpc.horizon'] / VALUES['mpc.intervals']      # [s] plan step
+
+
+def plan(stamp, rolls, first=0.02):
+    return check_plan(stamp, [first + k * H for k in range(len(rolls))], rolls, P.psi_max)
+
+
+def test_the_plan_is_played_point_by_point_for_the_current_time():
+    b = SteeringBuffer(P)
+    assert b.output(0.0) == (None, 'none')         # nothing came: nothing is sent
+    rolls = [0.01 * k for k in range(20)]
+    assert b.offer_plan(plan(10.0, rolls))
+    assert b.output(10.0) == (rolls[0], 'plan')    # before its first point: the first
+    for k in (0, 1, 5):
+        assert b.output(10.02 + k * H + 1e-6) == (rolls[k], 'plan')
+
+
+def test_past_the_age_bound_the_last_command_is_held_then_the_safe_roll_flies():
+    b = SteeringBuffer(P)
+    rolls = [-0.1] * 40                             # a plan longer than max_age
+    b.offer_plan(plan(10.0, rolls))
+    assert b.output(10.0 + P.max_age - 1e-6)[1] == 'plan'
+    assert b.output(10.0 + P.max_age + 1e-3) == (-0.1, 'hold')
+    assert b.output(10.0 + P.safe_after - 1e-3)[1] == 'hold'
+    roll, mode = b.output(10.0 + P.safe_after + 1e-3)
+    assert mode == 'safe' and roll == -P.safe_roll   # in the last turn direction
+    assert b.safe_entered == 1 and b.output(100.0) == (-P.safe_roll, 'safe')
+    assert b.safe_entered == 1
+    b.offer_plan(plan(100.0, [0.2] * 5))            # the link is back: the plan flies
+    assert b.output(100.05) == (0.2, 'plan') and b.safe_since is None
+
+
+def test_a_short_plan_ends_at_its_last_point_plus_one_step():
+    b = SteeringBuffer(P)
+    b.offer_plan(plan(10.0, [0.05, 0.06], first=0.0))
+    assert b.plan.end == pytest.approx(10.0 + 2 * H)
+    assert b.output(10.0 + 2 * H - 1e-6) == (0.06, 'plan')
+    assert b.output(10.0 + 2 * H + 1e-6) == (0.06, 'hold')
+    assert b.output(10.0 + 2 * H + P.hold + 1e-3)[1] == 'safe'
+
+
+def test_late_and_repeated_plans_are_refused_by_their_time():
+    b = SteeringBuffer(P)
+    assert b.offer_plan(plan(10.0, [0.1] * 5))
+    assert not b.offer_plan(plan(9.95, [0.2] * 5))    # delivered out of order
+    assert not b.offer_plan(plan(10.0, [0.2] * 5))    # a duplicate
+    assert b.rejected == {'old_plan': 1, 'duplicate_plan': 1}
+    assert b.output(10.03)[0] == 0.1
+
+
+def test_without_a_plan_the_plain_command_is_held_within_the_same_bounds():
+    b = SteeringBuffer(P)
+    assert b.offer_command(0.15, 5.0)
+    assert b.output(5.0 + P.max_age - 1e-3) == (0.15, 'command')
+    assert b.output(5.0 + P.max_age + 1e-3) == (0.15, 'hold')
+    assert b.output(5.0 + P.safe_after + 1e-3) == (P.safe_roll, 'safe')
+    assert not b.offer_command(math.nan, 6.0) and not b.offer_command(10.0, 6.0)
+    assert b.rejected == {'bad_command': 2}
+
+
+def test_a_current_plan_wins_over_a_plain_command_and_the_rate_limit_holds():
+    b = SteeringBuffer(replace(P, rate_max=1.0))
+    b.offer_plan(plan(10.0, [0.0] * 20))
+    b.offer_command(0.2, 10.01)
+    assert b.output(10.02) == (0.0, 'plan')
+    b.offer_plan(plan(10.05, [0.2] * 20))
+    roll, _ = b.output(10.12)                       # 0.1 s at 1 rad/s: 0.1 of the 0.2
+    assert roll == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize('offsets, rolls, code', [([], [], 'empty'),
+                                                  ([0.0, 0.0], [0.1, 0.1], 'not_increasing'),
+                                                  ([0.0], [math.nan], 'non_finite'),
+                                                  ([0.0], [1.5], 'out_of_range')])
+def test_unusable_plans_are_refused_with_a_reason(offsets, rolls, code):
+    with pytest.raises(ValueError, match=code):
+        check_plan(1.0, offsets, rolls, P.psi_max)
+
+
+class _Tick:
+    def __init__(self, result, law='mpc', roll=0.05):
+        self.tick_time, self.roll, self.law, self.result, self.output = 100.04, roll, law, \
+            result, None
+        self.sample = type('S', (), {'stamp_ns': 100_000_000_000})
+
+
+def test_the_plan_message_carries_the_rollout_as_rolls_from_the_state_stamp():
+    ratio = np.linspace(-1.2, 1.2, 20)     # beyond +-1: clipped to psi_max
+    tick = _Tick(type('R', (), {'accel_ratio': ratio}))
+    offsets, rolls = plan_rolls(tick, P.psi_max, H)
+    assert offsets[0] == pytest.approx(0.04) and offsets[1] - offsets[0] == pytest.approx(H)
+    assert rolls[0] == 0.05 and rolls[-1] == pytest.approx(P.psi_max)
+    assert rolls[5] == pytest.approx(math.asin(ratio[5] * math.sin(P.psi_max)))
+    parsed = parse_plan(plan_message(tick.sample.stamp_ns, offsets, rolls), P.psi_max)
+    assert parsed.stamp == 100.0 and parsed.rolls == pytest.approx(rolls)
+    assert parsed.offsets == pytest.approx(offsets, abs=1e-9)
+    held = plan_rolls(_Tick(None, law='hold', roll=0.1), P.psi_max, H)   # stale: no rollout
+    assert held[1] == [0.1, 0.1]
