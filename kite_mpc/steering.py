@@ -122,6 +122,8 @@ class SteeringBuffer:
         self.commands = 0
         self.mode = 'none'
         self.safe_entered = 0                   # [-] times the buffer went safe
+        self.safe_delay_max = 0.0               # [s] longest newest input -> safe (<= safe_after)
+        self._newest = -math.inf                # [s] stamp of the newest plan / command arrival
         self.safe_since: Optional[float] = None  # [s] when the current safe phase began
 
     def reject(self, code: str) -> None:
@@ -135,6 +137,7 @@ class SteeringBuffer:
             return False
         self.plan = plan
         self.plans += 1
+        self._newest = max(self._newest, plan.stamp)
         return True
 
     def offer_command(self, roll: float, now: float) -> bool:
@@ -144,6 +147,7 @@ class SteeringBuffer:
             return False
         self._command = (now, float(roll))
         self.commands += 1
+        self._newest = max(self._newest, now)
         return True
 
     def _target(self, now: float) -> Tuple[Optional[float], str]:
@@ -169,6 +173,7 @@ class SteeringBuffer:
         if mode == 'safe' and self.mode != 'safe':
             self.safe_entered += 1
             self.safe_since = now
+            self.safe_delay_max = max(self.safe_delay_max, now - self._newest)
         elif mode != 'safe':
             self.safe_since = None
         self.mode = mode

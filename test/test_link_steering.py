@@ -53,6 +53,7 @@ def test_past_the_age_bound_the_last_command_is_held_then_the_safe_roll_flies():
     assert b.output(10.0 + P.safe_after - 1e-3)[1] == 'hold'
     roll, mode = b.output(10.0 + P.safe_after + 1e-3)
     assert mode == 'safe' and roll == -P.safe_roll   # in the last turn direction
+    assert b.safe_delay_max == pytest.approx(P.safe_after + 1e-3)
     assert b.safe_entered == 1 and b.output(100.0) == (-P.safe_roll, 'safe')
     assert b.safe_entered == 1
     b.offer_plan(plan(100.0, [0.2] * 5))            # the link is back: the plan flies

@@ -122,7 +122,8 @@ class SteeringBufferNode(Node):
         b = self.buffer
         values = {f'ticks_{m}': n for m, n in b.counts.items()}
         values.update(mode=b.mode, plans=b.plans, commands=b.commands,
-                      safe_entered=b.safe_entered, safe_after=b.params.safe_after)
+                      safe_entered=b.safe_entered, safe_after=b.params.safe_after,
+                      safe_delay_max=b.safe_delay_max)
         values.update({f'rejected_{k}': v for k, v in b.rejected.items()})
         if b.plan is not None:
             values['plan_age'] = self._now() - b.plan.stamp

@@ -1,0 +1,350 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The loop over a lossy kite link: plan playback vs hold-last-command, vs the lossless link.
+
+    . scripts/env.sh
+    nice python benchmarks/link.py [--plants paper dynamic] [--seeds 0 1 2]
+        [--loss 0.2] [--outage 0 0.5 2.0] [--modes plan hold] [--duration 35]
+        [--json results/link.json]
+
+Each flight runs over real DDS in two ROS domains: the kite domain holds ``plant``
+(plant.fidelity by --plants; dynamic with config/dynamic_kite.yaml), ``steering_buffer``
+(mode ``plan``) and a second ``guidance`` node on kite_state_true (the true d, for the
+measurement only); the ground domain holds ``controller`` with ``external_kite:=true``
+(armed through its lifecycle services); ``link_emulator`` is the only path between them.
+Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
+``hold``: roll_cmd goes straight to the plant, which holds the last one (the baseline).
+For every (loss, outage) of the grid the link has Gilbert-Elliott loss of that rate in
+bursts of --burst packets both ways, 20 ms + U(0, 60) ms delay each way (reordering) and
+outages of that length every --outage-period s from 12 s; (0, 0) is the lossless relay,
+always flown. Both modes of a cell share the seed (the same packets are lost).
+
+Per flight, after --settle s from the first command: steady RMS of the true d and the
+RMS rate of the roll command the actuator got (sampled at delta), the whole-run rate,
+the lowest elevation (a ground hit ends the dynamic plant), the buffer's safe entries
+and longest newest-plan -> safe time (its bound: steering.max_age + steering.hold), the
+time from each outage's end (the first packet through) to the first plan answering a
+fresh state at the kite, warnings per second per cause and exceptions in the logs.
+The table prints each cell's ratios to the lossless hold flight of the same plant and
+seed and plan / hold. Not a test: the numbers depend on the machine's load.
+"""
+
+import argparse
+from collections import Counter, defaultdict
+import importlib.util
+import json
+import math
+import os
+from pathlib import Path
+import re
+import statistics
+import tempfile
+import threading
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+DELAY, JITTER = 0.02, 0.06       # [s] each way: 20-80 ms
+OUTAGE_START = 12.0              # [s] after the emulator starts (~1 s before the first command)
+
+
+def _helpers():
+    spec = importlib.util.spec_from_file_location('ros_processes',
+                                                  ROOT / 'test' / 'ros_processes.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class KiteSide:
+    """What the kite domain shows: true d, the actuator's roll_cmd, plans, diagnostics."""
+
+    def __init__(self, domain):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+        from trajectory_msgs.msg import JointTrajectory
+
+        from kite_mpc.nodes import messages as msgs
+        self._msgs = msgs
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('link_benchmark', context=self.context)
+        self.lock = threading.Lock()
+        self.d, self.roll, self.plans, self.beta, self.steering = [], [], [], [], None
+        q = msgs.EXTERNAL_HISTORY_QOS
+        self.node.create_subscription(JointState, 'guidance_true', self._on_guidance, q)
+        self.node.create_subscription(Float64, 'roll_cmd', self._on_roll, q)
+        self.node.create_subscription(JointTrajectory, 'roll_plan', self._on_plan, q)
+        self.node.create_subscription(JointState, 'kite_state_true', self._on_true, q)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
+                                      msgs.DIAGNOSTICS_QOS)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
+        self._thread.start()
+
+    def _on_guidance(self, msg):
+        try:
+            g = self._msgs.parse_guidance(msg)
+        except self._msgs.Rejected:
+            return
+        with self.lock:
+            self.d.append((g.stamp_ns * 1e-9, g.d))
+
+    def _on_roll(self, msg):
+        with self.lock:
+            self.roll.append((time.time(), msg.data))
+
+    def _on_plan(self, msg):
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        with self.lock:
+            self.plans.append((time.time(), stamp))
+
+    def _on_true(self, msg):
+        try:
+            s = self._msgs.parse_full_state(msg)
+        except self._msgs.Rejected:
+            return
+        with self.lock:
+            self.beta.append(s.beta)
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.endswith(': steering'):
+                with self.lock:
+                    self.steering = {kv.key: kv.value for kv in status.values}
+
+    def close(self):
+        """Stop and shut the context down."""
+        import rclpy
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _link_params(loss, outage, args, mode, seed, kite_domain):
+    p = {'link.kite_domain': kite_domain, 'link.seed': seed,
+         'link.downlink_topics': ('roll_cmd::roll_cmd_ground,roll_plan' if mode == 'plan'
+                                  else 'roll_cmd')}
+    impaired = loss > 0.0 or outage > 0.0
+    for side in ('uplink', 'downlink'):
+        p.update({f'link.{side}.loss': loss, f'link.{side}.loss_model': 'gilbert_elliott',
+                  f'link.{side}.burst_length': args.burst,
+                  f'link.{side}.delay': DELAY if impaired else 0.0,
+                  f'link.{side}.jitter': JITTER if impaired else 0.0})
+    if outage > 0.0:
+        p.update({'link.outage_duration': outage, 'link.outage_period': args.outage_period,
+                  'link.outage_start': OUTAGE_START})
+    return p
+
+
+def _warning_bursts(text):
+    """Return the most warnings of one cause (digits stripped) within any 1 s window."""
+    times = defaultdict(list)
+    for m in re.finditer(r'\[(WARN|ERROR)\] \[(\d+\.\d+)\] \[([^\]]+)\]: ([^\n]*)', text):
+        cause = (m.group(3), re.sub(r'[-+]?\d[\d.e+-]*', '#', m.group(4))[:60])
+        times[cause].append(float(m.group(2)))
+    worst = 0
+    for ts in times.values():
+        ts.sort()
+        j = 0
+        for i, t in enumerate(ts):
+            while ts[j] <= t - 1.0:
+                j += 1
+            worst = max(worst, i - j + 1)
+    return worst
+
+
+def _rms(values):
+    return math.sqrt(sum(v * v for v in values) / len(values)) if values else math.nan
+
+
+def _roll_rate(rolls, t0, t1, delta):
+    """Return the RMS rate [deg/s] of the held roll command sampled every delta in [t0, t1]."""
+    rolls = sorted(rolls)
+    out, k, held, t, prev = [], 0, None, t0, None
+    while t <= t1:
+        while k < len(rolls) and rolls[k][0] <= t:
+            held = rolls[k][1]
+            k += 1
+        if held is not None and prev is not None:
+            out.append((held - prev) / delta)
+        prev, t = held, t + delta
+    return math.degrees(_rms(out))
+
+
+def _resumes(kite, ground_states, outage):
+    """Return [s] from each outage's end (first packet back) to the first fresh plan."""
+    if outage <= 0.0:
+        return []
+    plans = sorted(kite.plans)
+    arrivals = sorted([t for t, _ in plans] + ground_states)
+    out = []
+    for a, b in zip(arrivals, arrivals[1:]):
+        if b - a > 0.8 * outage:          # the gap of an outage: b is the first packet back
+            back = b - DELAY
+            fresh = [t for t, stamp in plans if t >= back and stamp >= back - DELAY - JITTER]
+            out.append((fresh[0] - back) if fresh else math.inf)
+    return out
+
+
+def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
+    """Fly one flight; return its measurements."""
+    ground_domain, kite_domain = domains
+    kite_env = {'ROS_DOMAIN_ID': str(kite_domain)}
+    extra = (['--params-file', str(ROOT / 'config' / 'dynamic_kite.yaml')]
+             if plant == 'dynamic' else [])
+    ros_args = extra + ['-p', f'plant.fidelity:={plant}']
+    log = Path(tempfile.mkdtemp(prefix=f'{plant}_{mode}_{loss}_{outage}_', dir=folder))
+    procs = []
+    kite = KiteSide(kite_domain)
+    probe = h.Probe('/', name='link_benchmark_ground')
+    try:
+        procs.append(h.RosProcess('plant', env=kite_env, ros_args=ros_args, log_dir=log))
+        procs.append(h.RosProcess('guidance', env=kite_env, log_dir=log, ros_args=extra + [
+            '-r', '__node:=guidance_true', '-r', 'kite_state:=kite_state_true',
+            '-r', 'guidance:=guidance_true', '-p', 'estimator.enabled:=false']))
+        if mode == 'plan':
+            procs.append(h.RosProcess('steering_buffer', env=kite_env, ros_args=extra,
+                                      log_dir=log))
+        procs.append(h.RosProcess('controller', params={'external_kite': True},
+                                  ros_args=extra, log_dir=log))
+        probe.arm('mpc')
+        procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
+            loss, outage, args, mode, seed, kite_domain)))
+        if not probe.wait_for(lambda: kite.roll, 20.0):
+            raise RuntimeError('no roll_cmd reached the kite:\n' + '\n'.join(
+                p.output()[-2000:] for p in procs))
+        t0 = kite.roll[0][0]
+        while time.time() < t0 + args.duration:
+            time.sleep(0.2)
+        mpc = probe.last_status('mpc')
+    finally:
+        codes = h.stop_all(procs)
+        logs = '\n'.join(p.output() for p in procs)
+        states = [t + (time.time() - time.monotonic()) for t, _ in probe.states]
+        probe.close()
+        kite.close()
+    with kite.lock:
+        d = [v for t, v in kite.d if t >= t0 + args.settle]
+        steady = (t0 + args.settle, t0 + args.duration)
+        result = {
+            'plant': plant, 'seed': seed, 'loss': loss, 'outage': outage, 'mode': mode,
+            'rms_d': _rms(d), 'max_d': max(map(abs, d)) if d else math.nan,
+            'rate': _roll_rate(kite.roll, *steady, 0.05),
+            'rate_whole': _roll_rate(kite.roll, t0, t0 + args.duration, 0.05),
+            'min_elevation_deg': math.degrees(min(kite.beta)) if kite.beta else math.nan,
+            'ground_hit': 'plant failed' in logs or (min(kite.beta) <= 0.0 if kite.beta
+                                                     else True),
+            'exceptions': logs.count('Traceback'), 'warnings_per_s_max': _warning_bursts(logs),
+            'exit_codes': codes, 'resume_s': _resumes(kite, states, outage),
+            'mpc_share': float(h.diag_values(mpc).get('mpc_share', 'nan')) if mpc else math.nan}
+        if kite.steering is not None:
+            s = kite.steering
+            result.update(safe_entered=int(s['safe_entered']),
+                          safe_delay_max=float(s['safe_delay_max']),
+                          safe_after=float(s['safe_after']))
+    return result
+
+
+def main():
+    """Fly the grid; print and optionally store the table."""
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--plants', nargs='+', default=['paper', 'dynamic'])
+    ap.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
+    ap.add_argument('--loss', nargs='+', type=float, default=[0.2])
+    ap.add_argument('--outage', nargs='+', type=float, default=[0.0, 0.5, 2.0])
+    ap.add_argument('--outage-period', type=float, default=10.0)
+    ap.add_argument('--burst', type=float, default=4.0)
+    ap.add_argument('--modes', nargs='+', default=['plan', 'hold'])
+    ap.add_argument('--duration', type=float, default=35.0)
+    ap.add_argument('--settle', type=float, default=10.0)
+    ap.add_argument('--json', default='')
+    args = ap.parse_args()
+    h = _helpers()
+    ground_domain, lock_g = h.claim_domain_id()
+    kite_domain, lock_k = h.claim_domain_id()
+    os.environ['ROS_DOMAIN_ID'] = str(ground_domain)
+    import rclpy
+    rclpy.init()
+    folder = Path(tempfile.mkdtemp(prefix='kite_link_'))
+    cells = [(0.0, 0.0)] + [(ls, o) for ls in args.loss for o in args.outage
+                            if (ls, o) != (0.0, 0.0)]
+    results = []
+    try:
+        for plant in args.plants:
+            for seed in args.seeds:
+                for loss, outage in cells:
+                    for mode in args.modes:
+                        r = fly(h, args, plant, seed, loss, outage, mode,
+                                (ground_domain, kite_domain), folder)
+                        results.append(r)
+                        print(json.dumps(r), flush=True)
+    finally:
+        h.kill_leftovers()
+        rclpy.try_shutdown()
+        lock_g.close()
+        lock_k.close()
+    report(results)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=1))
+
+
+def report(results):
+    """Print per plant and cell: RMS d, rate, ratios to lossless hold, plan / hold."""
+    by = {(r['plant'], r['seed'], r['loss'], r['outage'], r['mode']): r for r in results}
+    rows = defaultdict(list)
+    for (plant, seed, loss, outage, mode), r in by.items():
+        base = by.get((plant, seed, 0.0, 0.0, 'hold'))
+        other = by.get((plant, seed, loss, outage, 'hold' if mode == 'plan' else 'plan'))
+        rows[(plant, loss, outage, mode)].append((
+            r['rms_d'], r['rate'], r['rms_d'] / base['rms_d'] if base else math.nan,
+            r['rate'] / base['rate'] if base else math.nan,
+            r['rms_d'] / other['rms_d'] if other and mode == 'plan' else math.nan))
+    print('\nplant    loss outage mode | RMS d [m]   rate [deg/s] | d/lossless  rate/lossless'
+          ' | plan/hold d   (mean, min-max over seeds)')
+
+    def cell(values):
+        values = [v for v in values if math.isfinite(v)]
+        if not values:
+            return '      -      '
+        return f'{statistics.mean(values):5.2f} ({min(values):.2f}-{max(values):.2f})'
+    for key in sorted(rows):
+        cols = list(zip(*rows[key]))
+        print(f'{key[0]:8s} {key[1]:4.2f} {key[2]:5.1f}  {key[3]:4s} | ' +
+              ' '.join(cell(c) for c in cols[:2]) + ' | ' + ' '.join(cell(c) for c in cols[2:4])
+              + ' | ' + cell(cols[4]))
+    safety = Counter()
+    for r in results:
+        safety['flights'] += 1
+        safety['ground hits'] += bool(r['ground_hit'])
+        safety['exceptions'] += r['exceptions']
+        safety['worst warnings/s of one cause'] = max(safety['worst warnings/s of one cause'],
+                                                      r['warnings_per_s_max'])
+    print(dict(safety))
+    for r in results:
+        if r['outage'] >= 2.0 and r['mode'] == 'plan':
+            print(f"{r['plant']} seed {r['seed']} {r['outage']} s outages: safe entered "
+                  f"{r.get('safe_entered')} x, newest plan -> safe max "
+                  f"{r.get('safe_delay_max', math.nan):.3f} s (bound {r.get('safe_after')}), "
+                  f"resume after link return [s] {[round(x, 2) for x in r['resume_s']]}")
+
+
+if __name__ == '__main__':
+    main()
