@@ -24,7 +24,8 @@ Each flight runs over real DDS in two ROS domains: the kite domain holds ``plant
 (plant.fidelity by --plants; dynamic with config/dynamic_kite.yaml), ``steering_buffer``
 (mode ``plan``) and a second ``guidance`` node on kite_state_true (the true d, for the
 measurement only); the ground domain holds ``controller`` with ``external_kite:=true``
-(armed through its lifecycle services); ``link_emulator`` is the only path between them.
+(armed through its lifecycle services; mpc.compensate_age by --compensate-age, on by
+default); ``link_emulator`` is the only path between them.
 Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
 ``hold``: roll_cmd goes straight to the plant, which holds the last one (the baseline).
 For every (loss, outage) of the grid the link has Gilbert-Elliott loss of that rate in
@@ -154,9 +155,16 @@ def _link_params(loss, outage, args, mode, seed, kite_domain):
 
 
 def _warning_bursts(text):
-    """Return the most warnings of one cause (digits stripped) within any 1 s window."""
+    """
+    Return the most warnings of one cause within any 1 s window of one process's log.
+
+    A cause: the logger and its text with the numbers taken out. The middleware's own
+    start-up lines (logger ``rcl``) are not the package's.
+    """
     times = defaultdict(list)
     for m in re.finditer(r'\[(WARN|ERROR)\] \[(\d+\.\d+)\] \[([^\]]+)\]: ([^\n]*)', text):
+        if m.group(3).startswith('rcl'):
+            continue
         cause = (m.group(3), re.sub(r'[-+]?\d[\d.e+-]*', '#', m.group(4))[:60])
         times[cause].append(float(m.group(2)))
     worst = 0
@@ -222,8 +230,9 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
         if mode == 'plan':
             procs.append(h.RosProcess('steering_buffer', env=kite_env, ros_args=extra,
                                       log_dir=log))
-        procs.append(h.RosProcess('controller', params={'external_kite': True},
-                                  ros_args=extra, log_dir=log))
+        procs.append(h.RosProcess('controller', params={
+            'external_kite': True, 'mpc.compensate_age': args.compensate_age},
+            ros_args=extra, log_dir=log))
         probe.arm('mpc')
         procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
             loss, outage, args, mode, seed, kite_domain)))
@@ -236,7 +245,8 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
         mpc = probe.last_status('mpc')
     finally:
         codes = h.stop_all(procs)
-        logs = '\n'.join(p.output() for p in procs)
+        outputs = [p.output() for p in procs]
+        logs = '\n'.join(outputs)
         states = [t + (time.time() - time.monotonic()) for t, _ in probe.states]
         probe.close()
         kite.close()
@@ -251,7 +261,8 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
             'min_elevation_deg': math.degrees(min(kite.beta)) if kite.beta else math.nan,
             'ground_hit': 'plant failed' in logs or (min(kite.beta) <= 0.0 if kite.beta
                                                      else True),
-            'exceptions': logs.count('Traceback'), 'warnings_per_s_max': _warning_bursts(logs),
+            'exceptions': logs.count('Traceback'),
+            'warnings_per_s_max': max(map(_warning_bursts, outputs)),
             'exit_codes': codes, 'resume_s': _resumes(kite, states, outage),
             'mpc_share': float(h.diag_values(mpc).get('mpc_share', 'nan')) if mpc else math.nan}
         if kite.steering is not None:
@@ -274,6 +285,8 @@ def main():
     ap.add_argument('--modes', nargs='+', default=['plan', 'hold'])
     ap.add_argument('--duration', type=float, default=35.0)
     ap.add_argument('--settle', type=float, default=10.0)
+    ap.add_argument('--compensate-age', action=argparse.BooleanOptionalAction, default=True,
+                    help='mpc.compensate_age of the controller (default: on)')
     ap.add_argument('--json', default='')
     args = ap.parse_args()
     h = _helpers()

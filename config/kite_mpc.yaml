@@ -126,6 +126,7 @@
       trigger_window: 0.03          # [s] trigger guidance: wait this long for guidance per period
       lock_margin: 0.002            # [s] trigger locked: tick this long after fresh guidance
       state_timeout: 0.25           # [s] guidance older than this is stale
+      compensate_age: false         # [-] x0 through the state's age (tick - stamp; synced clocks)
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)
       monitor_lead: 1.0             # [s] model monitor: prediction checked this far ahead

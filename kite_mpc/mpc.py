@@ -408,7 +408,7 @@ class MpcController:
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
              guidance_accel=None, actual_roll=None, speed_ahead=None, accel_bias=None,
-             gravity=None) -> MpcResult:
+             gravity=None, state_age=None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -429,10 +429,17 @@ class MpcController:
         ``accel_bias`` [m/s^2]: the estimator's lateral acceleration bias (> 0 turns right),
         and ``gravity`` = (g_sin, g_cos) [m/s^2] of each interval
         (``prediction_model.gravity_for_controller``): a_dist of the model, when it has it
-        (``mpc.gravity``, ``mpc.disturbance``); None: 0.
+        (``mpc.gravity``, ``mpc.disturbance``); None: 0.  ``state_age`` [s]: how old the
+        state is now (tick - its stamp, e.g. a radio link's delay); x0 is propagated over
+        it before the dead time, with the commands sent (at most 1 s); None: 0.
         """
         t0 = time.perf_counter()
         self._disturbance = (accel_bias, gravity)
+        try:
+            age = float(state_age or 0.0)
+        except (TypeError, ValueError):
+            age = 0.0
+        self._state_age = min(1.0, age) if age > 0.0 else 0.0    # NaN, < 0: none
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
                 result = self._step(t0, d, eta2, speed, lift, budget, curvature,
@@ -480,12 +487,14 @@ class MpcController:
         return bias, gravity
 
     def _through_dead_time(self, x0, k, lift, par):
-        """Return x0 propagated over the dead time with the commands already sent."""
+        """Return x0 propagated over its age (state_age) and the dead time, commands sent."""
         if self._sent is None:       # nothing sent yet: the measured state
             return x0
-        kite = self.kite
-        for roll, duration in self.model.delayed_segments(self._history,
-                                                          k * self.sample_period):
+        kite, now = self.kite, k * self.sample_period
+        age = getattr(self, '_state_age', 0.0)   # acting over (stamp, now + dead time]
+        segments = (self._history.segments(now - age - self.model.dead_time, now) if age > 0
+                    else self.model.delayed_segments(self._history, now))
+        for roll, duration in segments:
             accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
             x0 = np.asarray(self.ocp.dead_time_fn(x0, accel, duration, par)).reshape(-1)
         return x0

@@ -108,9 +108,10 @@ def test_unusable_plans_are_refused_with_a_reason(offsets, rolls, code):
 
 
 class _Tick:
-    def __init__(self, result, law='mpc', roll=0.05):
+    def __init__(self, result, law='mpc', roll=0.05, reason=''):
         self.tick_time, self.roll, self.law, self.result, self.output = 100.04, roll, law, \
             result, None
+        self.reason = reason
         self.sample = type('S', (), {'stamp_ns': 100_000_000_000})
 
 
@@ -124,5 +125,6 @@ def test_the_plan_message_carries_the_rollout_as_rolls_from_the_state_stamp():
     parsed = parse_plan(plan_message(tick.sample.stamp_ns, offsets, rolls), P.psi_max)
     assert parsed.stamp == 100.0 and parsed.rolls == pytest.approx(rolls)
     assert parsed.offsets == pytest.approx(offsets, abs=1e-9)
-    held = plan_rolls(_Tick(None, law='hold', roll=0.1), P.psi_max, H)   # stale: no rollout
-    assert held[1] == [0.1, 0.1]
+    held = plan_rolls(_Tick(None, law='manual', roll=0.1, reason='manual'), P.psi_max, H)
+    assert held[1] == [0.1, 0.1]                      # no rollout flies: held one step
+    assert plan_rolls(_Tick(None, law='hold', reason='stale'), P.psi_max, H) is None

@@ -381,7 +381,7 @@ class MpcNode(LifecycleNode):
                     f'guidance fresh again after {(now_ns - self._stale_since) * 1e-9:.2f} s '
                     'stale: MPC resumes')
                 self._stale_since = None
-            roll, law, reason, result = self._solve(sample, deadline)
+            roll, law, reason, result = self._solve(sample, deadline, age)
         # envelope > manual > the mode's law, rate limited: what goes out (command_output)
         out = self._operating.decide(roll, law, reason, now_ns, None if stale else sample.d,
                                      self._controller)
@@ -418,7 +418,8 @@ class MpcNode(LifecycleNode):
             self.get_logger().error(
                 f'guidance stale: newest is {age:.3f} s old (> mpc.state_timeout '
                 f'{settings.state_timeout:g} s): holding K_GL for {settings.stale_hold:g} s, '
-                f'then loitering with roll {settings.stale_roll:g} rad')
+                f'then loitering with roll {settings.stale_roll:g} rad',
+                throttle_duration_sec=1.0)   # a lossy link: at most once a second
         roll, law = stale_command(sample.K_GL, age, settings.state_timeout, settings.stale_hold,
                                   settings.stale_roll)
         return roll, law, REASON_STALE
@@ -445,7 +446,7 @@ class MpcNode(LifecycleNode):
                                     'predicts without it', throttle_duration_sec=5.0)
             return None
 
-    def _solve(self, sample, deadline):
+    def _solve(self, sample, deadline, age=None):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
         with self._lock:
             controller = self._controller
@@ -461,7 +462,8 @@ class MpcNode(LifecycleNode):
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=sample.curvature, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
-                                 gravity=self._gravity(controller, sample, ahead))
+                                 gravity=self._gravity(controller, sample, ahead),
+                                 state_age=age if self._values['mpc.compensate_age'] else None)
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)

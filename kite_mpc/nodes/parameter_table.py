@@ -321,6 +321,10 @@ SPECS: Tuple[Spec, ...] = (
     Spec('mpc.state_timeout', float, 's',
          'newest guidance older than this (by its state stamp) is stale', 0.001, 60.0,
          change=LIVE),
+    Spec('mpc.compensate_age', bool, '-',
+         'predict from the state\'s measured age: x0 is propagated over tick time - its '
+         'stamp (a radio link\'s delay) with the commands sent, then over mpc.dead_time; '
+         'needs the kite\'s and the ground\'s clocks synchronised', change=LIVE),
     Spec('mpc.stale_hold', float, 's',
          'when stale: hold the last guidance roll K_GL this long, then loiter', 0.0, 60.0,
          change=LIVE),

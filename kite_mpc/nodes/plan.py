@@ -23,8 +23,10 @@ point k has ``positions = [roll_k]`` and ``time_from_start`` = (tick time - that
 tick and its time is the tick's. The rolls are those of the rollout that went out: the
 MPC's controls, or on a fallback the guidance law's own rollout (u = 0), each
 interval's a_s + u turned into a roll (eq. 1: psi = arcsin((a_s + u) / abar sin
-psi_max)). When no rollout flies (stale input, manual or envelope command) the plan is
-that command held for one interval (two equal points). kite_mpc.steering plays it.
+psi_max)). When no rollout flies (manual or envelope command) the plan is that command
+held for one interval (two equal points). A stale tick (no new state) sends no plan:
+the kite plays the newest one to its bounds, then the ground's plain roll_cmd (its
+stale policy) or its own safe roll (kite_mpc.steering).
 """
 
 import math
@@ -36,14 +38,23 @@ from kite_mpc.command_output import SOURCE_MODE
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.steering import check_plan, Plan
 
+#: the mpc node's reason of a stale tick (mpc_node.REASON_STALE; no import circle)
+REASON_STALE = 'stale'
+
 JOINT = 'roll'
 
 
 def plan_rolls(tick, psi_max, step):
-    """Return (offsets [s] after the state stamp, rolls [rad]) of the plan of ``tick``."""
+    """
+    Return (offsets [s] after the state stamp, rolls [rad]) of the plan of ``tick``.
+
+    None on a stale tick (no new state: the plan on the kite stays the newest one).
+    """
     first = tick.tick_time - tick.sample.stamp_ns * 1e-9
     r, o = tick.result, tick.output
     ratio = getattr(r, 'accel_ratio', None)
+    if tick.reason == REASON_STALE and (o is None or o.source == SOURCE_MODE):
+        return None
     if ratio is None or (o is not None and o.source != SOURCE_MODE) or \
             tick.law not in ('mpc', 'guidance'):
         return [first, first + step], [tick.roll, tick.roll]
@@ -87,5 +98,6 @@ class PlanPublisher:
 
     def publish(self, tick, step):
         """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
-        offsets, rolls = plan_rolls(tick, self._values['kite.psi_max'], step)
-        self._pub.publish(plan_message(tick.sample.stamp_ns, offsets, rolls))
+        plan = plan_rolls(tick, self._values['kite.psi_max'], step)
+        if plan is not None:
+            self._pub.publish(plan_message(tick.sample.stamp_ns, *plan))

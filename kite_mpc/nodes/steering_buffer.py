@@ -26,7 +26,8 @@ direction (kite_mpc.steering.SteeringBuffer), limited to kite.roll_rate_max. Bef
 any input nothing is sent (the actuator's own default). Each change to hold or safe is
 logged (at most once a second per cause) and the counts of each mode, the plans and
 commands received and refused go to ``/diagnostics`` (WARN while holding, ERROR
-while safe). Plans are ordered by their time, so a late or repeated plan is refused.
+while safe). A new plan (or, without plans, a new command) is also sent on at once, so
+the buffer adds no sampling delay to the link's. Plans are ordered by their time, so a late or repeated plan is refused.
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -93,6 +94,7 @@ class SteeringBufferNode(Node):
             return
         if self.buffer.offer_plan(plan):
             self._plans.accepted += 1
+            self._on_tick()       # at once: the link's delay, not the tick's, on top
 
     def _on_command(self, msg):
         try:
@@ -103,6 +105,8 @@ class SteeringBufferNode(Node):
             return
         if self.buffer.offer_command(roll, self._now()):
             self._commands.accepted += 1
+            if self.buffer.plan is None:
+                self._on_tick()
 
     def _on_tick(self):
         before = self.buffer.mode

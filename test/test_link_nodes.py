@@ -1,0 +1,123 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The loop over link_emulator on real DDS: a kite domain and a ground domain, one flight.
+
+Kite domain: plant and steering_buffer; ground domain (the session's): controller with
+external_kite (armed); link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both
+ways, 20-80 ms delay, 2 % duplicates and 2 s outages every 8 s from 4 s, the only path.
+"""
+
+import importlib.util
+from pathlib import Path
+import signal
+import time
+
+import pytest
+from ros_processes import claim_domain_id, diag_values, Probe, RosProcess, stop_all
+
+pytestmark = pytest.mark.integration
+FLIGHT = 17.0          # [s] after the emulator starts: two outages, the second one over
+OUTAGE = 2.0           # [s]
+PERIOD = 8.0           # [s]
+START = 4.0            # [s]
+RATE = 40.0            # [Hz] steering.rate (shipped)
+
+
+def _benchmark():
+    spec = importlib.util.spec_from_file_location(
+        'link_benchmark', Path(__file__).resolve().parents[1] / 'benchmarks' / 'link.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope='module')
+def flight(ros, tmp_path_factory):
+    bench = _benchmark()
+    log = tmp_path_factory.mktemp('link')
+    kite_domain, lock = claim_domain_id()
+    kite_env = {'ROS_DOMAIN_ID': str(kite_domain)}
+    link = {'link.kite_domain': kite_domain, 'link.seed': 3, 'link.outage_duration': OUTAGE,
+            'link.outage_period': PERIOD, 'link.outage_start': START,
+            'link.downlink_topics': 'roll_cmd::roll_cmd_ground,roll_plan',
+            'diagnostics.period': 0.5}
+    for side in ('uplink', 'downlink'):
+        link.update({f'link.{side}.loss': 0.2, f'link.{side}.loss_model': 'gilbert_elliott',
+                     f'link.{side}.burst_length': 4.0, f'link.{side}.delay': 0.02,
+                     f'link.{side}.jitter': 0.06, f'link.{side}.duplicate': 0.02})
+    kite = bench.KiteSide(kite_domain)
+    probe = Probe('/', name='link_test')
+    procs = []
+    try:
+        procs.append(RosProcess('plant', env=kite_env, log_dir=log))
+        procs.append(RosProcess('steering_buffer', env=kite_env, log_dir=log,
+                                params={'diagnostics.period': 0.5}))
+        procs.append(RosProcess('controller', params={'external_kite': True}, log_dir=log))
+        probe.arm('mpc')
+        procs.append(RosProcess('link_emulator', params=link, log_dir=log))
+        t_start = time.time()
+        time.sleep(FLIGHT)
+        alive = [p.name for p in procs if p.alive()]
+        link_status = probe.last_status('link_emulator')
+        mpc_status = probe.last_status('mpc')
+        states = [t + (time.time() - time.monotonic()) for t, _ in probe.states]
+    finally:
+        codes = stop_all(procs, signal.SIGINT)
+        logs = {p.name: p.output() for p in procs}
+        probe.close()
+        kite.close()
+        lock.close()
+    yield dict(bench=bench, kite=kite, alive=alive, codes=codes, logs=logs, start=t_start,
+               link=diag_values(link_status) if link_status else {},
+               mpc=diag_values(mpc_status) if mpc_status else {}, states=states)
+
+
+def test_no_process_crashed_and_the_log_is_rate_limited(flight):
+    assert len(flight['alive']) == 4 and flight['codes'] == [0, 0, 0, 0], flight['logs']
+    text = '\n'.join(flight['logs'].values())
+    assert 'Traceback' not in text
+    # per process, cause and second
+    assert max(map(flight['bench']._warning_bursts, flight['logs'].values())) <= 1
+    assert min(flight['kite'].beta) > 0.0                      # no ground hit
+
+
+def test_the_actuator_gets_a_command_every_tick_through_loss_and_outages(flight):
+    t = [r[0] for r in flight['kite'].roll]
+    assert t and t[-1] > flight['start'] + FLIGHT - 1.0
+    gaps = [b - a for a, b in zip(t, t[1:])]
+    # the buffer sits next to the plant: its 40 Hz never waits for the link
+    assert max(gaps) < 0.25 and len(t) > 0.8 * RATE * (t[-1] - t[0])
+
+
+def test_the_buffer_goes_safe_within_its_bound_in_each_outage_and_plays_plans_again(flight):
+    s = flight['kite'].steering
+    assert s is not None
+    assert int(s['safe_entered']) == 2                         # both 2 s outages
+    assert float(s['safe_delay_max']) <= float(s['safe_after']) + 2.0 / RATE
+    assert s['mode'] == 'plan'                                 # the link is back
+    resumes = flight['bench']._resumes(flight['kite'], flight['states'], OUTAGE)
+    assert len(resumes) == 2 and max(resumes) < 1.0, resumes   # fresh plans within 1 s
+
+
+def test_the_link_counts_what_it_did_and_the_ground_went_stale_and_resumed(flight):
+    v = flight['link']
+    assert int(v['uplink_lost_outage']) > 0 and int(v['downlink_lost_outage']) > 0
+    assert int(v['uplink_reordered']) > 0 and int(v['downlink_duplicated']) > 0
+    assert 0.15 < float(v['uplink_loss_measured']) < 0.5        # 20 % + the outages
+    assert int(v['uplink_overflow']) == 0 and int(v['uplink_in_flight']) < 20
+    log = flight['logs']['controller']
+    assert 'guidance stale' in log and 'MPC resumes' in log
+    assert float(flight['mpc']['mpc_share']) > 0.5
