@@ -25,7 +25,8 @@ Each flight runs over real DDS in two ROS domains: the kite domain holds ``plant
 (mode ``plan``) and a second ``guidance`` node on kite_state_true (the true d, for the
 measurement only); the ground domain holds ``controller`` with ``external_kite:=true``
 (armed through its lifecycle services; mpc.compensate_age by --compensate-age, on by
-default); ``link_emulator`` is the only path between them.
+default; mpc.link_delay = the link's mean delay, 50 ms, on an impaired link, by
+--link-delay); ``link_emulator`` is the only path between them.
 Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
 ``hold``: roll_cmd goes straight to the plant, which holds the last one (the baseline).
 For every (loss, outage) of the grid the link has Gilbert-Elliott loss of that rate in
@@ -230,8 +231,10 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
         if mode == 'plan':
             procs.append(h.RosProcess('steering_buffer', env=kite_env, ros_args=extra,
                                       log_dir=log))
+        lead = DELAY + 0.5 * JITTER if (loss > 0.0 or outage > 0.0) else 0.0
         procs.append(h.RosProcess('controller', params={
-            'external_kite': True, 'mpc.compensate_age': args.compensate_age},
+            'external_kite': True, 'mpc.compensate_age': args.compensate_age,
+            'mpc.link_delay': lead if args.link_delay else 0.0},
             ros_args=extra, log_dir=log))
         probe.arm('mpc')
         procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
@@ -287,6 +290,8 @@ def main():
     ap.add_argument('--settle', type=float, default=10.0)
     ap.add_argument('--compensate-age', action=argparse.BooleanOptionalAction, default=True,
                     help='mpc.compensate_age of the controller (default: on)')
+    ap.add_argument('--link-delay', action=argparse.BooleanOptionalAction, default=True,
+                    help='mpc.link_delay = the mean downlink delay (50 ms) on impaired links')
     ap.add_argument('--json', default='')
     args = ap.parse_args()
     h = _helpers()

@@ -230,9 +230,9 @@ class LinkDirection:
         """Return the diagnostic values of this direction."""
         p = self.params
         v = self.counts.values(prefix)
+        c = self.counts
         v.update({f'{prefix}in_flight': len(self._queue), f'{prefix}loss': p.loss,
                   f'{prefix}loss_model': p.loss_model, f'{prefix}delay': p.delay,
                   f'{prefix}jitter': p.jitter,
-                  f'{prefix}loss_measured': ((v[f'{prefix}lost_random'] + v[f'{prefix}lost_outage'])
-                                             / max(1, v[f'{prefix}offered']))})
+                  f'{prefix}loss_measured': (c.lost_random + c.lost_outage) / max(1, c.offered)})
         return v

@@ -24,6 +24,7 @@ from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.plan import parse_plan, plan_message, plan_rolls
 from kite_mpc.nodes.steering_buffer import steering_params
 from kite_mpc.steering import check_plan, SteeringBuffer
+from test_model_options import straight_response
 
 VALUES = params.load_yaml_values(params.default_params_file())
 P = replace(steering_params(VALUES), rate_max=math.inf)   # the logic, not the actuator
@@ -128,3 +129,27 @@ def test_the_plan_message_carries_the_rollout_as_rolls_from_the_state_stamp():
     held = plan_rolls(_Tick(None, law='manual', roll=0.1, reason='manual'), P.psi_max, H)
     assert held[1] == [0.1, 0.1]                      # no rollout flies: held one step
     assert plan_rolls(_Tick(None, law='hold', reason='stale'), P.psi_max, H) is None
+
+
+def test_the_state_age_enters_the_prediction_before_the_dead_time():
+    """x0 is flown over the state's age, then the dead time, with the commands sent."""
+    from kite_mpc import local_model as lm
+    from kite_mpc.local_model import KiteParams
+    from kite_mpc.mpc import MpcController, MpcParams
+    kite, delta, v = KiteParams(), 0.05, 25.0
+    prm = replace(MpcParams(), intervals=10, horizon=1.0, jit=False, generated_solver=False,
+                  native_handoff=False, dead_time=0.05, rate_limit=False, cost='lyapunov')
+    lift = kite.lift_force(v)
+    with MpcController(prm, kite, 20.0, delta) as ctrl:
+        sent = [ctrl.step(2.0 + 0.1 * k, 0.03, v, lift, 1.0,
+                          state_age=math.nan if k == 3 else None).roll for k in range(5)]
+        aged = ctrl.step(3.0, -0.01, v, lift, 1.0, state_age=2 * delta)
+    # the state is 0.1 s old: what acts over (stamp, now + dead time] was sent over
+    # (now - 0.15 s, now], the last three commands, one period each
+    d, eta2 = 3.0, -0.01
+    for roll in sent[-3:]:
+        accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
+        d, eta2 = straight_response(d, eta2, accel, v, delta)
+    assert aged.predicted[0, 0] == pytest.approx(d, abs=1e-6)
+    assert aged.predicted[0, 1] == pytest.approx(eta2, abs=1e-7)
+    assert abs(aged.predicted[0, 0] - 3.0) > 0.1     # the propagation did move it

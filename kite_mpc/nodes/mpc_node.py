@@ -463,7 +463,8 @@ class MpcNode(LifecycleNode):
                                  curvature=sample.curvature, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
                                  gravity=self._gravity(controller, sample, ahead),
-                                 state_age=age if self._values['mpc.compensate_age'] else None)
+                                 state_age=self._values['mpc.link_delay'] + (
+                                     age if self._values['mpc.compensate_age'] else 0.0))
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)

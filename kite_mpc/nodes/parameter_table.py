@@ -325,6 +325,10 @@ SPECS: Tuple[Spec, ...] = (
          'predict from the state\'s measured age: x0 is propagated over tick time - its '
          'stamp (a radio link\'s delay) with the commands sent, then over mpc.dead_time; '
          'needs the kite\'s and the ground\'s clocks synchronised', change=LIVE),
+    Spec('mpc.link_delay', float, 's',
+         'expected delay of roll_cmd / roll_plan to the kite (a radio link): x0 is '
+         'propagated over it too (as a longer dead time) and roll_plan starts this much '
+         'after the tick', 0.0, 1.0, change=LIVE),
     Spec('mpc.stale_hold', float, 's',
          'when stale: hold the last guidance roll K_GL this long, then loiter', 0.0, 60.0,
          change=LIVE),

@@ -19,8 +19,9 @@ trajectory_msgs/msg/JointTrajectory, one joint ``roll`` [rad]: the standard mess
 "these set-points at these times", which rviz / Foxglove plot and a steering unit can
 read without kite_mpc. ``header.stamp`` = the stamp of the kite state the tick answered;
 point k has ``positions = [roll_k]`` and ``time_from_start`` = (tick time - that stamp)
-+ k h (h = mpc.horizon / mpc.intervals), so the first point is the roll_cmd of the
-tick and its time is the tick's. The rolls are those of the rollout that went out: the
++ mpc.link_delay + k h (h = mpc.horizon / mpc.intervals), so the first point is the
+roll_cmd of the tick, due when it reaches the kite (the MPC planned it so: x0 is
+propagated over mpc.link_delay too). The rolls are those of the rollout that went out: the
 MPC's controls, or on a fallback the guidance law's own rollout (u = 0), each
 interval's a_s + u turned into a roll (eq. 1: psi = arcsin((a_s + u) / abar sin
 psi_max)). When no rollout flies (manual or envelope command) the plan is that command
@@ -44,13 +45,14 @@ REASON_STALE = 'stale'
 JOINT = 'roll'
 
 
-def plan_rolls(tick, psi_max, step):
+def plan_rolls(tick, psi_max, step, lead=0.0):
     """
     Return (offsets [s] after the state stamp, rolls [rad]) of the plan of ``tick``.
 
     None on a stale tick (no new state: the plan on the kite stays the newest one).
+    ``lead`` [s]: the plan starts this long after the tick (mpc.link_delay).
     """
-    first = tick.tick_time - tick.sample.stamp_ns * 1e-9
+    first = tick.tick_time - tick.sample.stamp_ns * 1e-9 + lead
     r, o = tick.result, tick.output
     ratio = getattr(r, 'accel_ratio', None)
     if tick.reason == REASON_STALE and (o is None or o.source == SOURCE_MODE):
@@ -98,6 +100,7 @@ class PlanPublisher:
 
     def publish(self, tick, step):
         """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
-        plan = plan_rolls(tick, self._values['kite.psi_max'], step)
+        plan = plan_rolls(tick, self._values['kite.psi_max'], step,
+                          self._values['mpc.link_delay'])
         if plan is not None:
             self._pub.publish(plan_message(tick.sample.stamp_ns, *plan))

@@ -27,7 +27,8 @@ any input nothing is sent (the actuator's own default). Each change to hold or s
 logged (at most once a second per cause) and the counts of each mode, the plans and
 commands received and refused go to ``/diagnostics`` (WARN while holding, ERROR
 while safe). A new plan (or, without plans, a new command) is also sent on at once, so
-the buffer adds no sampling delay to the link's. Plans are ordered by their time, so a late or repeated plan is refused.
+the buffer adds no sampling delay to the link's. Plans are ordered by their time, so a
+late or repeated plan is refused (counted, not logged: reordering is what links do).
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
