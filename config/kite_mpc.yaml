@@ -128,6 +128,7 @@
       state_timeout: 0.25           # [s] guidance older than this is stale
       compensate_age: false         # [-] x0 through the state's age (tick - stamp; synced clocks)
       link_delay: 0.0               # [s] expected command delay to the kite (x0 and roll_plan lead)
+      curvature_ahead: false        # [-] the path's curvature along the horizon (not held at Q)
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)
       monitor_lead: 1.0             # [s] model monitor: prediction checked this far ahead

@@ -153,3 +153,18 @@ def test_the_state_age_enters_the_prediction_before_the_dead_time():
     assert aged.predicted[0, 0] == pytest.approx(d, abs=1e-6)
     assert aged.predicted[0, 1] == pytest.approx(eta2, abs=1e-7)
     assert abs(aged.predicted[0, 0] - 3.0) > 0.1     # the propagation did move it
+
+
+def test_the_curvature_ahead_follows_the_path_from_q_and_starts_with_the_laws_own():
+    from kite_mpc.nodes.plan import curvature_ahead
+    from kite_mpc.path import make_path
+    path = make_path(params.path_params(VALUES), VALUES['kite.tether_length'])
+    n, v, s_q = VALUES['mpc.intervals'], 25.0, 0.3 * path.length
+    kappa = curvature_ahead(path, s_q, v, H, n, at_q=0.0123)
+    assert kappa.shape == (n,) and kappa[0] == 0.0123
+    for k in (1, 7, n - 1):
+        assert kappa[k] == pytest.approx(float(path.curvature(np.mod(s_q + v * k * H,
+                                                                      path.length))))
+    assert np.ptp(kappa) > 1e-3                     # the eight's turn changes ahead
+    slower = curvature_ahead(path, s_q, v, H, n, 0.0123, speed_ahead=np.full(n, 0.5 * v))
+    assert slower[2] == pytest.approx(kappa[1])      # half the speed: half the arc

@@ -458,9 +458,10 @@ class MpcNode(LifecycleNode):
         # the path's curvature at Q and the law's a_s (eq. 11 on the sphere): u = 0 at x0
         # is then exactly the K_GL the guidance node published
         ahead = self._speed_ahead(controller, sample)
+        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
-                                 curvature=sample.curvature, guidance_accel=sample.a_s,
+                                 curvature=kappa, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
                                  gravity=self._gravity(controller, sample, ahead),
                                  state_age=self._values['mpc.link_delay'] + (

@@ -329,6 +329,10 @@ SPECS: Tuple[Spec, ...] = (
          'expected delay of roll_cmd / roll_plan to the kite (a radio link): x0 is '
          'propagated over it too (as a longer dead time) and roll_plan starts this much '
          'after the tick', 0.0, 1.0, change=LIVE),
+    Spec('mpc.curvature_ahead', bool, '-',
+         'predict with the path\'s curvature where the kite will be at each shooting '
+         'interval (from Q at the predicted speed) instead of the curvature at Q held: the '
+         'plan (roll_plan) stays good over a link outage', change=LIVE),
     Spec('mpc.stale_hold', float, 's',
          'when stale: hold the last guidance roll K_GL this long, then loiter', 0.0, 60.0,
          change=LIVE),

@@ -33,6 +33,7 @@ stale policy) or its own safe roll (kite_mpc.steering).
 import math
 
 from builtin_interfaces.msg import Duration
+import numpy as np
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from kite_mpc.command_output import SOURCE_MODE
@@ -63,6 +64,24 @@ def plan_rolls(tick, psi_max, step, lead=0.0):
     s = math.sin(psi_max)
     rolls = [tick.roll] + [math.asin(min(1.0, max(-1.0, float(q))) * s) for q in ratio[1:]]
     return [first + k * step for k in range(len(rolls))], rolls
+
+
+def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None):
+    """
+    Return the N curvatures [1/m] of the path where the kite starts each shooting interval.
+
+    Flown along the path from Q (arc length ``s_q`` [m]) at ``speed`` [m/s] (or each
+    interval's ``speed_ahead``), ``step`` [s] per interval; the first is ``at_q``, the
+    guidance law's own curvature at Q (so that u = 0 at x0 stays exactly its K_GL).
+    With the curvature at Q held instead, the plan's later points miss every change of
+    the figure-of-eight's turn (1 s of open-loop playback: 1.6 m off, 0.18 m with this).
+    """
+    speeds = (np.full(intervals, float(speed)) if speed_ahead is None
+              else np.asarray(speed_ahead, dtype=float).reshape(intervals))
+    s = s_q + np.concatenate(([0.0], np.cumsum(speeds[:-1] * step)))
+    kappa = np.array(path.curvature(np.mod(s, path.length)), dtype=float).reshape(intervals)
+    kappa[0] = at_q
+    return kappa
 
 
 def plan_message(stamp_ns, offsets, rolls):
@@ -97,6 +116,17 @@ class PlanPublisher:
     def __init__(self, node, values):
         self._values = values
         self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
+
+    def curvature(self, controller, path, sample, speed_ahead=None):
+        """Return the curvature the step predicts with: ahead (mpc.curvature_ahead) or at Q."""
+        if not self._values['mpc.curvature_ahead'] or path is None:
+            return sample.curvature
+        try:
+            kappa = curvature_ahead(path, sample.s_q, sample.speed, controller.ocp.step,
+                                    controller.intervals, sample.curvature, speed_ahead)
+        except (ArithmeticError, ValueError):
+            return sample.curvature
+        return kappa if np.all(np.isfinite(kappa)) else sample.curvature
 
     def publish(self, tick, step):
         """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
