@@ -33,6 +33,8 @@ EXECUTABLES = {
     'learn': 'kite_mpc.flightlog.learn:main',
     'replay': 'kite_mpc.flightlog.replay:main',
     'excite': 'kite_mpc.flightlog.excite_node:main',
+    'link_emulator': 'kite_mpc.nodes.link_emulator:main',
+    'steering_buffer': 'kite_mpc.nodes.steering_buffer:main',
 }
 
 setup(

@@ -106,6 +106,8 @@ class MpcResult:
     controls: np.ndarray            # [m/s^2] (N,) u of what went out (zeros for guidance)
     speeds: np.ndarray = None       # [m/s] (N,) each interval's speed in the prediction
     #                                 (None: no prediction was made)
+    accel_ratio: np.ndarray = None  # [-] (N,) (a_s + u) / abar of each interval of what
+    #                                 went out: the roll plan (None: no prediction)
 
 
 def _await(job, spin):
@@ -282,7 +284,7 @@ class MpcController:
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
              guidance_accel=None, actual_roll=None, speed_ahead=None, accel_bias=None,
-             gravity=None) -> MpcResult:
+             gravity=None, state_age=None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -303,9 +305,12 @@ class MpcController:
         ``accel_bias`` [m/s^2]: the estimator's lateral acceleration bias (> 0 turns right),
         and ``gravity`` = (g_sin, g_cos) [m/s^2] of each interval
         (``prediction_model.gravity_for_controller``): a_dist of the model, when it has it
-        (``mpc.gravity``, ``mpc.disturbance``); None: 0.
+        (``mpc.gravity``, ``mpc.disturbance``); None: 0.  ``state_age`` [s]: how old the
+        state is now (tick - its stamp, e.g. a radio link's delay); x0 is propagated over
+        it before the dead time, with the commands sent (at most 1 s); None: 0.
         """
         t0 = time.perf_counter()
+        self.inputs.age(state_age)
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
                 result = self._step(t0, budget, d, eta2, speed, lift, curvature,
@@ -441,7 +446,7 @@ class MpcController:
             accel=ev.accel, solve_time=job.solve_time, step_time=time.perf_counter() - t0,
             objective=ev.objective, baseline_objective=baseline.objective,
             predicted=ev.states[:, :2], iterations=iterations, controls=controls,
-            speeds=_interval_speeds(par, self.intervals))
+            speeds=_interval_speeds(par, self.intervals), accel_ratio=ev.accel_ratio)
 
     def _fallback(self, t0, inputs, reason, baseline=None, solve_time=math.nan,
                   iterations=-1):
@@ -454,7 +459,7 @@ class MpcController:
             solve_time=solve_time, step_time=time.perf_counter() - t0, objective=math.nan,
             baseline_objective=base.objective, predicted=base.states[:, :2],
             iterations=iterations, controls=self._zeros.copy(),
-            speeds=_interval_speeds(par, self.intervals))
+            speeds=_interval_speeds(par, self.intervals), accel_ratio=base.accel_ratio)
 
     # -- warm start --------------------------------------------------------------------
 

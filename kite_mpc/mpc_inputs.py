@@ -124,6 +124,15 @@ class StepInputs:
     def reset(self):
         """Forget the actual roll (the next step assumes it settled on K_GL's)."""
         self._roll = None            # (actual roll [rad], step index) of the lag model
+        self._age = 0.0              # [s] the state's age of this step (age)
+
+    def age(self, state_age):
+        """Take this step's ``state_age`` [s] (at most 1 s; None, NaN, <= 0: none)."""
+        try:
+            age = float(state_age or 0.0)
+        except (TypeError, ValueError):
+            age = 0.0
+        self._age = min(1.0, age) if age > 0.0 else 0.0
 
     def build(self, k, d, eta2, speed, lift, curvature, guidance_accel, actual_roll,
               speed_ahead, accel_bias, gravity, sent, history):
@@ -196,11 +205,13 @@ class StepInputs:
         return lm.accel_from_roll(psi, lift, kite.mass, kite.psi_max)
 
     def _through_dead_time(self, x0, k, lift, par, sent, history):
-        """Return x0 propagated over the dead time with the commands already sent."""
+        """Return x0 propagated over its age (state_age) and the dead time, commands sent."""
         if sent is None:             # nothing sent yet: the measured state
             return x0
-        kite = self.kite
-        for roll, duration in self.model.delayed_segments(history, k * self.sample_period):
+        kite, now, age = self.kite, k * self.sample_period, self._age
+        segments = (history.segments(now - age - self.model.dead_time, now) if age > 0
+                    else self.model.delayed_segments(history, now))   # over (stamp, now + T_d]
+        for roll, duration in segments:
             accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
             x0 = np.asarray(self.ocp.dead_time_fn(x0, accel, duration, par)).reshape(-1)
         return x0

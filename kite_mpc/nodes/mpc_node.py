@@ -51,6 +51,7 @@ from kite_mpc.nodes.learning import NodeLearning
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.operating import Operating
+from kite_mpc.nodes.plan import PlanPublisher
 from kite_mpc.nodes import recorder, runtime
 from kite_mpc.nodes.stale_policy import is_stale, stale_command
 from kite_mpc.nodes.tick_stats import DeadlinePublisher, Tick, TickStats
@@ -129,6 +130,7 @@ class MpcNode(LifecycleNode):
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
         self._learning = NodeLearning(self, self._values)     # the residual learner's side
+        self._plan = PlanPublisher(self, self._values)        # roll_plan (kite_mpc.nodes.plan)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self._record = None                   # TickRecorder of record_file
@@ -383,7 +385,7 @@ class MpcNode(LifecycleNode):
                     f'guidance fresh again after {(now_ns - self._stale_since) * 1e-9:.2f} s '
                     'stale: MPC resumes')
                 self._stale_since = None
-            roll, law, reason, result = self._solve(sample, deadline)
+            roll, law, reason, result = self._solve(sample, deadline, age)
         # envelope > manual > the mode's law, rate limited: what goes out (command_output)
         out = self._operating.decide(roll, law, reason, now_ns, None if stale else sample.d,
                                      self._controller)
@@ -420,7 +422,8 @@ class MpcNode(LifecycleNode):
             self.get_logger().error(
                 f'guidance stale: newest is {age:.3f} s old (> mpc.state_timeout '
                 f'{settings.state_timeout:g} s): holding K_GL for {settings.stale_hold:g} s, '
-                f'then loitering with roll {settings.stale_roll:g} rad')
+                f'then loitering with roll {settings.stale_roll:g} rad',
+                throttle_duration_sec=1.0)   # a lossy link: at most once a second
         roll, law = stale_command(sample.K_GL, age, settings.state_timeout, settings.stale_hold,
                                   settings.stale_roll)
         return roll, law, REASON_STALE
@@ -447,7 +450,7 @@ class MpcNode(LifecycleNode):
                                     'predicts without it', throttle_duration_sec=5.0)
             return None
 
-    def _solve(self, sample, deadline):
+    def _solve(self, sample, deadline, age=None):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
         with self._lock:
             controller = self._controller
@@ -461,11 +464,14 @@ class MpcNode(LifecycleNode):
         self._learning.observe(controller, self._outputs.path, sample)   # every mode
         ahead = self._learning.speeds(controller, self._outputs.path, sample,
                                       self._speed_ahead(controller, sample))
+        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
-                                 curvature=sample.curvature, guidance_accel=sample.a_s,
+                                 curvature=kappa, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
-                                 gravity=self._gravity(controller, sample, ahead))
+                                 gravity=self._gravity(controller, sample, ahead),
+                                 state_age=self._values['mpc.link_delay'] + (
+                                     age if self._values['mpc.compensate_age'] else 0.0))
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)
@@ -481,6 +487,7 @@ class MpcNode(LifecycleNode):
         self._stats.account(tick)
         self._last_tick = tick
         self._outputs.publish(tick, self._controller.ocp.step)
+        self._plan.publish(tick, self._controller.ocp.step)
         if self._record is not None:
             self._record.add_tick(tick)
         for listener in self._listeners:

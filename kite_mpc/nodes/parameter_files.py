@@ -32,7 +32,8 @@ from typing import Dict, Iterable, List, Mapping, Sequence, Tuple
 from kite_mpc.nodes.parameter_checks import (check_type, check_values, core_parameter_names,
                                              ParameterError)
 from kite_mpc.nodes.parameter_table import (CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE,
-                                            MPC_NODE, PLANT_NODE, select, SPEC_BY_NAME)
+                                            LINK_NODE, MPC_NODE, PLANT_NODE, select,
+                                            SPEC_BY_NAME, STEERING_NODE)
 
 
 # -- the installed YAML ------------------------------------------------------------------
@@ -74,6 +75,7 @@ def load_yaml_values(path: str) -> Dict[str, object]:
 NODES: Dict[str, Tuple[str, ...]] = {
     'plant': PLANT_NODE, 'guidance': GUIDANCE_NODE, 'mpc': MPC_NODE,
     'controller': CONTROLLER_NODE, 'excite': EXCITE_NODE,
+    'link_emulator': LINK_NODE, 'steering_buffer': STEERING_NODE,
     'bag_recorder': tuple(SPEC_BY_NAME)}   # the recorder keeps every value in the bag
 #: the nodes the headless evaluation and the benchmarks stand in for.
 EVALUATED_NODES = ('plant', 'guidance', 'mpc')

@@ -43,8 +43,8 @@ from kite_mpc.nodes.parameter_files import (  # noqa: F401
     resolve_data_file, ros_parameter_names, Section, section_matches, unknown_name_reason,
     warn_unknown_overrides)
 from kite_mpc.nodes.parameter_table import (  # noqa: F401
-    CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE, KITE, LIVE, MPC_NODE, PLANT_NODE, REBUILD,
-    select, Spec, SPEC_BY_NAME, SPECS, START)
+    CONTROLLER_NODE, EXCITE_NODE, GUIDANCE_NODE, KITE, LINK_NODE, LIVE, MPC_NODE, PLANT_NODE,
+    REBUILD, STEERING_NODE, select, Spec, SPEC_BY_NAME, SPECS, START)
 
 
 # -- conversion to the core dataclasses (the one place) --------------------------------

@@ -1,0 +1,136 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``roll_plan``: the roll commands the mpc node commits to over the horizon, every tick.
+
+trajectory_msgs/msg/JointTrajectory, one joint ``roll`` [rad]: the standard message for
+"these set-points at these times", which rviz / Foxglove plot and a steering unit can
+read without kite_mpc. ``header.stamp`` = the stamp of the kite state the tick answered;
+point k has ``positions = [roll_k]`` and ``time_from_start`` = (tick time - that stamp)
++ mpc.link_delay + k h (h = mpc.horizon / mpc.intervals), so the first point is the
+roll_cmd of the tick, due when it reaches the kite (the MPC planned it so: x0 is
+propagated over mpc.link_delay too). The rolls are those of the rollout that went out: the
+MPC's controls, or on a fallback the guidance law's own rollout (u = 0), each
+interval's a_s + u turned into a roll (eq. 1: psi = arcsin((a_s + u) / abar sin
+psi_max)). When no rollout flies (manual or envelope command) the plan is that command
+held for one interval (two equal points). A stale tick (no new state) sends no plan:
+the kite plays the newest one to its bounds, then the ground's plain roll_cmd (its
+stale policy) or its own safe roll (kite_mpc.steering).
+"""
+
+import math
+
+from builtin_interfaces.msg import Duration
+import numpy as np
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from kite_mpc.command_output import SOURCE_MODE
+from kite_mpc.nodes import messages as msgs
+from kite_mpc.steering import check_plan, Plan
+
+#: the mpc node's reason of a stale tick (mpc_node.REASON_STALE; no import circle)
+REASON_STALE = 'stale'
+
+JOINT = 'roll'
+
+
+def plan_rolls(tick, psi_max, step, lead=0.0):
+    """
+    Return (offsets [s] after the state stamp, rolls [rad]) of the plan of ``tick``.
+
+    None on a stale tick (no new state: the plan on the kite stays the newest one).
+    ``lead`` [s]: the plan starts this long after the tick (mpc.link_delay).
+    """
+    first = tick.tick_time - tick.sample.stamp_ns * 1e-9 + lead
+    r, o = tick.result, tick.output
+    ratio = getattr(r, 'accel_ratio', None)
+    if tick.reason == REASON_STALE and (o is None or o.source == SOURCE_MODE):
+        return None
+    if ratio is None or (o is not None and o.source != SOURCE_MODE) or \
+            tick.law not in ('mpc', 'guidance'):
+        return [first, first + step], [tick.roll, tick.roll]
+    s = math.sin(psi_max)
+    rolls = [tick.roll] + [math.asin(min(1.0, max(-1.0, float(q))) * s) for q in ratio[1:]]
+    return [first + k * step for k in range(len(rolls))], rolls
+
+
+def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None):
+    """
+    Return the N curvatures [1/m] of the path where the kite starts each shooting interval.
+
+    Flown along the path from Q (arc length ``s_q`` [m]) at ``speed`` [m/s] (or each
+    interval's ``speed_ahead``), ``step`` [s] per interval; the first is ``at_q``, the
+    guidance law's own curvature at Q (so that u = 0 at x0 stays exactly its K_GL).
+    With the curvature at Q held instead, the plan's later points miss every change of
+    the figure-of-eight's turn (1 s of open-loop playback: 1.6 m off, 0.18 m with this).
+    """
+    speeds = (np.full(intervals, float(speed)) if speed_ahead is None
+              else np.asarray(speed_ahead, dtype=float).reshape(intervals))
+    s = s_q + np.concatenate(([0.0], np.cumsum(speeds[:-1] * step)))
+    kappa = np.array(path.curvature(np.mod(s, path.length)), dtype=float).reshape(intervals)
+    kappa[0] = at_q
+    return kappa
+
+
+def plan_message(stamp_ns, offsets, rolls):
+    """Return the JointTrajectory of a plan (stamp [ns], offsets [s], rolls [rad])."""
+    msg = JointTrajectory()
+    msg.header.stamp = msgs.ns_to_stamp(stamp_ns)
+    msg.joint_names = [JOINT]
+    for t, roll in zip(offsets, rolls):
+        ns = int(round(t * 1e9))
+        msg.points.append(JointTrajectoryPoint(
+            positions=[float(roll)], time_from_start=Duration(sec=ns // 10 ** 9,
+                                                              nanosec=ns % 10 ** 9)))
+    return msg
+
+
+def parse_plan(msg, psi_max) -> Plan:
+    """Return the checked Plan of a roll_plan message; raise msgs.Rejected if unusable."""
+    if list(msg.joint_names) != [JOINT] or any(len(p.positions) != 1 for p in msg.points):
+        raise msgs.Rejected('misnamed', f'joint_names {list(msg.joint_names)!r}: want '
+                                        f'[{JOINT!r}] with one position per point')
+    offsets = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]
+    try:
+        return check_plan(msgs.stamp_to_ns(msg.header.stamp) * 1e-9, offsets,
+                          [p.positions[0] for p in msg.points], psi_max)
+    except ValueError as exc:
+        raise msgs.Rejected(str(exc), f'roll plan of {len(offsets)} points refused') from exc
+
+
+class PlanPublisher:
+    """The mpc node's roll_plan publisher."""
+
+    def __init__(self, node, values):
+        self._values = values
+        self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
+
+    def curvature(self, controller, path, sample, speed_ahead=None):
+        """Return the curvature the step predicts with: ahead (mpc.curvature_ahead) or at Q."""
+        if not self._values['mpc.curvature_ahead'] or path is None:
+            return sample.curvature
+        try:
+            kappa = curvature_ahead(path, sample.s_q, sample.speed, controller.ocp.step,
+                                    controller.intervals, sample.curvature, speed_ahead)
+        except (ArithmeticError, ValueError):
+            return sample.curvature
+        return kappa if np.all(np.isfinite(kappa)) else sample.curvature
+
+    def publish(self, tick, step):
+        """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
+        plan = plan_rolls(tick, self._values['kite.psi_max'], step,
+                          self._values['mpc.link_delay'])
+        if plan is not None:
+            self._pub.publish(plan_message(tick.sample.stamp_ns, *plan))

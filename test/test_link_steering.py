@@ -1,0 +1,170 @@
+# Copyright 2026 kite_mpc developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The steering buffer's core (kite_mpc.steering) and the roll plan (kite_mpc.nodes.plan)."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from kite_mpc.nodes import parameters as params
+from kite_mpc.nodes.plan import parse_plan, plan_message, plan_rolls
+from kite_mpc.nodes.steering_buffer import steering_params
+from kite_mpc.steering import check_plan, SteeringBuffer
+from test_model_options import straight_response
+
+VALUES = params.load_yaml_values(params.default_params_file())
+P = replace(steering_params(VALUES), rate_max=math.inf)   # the logic, not the actuator
+H = VALUES['mpc.horizon'] / VALUES['mpc.intervals']      # [s] plan step
+
+
+def plan(stamp, rolls, first=0.02):
+    return check_plan(stamp, [first + k * H for k in range(len(rolls))], rolls, P.psi_max)
+
+
+def test_the_plan_is_played_point_by_point_for_the_current_time():
+    b = SteeringBuffer(P)
+    assert b.output(0.0) == (None, 'none')         # nothing came: nothing is sent
+    rolls = [0.01 * k for k in range(20)]
+    assert b.offer_plan(plan(10.0, rolls))
+    assert b.output(10.0) == (rolls[0], 'plan')    # before its first point: the first
+    for k in (0, 1, 5):
+        assert b.output(10.02 + k * H + 1e-6) == (rolls[k], 'plan')
+
+
+def test_past_the_age_bound_the_last_command_is_held_then_the_safe_roll_flies():
+    b = SteeringBuffer(P)
+    rolls = [-0.1] * 40                             # a plan longer than max_age
+    b.offer_plan(plan(10.0, rolls))
+    assert b.output(10.0 + P.max_age - 1e-6)[1] == 'plan'
+    assert b.output(10.0 + P.max_age + 1e-3) == (-0.1, 'hold')
+    assert b.output(10.0 + P.safe_after - 1e-3)[1] == 'hold'
+    roll, mode = b.output(10.0 + P.safe_after + 1e-3)
+    assert mode == 'safe' and roll == -P.safe_roll   # in the last turn direction
+    assert b.safe_delay_max == pytest.approx(P.safe_after + 1e-3)
+    assert b.safe_entered == 1 and b.output(100.0) == (-P.safe_roll, 'safe')
+    assert b.safe_entered == 1
+    b.offer_plan(plan(100.0, [0.2] * 5))            # the link is back: the plan flies
+    assert b.output(100.05) == (0.2, 'plan') and b.safe_since is None
+
+
+def test_a_short_plan_ends_at_its_last_point_plus_one_step():
+    b = SteeringBuffer(P)
+    b.offer_plan(plan(10.0, [0.05, 0.06], first=0.0))
+    assert b.plan.end == pytest.approx(10.0 + 2 * H)
+    assert b.output(10.0 + 2 * H - 1e-6) == (0.06, 'plan')
+    assert b.output(10.0 + 2 * H + 1e-6) == (0.06, 'hold')
+    assert b.output(10.0 + 2 * H + P.hold + 1e-3)[1] == 'safe'
+
+
+def test_late_and_repeated_plans_are_refused_by_their_time():
+    b = SteeringBuffer(P)
+    assert b.offer_plan(plan(10.0, [0.1] * 5))
+    assert not b.offer_plan(plan(9.95, [0.2] * 5))    # delivered out of order
+    assert not b.offer_plan(plan(10.0, [0.2] * 5))    # a duplicate
+    assert b.rejected == {'old_plan': 1, 'duplicate_plan': 1}
+    assert b.output(10.03)[0] == 0.1
+
+
+def test_without_a_plan_the_plain_command_is_held_within_the_same_bounds():
+    b = SteeringBuffer(P)
+    assert b.offer_command(0.15, 5.0)
+    assert b.output(5.0 + P.max_age - 1e-3) == (0.15, 'command')
+    assert b.output(5.0 + P.max_age + 1e-3) == (0.15, 'hold')
+    assert b.output(5.0 + P.safe_after + 1e-3) == (P.safe_roll, 'safe')
+    assert not b.offer_command(math.nan, 6.0) and not b.offer_command(10.0, 6.0)
+    assert b.rejected == {'bad_command': 2}
+
+
+def test_a_current_plan_wins_over_a_plain_command_and_the_rate_limit_holds():
+    b = SteeringBuffer(replace(P, rate_max=1.0))
+    b.offer_plan(plan(10.0, [0.0] * 20))
+    b.offer_command(0.2, 10.01)
+    assert b.output(10.02) == (0.0, 'plan')
+    b.offer_plan(plan(10.05, [0.2] * 20))
+    roll, _ = b.output(10.12)                       # 0.1 s at 1 rad/s: 0.1 of the 0.2
+    assert roll == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize('offsets, rolls, code', [([], [], 'empty'),
+                                                  ([0.0, 0.0], [0.1, 0.1], 'not_increasing'),
+                                                  ([0.0], [math.nan], 'non_finite'),
+                                                  ([0.0], [1.5], 'out_of_range')])
+def test_unusable_plans_are_refused_with_a_reason(offsets, rolls, code):
+    with pytest.raises(ValueError, match=code):
+        check_plan(1.0, offsets, rolls, P.psi_max)
+
+
+class _Tick:
+    def __init__(self, result, law='mpc', roll=0.05, reason=''):
+        self.tick_time, self.roll, self.law, self.result, self.output = 100.04, roll, law, \
+            result, None
+        self.reason = reason
+        self.sample = type('S', (), {'stamp_ns': 100_000_000_000})
+
+
+def test_the_plan_message_carries_the_rollout_as_rolls_from_the_state_stamp():
+    ratio = np.linspace(-1.2, 1.2, 20)     # beyond +-1: clipped to psi_max
+    tick = _Tick(type('R', (), {'accel_ratio': ratio}))
+    offsets, rolls = plan_rolls(tick, P.psi_max, H)
+    assert offsets[0] == pytest.approx(0.04) and offsets[1] - offsets[0] == pytest.approx(H)
+    assert rolls[0] == 0.05 and rolls[-1] == pytest.approx(P.psi_max)
+    assert rolls[5] == pytest.approx(math.asin(ratio[5] * math.sin(P.psi_max)))
+    parsed = parse_plan(plan_message(tick.sample.stamp_ns, offsets, rolls), P.psi_max)
+    assert parsed.stamp == 100.0 and parsed.rolls == pytest.approx(rolls)
+    assert parsed.offsets == pytest.approx(offsets, abs=1e-9)
+    held = plan_rolls(_Tick(None, law='manual', roll=0.1, reason='manual'), P.psi_max, H)
+    assert held[1] == [0.1, 0.1]                      # no rollout flies: held one step
+    assert plan_rolls(_Tick(None, law='hold', reason='stale'), P.psi_max, H) is None
+
+
+def test_the_state_age_enters_the_prediction_before_the_dead_time():
+    """x0 is flown over the state's age, then the dead time, with the commands sent."""
+    from kite_mpc import local_model as lm
+    from kite_mpc.local_model import KiteParams
+    from kite_mpc.mpc import MpcController, MpcParams
+    kite, delta, v = KiteParams(), 0.05, 25.0
+    prm = replace(MpcParams(), intervals=10, horizon=1.0, jit=False, generated_solver=False,
+                  native_handoff=False, dead_time=0.05, rate_limit=False, cost='lyapunov')
+    lift = kite.lift_force(v)
+    with MpcController(prm, kite, 20.0, delta) as ctrl:
+        sent = [ctrl.step(2.0 + 0.1 * k, 0.03, v, lift, 1.0,
+                          state_age=math.nan if k == 3 else None).roll for k in range(5)]
+        aged = ctrl.step(3.0, -0.01, v, lift, 1.0, state_age=2 * delta)
+    # the state is 0.1 s old: what acts over (stamp, now + dead time] was sent over
+    # (now - 0.15 s, now], the last three commands, one period each
+    d, eta2 = 3.0, -0.01
+    for roll in sent[-3:]:
+        accel = lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)
+        d, eta2 = straight_response(d, eta2, accel, v, delta)
+    assert aged.predicted[0, 0] == pytest.approx(d, abs=1e-6)
+    assert aged.predicted[0, 1] == pytest.approx(eta2, abs=1e-7)
+    assert abs(aged.predicted[0, 0] - 3.0) > 0.1     # the propagation did move it
+
+
+def test_the_curvature_ahead_follows_the_path_from_q_and_starts_with_the_laws_own():
+    from kite_mpc.nodes.plan import curvature_ahead
+    from kite_mpc.path import make_path
+    path = make_path(params.path_params(VALUES), VALUES['kite.tether_length'])
+    n, v, s_q = VALUES['mpc.intervals'], 25.0, 0.3 * path.length
+    kappa = curvature_ahead(path, s_q, v, H, n, at_q=0.0123)
+    assert kappa.shape == (n,) and kappa[0] == 0.0123
+    for k in (1, 7, n - 1):
+        assert kappa[k] == pytest.approx(float(path.curvature(np.mod(s_q + v * k * H,
+                                                                      path.length))))
+    assert np.ptp(kappa) > 1e-3                     # the eight's turn changes ahead
+    slower = curvature_ahead(path, s_q, v, H, n, 0.0123, speed_ahead=np.full(n, 0.5 * v))
+    assert slower[2] == pytest.approx(kappa[1])      # half the speed: half the arc
