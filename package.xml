@@ -47,6 +47,8 @@
   <test_depend>python3-pytest-rerunfailures</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>
+  <!-- rosbags (PyPI): the independent rosbag2 reader of test/test_rosbags.py -->
+  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

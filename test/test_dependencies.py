@@ -41,6 +41,7 @@ ROSDEP_KEY = {
     'casadi': 'casadi-pip',
     'dask': 'python3-dask', 'distributed': 'python3-distributed', 'tqdm': 'python3-tqdm',
     'mcap': 'python3-mcap-pip', 'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'rosbags': 'python3-rosbags-pip',
     'pytest': 'python3-pytest', 'hypothesis': 'python3-hypothesis',
     'catkin_pkg': 'python3-catkin-pkg', 'ament_copyright': 'ament_copyright',
     'ament_flake8': 'ament_flake8', 'ament_pep257': 'ament_pep257',
