@@ -21,7 +21,7 @@ import pytest
 
 from kite_mpc.evaluation import controllers as ctl
 from kite_mpc.evaluation import scenarios as sc
-from kite_mpc.flightlog.simflight import trajectory_bag
+from kite_mpc.evaluation.run_bag import trajectory_bag
 
 
 def test_commands_act_at_the_kites_driver_ticks_held_in_between():

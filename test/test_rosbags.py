@@ -35,7 +35,8 @@ from kite_mpc import bag
 from kite_mpc import bag_folder
 from kite_mpc.evaluation import metrics as mt
 from kite_mpc.evaluation.scenarios import default_config_file
-from kite_mpc.flightlog.simflight import simulate_flight, trajectory_bag
+from kite_mpc.evaluation.run_bag import trajectory_bag
+from kite_mpc.flightlog.simflight import simulate_flight
 from kite_mpc.nodes import parameters as params
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
