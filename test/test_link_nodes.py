@@ -16,8 +16,9 @@
 The loop over link_emulator on real DDS: a kite domain and a ground domain, one flight.
 
 Kite domain: plant and steering_buffer; ground domain (the session's): controller with
-external_kite (armed); link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both
-ways, 20-80 ms delay, 2 % duplicates and 2 s outages every 8 s from 4 s, the only path.
+external_kite (armed; mpc.compensate_age, link_delay 50 ms, curvature_ahead);
+link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both ways, 20-80 ms delay,
+2 % duplicates and 2 s outages every 8 s from 4 s, the only path.
 """
 
 import importlib.util
@@ -65,7 +66,9 @@ def flight(ros, tmp_path_factory):
         procs.append(RosProcess('plant', env=kite_env, log_dir=log))
         procs.append(RosProcess('steering_buffer', env=kite_env, log_dir=log,
                                 params={'diagnostics.period': 0.5}))
-        procs.append(RosProcess('controller', params={'external_kite': True}, log_dir=log))
+        procs.append(RosProcess('controller', log_dir=log, params={
+            'external_kite': True, 'mpc.compensate_age': True, 'mpc.link_delay': 0.05,
+            'mpc.curvature_ahead': True}))
         probe.arm('mpc')
         procs.append(RosProcess('link_emulator', params=link, log_dir=log))
         t_start = time.time()
