@@ -129,7 +129,9 @@ class PlanPublisher:
         return kappa if np.all(np.isfinite(kappa)) else sample.curvature
 
     def publish(self, tick, step):
-        """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h)."""
+        """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h), if heard."""
+        if self._pub.get_subscription_count() == 0:
+            return        # nobody plays it (0.4 ms a tick saved on the timer's thread)
         plan = plan_rolls(tick, self._values['kite.psi_max'], step,
                           self._values['mpc.link_delay'])
         if plan is not None:
