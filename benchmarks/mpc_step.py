@@ -54,6 +54,14 @@ budget, ``mpc.solve_budget``); only the solver, the jit flag, the solver code an
 hand-off and ``+rti`` (``iteration_mode`` rti: real-time iteration) vary per row (``--set``
 overrides further fields).  The values used are printed.
 
+``--learning`` adds, after each configuration's rows, the same configuration with
+``learning.enabled`` and an active learned profile (``+learn``; issue 31): a synthetic
+periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed;
+its step time includes the adapter's learning work before the step (the learner's
+observation, the learned speeds and the horizon's residual profile), the ``lrn %`` column
+the share of its steps the profile acted on, and a closing table the ratios of its median
+and p99 to the row without learning, in the same run.
+
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
 Numbers measured while other processes share the cores are noisy.  By default the steps
 follow each other at once (the step's cost with warm caches); ``--paced`` starts them delta
@@ -74,8 +82,11 @@ import host_stalls
 import numpy as np
 
 from kite_mpc import local_model as lm
+from kite_mpc import prediction_model, residual
 from kite_mpc.mpc import FallbackReason, MpcController
-from kite_mpc.nodes.parameters import kite_params, load_layered, mpc_params
+from kite_mpc.nodes.parameters import kite_params, load_layered, mpc_params, path_params
+from kite_mpc.nodes.parameters import plant_params
+from kite_mpc.path import make_path
 
 #: the shipped defaults (the file every node loads first)
 PARAMS_FILE = Path(__file__).resolve().parents[1] / 'config' / 'kite_mpc.yaml'
@@ -125,7 +136,7 @@ def pace(ctrl, t_step):
         time.sleep(max(0.0, t_step + SAMPLE_PERIOD - time.perf_counter()))
 
 
-def timed_step(ctrl, repeats, *args):
+def timed_step(ctrl, repeats, *args, **kwargs):
     """
     Return (result, best step time): the step run ``repeats`` times from the same state.
 
@@ -135,54 +146,111 @@ def timed_step(ctrl, repeats, *args):
     replay is skipped when the first run left a solve running (it would answer LATE).
     """
     saved = (ctrl._warm, ctrl._step_index)     # the controller's warm-start state
-    first = ctrl.step(*args)
+    first = ctrl.step(*args, **kwargs)
     best = first.step_time
     for _ in range(repeats - 1):
         if ctrl.busy:
             break
         after = (ctrl._warm, ctrl._step_index)
         ctrl._warm, ctrl._step_index = saved
-        again = ctrl.step(*args)
+        again = ctrl.step(*args, **kwargs)
         ctrl._warm, ctrl._step_index = after
         if again.law == first.law and again.iterations == first.iterations:
             best = min(best, again.step_time)
     return first, best
 
 
-def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1):
-    """Return the (result, best time) of every step of closed loops from random states."""
+def learn_profile(learner, length, kite, speed=25.0, samples=2000):
+    """
+    Give ``learner`` an active profile on a path of ``length`` [m] (``+learn`` rows).
+
+    A known periodic residual r = abar (0.3 sin 2 pi sigma + 0.15 cos 4 pi sigma) and speed
+    v = ``speed`` (1 + 0.2 sin 2 pi sigma), abar the lift's bound at ``speed``, fed to the
+    learner's least squares as exact samples over the whole eight (every segment covered).
+    """
+    p = learner.params
+    learner.reset(length)
+    abar = kite.lift_force(speed) * math.sin(kite.psi_max) / kite.mass
+    for sigma in np.linspace(0.0, 1.0, samples, endpoint=False):
+        phi = residual.basis(p.basis, p.size, sigma)[0]
+        wave = 2.0 * math.pi * sigma
+        learner.accel.add(phi, abar * (0.3 * math.sin(wave) + 0.15 * math.cos(2.0 * wave)), 1.0)
+        learner.speed.add(phi, speed * (1.0 + 0.2 * math.sin(wave)), 1.0)
+        learner.counts += residual.basis('hat', p.size, sigma)[0]
+        learner.accepted += 1
+    learner.tracking = True
+    if not learner.applies(abar):
+        raise SystemExit('mpc_step: the synthetic learned profile does not act')
+
+
+def learned_inputs(ctrl, path, s_q, d, eta2, v, lift):
+    """Return (step keywords, whether the profile acts, time [s]): the adapter's learning work."""
+    t = time.perf_counter()
+    residual.observe_controller(ctrl, path, s_q, d, eta2, v, lift, 0.0)
+    # most states here are outside the learner's tracking window (|d| > L0, |eta2| >
+    # eta2_max), where the correction is off by design: the rows time it on
+    ctrl.learner.tracking = True
+    ahead = prediction_model.learned_speeds(ctrl, path, s_q, v)
+    gravity = prediction_model.gravity_for_controller(ctrl, path, s_q, v, ahead)
+    kwargs = dict(speed_ahead=ahead, gravity=gravity)
+    acts = gravity is not None and bool(np.any(gravity[0] != 0.0))
+    return kwargs, acts, time.perf_counter() - t
+
+
+def learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget):
+    """Return (result, best time, step time, profile acts) of one step (path None: no learning)."""
+    if path is None:
+        r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
+        return r, best, r.step_time, False
+    kwargs, acts, extra = learned_inputs(ctrl, path, s_q, d, eta2, v, lift)
+    r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget, **kwargs)
+    return r, best + extra, r.step_time + extra, acts
+
+
+def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
+    """
+    Return (result, best time, step time, profile acts) of every step of closed loops.
+
+    From random states; ``path`` (``+learn`` rows): Q moves along it at the kite's speed
+    and the step gets the learned inputs (:func:`learned_step`).
+    """
     out = []
     kick_every = int(round(KICK_PERIOD / SAMPLE_PERIOD))
     for d, eta2, v in zip(*random_states(rng, loops, ctrl.lookahead)):
         ctrl.reset()
         lift = kite.lift_force(v)
+        s_q = float(rng.uniform(0.0, path.length)) if path is not None else 0.0
         for k in range(steps):
             if k > 0 and k % kick_every == 0:
                 eta2 = float(lm.wrap_angle(eta2 + rng.normal(0.0, KICK_STD)))
             t = time.perf_counter()
-            r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
-            out.append((r, best))
+            row = learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget)
+            out.append(row)
             pace(ctrl, t)
-            d, eta2 = plant_step(d, eta2, v, r.accel, SAMPLE_PERIOD)
+            d, eta2 = plant_step(d, eta2, v, row[0].accel, SAMPLE_PERIOD)
+            if path is not None:
+                s_q = (s_q + v * math.cos(eta2) * SAMPLE_PERIOD) % path.length
     return out
 
 
-def run_random(ctrl, kite, rng, n, budget, repeats=1):
-    """Return the (result, best time) of independent cold steps at random states."""
+def run_random(ctrl, kite, rng, n, budget, repeats=1, path=None):
+    """Return (result, best time, step time, profile acts) of independent cold steps."""
     out = []
     for d, eta2, v in zip(*random_states(rng, n, ctrl.lookahead)):
         ctrl.reset()
+        s_q = float(rng.uniform(0.0, path.length)) if path is not None else 0.0
         t = time.perf_counter()
-        out.append(timed_step(ctrl, repeats, d, eta2, v, kite.lift_force(v), budget))
+        out.append(learned_step(ctrl, repeats, path, s_q, d, eta2, v, kite.lift_force(v),
+                                budget))
         pace(ctrl, t)
     return out
 
 
 def summarize(timed):
-    """Return the statistics of a list of (MpcResult, best step time)."""
-    results = [r for r, _ in timed]
-    t = np.array([r.step_time for r in results]) * 1e3
-    best = np.array([b for _, b in timed]) * 1e3
+    """Return the statistics of a list of (MpcResult, best time, step time, profile acts)."""
+    results = [r for r, *_ in timed]
+    t = np.array([row[2] for row in timed]) * 1e3
+    best = np.array([row[1] for row in timed]) * 1e3
     sent = np.array([r.law == 'mpc' for r in results])
     impr = np.array([(1.0 - r.objective / r.baseline_objective)
                      if r.law == 'mpc' and r.baseline_objective > 0 else 0.0 for r in results])
@@ -193,7 +261,8 @@ def summarize(timed):
             'p99_best': float(np.percentile(best, 99)), 'med_best': float(np.median(best)),
             'max': float(t.max()), 'within': float(np.mean(t <= 1.0)),
             'accept': float(sent.mean()), 'impr': float(impr.mean()),
-            'iters': float(np.median(its)) if its else math.nan, 'reasons': reasons}
+            'iters': float(np.median(its)) if its else math.nan, 'reasons': reasons,
+            'learned': float(np.mean([row[3] for row in timed]))}
 
 
 def config_label(prm):
@@ -228,6 +297,28 @@ def override(prm, items):
         prm = replace(prm, **{key: (value.lower() in ('1', 'true', 'yes'))
                               if kind is bool else kind(value)})
     return prm
+
+
+def with_learning(configs, path):
+    """Yield (label, MpcParams, path or None): each configuration, then with ``+learn`` if path."""
+    for label, prm in configs:
+        yield label, replace(prm, learning=replace(prm.learning, enabled=False)), None
+        if path is not None:
+            yield label + '+learn', replace(prm, learning=replace(prm.learning,
+                                                                  enabled=True)), path
+
+
+def print_learning_ratios(rows):
+    """Print the median and p99 of each +learn row over its row without learning."""
+    stats = {(n, lab, sc): s for n, lab, sc, s, _, _ in rows}
+    print('# learning on (active profile) / off, same run: '
+          'median ratio, p99 ratio (best-of-repeats median, p99 ratio)')
+    for (n, lab, sc), s in stats.items():
+        off = stats.get((n, lab[:-len('+learn')], sc)) if lab.endswith('+learn') else None
+        if off is not None:
+            print(f'#   {lab:<28}N={n:<3}{sc:<7} {s["median"] / off["median"]:.2f} '
+                  f'{s["p99"] / off["p99"]:.2f}  ({s["med_best"] / off["med_best"]:.2f} '
+                  f'{s["p99_best"] / off["p99_best"]:.2f})')
 
 
 def main(argv=None):
@@ -272,6 +363,10 @@ def main(argv=None):
     ap.add_argument('--paced', action='store_true',
                     help='start the steps delta apart, as the mpc node\'s timer does (the '
                          'machine idles in between; the replays of --repeats follow at once)')
+    ap.add_argument('--learning', action='store_true',
+                    help='after each configuration, the same with learning on and an active '
+                         'learned profile (+learn rows, issue 31) and the ratios of its '
+                         'median and p99 to the row without')
     args = ap.parse_args(argv)
     if args.quick:
         args.intervals, args.loops, args.loop_steps, args.states = '20', 2, 100, 100
@@ -307,21 +402,27 @@ def main(argv=None):
                                       for f in fields(defaults)))
     print(f'# {host_stalls.describe(host_stalls.probe())}')
     rows = []
+    eight = make_path(path_params(values), plant_params(values).tether_length) \
+        if args.learning else None
     for n_int in [int(s) for s in args.intervals.split(',')]:
-        for label, prm in configurations(names, replace(defaults, intervals=n_int)):
+        for label, prm, path in with_learning(configurations(names, replace(defaults,
+                                                                             intervals=n_int)),
+                                              eight):
             t = time.perf_counter()
             ctrl = MpcController(prm, kite, LOOKAHEAD, SAMPLE_PERIOD)
             build = time.perf_counter() - t
             compiled = bool(ctrl.ocp.compiled)
+            if path is not None:
+                learn_profile(ctrl.learner, path.length, kite)
             try:
                 rng = np.random.default_rng(args.seed)
-                run_random(ctrl, kite, rng, 10, args.budget)          # warm-up
+                run_random(ctrl, kite, rng, 10, args.budget, path=path)       # warm-up
                 rng = np.random.default_rng(args.seed + 1)
                 loop = summarize(run_loops(ctrl, kite, rng, args.loops, args.loop_steps,
-                                           args.budget, args.repeats))
+                                           args.budget, args.repeats, path))
                 rng = np.random.default_rng(args.seed + 2)
                 rand = summarize(run_random(ctrl, kite, rng, args.states, args.budget,
-                                            args.repeats))
+                                            args.repeats, path))
             finally:
                 ctrl.close()
             rows.append((n_int, label, 'loop', loop, build, compiled))
@@ -331,7 +432,8 @@ def main(argv=None):
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
     head = (f'{"solver":<22}{"N":>4} {"scenario":<8}{"mode":>5}{"steps":>6}{"med ms":>8}'
             f'{"p90 ms":>8}{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}'
-            f'{"med bst":>8}{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}  fallbacks')
+            f'{"med bst":>8}{"p99 bst":>8}{"mpc %":>7}{"impr %":>7}{"iters":>6}{"lrn %":>6}'
+            '  fallbacks')
     print(head)
     print('-' * len(head))
     for n_int, label, sc, s, build, compiled in rows:
@@ -341,7 +443,9 @@ def main(argv=None):
               f'{s["median"]:>8.3f}{s["p90"]:>8.3f}{s["p99"]:>8.3f}{s["max"]:>8.2f}'
               f'{100 * s["within"]:>8.1f}{ratio:>8.2f}{s["med_best"]:>8.3f}'
               f'{s["p99_best"]:>8.3f}{100 * s["accept"]:>7.1f}{100 * s["impr"]:>7.1f}'
-              f'{s["iters"]:>6.0f}  {reasons}')
+              f'{s["iters"]:>6.0f}{100 * s["learned"]:>6.0f}  {reasons}')
+    if args.learning:
+        print_learning_ratios(rows)
     late = sum(s['reasons'].get(FallbackReason.LATE.value, 0) for *_, s, _, _ in rows)
     print(f'# late steps in total: {late}')
     low = [f'{label} N={n_int} {sc} ({100 * s["accept"]:.1f} %)'

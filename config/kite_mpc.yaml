@@ -151,6 +151,8 @@
       max_fraction: 0.5             # [-] correction clipped to this x abar
       min_correction: 0.05          # [-] acts only if its RMS is at least this x abar
       gate: 4.0                     # [-] refuse innovations beyond this x their RMS
+      confidence: 1.5               # [-] off while recent innovations exceed this x their RMS
+      confidence_time: 3.0          # [s] time constant of the recent innovations
       eta2_max: 0.6                 # [rad] learn only while |eta2| is below this
       min_speed: 3.0                # [m/s] learn only above this speed
       speed: true                   # [-] the learned speed along the horizon

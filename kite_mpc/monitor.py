@@ -53,6 +53,10 @@ ratio test, the relapse's, does not): a model that is off but lets the MPC track
 better than the law is not taken away; and the
 MPC's tracking above ``monitor_tracking`` x K_GL's over a full tracking window (about a
 lap) trips by itself (0: off), the promise that switching is never much worse than not.
+With learning on (``learning.enabled``, the run started handed over) the ratio test waits
+for the MPC's own tracking too, unless the error is gross (above ``GROSS`` x the ratio
+test): a model that predicts K_GL well predicts the MPC's sharper commands worse at first,
+whatever the MPC's flight; and a trip is never a relapse (the hold stays ``monitor_hold``).
 
 What the controller does with a trip is its ``mpc.mode``'s business (:mod:`kite_mpc.mpc`):
 'auto' sends K_GL (reason ``model_mismatch``), 'mpc' only reports it; in 'guidance' the
@@ -81,6 +85,9 @@ JUMP_SPEEDS = 2.0
 JUMP_NOISE = 2.0
 #: [-] the ratio test judges the MPC once this share of a window of its errors is in
 RATIO_MIN_SHARE = 0.25
+#: [-] with learning, before the MPC's tracking is known, the ratio test trips only above
+#: this x monitor_ratio (a gross error)
+GROSS = 2.0
 
 
 def _wrap(a):
@@ -249,6 +256,18 @@ class ModelMonitor:
         """Return True if the MPC tracks better than K_GL did (both known; test on)."""
         return self.tracking > 0.0 and self.tracking_mpc < self._kgl_record
 
+    def _waits_for_tracking(self, early, ref):
+        """
+        Return True if the ratio test waits for the MPC's own tracking (learning on).
+
+        With learning the MPC is handed back on a model that predicts K_GL well; its
+        sharper commands are predicted worse at first, whatever its flight.  Until its
+        tracking is known (``RATIO_MIN_SHARE`` of a tracking window) only a gross error,
+        above ``GROSS`` x the ratio test, trips; then the tracking decides (above).
+        """
+        return (self.start_handed_over and not math.isfinite(self.tracking_mpc)
+                and early <= GROSS * self.ratio * ref)
+
     @property
     def current_hold(self):
         """Return the hold [s] in force for the present (or next) trip."""
@@ -323,13 +342,15 @@ class ModelMonitor:
                                          and not math.isfinite(self.tracking_mpc)):
                 # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
-            elif early > self.ratio * ref:
+            elif early > self.ratio * ref and not self._waits_for_tracking(early, ref):
                 why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
                        f'error {ref:.3f} for K_GL')
             else:
                 return
             if self.returns and held < RESTREAK_HOLDS * self.current_hold \
-                    and not self._first_return:   # (the start's hand-over is no relapse)
+                    and not self._first_return and not self.start_handed_over:
+                # (with learning a trip is no relapse either: the model changes as it
+                # learns, and the tracking test bounds what a return costs)
                 self._streak = min(self._streak + 1, MAX_BACKOFF)
             elif self.returns:
                 self._streak = 0

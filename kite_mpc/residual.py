@@ -72,6 +72,8 @@ class LearningParams:
     max_fraction: float = 0.5      # [-] |r| <= this x abar (what the lift can do)
     min_correction: float = 0.05   # [-] acts only if its RMS is at least this x abar
     gate: float = 4.0              # [-] refuse an innovation beyond gate x its RMS
+    confidence: float = 1.5        # [-] off while the recent innovations exceed this x RMS
+    confidence_time: float = 3.0   # [s] time constant of the recent innovations
     eta2_max: float = 0.6          # [rad] learn only while |eta2| is below this
     min_speed: float = 3.0         # [m/s] learn only above this speed
     speed: bool = True             # [-] the learned speed profile along the horizon
@@ -86,6 +88,8 @@ class LearningParams:
              'ridge must be > 0 and min_samples >= 0'),
             (0.0 <= self.max_fraction <= 2.0 and 0.0 <= self.min_correction <= 1.0,
              'max_fraction must be in [0, 2] and min_correction in [0, 1]'),
+            (self.confidence >= 0.0 and self.confidence_time > 0.0,
+             'confidence must be >= 0 and confidence_time > 0'),
             (self.gate > 0.0 and 0.0 < self.eta2_max <= math.pi,
              'gate must be > 0 and eta2_max in (0, pi]'),
             (self.min_speed >= 0.0, 'min_speed must be >= 0'),
@@ -214,6 +218,7 @@ class ResidualLearner:
         #: the kite tracks (its last tick was usable): the correction acts only then, a
         #: kite far from the path (a gust, a re-capture) flies the nominal model
         self.tracking = False
+        self.recent = 0.0           # short mean square of the innovations (confidence)
 
     def _path(self, length):
         """Drop what was learned on another path (a change of its length)."""
@@ -278,7 +283,10 @@ class ResidualLearner:
         forget = math.exp(-dt / p.memory)
         if self.active:
             _, rms = self.accel.rms
-            if abs(y - float(reg @ self.accel.theta)) > p.gate * max(rms, 0.05 * lift_bound):
+            innovation = y - float(reg @ self.accel.theta)
+            fade = math.exp(-dt / p.confidence_time)
+            self.recent = fade * self.recent + (1.0 - fade) * innovation * innovation
+            if abs(innovation) > p.gate * max(rms, 0.05 * lift_bound):
                 self.refused += 1
                 return 'outlier'
         self.accel.add(reg, y, forget)
@@ -303,7 +311,7 @@ class ResidualLearner:
     @property
     def active(self):
         """Return True once every segment is covered (the correction acts)."""
-        return self.accepted > 0 and self.coverage_fraction >= 1.0
+        return self.accepted > 0 and float(self.counts.min()) >= self.params.min_samples
 
     def correction_rms(self):
         """Return the RMS [m/s^2] of the learned profile over the path (0 if inactive)."""
@@ -317,8 +325,22 @@ class ResidualLearner:
 
     def applies(self, lift_bound):
         """Return True if the correction acts: active, and its RMS >= min_correction abar."""
-        return self.active and self.tracking and self.correction_rms() >= \
-            self.params.min_correction * float(lift_bound)
+        return self.active and self.tracking and self.confident and \
+            self.correction_rms() >= self.params.min_correction * float(lift_bound)
+
+    @property
+    def confident(self):
+        """
+        Return True unless the recent innovations are far above the profile's RMS.
+
+        The mean square of the innovations over ``confidence_time`` (refused samples
+        included) against ``confidence`` x their RMS over the memory: a gust or a lull the
+        profile does not describe (the residual then depends on the state, not on the
+        place) switches the correction off until the kite flies as learned again.
+        ``confidence`` 0: always.
+        """
+        c = self.params.confidence
+        return c <= 0.0 or math.sqrt(self.recent) <= c * self.accel.rms[1]
 
     def residual_at(self, s, lift_bound):
         """Return r [m/s^2] at arc lengths ``s`` [m], clipped to max_fraction abar; 0 if not on."""

@@ -69,6 +69,8 @@ def main(argv):
                    steady_rate=float(np.sqrt(np.nanmean(rate[steady[1:]] ** 2))),
                    mpc_share=float(np.mean(tr.law[steady] == 'mpc')), lap=float(lap),
                    laps=[float(x) for x in laps])
+        change = np.flatnonzero(tr.law[1:] != tr.law[:-1]) + 1
+        row['switches'] = [[round(float(tr.time[i]), 1), str(tr.law[i])] for i in change]
         learner = getattr(getattr(c, '_mpc', None), 'learner', None)
         if learner is not None:
             row['learner'] = learner.summary()

@@ -479,6 +479,11 @@ SPECS: Tuple[Spec, ...] = (
          'the path is at least this x abar (smaller: the model is right enough)', 0.0, 1.0),
     Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '
          'RMS (outliers)', 0.1, 100.0),
+    Spec('learning.confidence', float, '-', 'the correction is off while the innovations '
+         'of the last learning.confidence_time exceed this x their RMS (a gust the profile '
+         'does not describe; 0: never off)', 0.0, 100.0),
+    Spec('learning.confidence_time', float, 's', 'time constant of those recent innovations',
+         0.05, 600.0),
     Spec('learning.eta2_max', float, 'rad', 'learn only while |eta2| is below this (tracking)',
          0.01, math.pi),
     Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0),
