@@ -188,8 +188,10 @@ def learned_inputs(ctrl, path, s_q, d, eta2, v, lift):
     t = time.perf_counter()
     residual.observe_controller(ctrl, path, s_q, d, eta2, v, lift, 0.0)
     # most states here are outside the learner's tracking window (|d| > L0, |eta2| >
-    # eta2_max), where the correction is off by design: the rows time it on
+    # eta2_max), and this plant lacks the profile (its innovations turn the confidence
+    # gate off), where the correction is off by design: the rows time it on
     ctrl.learner.tracking = True
+    ctrl.learner.recent = 0.0
     ahead = prediction_model.learned_speeds(ctrl, path, s_q, v)
     gravity = prediction_model.gravity_for_controller(ctrl, path, s_q, v, ahead)
     kwargs = dict(speed_ahead=ahead, gravity=gravity)
@@ -405,9 +407,8 @@ def main(argv=None):
     eight = make_path(path_params(values), plant_params(values).tether_length) \
         if args.learning else None
     for n_int in [int(s) for s in args.intervals.split(',')]:
-        for label, prm, path in with_learning(configurations(names, replace(defaults,
-                                                                             intervals=n_int)),
-                                              eight):
+        configs = configurations(names, replace(defaults, intervals=n_int))
+        for label, prm, path in with_learning(configs, eight):
             t = time.perf_counter()
             ctrl = MpcController(prm, kite, LOOKAHEAD, SAMPLE_PERIOD)
             build = time.perf_counter() - t

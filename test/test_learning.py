@@ -208,3 +208,43 @@ def test_monitor_compares_like_with_like():
     before = ModelMonitor(replace(params, monitor_tracking=0.0), L0, DT, monitor.step)
     monitor = before                                         # the monitor before: it trips
     assert fly(25.0, 'guidance', 2.0, 0.4) is None and fly(30.0, 'mpc', 1.0, 0.5) is not None
+
+
+def test_confidence_gate_switches_the_correction_off_in_a_gust():
+    """Innovations far above the profile's RMS (a turn it does not explain): correction off."""
+    learner = ResidualLearner(LearningParams(enabled=True), DT, L0)
+    fly_synthetic(learner, 40.0)
+    assert learner.applies(ABAR) and learner.confident
+    for k in range(60):       # 3 s of an unexplained 0.2 rad/s turn (a gust), below outliers
+        learner.observe(10 ** 6 + k, V * DT * k, 0.0, 0.01 * k, V, 0.0, 0.0, ABAR, LENGTH)
+    assert not learner.confident and not learner.applies(ABAR)
+    assert np.all(learner.residual_at([0.0, 50.0], ABAR) == 0.0)
+    fly_synthetic(learner, 20.0)                      # flying as learned again: back on
+    assert learner.confident and learner.applies(ABAR)
+
+
+def test_monitor_with_learning_waits_for_the_mpc_tracking_unless_gross():
+    """After a return, the ratio test trips at once only if the error is gross or learning off."""
+    from kite_mpc.mpc import MpcParams
+    from kite_mpc.monitor import GROSS, ModelMonitor
+
+    def flown(learning, offset):
+        params = MpcParams(learning=LearningParams(enabled=learning))
+        monitor = ModelMonitor(params, L0, DT, params.horizon / params.intervals)
+        monitor.tripped = True          # handed over (with learning: the start)
+        tripped_at = None
+        for k in range(int(30.0 / DT)):  # K_GL 25 s (predicted to 0.05 rad), then the MPC
+            law, e = ('guidance', 0.05) if k * DT < 25.0 else ('mpc', offset)
+            rows = np.tile([1.0, e], (params.intervals + 1, 1))
+            if monitor.observe(1.0, 0.0, V, rows, law) and law == 'mpc':
+                tripped_at = k * DT - 25.0
+                break
+        assert monitor.returns == 1
+        return tripped_at
+
+    p = MpcParams()
+    known = 0.25 * p.monitor_tracking_window       # the MPC's tracking known (RATIO_MIN_SHARE)
+    assert flown(False, 0.05 * 1.3 * p.monitor_ratio) < 0.6 * known   # before: at once
+    # learning: waits for the tracking (then it decides: no better than K_GL's here, trips)
+    assert flown(True, 0.05 * 1.3 * p.monitor_ratio) >= known - DT
+    assert flown(True, 0.05 * 1.3 * GROSS * p.monitor_ratio) < 0.6 * known   # gross: at once
