@@ -163,8 +163,8 @@ def test_the_curvature_ahead_follows_the_path_from_q_and_starts_with_the_laws_ow
     kappa = curvature_ahead(path, s_q, v, H, n, at_q=0.0123)
     assert kappa.shape == (n,) and kappa[0] == 0.0123
     for k in (1, 7, n - 1):
-        assert kappa[k] == pytest.approx(float(path.curvature(np.mod(s_q + v * k * H,
-                                                                      path.length))))
+        ahead = np.mod(s_q + v * k * H, path.length)
+        assert kappa[k] == pytest.approx(float(path.curvature(ahead)))
     assert np.ptp(kappa) > 1e-3                     # the eight's turn changes ahead
     slower = curvature_ahead(path, s_q, v, H, n, 0.0123, speed_ahead=np.full(n, 0.5 * v))
     assert slower[2] == pytest.approx(kappa[1])      # half the speed: half the arc
