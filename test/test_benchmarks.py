@@ -50,3 +50,18 @@ def test_mpc_step_times_solves_and_fails_loudly_on_a_row_of_fallbacks(capsys):
     assert mpc_step.main(args + ['--mode', 'guidance']) == 1   # K_GL every step, no solve
     err = capsys.readouterr().err
     assert 'FAILED' in err and 'N=20 loop (0.0 %)' in err and 'N=20 random (0.0 %)' in err
+
+
+def test_mpc_step_learning_rows_time_an_active_profile(capsys):
+    """--learning: a +learn row per row, the learned profile acting on every step, ratios."""
+    args = ['--solvers', 'fatrop+jit+gen+native', '--intervals', '20', '--loops', '1',
+            '--loop-steps', '20', '--states', '10', '--repeats', '1', '--learning']
+    assert mpc_step.main(args) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines()
+            if line.startswith('fatrop+jit+gen+native+learn ')]
+    assert [row[2] for row in rows] == ['loop', 'random']
+    assert all(row[16] == '100' for row in rows)           # lrn %: the profile acted
+    ratios = re.findall(r'^#\s+fatrop\+jit\+gen\+native\+learn\s+N=20\s*(\w+)\s+'
+                        r'(\d+\.\d+) (\d+\.\d+)', out, re.M)
+    assert [r[0] for r in ratios] == ['loop', 'random']
