@@ -32,8 +32,8 @@ def test_commands_act_at_the_kites_driver_ticks_held_in_between():
     held, steps = sc._Held(), []
     held.send(0.02, 1.0)
     held.send(0.07, 2.0)
-    held.advance(lambda roll, dt: steps.append((roll, round(dt, 9))), 0.0, 0.05)
-    held.advance(lambda roll, dt: steps.append((roll, round(dt, 9))), 0.05, 0.10)
+    held.advance(lambda roll, dt: steps.append((roll, round(dt, 9))), 0.05)
+    held.advance(lambda roll, dt: steps.append((roll, round(dt, 9))), 0.05)
     assert steps == [(0.0, 0.02), (1.0, 0.03), (1.0, 0.02), (2.0, 0.03)]
 
 

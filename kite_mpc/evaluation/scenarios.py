@@ -381,13 +381,16 @@ def simulate(setup, scenario, controller, seed=0, start=None):
             if not gt.valid and bool(np.any(plant.at_edge)):
                 break
         if k + 1 < ticks:
-            sent = k * delta + setup.command_delay
-            at_kite.send(driver_time(sent, setup.driver_tick, setup.driver_phase), dec.roll)
+            # times from this tick's start: a delay within one period and no driver tick
+            # give exactly (previous, delay), (this, delta - delay)
+            sent = setup.command_delay
+            at_kite.send(sent if setup.driver_tick <= 0.0 else driver_time(
+                k * delta + sent, setup.driver_tick, setup.driver_phase) - k * delta, dec.roll)
             known.send(sent, dec.roll)
             try:   # the previous command stays on until the new one arrives
-                at_kite.advance(plant.advance, k * delta, (k + 1) * delta)
+                at_kite.advance(plant.advance, delta)
                 if estimator is not None:
-                    known.advance(estimator.predict, k * delta, (k + 1) * delta)
+                    known.advance(estimator.predict, delta)
             except PlantFailure as exc:   # the kite crashed: the run ends here (item 6)
                 failure = str(exc)
                 break
@@ -413,25 +416,31 @@ def driver_time(t, tick, phase=0.0):
 
 
 class _Held:
-    """Commands in the order they act, each held until the next (zero-order hold)."""
+    """
+    Commands in the order they act, each held until the next (zero-order hold).
+
+    Times [s] are from the start of the span :meth:`advance` flies next.
+    """
 
     def __init__(self):
         self.held, self.queue = 0.0, []
 
     def send(self, at, roll):
+        """Queue ``roll`` [rad], acting ``at`` [s] after the next span's start."""
         self.queue.append((at, roll))
 
-    def advance(self, step, t0, t1):
-        """Call ``step(roll, duration)`` over [t0, t1) with the commands acting in it."""
-        t = t0
-        while self.queue and self.queue[0][0] < t1 - 1e-12:
+    def advance(self, step, span):
+        """Call ``step(roll, duration)`` over the next ``span`` [s], the commands acting in it."""
+        t = 0.0
+        while self.queue and self.queue[0][0] < span - 1e-12:
             at, roll = self.queue.pop(0)
             if at > t + 1e-12:
                 step(self.held, at - t)
                 t = at
             self.held = roll
-        if t1 - t > 1e-12:
-            step(self.held, t1 - t)
+        if span - t > 1e-12:
+            step(self.held, span - t)
+        self.queue = [(at - span, roll) for at, roll in self.queue]
 
 
 def bag_timing(path):
