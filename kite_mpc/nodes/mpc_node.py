@@ -464,14 +464,15 @@ class MpcNode(LifecycleNode):
         self._learning.observe(controller, self._outputs.path, sample)   # every mode
         ahead = self._learning.speeds(controller, self._outputs.path, sample,
                                       self._speed_ahead(controller, sample))
-        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead)
+        lead = self._values['mpc.link_delay'] + (
+            age if self._values['mpc.compensate_age'] else 0.0)   # x0's: the path's too
+        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead, lead)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=kappa, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
                                  gravity=self._gravity(controller, sample, ahead),
-                                 state_age=self._values['mpc.link_delay'] + (
-                                     age if self._values['mpc.compensate_age'] else 0.0))
+                                 state_age=lead)
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)

@@ -66,7 +66,7 @@ def plan_rolls(tick, psi_max, step, lead=0.0):
     return [first + k * step for k in range(len(rolls))], rolls
 
 
-def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None):
+def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None, lead=0.0):
     """
     Return the N curvatures [1/m] of the path where the kite starts each shooting interval.
 
@@ -75,12 +75,17 @@ def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None):
     guidance law's own curvature at Q (so that u = 0 at x0 stays exactly its K_GL).
     With the curvature at Q held instead, the plan's later points miss every change of
     the figure-of-eight's turn (1 s of open-loop playback: 1.6 m off, 0.18 m with this).
+    ``lead`` [s] > 0: x0 is that far ahead of the state (its age, mpc.link_delay, the
+    dead time), so the profile starts ``speed lead`` [m] past Q, the first too: where the
+    kite is when u_0 acts (at Q, 50 ms each way: 0.17 m RMS d, 0.035 m so; lossless 0.03).
     """
     speeds = (np.full(intervals, float(speed)) if speed_ahead is None
               else np.asarray(speed_ahead, dtype=float).reshape(intervals))
-    s = s_q + np.concatenate(([0.0], np.cumsum(speeds[:-1] * step)))
+    lead = max(0.0, float(lead))
+    s = s_q + speeds[0] * lead + np.concatenate(([0.0], np.cumsum(speeds[:-1] * step)))
     kappa = np.array(path.curvature(np.mod(s, path.length)), dtype=float).reshape(intervals)
-    kappa[0] = at_q
+    if not lead > 0.0:
+        kappa[0] = at_q
     return kappa
 
 
@@ -117,15 +122,25 @@ class PlanPublisher:
         self._values = values
         self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
 
-    def curvature(self, controller, path, sample, speed_ahead=None):
-        """Return the curvature the step predicts with: ahead (mpc.curvature_ahead) or at Q."""
-        if not self._values['mpc.curvature_ahead'] or path is None:
+    def curvature(self, controller, path, sample, speed_ahead=None, state_age=0.0):
+        """
+        Return the curvature the step predicts with: ahead (mpc.curvature_ahead) or at Q.
+
+        ``state_age`` [s] > 0 (the step's, mpc.compensate_age / mpc.link_delay): x0 lies
+        that and the dead time after the state, and so does the path it starts on.
+        """
+        lead = min(1.0, state_age) + controller.model.dead_time if state_age > 0.0 else 0.0
+        ahead = self._values['mpc.curvature_ahead']
+        if not (ahead or lead > 0.0) or path is None:
             return sample.curvature
         try:
             kappa = curvature_ahead(path, sample.s_q, sample.speed, controller.ocp.step,
-                                    controller.intervals, sample.curvature, speed_ahead)
+                                    controller.intervals, sample.curvature, speed_ahead,
+                                    lead)
         except (ArithmeticError, ValueError):
             return sample.curvature
+        if not ahead:     # the curvature at Q held, from where x0 is
+            kappa = float(kappa[0])
         return kappa if np.all(np.isfinite(kappa)) else sample.curvature
 
     def publish(self, tick, step):
