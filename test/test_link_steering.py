@@ -168,3 +168,32 @@ def test_the_curvature_ahead_follows_the_path_from_q_and_starts_with_the_laws_ow
     assert np.ptp(kappa) > 1e-3                     # the eight's turn changes ahead
     slower = curvature_ahead(path, s_q, v, H, n, 0.0123, speed_ahead=np.full(n, 0.5 * v))
     assert slower[2] == pytest.approx(kappa[1])      # half the speed: half the arc
+
+
+def test_the_path_the_step_predicts_on_starts_where_x0_is_after_the_age_and_dead_time():
+    # issue 33: x0 is propagated over the state's age, mpc.link_delay and the dead time;
+    # a curvature taken at the stale Q made a known 50 ms each way cost 0.17 m (0.03 m
+    # lossless) on the paper plant, with or without the age compensation (0.035 m so)
+    from types import SimpleNamespace
+    from kite_mpc.nodes.plan import curvature_ahead, PlanPublisher
+    from kite_mpc.path import make_path
+    path = make_path(params.path_params(VALUES), VALUES['kite.tether_length'])
+    n, v, s_q, lead = VALUES['mpc.intervals'], 25.0, 0.3 * path.length, 0.15
+    kappa = curvature_ahead(path, s_q, v, H, n, at_q=0.0123, lead=lead)
+    for k in (0, 1, n - 1):
+        s_k = np.mod(s_q + v * (lead + k * H), path.length)
+        assert kappa[k] == pytest.approx(float(path.curvature(s_k)))
+    dead = 0.05
+    controller = SimpleNamespace(model=SimpleNamespace(dead_time=dead), intervals=n,
+                                 ocp=SimpleNamespace(step=H))
+    sample = SimpleNamespace(s_q=s_q, speed=v, curvature=0.0123)
+    plan = PlanPublisher.__new__(PlanPublisher)
+    for ahead in (False, True):
+        plan._values = {'mpc.curvature_ahead': ahead}
+        fresh = plan.curvature(controller, path, sample, None, state_age=0.0)
+        aged = plan.curvature(controller, path, sample, None, state_age=0.1)
+        here = float(path.curvature(np.mod(s_q + v * (0.1 + dead), path.length)))
+        assert np.ravel(fresh)[0] == 0.0123                   # fresh: the law's own at Q
+        assert np.ravel(aged)[0] == pytest.approx(here)       # aged: where x0 is
+        assert abs(here - 0.0123) > 1e-4
+        assert np.size(aged) == (n if ahead else 1)
