@@ -26,7 +26,9 @@ Each flight runs over real DDS in two ROS domains: the kite domain holds ``plant
 measurement only); the ground domain holds ``controller`` with ``external_kite:=true``
 (armed through its lifecycle services; mpc.compensate_age by --compensate-age, on by
 default; mpc.link_delay = the link's mean delay, 50 ms, on an impaired link, by
---link-delay; mpc.curvature_ahead by --curvature-ahead, on); ``link_emulator`` is the only path between them.
+--link-delay; mpc.curvature_ahead by --curvature-ahead, on; on the paper plant, which has
+no actuator dead time, mpc.dead_time 0 by --match-dead-time, on); ``link_emulator`` is
+the only path between them.
 Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
 ``hold``: roll_cmd goes straight to the plant, which holds the last one (the baseline).
 For every (loss, outage) of the grid the link has Gilbert-Elliott loss of that rate in
@@ -235,7 +237,9 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
         procs.append(h.RosProcess('controller', params={
             'external_kite': True, 'mpc.compensate_age': args.compensate_age,
             'mpc.link_delay': lead if args.link_delay else 0.0,
-            'mpc.curvature_ahead': args.curvature_ahead},
+            'mpc.curvature_ahead': args.curvature_ahead,
+            # the paper plant has no actuator dead time (plant.actuator_dead_time: dynamic)
+            **({'mpc.dead_time': 0.0} if plant == 'paper' and args.match_dead_time else {})},
             ros_args=extra, log_dir=log))
         probe.arm('mpc')
         procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
@@ -295,6 +299,8 @@ def main():
                     help='mpc.link_delay = the mean downlink delay (50 ms) on impaired links')
     ap.add_argument('--curvature-ahead', action=argparse.BooleanOptionalAction, default=True,
                     help='mpc.curvature_ahead of the controller (default: on)')
+    ap.add_argument('--match-dead-time', action=argparse.BooleanOptionalAction, default=True,
+                    help='mpc.dead_time 0 on the paper plant, which has none (default: on)')
     ap.add_argument('--json', default='')
     args = ap.parse_args()
     h = _helpers()

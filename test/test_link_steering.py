@@ -190,10 +190,10 @@ def test_the_path_the_step_predicts_on_starts_where_x0_is_after_the_age_and_dead
     plan = PlanPublisher.__new__(PlanPublisher)
     for ahead in (False, True):
         plan._values = {'mpc.curvature_ahead': ahead}
-        fresh = plan.curvature(controller, path, sample, None, state_age=0.0)
+        fresh = plan.curvature(controller, path, sample, None, state_age=None)
         aged = plan.curvature(controller, path, sample, None, state_age=0.1)
         here = float(path.curvature(np.mod(s_q + v * (0.1 + dead), path.length)))
-        assert np.ravel(fresh)[0] == 0.0123                   # fresh: the law's own at Q
+        assert np.ravel(fresh)[0] == 0.0123       # no link options: the law's own at Q
         assert np.ravel(aged)[0] == pytest.approx(here)       # aged: where x0 is
         assert abs(here - 0.0123) > 1e-4
         assert np.size(aged) == (n if ahead else 1)

@@ -464,9 +464,10 @@ class MpcNode(LifecycleNode):
         self._learning.observe(controller, self._outputs.path, sample)   # every mode
         ahead = self._learning.speeds(controller, self._outputs.path, sample,
                                       self._speed_ahead(controller, sample))
-        lead = self._values['mpc.link_delay'] + (
-            age if self._values['mpc.compensate_age'] else 0.0)   # x0's: the path's too
-        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead, lead)
+        v, aged = self._values, self._values['mpc.compensate_age']
+        lead = v['mpc.link_delay'] + ((age or 0.0) if aged else 0.0)   # x0's, its path's
+        kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead,
+                                     lead if aged or v['mpc.link_delay'] > 0.0 else None)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=kappa, guidance_accel=sample.a_s,

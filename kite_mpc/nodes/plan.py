@@ -122,14 +122,16 @@ class PlanPublisher:
         self._values = values
         self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
 
-    def curvature(self, controller, path, sample, speed_ahead=None, state_age=0.0):
+    def curvature(self, controller, path, sample, speed_ahead=None, state_age=None):
         """
         Return the curvature the step predicts with: ahead (mpc.curvature_ahead) or at Q.
 
-        ``state_age`` [s] > 0 (the step's, mpc.compensate_age / mpc.link_delay): x0 lies
-        that and the dead time after the state, and so does the path it starts on.
+        ``state_age`` [s] (the step's, when mpc.compensate_age or mpc.link_delay is on):
+        x0 lies that and the dead time after the state, and so does the path it starts on;
+        None: at Q (the state's own, the shipped loop).
         """
-        lead = min(1.0, state_age) + controller.model.dead_time if state_age > 0.0 else 0.0
+        lead = 0.0 if state_age is None else (min(1.0, max(0.0, state_age))
+                                              + controller.model.dead_time)
         ahead = self._values['mpc.curvature_ahead']
         if not (ahead or lead > 0.0) or path is None:
             return sample.curvature
