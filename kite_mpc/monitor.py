@@ -263,18 +263,14 @@ class ModelMonitor:
                 'monitor_tracking_mpc': self.tracking_mpc,
                 'monitor_tracking_kgl': self.tracking_kgl}
 
-    def observe(self, d, eta2, speed, predicted, law, age=0.0):
+    def observe(self, d, eta2, speed, predicted, law):
         """
         Take the state measured at this step and the prediction made for what went out.
 
         ``d`` [m], ``eta2`` [rad], ``speed`` [m/s] as given to the step; ``predicted``
         (N+1, >=2) the step's predicted (d, eta2) (NaN: none); ``law`` 'mpc' or
-        'guidance': whose command went out; ``age`` [s]: how far x0 was propagated past
-        the state (mpc.compensate_age, mpc.link_delay), so the prediction for the state
-        measured ``lead`` later is ``age`` earlier on its grid, and a state seen again (a
-        lossy link: nothing new came) judges no prediction: the monitor judges the kite,
-        not the link (issue 33). Updates the verdict for the next step and returns it
-        (True: tripped).
+        'guidance': whose command went out. Updates the verdict for the next step and
+        returns it (True: tripped).
         """
         self._k += 1
         k = self._k
@@ -286,7 +282,6 @@ class ModelMonitor:
             self.forget()
             self._last = x if all(map(math.isfinite, x)) else None
             return self.tripped
-        repeated = x == last
         self._last = x
         track = self._track_mpc if law == 'mpc' else self._track_kgl
         track.add((x[0] / self.lookahead) ** 2)
@@ -295,7 +290,7 @@ class ModelMonitor:
         pending = self._pending
         while pending and pending[0][0] <= k:
             due, made, by, dp, ep = pending.popleft()
-            if due != k or repeated:
+            if due != k:
                 continue
             e2 = ((x[0] - dp) / self.lookahead) ** 2 + _wrap(x[1] - ep) ** 2
             if by == 'mpc':
@@ -305,8 +300,7 @@ class ModelMonitor:
         if law == 'mpc':
             self._last_mpc = k
         if predicted is not None:
-            at = prediction_at(predicted, self.step,
-                               max(0.0, self._lead * self.sample_period - float(age or 0.0)))
+            at = prediction_at(predicted, self.step, self._lead * self.sample_period)
             if at is not None:
                 pending.append((k + self._lead, k, law, *at))
         self._judge(k)

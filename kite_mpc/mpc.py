@@ -323,7 +323,7 @@ class MpcController:
         try:                # what went out, predicted: judged when its time has come
             with np.errstate(all='ignore'):
                 self.monitor.observe(float(d), float(eta2), float(speed), result.predicted,
-                                     result.law, self.inputs.age_used)
+                                     result.law)
         except Exception:   # an input the step refused: no verdict, the window restarts
             self.monitor.forget()
         return result

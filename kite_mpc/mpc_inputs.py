@@ -134,11 +134,6 @@ class StepInputs:
             age = 0.0
         self._age = min(1.0, age) if age > 0.0 else 0.0
 
-    @property
-    def age_used(self):
-        """Return [s] the state age this step's x0 was propagated over (0: none)."""
-        return self._age
-
     def build(self, k, d, eta2, speed, lift, curvature, guidance_accel, actual_roll,
               speed_ahead, accel_bias, gravity, sent, history):
         """
