@@ -323,12 +323,13 @@ SPECS: Tuple[Spec, ...] = (
          change=LIVE),
     Spec('mpc.compensate_age', bool, '-',
          'predict from the state\'s measured age: x0 is propagated over tick time - its '
-         'stamp (a radio link\'s delay) with the commands sent, then over mpc.dead_time; '
-         'needs the kite\'s and the ground\'s clocks synchronised', change=LIVE),
+         'stamp (a radio link\'s delay) with the commands sent, then over mpc.dead_time, '
+         'and the path\'s curvature is taken there; needs the kite\'s and the ground\'s '
+         'clocks synchronised', change=LIVE),
     Spec('mpc.link_delay', float, 's',
          'expected delay of roll_cmd / roll_plan to the kite (a radio link): x0 is '
-         'propagated over it too (as a longer dead time) and roll_plan starts this much '
-         'after the tick', 0.0, 1.0, change=LIVE),
+         'propagated over it too (as a longer dead time), the path\'s curvature taken '
+         'there, and roll_plan starts this much after the tick', 0.0, 1.0, change=LIVE),
     Spec('mpc.curvature_ahead', bool, '-',
          'predict with the path\'s curvature where the kite will be at each shooting '
          'interval (from Q at the predicted speed) instead of the curvature at Q held: the '
