@@ -197,3 +197,17 @@ def test_the_path_the_step_predicts_on_starts_where_x0_is_after_the_age_and_dead
         assert np.ravel(aged)[0] == pytest.approx(here)       # aged: where x0 is
         assert abs(here - 0.0123) > 1e-4
         assert np.size(aged) == (n if ahead else 1)
+
+
+def test_the_fallback_over_a_link_is_k_gl_where_x0_is_not_at_the_stale_state():
+    from types import SimpleNamespace
+    from kite_mpc.nodes.plan import guidance_at_x0
+    psi_max = VALUES['kite.psi_max']
+    rollout = SimpleNamespace(accel_ratio=np.array([0.5, 0.4]))    # K_GL's, from x0
+    assert guidance_at_x0(rollout, psi_max, 0.3) == pytest.approx(
+        math.asin(0.5 * math.sin(psi_max)))
+    assert guidance_at_x0(SimpleNamespace(accel_ratio=np.array([1.7])), psi_max,
+                          0.3) == pytest.approx(psi_max)             # clipped
+    for none in (SimpleNamespace(accel_ratio=None), SimpleNamespace(),
+                 SimpleNamespace(accel_ratio=np.array([math.nan]))):
+        assert guidance_at_x0(none, psi_max, 0.3) == 0.3             # the law's own

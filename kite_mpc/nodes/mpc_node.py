@@ -51,7 +51,7 @@ from kite_mpc.nodes.learning import NodeLearning
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.operating import Operating
-from kite_mpc.nodes.plan import PlanPublisher
+from kite_mpc.nodes.plan import guidance_at_x0, PlanPublisher
 from kite_mpc.nodes import recorder, runtime
 from kite_mpc.nodes.stale_policy import is_stale, stale_command
 from kite_mpc.nodes.tick_stats import DeadlinePublisher, Tick, TickStats
@@ -466,8 +466,9 @@ class MpcNode(LifecycleNode):
                                       self._speed_ahead(controller, sample))
         v, aged = self._values, self._values['mpc.compensate_age']
         lead = v['mpc.link_delay'] + ((age or 0.0) if aged else 0.0)   # x0's, its path's
+        linked = aged or v['mpc.link_delay'] > 0.0
         kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead,
-                                     lead if aged or v['mpc.link_delay'] > 0.0 else None)
+                                     lead if linked else None)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=kappa, guidance_accel=sample.a_s,
@@ -483,7 +484,9 @@ class MpcNode(LifecycleNode):
             return float(result.roll), 'mpc', reason, result
         # Fallback: the guidance node's own K_GL (eq. 7 at the geometric eta on the
         # sphere); result.roll is the same law from a_s (see guidance_roll_difference).
-        return sample.K_GL, 'guidance', reason, result
+        # Over a link (x0 ahead of the state): K_GL where x0 is, as the plan's rollout
+        return (guidance_at_x0(result, v['kite.psi_max'], sample.K_GL) if linked
+                else sample.K_GL), 'guidance', reason, result
 
     def _account(self, tick: Tick):
         self._stats.account(tick)

@@ -89,6 +89,19 @@ def curvature_ahead(path, s_q, speed, step, intervals, at_q, speed_ahead=None, l
     return kappa
 
 
+def guidance_at_x0(result, psi_max, otherwise):
+    """
+    Return the fallback's roll [rad]: K_GL where x0 is, its rollout's first command.
+
+    With the link options x0 lies the state's age, mpc.link_delay and the dead time
+    after the state; the guidance node's K_GL (``otherwise``, [rad]) answers the state.
+    """
+    ratio = getattr(result, 'accel_ratio', None)
+    if ratio is None or len(ratio) == 0 or not math.isfinite(float(ratio[0])):
+        return otherwise
+    return math.asin(min(1.0, max(-1.0, float(ratio[0]))) * math.sin(psi_max))
+
+
 def plan_message(stamp_ns, offsets, rolls):
     """Return the JointTrajectory of a plan (stamp [ns], offsets [s], rolls [rad])."""
     msg = JointTrajectory()
