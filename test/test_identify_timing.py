@@ -21,7 +21,7 @@ import pytest
 
 from kite_mpc.evaluation import controllers as ctl
 from kite_mpc.evaluation import scenarios as sc
-from kite_mpc.evaluation.run_bag import trajectory_bag
+from kite_mpc.evaluation.run_bag import bag_timing, trajectory_bag
 
 
 def test_commands_act_at_the_kites_driver_ticks_held_in_between():
@@ -52,6 +52,6 @@ def test_evaluate_flies_the_bags_loop_timing(tmp_path):
     assert not np.allclose(runs['none'].roll, runs['delay'].roll)
     assert not np.allclose(runs['delay'].roll, runs['driver'].roll)
     trajectory_bag(runs['delay'], tmp_path / 'run.mcap', command_delay=0.06)
-    delay, tick = sc.bag_timing(tmp_path / 'run.mcap')
+    delay, tick = bag_timing(tmp_path / 'run.mcap')
     assert delay == pytest.approx(0.06, abs=1e-6)
     assert tick == pytest.approx(setup.sample_period)

@@ -53,6 +53,7 @@ import sys
 
 from kite_mpc.evaluation import controllers as ctl
 from kite_mpc.evaluation import metrics as mt
+from kite_mpc.evaluation import run_bag
 from kite_mpc.evaluation import scenarios as sc
 from kite_mpc.evaluation.output import write_outputs
 from kite_mpc.evaluation.runner import evaluate
@@ -156,7 +157,7 @@ def main(argv=None):
         if not (0.0 <= args.command_delay and 0.0 <= args.driver_tick):
             raise ValueError('--command-delay and --driver-tick must be >= 0 [s]')
         if args.loop_timing:
-            args.command_delay, args.driver_tick = sc.bag_timing(args.loop_timing)
+            args.command_delay, args.driver_tick = run_bag.bag_timing(args.loop_timing)
         setup = sc.load_setup(args.config, budget=args.budget, fixed_l1=args.fixed_l1,
                               command_delay=args.command_delay, driver_tick=args.driver_tick,
                               compensate_delay=args.compensate == 'on',

@@ -23,10 +23,15 @@ flight. The clock of simulated bags starts at :data:`EPOCH_NS` (also that of
 
 import math
 
+import numpy as np
+
 from kite_mpc import bag
 
 #: [ns] epoch of the simulated flights' clock (2026-12-18 00:00 UTC)
 EPOCH_NS = 1_797_552_000 * 1_000_000_000
+
+#: [s] a roll_cmd is matched to the tick whose decision was received within this time
+MATCH_WINDOW = 0.025
 
 
 def trajectory_bag(trajectory, path_out, command_delay=0.0):
@@ -71,3 +76,67 @@ def trajectory_bag(trajectory, path_out, command_delay=0.0):
              'objective': repr(col('objective', k)),
              'baseline_objective': repr(col('baseline_objective', k))}), sent)
     writer.close()
+
+
+def match_commands(stamps, received, rolls, times, values):
+    """
+    Return per tick (roll_cmd receive time - state stamp [s], that roll_cmd [rad]).
+
+    Tick k: its state ``stamps`` [s], its decision ``received`` [s] with the command
+    ``rolls`` [rad] it printed; the roll_cmd messages: receive ``times`` [s], ``values``.
+    """
+    out = np.full(len(stamps), math.nan)
+    sent = np.full(len(stamps), math.nan)
+    if not len(times):
+        return out, sent
+    lo = np.searchsorted(times, received - MATCH_WINDOW)
+    hi = np.searchsorted(times, received + MATCH_WINDOW)
+    for k in range(len(stamps)):
+        # mpc_decision prints the command with 6 significant digits: the same command
+        # within that, the closest in value (ticks near saturation differ by 1e-6 rad)
+        tolerance = 5e-6 * abs(rolls[k]) + 1e-12
+        best = None
+        for j in range(lo[k], hi[k]):
+            miss = abs(values[j] - rolls[k])
+            if miss <= tolerance and (best is None or miss < abs(values[best] - rolls[k])):
+                best = j
+        if best is not None:
+            out[k] = times[best] - stamps[k]
+            sent[k] = values[best]
+    return out, sent
+
+
+def _stamp(msg):
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def bag_timing(path):
+    """
+    Return (command delay [s], driver tick [s]) of the loop a bag was flown in.
+
+    The delay: the median state-to-command latency of its ticks (``mpc_decision``'s
+    stamp to the ``roll_cmd``'s receive time), else 0; the kite side's tick: the median
+    period of its ``kite_state`` stamps (the driver samples commands at its state rate).
+    """
+    states, commands, decisions = [], [], []
+    for m in bag.read_messages(path, ('kite_state', 'roll_cmd', 'mpc_decision')):
+        if bag.topic_matches(m.topic, 'roll_cmd'):
+            commands.append((m.log_time * 1e-9, float(m.message.data)))
+        elif bag.topic_matches(m.topic, 'mpc_decision'):
+            for status in m.message.status:
+                if status.name.endswith('decision'):
+                    roll = {kv.key: kv.value for kv in status.values}.get('roll_cmd', 'nan')
+                    decisions.append((_stamp(m.message), m.log_time * 1e-9,
+                                      float(roll)))
+        elif bag.topic_matches(m.topic, 'kite_state'):
+            states.append(_stamp(m.message))
+    delay = 0.0
+    if decisions and commands:
+        decisions.sort()
+        commands.sort()
+        d, c = np.array(decisions), np.array(commands)
+        latency, _ = match_commands(d[:, 0], d[:, 1], d[:, 2], c[:, 0], c[:, 1])
+        if np.any(np.isfinite(latency)):
+            delay = float(np.nanmedian(latency))
+    tick = float(np.median(np.diff(np.sort(states)))) if len(states) > 2 else 0.0
+    return max(delay, 0.0), max(tick, 0.0)

@@ -126,7 +126,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
     plant the same with fidelity 'dynamic'.
     ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay``,
-    ``driver_tick`` [s] see :class:`Setup` (the loop timing, e.g. :func:`bag_timing`).
+    ``driver_tick`` [s] see :class:`Setup` (the loop timing, e.g.
+    :func:`kite_mpc.evaluation.run_bag.bag_timing`).
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
     # a partial config changes only what it names: the rest is the shipped YAML
@@ -441,25 +442,6 @@ class _Held:
         if span - t > 1e-12:
             step(self.held, span - t)
         self.queue = [(at - span, roll) for at, roll in self.queue]
-
-
-def bag_timing(path):
-    """
-    Return (command delay [s], driver tick [s]) of the loop a bag was flown in.
-
-    The delay: the median state-to-command latency of its ticks (``mpc_decision``'s
-    stamp to the ``roll_cmd``'s receive time), else 0; the kite side's tick: the median
-    period of its ``kite_state`` stamps (the driver samples commands at its state rate).
-    """
-    from kite_mpc.flightlog.log import read_flight
-    flight = read_flight(path, topics=('kite_state', 'roll_cmd', 'mpc_decision'))
-    delay = 0.0
-    if flight.latency is not None and np.any(np.isfinite(flight.latency)):
-        delay = float(np.nanmedian(flight.latency))
-    tick = 0.0
-    if flight.states is not None and len(flight.states) > 2:
-        tick = float(np.median(np.diff(flight.states.time)))
-    return max(delay, 0.0), max(tick, 0.0)
 
 
 # ------------------------------------------------------------------ domain of attraction

@@ -43,9 +43,7 @@ import numpy as np
 
 from kite_mpc import bag
 from kite_mpc.evaluation.metrics import Trajectory
-
-#: [s] a roll_cmd is matched to the tick whose decision was received within this time
-MATCH_WINDOW = 0.025
+from kite_mpc.evaluation.run_bag import match_commands
 
 
 class FlightLogError(ValueError):
@@ -251,34 +249,13 @@ def _ticks(flight, decisions, guidance, where):
     stamps = tr.time.copy()
     tr.time = tr.time - t0
     flight.ticks = tr
-    flight.latency, sent = _latency(stamps, np.array([d[1] for d in decisions]),
-                                    tr.roll_cmd, flight.commands)
+    commands = flight.commands
+    times, values = ((commands.time, commands['roll']) if commands is not None
+                     and len(commands) else (np.zeros(0), np.zeros(0)))
+    flight.latency, sent = match_commands(stamps, np.array([d[1] for d in decisions]),
+                                          tr.roll_cmd, times, values)
     # the roll_cmd message itself where matched: full precision (mpc_decision has 6 digits)
     tr.roll_cmd = np.where(np.isfinite(sent), sent, tr.roll_cmd)
-
-
-def _latency(stamps, received, rolls, commands):
-    """Return per tick (roll_cmd receive time - state stamp [s], that roll_cmd [rad])."""
-    out = np.full(len(stamps), math.nan)
-    sent = np.full(len(stamps), math.nan)
-    if commands is None or not len(commands):
-        return out, sent
-    times, values = commands.time, commands['roll']
-    lo = np.searchsorted(times, received - MATCH_WINDOW)
-    hi = np.searchsorted(times, received + MATCH_WINDOW)
-    for k in range(len(stamps)):
-        # mpc_decision prints the command with 6 significant digits: the same command
-        # within that, the closest in value (ticks near saturation differ by 1e-6 rad)
-        tolerance = 5e-6 * abs(rolls[k]) + 1e-12
-        best = None
-        for j in range(lo[k], hi[k]):
-            miss = abs(values[j] - rolls[k])
-            if miss <= tolerance and (best is None or miss < abs(values[best] - rolls[k])):
-                best = j
-        if best is not None:
-            out[k] = times[best] - stamps[k]
-            sent[k] = values[best]
-    return out, sent
 
 
 def require(flight, what, need):
