@@ -41,13 +41,13 @@ def test_rate_manoeuvre_alternates_and_a_servo_kite_gives_its_rate_limit(values,
     steps = np.diff(levels)
     assert np.all(np.isclose(np.abs(steps[steps != 0.0]), math.radians(20.0)))
     # a second-order servo with a rate limit, sampled by a 40 Hz driver (not the plant's
-    # first-order lag): 60 s of K_GL, then 30 s of the rate manoeuvre
+    # first-order lag): 30 s of K_GL, then 30 s of the rate manoeuvre
     servo = ActuatorModel('servo', dead_time=0.03, lag=0.1, damping=0.8, rate_limit=0.8,
                           tick=0.025)
     path = tmp_path / 'servo.mcap'
     plant = replace(params.plant_params(values), fidelity='dynamic')
-    simulate_flight(path, values, plant, duration=90.0, seed=0, actuator=servo,
-                    excitation=ExcitationParams(start=60.0, duration=30.0, seed=0,
+    simulate_flight(path, values, plant, duration=60.0, seed=0, actuator=servo,
+                    excitation=ExcitationParams(start=30.0, duration=30.0, seed=0,
                                                 kind='rate', amplitude=math.radians(10.0)))
     found = idf.identify(read_flight(path), values, sweep=False)
     dead_time, lag = servo.equivalent()       # its first-order-plus-dead-time equivalent
