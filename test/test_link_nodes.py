@@ -18,7 +18,7 @@ The loop over link_emulator on real DDS: a kite domain and a ground domain, one 
 Kite domain: plant and steering_buffer; ground domain (the session's): controller with
 external_kite (armed; mpc.compensate_age, link_delay 50 ms, curvature_ahead);
 link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both ways, 20-80 ms delay,
-2 % duplicates and 2 s outages every 5 s from 3 s, the only path.
+2 % duplicates and 2 s outages every 5 s from 4 s, the only path.
 """
 
 import importlib.util
@@ -30,10 +30,10 @@ import pytest
 from ros_processes import claim_domain_id, diag_values, Probe, RosProcess, stop_all
 
 pytestmark = pytest.mark.integration
-FLIGHT = 11.5          # [s] after the emulator starts: two outages, the second one over
+FLIGHT = 12.5          # [s] after the emulator starts: two outages, the second one over
 OUTAGE = 2.0           # [s]
 PERIOD = 5.0           # [s]
-START = 3.0            # [s]
+START = 4.0            # [s] (the loop armed and the first plans played)
 RATE = 40.0            # [Hz] steering.rate (shipped)
 
 
@@ -119,8 +119,8 @@ def test_the_link_counts_what_it_did_and_the_ground_went_stale_and_resumed(fligh
     v = flight['link']
     assert int(v['uplink_lost_outage']) > 0 and int(v['downlink_lost_outage']) > 0
     assert int(v['uplink_reordered']) > 0 and int(v['downlink_duplicated']) > 0
-    assert 0.15 < float(v['uplink_loss_measured']) < 0.8        # 20 % + 4 s of ~11 s outages
+    assert 0.15 < float(v['uplink_loss_measured']) < 0.8        # 20 % + 4 s of ~12 s outages
     assert int(v['uplink_overflow']) == 0 and int(v['uplink_in_flight']) < 20
     log = flight['logs']['controller']
     assert 'guidance stale' in log and 'MPC resumes' in log
-    assert float(flight['mpc']['mpc_share']) > 0.3     # of all ticks, 4 s of ~11 s stale
+    assert float(flight['mpc']['mpc_share']) > 0.3     # of all ticks, 4 s of ~12 s stale
