@@ -504,14 +504,14 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
     complete chunk and sets ``result.truncated``; channels named ``ns/.../topic`` match
     ``topic`` (:func:`topic_matches`). Raises BagError for a file that is not MCAP.
     """
-    from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+    from mcap.exceptions import InvalidMagic
     from mcap.records import Channel, Chunk, Message, Metadata, Schema
-    from mcap.stream_reader import breakup_chunk, StreamReader
+    from mcap.stream_reader import breakup_chunk
     from mcap_ros2.decoder import DecoderFactory
     result = result if result is not None else ReadResult()
     result.topics, result.metadata = {}, {}
     wanted = list(topics) if topics is not None else None
-    from kite_mpc.bag_folder import storage_file
+    from kite_mpc.bag_folder import storage_file, stream_records
     try:
         handle = open(storage_file(path), 'rb')
     except OSError as exc:
@@ -526,40 +526,36 @@ def read_messages(path, topics: Optional[Iterable[str]] = None,
         if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise BagError(f'{path}: not an MCAP file (no MCAP magic at its start)')
         handle.seek(0)
-        records = StreamReader(handle, validate_crcs=False, emit_chunks=True).records
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                return
-            except InvalidMagic as exc:
-                raise BagError(f'{path}: not an MCAP file ({exc})') from exc
-            except (EndOfFile, struct.error, McapError, ValueError, EOFError):
-                result.truncated = True
-                return
-            if isinstance(record, Chunk):
-                # uncompressed (rosbag2's default): messages read in place, unwanted skipped
-                inner = _chunk_records(record, decoders) if record.compression == '' \
-                    else breakup_chunk(record)
-            else:
-                inner = (record,)
-            for record in inner:
-                if isinstance(record, tuple):
-                    yield message(*record)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    keep = wanted is None or any(topic_matches(record.topic, w)
-                                                 for w in wanted)
-                    schema = schemas.get(record.schema_id)
-                    result.topics[record.topic] = schema.name if schema else ''
-                    if keep and schema is not None:
-                        decode = _decoder(factory, record, schema)
-                        if decode is not None:
-                            channels[record.id] = record.topic
-                            decoders[record.id] = decode
-                elif isinstance(record, Metadata):
-                    result.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Message) and record.channel_id in decoders:
-                    yield message(record.channel_id, record.log_time, record.publish_time,
-                                  record.data)
+
+        def cut(_):   # a cut file: every complete chunk, then truncated
+            result.truncated = True
+        try:
+            for record in stream_records(handle, cut, fatal=(InvalidMagic,)):
+                if isinstance(record, Chunk):
+                    # uncompressed (rosbag2's default): messages read in place, unwanted skipped
+                    inner = _chunk_records(record, decoders) if record.compression == '' \
+                        else breakup_chunk(record)
+                else:
+                    inner = (record,)
+                for record in inner:
+                    if isinstance(record, tuple):
+                        yield message(*record)
+                    elif isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        keep = wanted is None or any(topic_matches(record.topic, w)
+                                                     for w in wanted)
+                        schema = schemas.get(record.schema_id)
+                        result.topics[record.topic] = schema.name if schema else ''
+                        if keep and schema is not None:
+                            decode = _decoder(factory, record, schema)
+                            if decode is not None:
+                                channels[record.id] = record.topic
+                                decoders[record.id] = decode
+                    elif isinstance(record, Metadata):
+                        result.metadata[record.name] = dict(record.metadata)
+                    elif isinstance(record, Message) and record.channel_id in decoders:
+                        yield message(record.channel_id, record.log_time, record.publish_time,
+                                      record.data)
+        except InvalidMagic as exc:
+            raise BagError(f'{path}: not an MCAP file ({exc})') from exc

@@ -82,20 +82,37 @@ def write_metadata(folder, mcap_name, topics, counts, start_ns, end_ns):
     os.replace(tmp, os.path.join(folder, 'metadata.yaml'))
 
 
+def stream_records(handle, on_cut=None, fatal=()):
+    """
+    Yield the top-level records of an open MCAP file in order, until its end or a cut.
+
+    A file cut short (SIGKILL, full disk) ends at its last complete record, after
+    ``on_cut(exception)`` (None: quietly); the exception types in ``fatal`` propagate.
+    One walk for :func:`kite_mpc.bag.read_messages` and :func:`recover`.
+    """
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.stream_reader import StreamReader
+    records = StreamReader(handle, validate_crcs=False, emit_chunks=True).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except fatal:
+            raise
+        except (EndOfFile, struct.error, McapError, ValueError, EOFError) as exc:
+            if on_cut is not None:
+                on_cut(exc)
+            return
+        yield record
+
+
 def _records(path):
     """Yield the complete records of an MCAP file (chunks opened) until its end or a cut."""
-    from mcap.exceptions import EndOfFile, McapError
     from mcap.records import Chunk
-    from mcap.stream_reader import breakup_chunk, StreamReader
+    from mcap.stream_reader import breakup_chunk
     with open(path, 'rb') as handle:
-        records = StreamReader(handle, validate_crcs=False, emit_chunks=True).records
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                return
-            except (EndOfFile, struct.error, McapError, ValueError, EOFError):
-                return
+        for record in stream_records(handle):
             yield from (breakup_chunk(record) if isinstance(record, Chunk) else (record,))
 
 
