@@ -21,6 +21,7 @@ same machine (two developers, CI and a benchmark) never see each other's topics.
 Child processes started by the tests inherit both variables.
 """
 
+import fcntl
 import os
 from pathlib import Path
 import sys
@@ -39,6 +40,11 @@ _config = None      # the session's pytest config (pytest_configure)
 def pytest_configure(config):
     global _held_lock, _config
     _config = config
+    # a pytest-xdist worker inherits its controller's environment: each claims its own
+    worker = os.environ.get('PYTEST_XDIST_WORKER')
+    if worker and os.environ.get('KITE_MPC_TEST_DOMAIN_WORKER') != worker:
+        os.environ.pop('KITE_MPC_TEST_DOMAIN_ID', None)
+        os.environ['KITE_MPC_TEST_DOMAIN_WORKER'] = worker
     if 'KITE_MPC_TEST_DOMAIN_ID' not in os.environ:
         from ros_processes import claim_domain_id
         domain_id, _held_lock = claim_domain_id()
@@ -68,6 +74,8 @@ def pytest_collection_modifyitems(config, items):
 
 def pytest_runtest_logreport(report):
     """Print why a test is tried again (the rerun summary has no traceback)."""
+    if os.environ.get('PYTEST_XDIST_WORKER'):
+        return    # the controller gets the report too and prints it on its terminal
     if report.outcome == 'rerun' and report.longrepr is not None:
         crash = getattr(report.longrepr, 'reprcrash', None)
         why = crash.message if crash is not None else str(report.longrepr)
@@ -100,10 +108,16 @@ def pytest_collection_finish(session):
     params = mpc_params(values)
     if not params.jit:
         return
-    for intervals in _NODE_TEST_INTERVALS:   # the NLP the nodes build: with their model
-        prm = replace(params, intervals=intervals)
-        KiteOcp(prm, PredictionModel.from_params(prm, kite_params(values),
-                                                 values['mpc.sample_period']))
+    # pytest-xdist's workers each come here: the first compiles, the other waits and loads
+    lock = open(Path(tempfile.gettempdir()) / 'kite_mpc_jit_warm.lock', 'w')
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        for intervals in _NODE_TEST_INTERVALS:   # the NLP the nodes build: with their model
+            prm = replace(params, intervals=intervals)
+            KiteOcp(prm, PredictionModel.from_params(prm, kite_params(values),
+                                                     values['mpc.sample_period']))
+    finally:
+        lock.close()
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -100,7 +100,8 @@ def test_every_test_import_has_a_declared_key():
             f'{where} imports {module}: package.xml needs <test_depend>{ROSDEP_KEY[module]}'
 
 
-def test_the_rerun_plugin_the_suite_relies_on_is_declared():
-    # loaded by pytest (conftest marks tests flaky), never imported by name
+def test_the_pytest_plugins_the_suite_relies_on_are_declared():
+    # loaded by pytest, never imported by name: conftest marks tests flaky (rerunfailures),
+    # scripts/test.sh runs the suite on two workers (xdist)
     _, test = _declared()
-    assert 'python3-pytest-rerunfailures' in test
+    assert {'python3-pytest-rerunfailures', 'python3-pytest-xdist'} <= test

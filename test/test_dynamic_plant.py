@@ -298,8 +298,9 @@ def test_one_kite_costs_less_than_the_kinematic_realistic_plant():
                 plant.reset()
             plant.measure()
         return time.perf_counter() - start
-    kinematic, dynamic = min(cost('realistic') for _ in range(2)), \
-        min(cost('dynamic') for _ in range(2))
+    # interleaved, the best of five each: a burst of load elsewhere hits both alike
+    pairs = [(cost('realistic'), cost('dynamic')) for _ in range(5)]
+    kinematic, dynamic = min(p[0] for p in pairs), min(p[1] for p in pairs)
     assert dynamic < 0.6 * kinematic, (dynamic, kinematic)
 
 
