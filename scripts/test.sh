@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 . scripts/env.sh
 # The venv's pytest script (not `python -m pytest`): kite_mpc is imported from install/.
 # -rR: the summary names every rerun integration test (see test/conftest.py).
-# Two pytest-xdist workers, a test file each at a time (its module fixtures stay whole), each
-# with its own ROS_DOMAIN_ID: most integration tests wait on real time, so two run in the
-# time of one. KITE_MPC_TEST_WORKERS=0 runs the suite in one process.
-exec pytest -p no:cacheprovider -rR -n "${KITE_MPC_TEST_WORKERS:-2}" --dist loadfile "$@"
+# Two pytest-xdist workers, each with its own ROS_DOMAIN_ID: one runs the tests judged on
+# real time one after the other, the other the core tests by file beside it (conftest.py's
+# groups). KITE_MPC_TEST_WORKERS=0 runs the suite in one process.
+exec pytest -p no:cacheprovider -rR -n "${KITE_MPC_TEST_WORKERS:-2}" --dist loadgroup "$@"

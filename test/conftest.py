@@ -64,12 +64,25 @@ _NODE_TEST_INTERVALS = (20, 12)
 INTEGRATION_RERUNS = 1
 
 
+#: pytest-xdist group of the tests judged on real time: one worker runs them one at a time
+REAL_TIME_GROUP = 'real_time'
+
+
+@pytest.hookimpl(tryfirst=True)      # before xdist's hook reads the groups
 def pytest_collection_modifyitems(config, items):
-    """Retry integration and wall-clock tests up to INTEGRATION_RERUNS times."""
+    """
+    Retry integration and wall-clock tests up to INTEGRATION_RERUNS times.
+
+    On pytest-xdist's workers (``--dist loadgroup``, scripts/test.sh) they are one group:
+    real-time tests never run beside each other, only beside the core tests of the other
+    worker (one busy process to them, as on a shared machine); the rest go by file.
+    """
     for item in items:
         timed = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')
         if timed and not item.get_closest_marker('flaky'):
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
+        if timed:
+            item.add_marker(pytest.mark.xdist_group(REAL_TIME_GROUP))
 
 
 def pytest_runtest_logreport(report):

@@ -179,8 +179,8 @@ def replay(path, values, out_path, budget=None):
     if any(len(m.message.velocity) < 2 for m in states):
         raise FlightLogError(f'{path}: kite_state without velocities: the guidance law needs '
                              'them')
-    ticks = {}
-    for m in events:
+    ticks = {}     # state stamp -> the ticks on that state, in order (a late timer ticks
+    for m in events:   # twice on one state: both are replayed, each with its own time)
         if bag.topic_matches(m.topic, 'mpc_decision'):
             for s in m.message.status:
                 if s.name.endswith('decision'):
@@ -188,8 +188,9 @@ def replay(path, values, out_path, budget=None):
                     stamp = _stamp_ns(m.message)
                     age = float(values_.get('input_age', 'nan'))
                     tick_time = stamp * 1e-9 + age if math.isfinite(age) else m.log_time * 1e-9
-                    ticks[stamp] = (m.log_time, float(values_['roll_cmd']),
-                                    values_.get('law', ''), tick_time)
+                    ticks.setdefault(stamp, []).append(
+                        (m.log_time, float(values_['roll_cmd']), values_.get('law', ''),
+                         tick_time))
     recorded_kgl = {_stamp_ns(m.message): dict(zip(m.message.name, m.message.position))['K_GL']
                     for m in events if bag.topic_matches(m.topic, 'guidance')}
     rep = Replayer(values, budget)
@@ -230,23 +231,22 @@ def replay(path, values, out_path, budget=None):
             if stamp in recorded_kgl:
                 kgl_diff.append(abs(g.roll - recorded_kgl[stamp]))
             if ticks:
-                if stamp not in ticks:
-                    continue
-                at, recorded, recorded_law, tick_time = ticks[stamp]
+                on_state = ticks.get(stamp, [])
+            elif next_tick is not None and stamp < next_tick:
+                on_state = []
             else:
-                if next_tick is not None and stamp < next_tick:
-                    continue
                 next_tick = stamp + period_ns
-                at, recorded, recorded_law = m.log_time, math.nan, ''
-                tick_time = m.log_time * 1e-9
-            roll, law, reason = rep.tick(g, tick_time)
-            rows.append((roll, recorded, law, recorded_law))
-            writer.write('/replay/roll_cmd', {'data': roll}, at, stamp)
-            writer.write('/replay/mpc_decision', bag.diagnostic_dict(
-                stamp, 'replay: decision', 0 if law == 'mpc' else 1, law,
-                {'law': law, 'reason': reason or 'none', 'roll_cmd': repr(roll),
-                 'K_GL': repr(g.roll), 'recorded_roll_cmd': repr(recorded),
-                 'recorded_law': recorded_law, 'difference': repr(roll - recorded)}), at, stamp)
+                on_state = [(m.log_time, math.nan, '', m.log_time * 1e-9)]
+            for at, recorded, recorded_law, tick_time in on_state:
+                roll, law, reason = rep.tick(g, tick_time)
+                rows.append((roll, recorded, law, recorded_law))
+                writer.write('/replay/roll_cmd', {'data': roll}, at, stamp)
+                writer.write('/replay/mpc_decision', bag.diagnostic_dict(
+                    stamp, 'replay: decision', 0 if law == 'mpc' else 1, law,
+                    {'law': law, 'reason': reason or 'none', 'roll_cmd': repr(roll),
+                     'K_GL': repr(g.roll), 'recorded_roll_cmd': repr(recorded),
+                     'recorded_law': recorded_law, 'difference': repr(roll - recorded)}),
+                    at, stamp)
     finally:
         writer.close()
         rep.close()
@@ -255,7 +255,7 @@ def replay(path, values, out_path, budget=None):
     roll = np.array([r[0] for r in rows])
     rec = np.array([r[1] for r in rows])
     diff = np.abs(roll - rec)
-    return {'ticks': len(rows), 'recorded_ticks': len(ticks),
+    return {'ticks': len(rows), 'recorded_ticks': sum(len(t) for t in ticks.values()),
             'mpc_share': float(np.mean([r[2] == 'mpc' for r in rows])),
             'recorded_mpc_share': (float(np.mean([r[3] == 'mpc' for r in rows]))
                                    if ticks else math.nan),
