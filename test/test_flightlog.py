@@ -204,6 +204,41 @@ def test_replay_with_the_recorded_settings_reproduces_k_gl_and_the_mpc(values, t
     assert np.all(np.abs(summary['roll']) <= values['kite.psi_max'] + 1e-12)
 
 
+def test_replay_runs_both_ticks_of_a_state_the_live_node_ticked_twice_on(values, tmp_path):
+    # a late timer ticks twice on one state, the second 20 ms after the first: the replay
+    # must run both, each at its own time, or its warm start and rate limit part from the
+    # live chain's (the recorded decisions here come from the replay's own tick)
+    plant = replace(params.plant_params(values), fidelity='realistic')
+    flight = tmp_path / 'flight.mcap'
+    simulate_flight(flight, values, plant, duration=3.0)
+    live, recorded = rp.Replayer(values, budget=1.0), tmp_path / 'live.mcap'
+    writer = bag.BagWriter(str(recorded))
+    writer.add_topic('/kite_state', bag.TOPICS['kite_state'])
+    writer.add_topic('/mpc_decision', bag.TOPICS['mpc_decision'])
+    written = 0
+    try:
+        for k, m in enumerate(bag.read_messages(flight, ('kite_state',))):
+            msg, stamp = m.message, rp._stamp_ns(m.message)
+            writer.write('/kite_state', bag.joint_state_dict(
+                stamp, msg.name, msg.position, msg.velocity), m.log_time, m.publish_time)
+            at, rate = dict(zip(msg.name, msg.position)), dict(zip(msg.name, msg.velocity))
+            g = live.on_state(stamp, at['azimuth'], at['elevation'], rate['azimuth'],
+                              rate['elevation'])
+            for age in ((0.005, 0.025) if k in (3, 20) else (0.005,)) if g else ():
+                roll, law, _ = live.tick(g, stamp * 1e-9 + age)
+                ns = stamp + int(age * 1e9)
+                writer.write('/mpc_decision', bag.diagnostic_dict(
+                    stamp, 'mpc: decision', 0, law,
+                    {'law': law, 'roll_cmd': repr(roll), 'input_age': repr(age)}), ns, ns)
+                written += 1
+    finally:
+        writer.close()
+        live.close()
+    summary = rp.replay(str(recorded), values, str(tmp_path / 'replay.mcap'), budget=1.0)
+    assert summary['ticks'] == summary['recorded_ticks'] == written > 50
+    assert np.max(np.abs(summary['roll'] - summary['recorded'])) < 1e-12
+
+
 def test_report_of_an_evaluation_run_bag_equals_the_report_of_its_csv(tmp_path):
     n = 300
     time = np.arange(n) * 0.05
