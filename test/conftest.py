@@ -68,7 +68,6 @@ INTEGRATION_RERUNS = 1
 REAL_TIME_GROUP = 'real_time'
 
 
-@pytest.hookimpl(tryfirst=True)      # before xdist's hook reads the groups
 def pytest_collection_modifyitems(config, items):
     """
     Retry integration and wall-clock tests up to INTEGRATION_RERUNS times.
@@ -81,8 +80,9 @@ def pytest_collection_modifyitems(config, items):
         timed = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')
         if timed and not item.get_closest_marker('flaky'):
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
-        if timed:
-            item.add_marker(pytest.mark.xdist_group(REAL_TIME_GROUP))
+        # the rest by file: a file's module fixtures are set up on one worker, once
+        item.add_marker(pytest.mark.xdist_group(REAL_TIME_GROUP if timed
+                                                else item.nodeid.split('::')[0]))
 
 
 def pytest_runtest_logreport(report):
