@@ -122,15 +122,20 @@ def pytest_collection_finish(session):
     if not params.jit:
         return
     # pytest-xdist's workers each come here: the first compiles, the other waits and loads
-    lock = open(Path(tempfile.gettempdir()) / 'kite_mpc_jit_warm.lock', 'w')
+    # (without the lock, e.g. another user's file, both compile: the cache writes atomically)
     try:
+        lock = open(Path(tempfile.gettempdir()) / 'kite_mpc_jit_warm.lock', 'a')
         fcntl.flock(lock, fcntl.LOCK_EX)
+    except OSError:
+        lock = None
+    try:
         for intervals in _NODE_TEST_INTERVALS:   # the NLP the nodes build: with their model
             prm = replace(params, intervals=intervals)
             KiteOcp(prm, PredictionModel.from_params(prm, kite_params(values),
                                                      values['mpc.sample_period']))
     finally:
-        lock.close()
+        if lock is not None:
+            lock.close()
 
 
 def pytest_sessionfinish(session, exitstatus):
