@@ -33,7 +33,6 @@ Not a test: the numbers depend on the machine and what else runs on it.
 """
 
 import argparse
-import importlib.util
 import math
 import os
 from pathlib import Path
@@ -42,17 +41,8 @@ import threading
 import time
 
 import numpy as np
+import loop_timing
 import yaml
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _helpers():
-    spec = importlib.util.spec_from_file_location('ros_processes',
-                                                  ROOT / 'test' / 'ros_processes.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def run(helpers, seed, enabled, warmup, duration, extra, folder):
@@ -137,7 +127,7 @@ def main(argv=None):
     for item in args.param:
         name, _, value = item.partition(':=')
         extra[name] = yaml.safe_load(value)
-    helpers = _helpers()
+    helpers = loop_timing.load_helpers()
     if 'ROS_DOMAIN_ID' not in os.environ:
         domain, _lock = helpers.claim_domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(domain)

@@ -48,7 +48,6 @@ seed and plan / hold. Not a test: the numbers depend on the machine's load.
 
 import argparse
 from collections import Counter, defaultdict
-import importlib.util
 import json
 import math
 import os
@@ -59,17 +58,11 @@ import tempfile
 import threading
 import time
 
+import loop_timing
+
 ROOT = Path(__file__).resolve().parents[1]
 DELAY, JITTER = 0.02, 0.06       # [s] each way: 20-80 ms
 OUTAGE_START = 12.0              # [s] after the emulator starts (~1 s before the first command)
-
-
-def _helpers():
-    spec = importlib.util.spec_from_file_location('ros_processes',
-                                                  ROOT / 'test' / 'ros_processes.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 class KiteSide:
@@ -303,7 +296,7 @@ def main():
                     help='mpc.dead_time 0 on the paper plant, which has none (default: on)')
     ap.add_argument('--json', default='')
     args = ap.parse_args()
-    h = _helpers()
+    h = loop_timing.load_helpers()
     ground_domain, lock_g = h.claim_domain_id()
     kite_domain, lock_k = h.claim_domain_id()
     os.environ['ROS_DOMAIN_ID'] = str(ground_domain)

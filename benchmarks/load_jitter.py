@@ -144,7 +144,7 @@ def main(argv=None):
     parser.add_argument('--json', default='', help='write the figures to this file')
     args = parser.parse_args(argv)
 
-    helpers = loop_timing._load_helpers()
+    helpers = loop_timing.load_helpers()
     if args.pin_nodes is not None:
         helpers.PREFIX[:] = ['taskset', '-c', str(args.pin_nodes)]
     if 'ROS_DOMAIN_ID' not in os.environ:

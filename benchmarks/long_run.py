@@ -187,7 +187,7 @@ CORE_HEAD = (f"{'min':>11s} {'ticks':>7s} {'missed':>6s} {'MPC %':>6s} {'d RMS':
 def run_ros(duration, window, folder, namespace='/long_run', extra=None, progress=True):
     """Run ``controller`` for ``duration`` s of real time; return (rows, summary)."""
     from kite_mpc.nodes import parameters as params
-    helpers = loop_timing._load_helpers()
+    helpers = loop_timing.load_helpers()
     delta = params.load_yaml_values(params.default_params_file())['mpc.sample_period']
     record = Path(folder) / 'long_run.csv'
     process = helpers.RosProcess(

@@ -61,7 +61,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load_helpers():
+def load_helpers():
     """Import test/ros_processes.py (the process and probe helpers of the tests)."""
     spec = importlib.util.spec_from_file_location('ros_processes',
                                                   ROOT / 'test' / 'ros_processes.py')
@@ -72,7 +72,7 @@ def _load_helpers():
 
 def claim_domain_id():
     """Lock and return (a free ROS domain id, its lock file): the tests' own claim."""
-    return _load_helpers().claim_domain_id()
+    return load_helpers().claim_domain_id()
 
 
 def stats(values):
@@ -241,7 +241,7 @@ def main(argv=None):
     for item in args.param:
         name, _, value = item.partition(':=')
         extra[name] = yaml.safe_load(value)
-    helpers = _load_helpers()
+    helpers = load_helpers()
     if args.realtime:
         helpers.PREFIX[:] = ['chrt', '-f', str(args.realtime)]
     if 'ROS_DOMAIN_ID' not in os.environ:
