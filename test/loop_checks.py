@@ -16,10 +16,11 @@
 Checks of the running closed loop, shared by the one- and three-process test modules.
 
 So ``controller`` and plant + guidance + mpc are held to the very same behaviour.
-Tolerances are stated here once. roll_cmd times are the middleware's reception times in
-the test process (ros_processes.Probe). The timing checks judge the node, not the
-machine: every window is set against the bare-timer floor (test/floor_timer.py, a
-sibling process started by the probe) received over the same DDS in the same window, so
+Tolerances are stated here once. roll_cmd times are the writer's publication stamps
+(ros_processes.Probe.sent_since; a stall of the test process does not bunch them). The
+timing checks judge the node, not the machine: every window is set against the
+bare-timer floor (test/floor_timer.py, a sibling process started by the probe, its
+publication stamps received over the same DDS) in the same window, so
 host stalls and load that hit a bare rclpy timer as much are not counted against the
 node; what the node does beyond that floor is. Percentiles stay in the benchmarks
 (benchmarks/loop_timing.py). That the checks still catch a node that misses ticks is
@@ -107,15 +108,18 @@ def check_regular(times, window, floor, tolerance=IRREGULAR):
     return intervals
 
 
-def check_window(probe, t0, t1, times=None, tolerance=IRREGULAR):
+def check_window(probe, t0, t1, tolerance=IRREGULAR):
     """
-    check_regular of roll_cmd (or ``times``) in [t0, t1) against the probe's floor.
+    check_regular of the roll_cmd published in [t0, t1) against the probe's floor.
 
-    Where the floor started (or stopped) ticking inside the window, only the part it
-    covers is judged: what the machine did before it ran is not known.
+    Publication times (the writer's source stamps), not reception times: a stall of the
+    test process delivers the backlog of both streams as a burst when it ends (a window
+    starting there would count the burst as the node's), and the floor may not have been
+    flowing yet to share it. Where the floor started (or stopped) ticking inside the
+    window, only the part it covers is judged: what the machine did before it ran is not
+    known.
     """
-    if times is None:
-        times = [t for t, _ in probe.rolls_since(t0)]
+    times = probe.sent_since(t0, t1)
     floor, window = probe.floor_since(t0, t1), t1 - t0
     if floor:
         t0 = max(t0, floor[0] - DELTA) if floor[0] - t0 > 2.0 * DELTA else t0
@@ -235,13 +239,12 @@ def check_starved_budget(probe):
         _, before, _ = mpc_status(probe)
         t0 = time.monotonic()
         time.sleep(RATE_WINDOW)
-        times = np.array([t for t, _ in probe.rolls_since(t0)])
         t1 = time.monotonic()
         level, after, message = mpc_status(probe)
     finally:
         (ok, reason), = probe.set_parameters('mpc', {'mpc.solve_budget': SHIPPED_BUDGET})
         assert ok, reason
-    check_window(probe, t0, t1, times)
+    check_window(probe, t0, t1)
 
     def grew(key):
         return int(after[key]) - int(before[key])

@@ -177,10 +177,15 @@ class Probe:
         #: roll_cmd receive times are the middleware's (MessageInfo received_timestamp,
         #: taken by the DDS thread as the sample arrives), not the Python callback's:
         #: this process's own scheduling (GIL, executor) is not the node's jitter
+        self.roll_sent = deque(maxlen=20000)  # publication time of each roll_cmd [s, monotonic]
+        #: publication times are the writer's (MessageInfo source_timestamp): what the timing
+        #: checks judge. A stall of this process delays the DDS thread too and the backlog
+        #: arrives as a burst (measured: stopped 1 s, 69 receptions in a 3 s window of 60
+        #: publications, the floor's alike), so reception times judge this process
         self._wall_to_monotonic = time.monotonic() - time.time()
         self.guidance = deque(maxlen=20000)  # (receive time, GuidanceSample)
         self.states = deque(maxlen=20000)    # (receive time, KiteStateSample)
-        self.floor = deque(maxlen=20000)     # receive time of floor_tick (bare timer)
+        self.floor = deque(maxlen=20000)     # publication time of floor_tick (bare timer)
         self.diagnostics = defaultdict(lambda: deque(maxlen=200))  # name -> (t, status)
         qos = msgs.CONTROL_QOS
         self.node.create_subscription(Float64, 'roll_cmd', self._on_roll, qos)
@@ -214,13 +219,20 @@ class Probe:
         now = time.monotonic()
         return min(received * 1e-9 + self._wall_to_monotonic, now) if received > 0 else now
 
+    def _sent(self, info, received):
+        """Return the writer's publication time of a sample [s, monotonic] (else received)."""
+        sent = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
+        return min(sent * 1e-9 + self._wall_to_monotonic, received) if sent > 0 else received
+
     def _on_roll(self, msg, info):
         t = self._received(info)
+        sent = self._sent(info, t)
         with self.lock:
             self.roll.append((t, msg.data))
+            self.roll_sent.append(sent)
 
     def _on_floor(self, msg, info):
-        t = self._received(info)
+        t = self._sent(info, self._received(info))
         with self.lock:
             self.floor.append(t)
 
@@ -251,8 +263,13 @@ class Probe:
         with self.lock:
             return [(t, v) for t, v in self.roll if t >= t0]
 
+    def sent_since(self, t0, t1=math.inf):
+        """Return the publication times of the roll_cmd received, sent in [t0, t1)."""
+        with self.lock:
+            return sorted(t for t in self.roll_sent if t0 <= t < t1)
+
     def floor_since(self, t0, t1=math.inf):
-        """Return the floor_tick receive times in [t0, t1) (the bare-timer floor)."""
+        """Return the floor_tick publication times in [t0, t1) (the bare-timer floor)."""
         with self.lock:
             return [t for t in self.floor if t0 <= t < t1]
 

@@ -84,13 +84,13 @@ def test_a_floor_that_did_not_run_fails_as_a_broken_harness():
 
 
 class _Probe:
-    """The two things check_window asks a Probe: roll_cmd and floor receive times."""
+    """The two things check_window asks a Probe: roll_cmd and floor publication times."""
 
     def __init__(self, rolls, floor):
         self.rolls, self.floor = np.asarray(rolls), np.asarray(floor)
 
-    def rolls_since(self, t0):
-        return [(t, 0.0) for t in self.rolls if t >= t0]
+    def sent_since(self, t0, t1=math.inf):
+        return [t for t in self.rolls if t0 <= t < t1]
 
     def floor_since(self, t0, t1=math.inf):
         return [t for t in self.floor if t0 <= t < t1]

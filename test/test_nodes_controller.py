@@ -15,7 +15,10 @@
 """The installed ``controller`` (plant + guidance + mpc in one process) over real DDS."""
 
 import csv
+import os
 import signal
+import subprocess
+import time
 
 import loop_checks as checks
 import pytest
@@ -44,6 +47,24 @@ def loop(ros, tmp_path_factory):
 
 def test_roll_cmd_arrives_once_per_sample_period(loop):
     checks.check_roll_cmd_rate(loop.probe)
+
+
+def test_a_stall_of_the_test_process_is_not_counted_against_the_node(loop):
+    # SIGSTOP this process for 1 s: its DDS thread stops too, so at SIGCONT the backlog of
+    # roll_cmd arrives at once. The timing checks judge the node's publication stamps: a
+    # window starting at the resume passes, where its reception times show the burst.
+    probe, delta = loop.probe, checks.DELTA
+    checks.wait_for_commands(probe)
+    waker = subprocess.Popen(['sh', '-c', f'sleep 1; kill -CONT {os.getpid()}'])
+    os.kill(os.getpid(), signal.SIGSTOP)
+    t0 = time.monotonic() - delta
+    waker.wait()
+    time.sleep(3.0)
+    t1 = t0 + 3.0 - delta
+    checks.check_window(probe, t0, t1)
+    received = [t for t, _ in probe.rolls_since(t0) if t < t1]
+    burst = sum(t < t0 + 2 * delta for t in received)
+    assert burst >= 4, f'no burst of receptions at the resume ({burst}): the premise is gone'
 
 
 def test_closed_loop_captures_the_path_from_an_initial_offset(loop):
