@@ -19,7 +19,7 @@ import time
 
 import loop_checks as checks
 import pytest
-from ros_processes import Probe, Topology
+from ros_processes import diag_level, diag_values, Probe, Topology
 
 from kite_mpc.nodes import parameters as params
 
@@ -147,11 +147,17 @@ def test_killed_guidance_process_goes_stale_then_recovers_after_restart(loop):
     ok = probe.wait_for(lambda: probe.guidance_since(t_restart), 60.0)
     assert ok, loop.outputs()
     t_back = time.monotonic()
-    time.sleep(1.5)
-    level, values, message = checks.mpc_status(probe)
-    assert level < 2, message
-    assert int(values['mpc_commands']) > 0
-    recent = [v for t, v in probe.rolls_since(t_back + 0.5)]
+
+    # the mpc node discovers the new process on its own, on a loaded machine seconds after
+    # the probe (DDS discovery): judged on the node's status, not a fixed time after ours
+    def resumed():
+        status = probe.last_status('mpc', t_back)
+        return status if (status is not None and diag_level(status) < 2
+                          and int(diag_values(status)['mpc_commands']) > 0) else None
+    assert probe.wait_for(resumed, 15.0), checks.mpc_status(probe)[2]
+    t_resumed = time.monotonic()
+    time.sleep(0.5)
+    recent = [v for t, v in probe.rolls_since(t_resumed)]
     assert any(abs(v) != loiter for v in recent), 'still loitering after the restart'
     checks.check_captured(probe, since=t_back)
 
