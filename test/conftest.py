@@ -123,10 +123,13 @@ def pytest_collection_finish(session):
         return
     # pytest-xdist's workers each come here: the first compiles, the other waits and loads
     # (without the lock, e.g. another user's file, both compile: the cache writes atomically)
+    lock = None
     try:
         lock = open(Path(tempfile.gettempdir()) / 'kite_mpc_jit_warm.lock', 'a')
         fcntl.flock(lock, fcntl.LOCK_EX)
     except OSError:
+        if lock is not None:
+            lock.close()
         lock = None
     try:
         for intervals in _NODE_TEST_INTERVALS:   # the NLP the nodes build: with their model

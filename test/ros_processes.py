@@ -213,28 +213,31 @@ class Probe:
                 # the wait set held it: the next spin_once builds the wait set without it
                 continue
 
-    def _received(self, info):
-        """Return the middleware's reception time of a sample [s, monotonic]."""
-        received = info.get('received_timestamp', 0) if isinstance(info, dict) else 0
-        now = time.monotonic()
-        return min(received * 1e-9 + self._wall_to_monotonic, now) if received > 0 else now
+    def _stamp(self, info, key, latest):
+        """
+        Return the middleware's stamp ``key`` of a sample [s, monotonic], at most ``latest``.
 
-    def _sent(self, info, received):
-        """Return the writer's publication time of a sample [s, monotonic] (else received)."""
-        sent = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
-        return min(sent * 1e-9 + self._wall_to_monotonic, received) if sent > 0 else received
+        ``key``: 'received_timestamp' or 'source_timestamp' of MessageInfo (wall clock, ns);
+        ``latest`` where the middleware gives none.
+        """
+        ns = info.get(key, 0) if isinstance(info, dict) else 0
+        return min(ns * 1e-9 + self._wall_to_monotonic, latest) if ns > 0 else latest
+
+    def _times(self, info):
+        """Return (reception, publication) time of a sample [s, monotonic]."""
+        received = self._stamp(info, 'received_timestamp', time.monotonic())
+        return received, self._stamp(info, 'source_timestamp', received)
 
     def _on_roll(self, msg, info):
-        t = self._received(info)
-        sent = self._sent(info, t)
+        received, sent = self._times(info)
         with self.lock:
-            self.roll.append((t, msg.data))
+            self.roll.append((received, msg.data))
             self.roll_sent.append(sent)
 
     def _on_floor(self, msg, info):
-        t = self._sent(info, self._received(info))
+        _, sent = self._times(info)
         with self.lock:
-            self.floor.append(t)
+            self.floor.append(sent)
 
     def _on_guidance(self, msg):
         try:
