@@ -55,6 +55,9 @@ class GuidanceParams:
     reacquire_distance: float = 10.0  # [m] |d| beyond which the projection searches globally
     min_speed: float = 1.0            # [m/s] below it the law is not evaluated (v -> 0 guard)
     saturation: str = 'published'     # [-] S2/S3: 'published' +-psi_max (eq. 7) | 'continuous'
+    command_delay: float = 0.0        # [s] K_GL (only) is the law at the state predicted this
+    #                                   far ahead (kite_mpc.delay.DelayedGuidance; 0: off);
+    #                                   the law itself does not use it
 
 
 @dataclass(frozen=True)

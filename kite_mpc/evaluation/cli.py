@@ -101,9 +101,11 @@ def build_parser():
                         'median state-to-command latency, --driver-tick from its kite_state '
                         'period (what controller --params-file flew)')
     p.add_argument('--compensate', choices=('on', 'off'), default='off',
-                   help='delay compensation (kite_mpc.delay): every law sees the state '
-                        'predicted over --command-delay with the command in effect '
-                        '(default off)')
+                   help='delay compensation of K_GL (kite_mpc.delay): guidance.command_delay '
+                        '= --command-delay, K_GL at the state predicted that far with the '
+                        'command in effect, as the guidance node (the MPC predicts its x0 '
+                        'over mpc.dead_time itself); default off: guidance.command_delay of '
+                        'the --config files')
     p.add_argument('--config', nargs='+', action='extend', default=None, metavar='YAML',
                    help='parameter file(s) read over the installed config/kite_mpc.yaml, in '
                         'order, as the plant, guidance and mpc nodes read --params-file '

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from kite_mpc.command_output import CommandOutput, EnvelopeParams, OutputParams, Pose
-from kite_mpc.delay import predict_measurement
+from kite_mpc.delay import DelayedGuidance
 from kite_mpc.estimator import EstimatorParams, KiteEstimator
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
 from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
@@ -77,8 +77,8 @@ class Setup:
     command_delay: float = 0.0        # [s] from the sample to the command taking effect
     #                                   (0: the paper's sampled-data loop; the ROS mpc
     #                                   node publishes when accepted, ~17 ms after the state)
-    compensate_delay: bool = False    # [-] predict the state over command_delay with the
-    #                                   command in effect before every law sees it (delay.py)
+    compensate_delay: bool = False    # [-] K_GL is predicted over a delay: the loop's
+    #                                   guidance.command_delay > 0 (set, load_setup)
     driver_tick: float = 0.0          # [s] the kite side takes a new command only at its own
     #                                   ticks, this often (a driver's timer; 0: at once)
     driver_phase: float = 0.0         # [s] its first tick after the start
@@ -125,9 +125,12 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
     plant the same with fidelity 'dynamic'.
-    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``compensate_delay``,
-    ``driver_tick`` [s] see :class:`Setup` (the loop timing, e.g.
-    :func:`kite_mpc.evaluation.run_bag.bag_timing`).
+    ``fixed_l1`` [m] defaults to L0; ``command_delay`` [s], ``driver_tick`` [s] see
+    :class:`Setup` (the loop timing, e.g. :func:`kite_mpc.evaluation.run_bag.bag_timing`).
+    ``guidance.command_delay`` of the files is flown as the guidance node flies it: K_GL
+    (alone) at the state predicted that far (kite_mpc.delay.DelayedGuidance), the MPC's
+    input the state itself (the MPC predicts x0 over mpc.dead_time); ``compensate_delay``
+    sets it to ``command_delay`` (the command line's delay compensation).
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
     # a partial config changes only what it names: the rest is the shipped YAML
@@ -137,6 +140,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     kite = params.kite_params(values)
     path = params.path_params(values)
     guidance = params.guidance_params(values)
+    if compensate_delay and command_delay > 0.0:   # K_GL over the loop's delay, as the node
+        guidance = replace(guidance, command_delay=float(command_delay))
     plant = replace(params.plant_params(values), fidelity='paper')
     tether = plant.tether_length
     realistic = replace(plant, fidelity='realistic')
@@ -152,7 +157,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  realistic=realistic, mpc=mpc, sample_period=sample_period,
                  budget=float(budget),
                  fixed_l1=float(guidance.lookahead if fixed_l1 is None else fixed_l1),
-                 command_delay=float(command_delay), compensate_delay=bool(compensate_delay),
+                 command_delay=float(command_delay),
+                 compensate_delay=guidance.command_delay > 0.0,
                  driver_tick=float(driver_tick),
                  capture=capture or CaptureParams(), estimator=estimator,
                  envelope=params.envelope_params(values),
@@ -308,16 +314,16 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     plant = make_plant(pp, setup.kite)
     phi0, beta0, chi0 = initial_state(path, s0, d0, eta2_0)
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
-    law = GuidanceLaw(path, setup.kite, setup.guidance, tether)
+    # as the guidance node: the law at the state, K_GL at it predicted over
+    # guidance.command_delay (kite_mpc.delay; docs/design.md, "Who predicts over the delays")
+    law = DelayedGuidance(path, setup.kite, setup.guidance, tether)
     noisy = pp.fidelity in NOISY_FIDELITIES
-    lag = min(setup.command_delay, setup.sample_period)
-    compensate = setup.compensate_delay and lag > 0.0
+    ahead = setup.guidance.command_delay > 0.0
     # the commands with the time they act: at the kite (after its driver's tick), and as
     # the estimator knows them (sent); each held until the next
     at_kite, known = _Held(), _Held()
-    # the true state's own law (metrics): the laws' input is noisy, or predicted ahead
-    truth_law = GuidanceLaw(path, setup.kite, setup.guidance, tether) \
-        if noisy or compensate else None
+    # the true state's own law (metrics): the laws' input is noisy
+    truth_law = GuidanceLaw(path, setup.kite, setup.guidance, tether) if noisy else None
     controller.reset()
     delta = setup.sample_period
     ticks = int(round(scenario.duration / delta)) + 1
@@ -337,13 +343,10 @@ def simulate(setup, scenario, controller, seed=0, start=None):
         meas = plant.measure()
         if estimator is not None:    # both laws see the same estimate (issue 15 item 3)
             meas = estimator.update(meas)
-        seen = meas
-        if compensate:               # ... at the time the command will act (issue 17 item 3)
-            seen = predict_measurement(
-                meas, previous, lag, setup.kite, tether,
-                roll=meas.roll if estimator is not None else None,
-                roll_time_constant=setup.estimator.roll_time_constant if estimator else 0.0)
-        g = law.compute(seen.phi, seen.beta, seen.phi_dot, seen.beta_dot)
+        # K_GL at the time the command will act (issue 17 item 3), the rest at the state
+        g = law.compute(meas, previous, roll=meas.roll if estimator is not None else None,
+                        roll_time_constant=setup.estimator.roll_time_constant
+                        if estimator is not None else 0.0)
         geometry = None
         if getattr(controller, 'needs_geometry', False) and g.valid:
             geometry = PathGeometry.from_measurement(path, meas, g.s_q, g.d)
@@ -352,7 +355,11 @@ def simulate(setup, scenario, controller, seed=0, start=None):
                           curvature=g.curvature, a_s=g.a_s, s_q=g.s_q, path=path,
                           accel_bias=estimator.accel_bias if estimator is not None
                           else math.nan)
-        dec = output.apply(controller.command(obs), Pose(meas.phi, meas.beta, meas.heading,
+        decision = controller.command(obs)
+        if ahead and decision.law == 'guidance' and getattr(controller, 'uses_mpc', False):
+            # the mpc node's fallback: the guidance message's K_GL (predicted over the delay)
+            decision = replace(decision, roll=float(obs.k_gl))
+        dec = output.apply(decision, Pose(meas.phi, meas.beta, meas.heading,
                                                          k * delta),
                            g.d if g.valid else None, k * delta,
                            sent=getattr(controller, 'command_sent', None))

@@ -249,12 +249,13 @@ def parameter_file(found, values, source):
     if found.law is None:   # no check flown: the fitted value, as before
         law_kite = [('lift_coefficient', round(kite.lift_coefficient, 4), gain)]
     latency = (f'[s] latency {found.latency * 1e3:.1f} ms + dead time '
-               f'{found.dead_time * 1e3:.1f} ms (delay compensation)'
+               f'{found.dead_time * 1e3:.1f} ms (delay compensation'
                if math.isfinite(found.latency) else
-               '[s] dead time (the log has no tick latency)')
+               '[s] dead time (the log has no tick latency; delay compensation')
     entries: Dict[str, List[Tuple[str, object, str]]] = {
         'kite': law_kite + _rate_entries(found),
-        'guidance': law_guidance + [('command_delay', round(delay, 4), latency)],
+        'guidance': law_guidance + [('command_delay', round(delay, 4),
+                                     latency + ' of K_GL alone)')],
         'estimator': [
             ('position_noise', round(found.position_noise, 4),
              f'[m] white part per axis, +- {100 * noise_rel:.1f} % from '
@@ -266,6 +267,14 @@ def parameter_file(found, values, source):
             ('lift_coefficient', round(kite.lift_coefficient, 4),
              gain + "; the OCP's own, apart from the law's")],
     }
+    # one owner per delay (docs/design.md, "Who predicts over the delays"): the MPC's x0
+    # is predicted from the state's stamp over latency + dead time, once (the guidance
+    # message's state is not predicted); the filter keeps the actuator's dead time alone
+    td = found.dead_time_interval
+    entries['mpc'] = [('dead_time', round(delay, 4), latency + f' of the MPC\'s x0; the dead '
+                       f'time\'s 95 % interval {td[0] * 1e3:.0f}-{td[1] * 1e3:.0f} ms)')
+                      if name == 'dead_time' else (name, value, comment)
+                      for name, value, comment in entries['mpc']]
     if math.isfinite(found.rate_limit):
         entries['mpc'].append(('rate_limit', True, '[-] kite.roll_rate_max in the OCP'))
     today = datetime.date.today().isoformat()

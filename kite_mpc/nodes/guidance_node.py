@@ -17,7 +17,11 @@
 
 Subscribes ``kite_state``; for each accepted state publishes ``guidance`` (d, eta, eta2,
 L1, a_s, eta_bar, region, K_GL, speed, lift, s_q, curvature, a_bias) stamped with the
-state's stamp. A state for which the core reports no valid output (e.g. speed below
+state's stamp. Every field is the law at the (estimated) state itself, the MPC's input,
+except K_GL with ``guidance.command_delay`` > 0: the law at the state predicted that far
+ahead with the newest roll_cmd held (kite_mpc.delay.DelayedGuidance), the command K_GL
+sends when it flies; the MPC predicts its own x0 (docs/design.md, "Who predicts over the
+delays"). A state for which the core reports no valid output (e.g. speed below
 guidance.min_speed) gives no guidance message: the MPC node then sees its input go stale
 and applies its stale policy; the reason is counted and logged here.
 
@@ -61,14 +65,16 @@ class GuidanceCore:
     """The core objects the guidance node uses, built together from one parameter set."""
 
     def __init__(self, values):
-        from kite_mpc.guidance import GuidanceLaw
+        from kite_mpc.delay import DelayedGuidance
         from kite_mpc.path import check_flyable, make_path
         self.radius = values['kite.tether_length']          # [m]
         self.kite = kite = params.kite_params(values)
         try:
             self.path = make_path(params.path_params(values), self.radius)
             check_flyable(self.path, kite)
-            self.law = GuidanceLaw(self.path, kite, params.guidance_params(values), self.radius)
+            # the law at the state; K_GL at the state predicted over guidance.command_delay
+            self.law = DelayedGuidance(self.path, kite, params.guidance_params(values),
+                                       self.radius)
         except params.ParameterError:
             raise
         except (ValueError, TypeError, OSError) as exc:  # incl. UnflyablePathError
@@ -212,10 +218,14 @@ class GuidanceNode(Node):
             s = self._estimate(estimator, s, core.radius)
             if s is None:
                 return
-        delay = self._values['guidance.command_delay']
-        if delay > 0.0:
-            s = self._ahead(s, delay, core, estimator)
-        out = core.law.compute(s.phi, s.beta, s.phi_dot, s.beta_dot)
+        # the state's fields as they are (the MPC predicts its x0 itself); K_GL alone is
+        # the law at the state predicted over guidance.command_delay (kite_mpc.delay)
+        roll, tau = None, 0.0
+        if estimator is not None and estimator.filter.x is not None:   # the actual roll
+            roll = float(estimator.filter.estimate().roll)
+            tau = estimator.filter.params.roll_time_constant
+        out = core.law.compute(_measurement(s), self._last_command, roll=roll,
+                               roll_time_constant=tau)
         self._compute.add(time.perf_counter() - t0)
         self._recent.append((s.stamp_ns, s.phi, s.beta))
         self._last = (s, out)
@@ -269,19 +279,6 @@ class GuidanceNode(Node):
         self._estimate_pub.publish(msgs.full_state_message(s.stamp_ns, e, std))
         return msgs.KiteStateSample(stamp_ns=s.stamp_ns, phi=e.phi, beta=e.beta,
                                     phi_dot=e.phi_dot, beta_dot=e.beta_dot)
-
-    def _ahead(self, s, delay, core, estimator):
-        """Return the sample ``s`` predicted ``delay`` [s] ahead with the newest roll_cmd held."""
-        from kite_mpc.delay import predict_measurement
-        meas = _measurement(s)
-        roll, tau = None, 0.0
-        if estimator is not None and estimator.filter.x is not None:   # the actual roll
-            roll = float(estimator.filter.estimate().roll)
-            tau = estimator.filter.params.roll_time_constant
-        ahead = predict_measurement(meas, self._last_command, delay, core.kite, core.radius,
-                                    roll=roll, roll_time_constant=tau)
-        return msgs.KiteStateSample(stamp_ns=s.stamp_ns, phi=ahead.phi, beta=ahead.beta,
-                                    phi_dot=ahead.phi_dot, beta_dot=ahead.beta_dot)
 
     def state_at(self, stamp_ns):
         """Return (phi, beta) of a recent accepted state with this stamp, or None."""

@@ -101,10 +101,12 @@ SPECS: Tuple[Spec, ...] = (
          'restarts the state estimator from the measurement)',
          0.01, 60.0, change=LIVE),
     Spec('guidance.command_delay', float, 's',
-         'delay compensation: the (estimated) state is predicted this far ahead with the '
-         'newest roll_cmd held before the guidance law, and through the guidance message the '
-         'MPC, see it; set it to the measured state-to-command latency plus the actuator '
-         'delay (0: off)', 0.0, 0.5, change=LIVE),
+         "delay compensation of K_GL alone: the guidance message's K_GL is the law at the "
+         '(estimated) state predicted this far ahead with the newest roll_cmd held (what goes '
+         'out in mode guidance, on a fallback, in the stale hold); its other fields stay the '
+         "state's, from which the MPC predicts x0 over mpc.dead_time itself; set it to the "
+         'state-to-command latency plus the actuator dead time, as mpc.dead_time (0: off)',
+         0.0, 0.5, change=LIVE),
     # -- state estimator (EstimatorParams; guidance node and evaluation) -------------
     Spec('estimator.enabled', bool, '-', 'estimate the kite state (EKF on the sphere) from '
          'the noisy measurement in the guidance node, before guidance and MPC (both laws see '
@@ -282,7 +284,9 @@ SPECS: Tuple[Spec, ...] = (
          'quadratic terminal weight of (2 sin(eta2 / 2))^2', 0.0, 1e6),
     Spec('mpc.dead_time', float, 's', "actuator dead time in the OCP's model: x0 is the "
          'measured state propagated through it with the commands already sent (an input '
-         'buffer), the first decision acts after it (0: none)', 0.0, 0.99),
+         'buffer), the first decision acts after it; without mpc.compensate_age counted '
+         "from the state's stamp: the state-to-command latency plus the actuator's dead "
+         'time, as identify writes it (0: none)', 0.0, 0.99),
     Spec('mpc.rate_limit', bool, '-', "kite.roll_rate_max in the OCP's model: each "
          "interval's command held and its step from the one before bounded (solver: a "
          'constraint, exact rollout: a clip)'),
