@@ -15,10 +15,11 @@
 """
 Delay compensation in the guidance node (guidance.command_delay).
 
-A guidance node fed by the test: with a delay set, every guidance message is the law at
-the state predicted that far ahead with the newest roll_cmd held (kite_mpc.delay), which
-the MPC takes as its x0 and K_GL; with 0 it is the law at the state itself, and the
-parameter changes at run time.
+A guidance node fed by the test: with a delay set, every guidance message's K_GL is the
+law at the state predicted that far ahead with the newest roll_cmd held (kite_mpc.delay),
+the K_GL that flies alone, while its state (d, eta2, ...), from which the MPC predicts its
+own x0, stays the law at the state itself (one owner per delay, docs/design.md); with 0
+K_GL too is the law at the state, and the parameter changes at run time.
 """
 
 import time
@@ -27,7 +28,7 @@ from ros_processes import diag_values, Probe, RosProcess
 
 NAMESPACE = '/it_delay'
 DELAY = 0.04        # [s]
-COMMAND = 0.2       # [rad]
+COMMAND = 0.05      # [rad]
 
 
 def _shipped():
@@ -61,8 +62,12 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
         plant = KitePlant(PlantParams(tether_length=radius), kite)
         clock = probe.node.get_clock()
         sent = {}
+        # 4 m beside the path, 0.3 rad off its tangent, again at each feed: K_GL unsaturated
+        from kite_mpc.evaluation.scenarios import initial_state
+        start = initial_state(path, 0.1 * path.length, 4.0, 0.3)
 
         def feed(seconds, period=0.02):
+            plant.reset(*start)
             for _ in range(int(seconds / period)):
                 roll_pub.publish(Float64(data=COMMAND))
                 m = plant.measure()
@@ -74,7 +79,10 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
                 time.sleep(period)
 
         def compare(t0):
-            """Return (n, max |node - law ahead|, max |node - law at the state|) since t0."""
+            """
+            Return (n, max |K_GL - law ahead|, max |K_GL - law at the state|, max |state -
+            law at the state|) of the node's messages since t0.
+            """
             # both laws follow every state sent, in order, as the node's does
             ahead_law = GuidanceLaw(path, kite, params.guidance_params(values), radius)
             raw_law = GuidanceLaw(path, kite, params.guidance_params(values), radius)
@@ -83,17 +91,18 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
                 a = predict_measurement(m, COMMAND, DELAY, kite, radius)
                 want[stamp] = (ahead_law.compute(a.phi, a.beta, a.phi_dot, a.beta_dot),
                                raw_law.compute(m.phi, m.beta, m.phi_dot, m.beta_dot))
-            err_ahead = err_raw = 0.0
+            err_ahead = err_raw = err_state = 0.0
             n = 0
             for _, g in probe.guidance_since(t0):
                 if g.stamp_ns not in want:
                     continue
                 ahead, raw = want[g.stamp_ns]
-                err_ahead = max(err_ahead, abs(g.d - float(ahead.d)),
-                                abs(g.eta2 - float(ahead.eta2)))
-                err_raw = max(err_raw, abs(g.d - float(raw.d)), abs(g.eta2 - float(raw.eta2)))
+                err_ahead = max(err_ahead, abs(g.K_GL - float(ahead.roll)))
+                err_raw = max(err_raw, abs(g.K_GL - float(raw.roll)))
+                err_state = max(err_state, abs(g.d - float(raw.d)),
+                                abs(g.eta2 - float(raw.eta2)), abs(g.a_s - float(raw.a_s)))
                 n += 1
-            return n, err_ahead, err_raw
+            return n, err_ahead, err_raw, err_state
 
         def heard():                 # the node has roll_cmd before its states count
             status = probe.last_status('guidance')
@@ -107,17 +116,19 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
         feed(0.2)
         t0 = time.monotonic()
         feed(1.0)
-        n, err_ahead, err_raw = compare(t0)
+        n, err_ahead, err_raw, err_state = compare(t0)
         assert n >= 20, node.output()
-        # eta2 turns by a / v * 40 ms ~ 0.02 rad, d moves by v sin(eta2) * 40 ms
+        # eta2 turns by a / v * 40 ms ~ 0.02 rad, d moves by v sin(eta2) * 40 ms: K_GL moves
         assert err_ahead < 1e-6 and err_raw > 1e-3, (err_ahead, err_raw)
+        assert err_state < 1e-6, err_state      # the MPC's input: not predicted here
         assert probe.set_parameters('guidance', {'guidance.command_delay': 0.0}) == \
             [(True, '')]
         time.sleep(0.2)
         t0 = time.monotonic()
         feed(0.6)
-        n, err_ahead, err_raw = compare(t0)
+        n, err_ahead, err_raw, err_state = compare(t0)
         assert n >= 10 and err_raw < 1e-6 and err_ahead > 1e-3, (n, err_ahead, err_raw)
+        assert err_state < 1e-6, err_state
         assert probe.set_parameters('guidance', {'guidance.command_delay': 2.0})[0][0] is False
         assert node.alive(), node.output()
     finally:
