@@ -512,3 +512,98 @@ def test_evaluation_imports_no_ros():
     code = ('import sys; import kite_mpc.evaluation.cli, kite_mpc.evaluation.run_report; '
             'sys.exit(int("rclpy" in sys.modules))')
     assert subprocess.run([sys.executable, '-c', code]).returncode == 0
+
+
+# --- report judges what evaluate judges ----------------------------------------------------
+
+def _simulated_bag(path, seconds=30.0):
+    """
+    Write a bag as the nodes record a simulated flight: kite_state (noisy) and its true
+    state at 40 Hz, guidance on the measurement, K_GL at 20 Hz (roll_cmd, mpc_decision).
+
+    Return (tick stamps [s], the true d and eta2 at the ticks, the commands) by a law of
+    the test's own on the plant's true state.
+    """
+    from dataclasses import replace
+
+    from kite_mpc import bag
+    from kite_mpc.evaluation import scenarios as sc
+    from kite_mpc.guidance import GuidanceLaw
+    from kite_mpc.nodes import messages as names
+    from kite_mpc.plants import make_plant
+    setup = sc.load_setup()
+    radius = setup.tether_length
+    path_ = sc.cached_path(setup.path, radius)
+    plant = make_plant(replace(setup.realistic, seed=1), setup.kite)
+    plant.reset(*sc.initial_state(path_, 0.0, 3.0, 0.1))
+    law = GuidanceLaw(path_, setup.kite, setup.guidance, radius)
+    truth = GuidanceLaw(path_, setup.kite, setup.guidance, radius)
+    w = bag.BagWriter(path)
+    for topic in ('kite_state', 'kite_state_true', 'guidance', 'roll_cmd', 'mpc_decision'):
+        w.add_topic('/' + topic, bag.TOPICS[topic])
+    epoch, period, roll = 1_700_000_000 * 10 ** 9, 0.025, 0.0
+    stamps, d_true, eta2_true, rolls = [], [], [], []
+    for k in range(int(seconds / period)):
+        stamp = epoch + k * int(period * 1e9)
+        m_, t_ = plant.measure(), plant.true_state()
+        w.write('/kite_state', bag.joint_state_dict(stamp, names.STATE_NAMES, (m_.phi, m_.beta),
+                                                    (m_.phi_dot, m_.beta_dot)), stamp)
+        w.write('/kite_state_true', bag.joint_state_dict(
+            stamp, names.FULL_STATE_NAMES, (t_.phi, t_.beta, t_.heading, t_.speed, t_.roll),
+            (t_.phi_dot, t_.beta_dot) + (math.nan,) * 3), stamp)
+        g = law.compute(m_.phi, m_.beta, m_.phi_dot, m_.beta_dot)
+        gt = truth.compute(t_.phi, t_.beta, t_.phi_dot, t_.beta_dot)
+        w.write('/guidance', bag.joint_state_dict(
+            stamp, ('d', 'eta', 'eta2', 'region', 'K_GL', 'speed'),
+            (g.d, g.eta, g.eta2, g.region, g.roll, g.speed)), stamp + 10 ** 6)
+        if k % 2 == 0:       # a 20 Hz tick answers every other state
+            roll = float(g.roll)
+            sent = stamp + 15 * 10 ** 6
+            w.write('/roll_cmd', {'data': roll}, sent, sent)
+            w.write('/mpc_decision', bag.diagnostic_dict(
+                stamp, 'mpc: decision', 1, 'guidance',
+                {'law': 'guidance', 'reason': 'mode', 'roll_cmd': repr(roll),
+                 'K_GL': repr(roll)}), sent)
+            stamps.append(stamp * 1e-9)
+            d_true.append(float(gt.d))
+            eta2_true.append(float(gt.eta2))
+            rolls.append(roll)
+        plant.advance(roll, period)
+    w.close()
+    return np.array(stamps), np.array(d_true), np.array(eta2_true), np.array(rolls)
+
+
+def test_report_of_a_bag_with_the_true_state_judges_the_true_d_and_says_so(tmp_path, capsys):
+    from kite_mpc.flightlog import report as flight_report
+    from kite_mpc.flightlog.log import read_flight
+    stamps, d_true, eta2_true, rolls = _simulated_bag(tmp_path / 'sim.mcap')
+    summary, _ = flight_report.report(tmp_path / 'sim.mcap', tmp_path / 'out')
+    printed = capsys.readouterr().out
+    assert summary['judged_d'] == 'true'
+    assert 'd judged            true cross-track d (kite_state_true' in printed
+    # evaluate's own figures (metrics.tracking) on the true d at the ticks
+    want = m.tracking(stamps - stamps[0], d_true, eta2_true, rolls)
+    assert math.isfinite(want.steady_rms_d), want
+    assert summary['capture_time_s'] == pytest.approx(want.capture_time, abs=1e-9)
+    assert summary['steady_rms_d_m'] == pytest.approx(want.steady_rms_d, rel=1e-9)
+    assert summary['steady_roll_rate_rms_rad_s'] == pytest.approx(
+        want.steady_rms_roll_rate, rel=1e-9)
+    # the guidance message's d (the noisy measurement) is another figure: not the one judged
+    seen = run_report.summarize(read_flight(tmp_path / 'sim.mcap').ticks)
+    assert seen['judged_d'] == 'guidance'
+    assert abs(seen['steady_rms_d_m'] - summary['steady_rms_d_m']) > 1e-3, (seen, summary)
+
+
+def test_tracking_is_the_figures_of_run_metrics():
+    t = np.arange(0.0, 20.0, 0.05)
+    d = 10.0 * np.exp(-t) + 0.2 * np.sin(3.0 * t)
+    tr = _trajectory(t, d, 0.05 * np.exp(-t), roll=0.1 * np.sin(t))
+    figures = m.tracking(t, d, tr.eta2, tr.roll_cmd)
+    r = m.run_metrics(tr, 20.0)
+    assert (figures.capture_time, figures.rms_d, figures.max_d, figures.steady_rms_d,
+            figures.rms_roll_rate, figures.steady_rms_roll_rate) == \
+        (r.capture_time, r.rms_d, r.max_d, r.steady_rms_d, r.rms_roll_rate,
+         r.steady_rms_roll_rate)
+    s = run_report.summarize(tr)
+    assert (s['capture_time_s'], s['steady_rms_d_m'], s['steady_roll_rate_rms_rad_s']) == \
+        (r.capture_time, r.steady_rms_d, r.steady_rms_roll_rate)

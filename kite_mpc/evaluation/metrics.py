@@ -309,6 +309,38 @@ def step_time_stats(step_time, deadline):
 
 
 @dataclass(frozen=True)
+class Tracking:
+    """How a run tracked: the figures ``evaluate`` and ``report`` both judge (one code)."""
+
+    capture_time: float           # [s] time to capture (NaN: not captured)
+    rms_d: float                  # [m] RMS |d| after capture
+    max_d: float                  # [m] max |d| after capture
+    steady_rms_d: float           # [m] RMS |d| for t >= t_c + settle
+    rms_roll_rate: float          # [rad/s] RMS roll-command rate, whole run
+    steady_rms_roll_rate: float   # [rad/s] RMS roll-command rate, the steady window
+
+
+def tracking(time, d, eta2, roll_cmd, capture=CaptureParams(), settle=SETTLE):
+    """
+    Return the :class:`Tracking` of one run (``d``, ``eta2``: the ones judged).
+
+    The steady window starts ``settle`` [s] after the capture (:func:`steady_state`); the
+    roll-command rate is the finite difference between consecutive ticks (:func:`rate`),
+    each rate counted at the later tick.
+    """
+    time = np.asarray(time, dtype=float)
+    t_c = capture_time(time, d, eta2, capture)
+    d_after = np.abs(after_capture(time, d, t_c))
+    roll_rate = rate(time, roll_cmd) if time.size > 1 else np.zeros(0)
+    return Tracking(
+        capture_time=t_c, rms_d=rms(d_after),
+        max_d=float(np.max(d_after)) if d_after.size else math.nan,
+        steady_rms_d=rms(steady_state(time, d, t_c, settle)),
+        rms_roll_rate=rms(roll_rate),
+        steady_rms_roll_rate=rms(steady_state(time[1:], roll_rate, t_c, settle)))
+
+
+@dataclass(frozen=True)
 class RunMetrics:
     """The README table's numbers for one run (NaN where a metric does not apply)."""
 
@@ -342,8 +374,8 @@ def run_metrics(trajectory, lookahead, deadline=math.nan, capture=CaptureParams(
     """
     tr = trajectory
     d, eta2 = tr.track_d, tr.track_eta2
-    t_c = capture_time(tr.time, d, eta2, capture)
-    d_after = np.abs(after_capture(tr.time, d, t_c))
+    figures = tracking(tr.time, d, eta2, tr.roll_cmd, capture, settle)
+    t_c = figures.capture_time
     step = tr.step_time if tr.step_time is not None else tr.solve_time
     if uses_mpc is None:
         uses_mpc = bool(np.any(np.isfinite(step)) or np.any(np.asarray(tr.law) == 'mpc'))
@@ -352,10 +384,10 @@ def run_metrics(trajectory, lookahead, deadline=math.nan, capture=CaptureParams(
         objective=closed_loop_objective(tr.time, d, eta2, tr.speed, lookahead),
         capture_time=t_c,
         captured=math.isfinite(t_c),
-        rms_d=rms(d_after),
-        max_d=float(np.max(d_after)) if d_after.size else math.nan,
+        rms_d=figures.rms_d,
+        max_d=figures.max_d,
         rms_roll=rms(tr.roll_cmd),
-        rms_roll_rate=rms(rate(tr.time, tr.roll_cmd)),
+        rms_roll_rate=figures.rms_roll_rate,
         mpc_share=mpc_share(tr.law) if uses_mpc else math.nan,
         step_median=median,
         step_p99=p99,
@@ -363,9 +395,8 @@ def run_metrics(trajectory, lookahead, deadline=math.nan, capture=CaptureParams(
         fallbacks=tuple(sorted(fallback_counts(tr.law, tr.reason).items())),
         duration=float(tr.time[-1] - tr.time[0]) if len(tr) else math.nan,
         ticks=len(tr),
-        steady_rms_d=rms(steady_state(tr.time, d, t_c, settle)),
-        steady_rms_roll_rate=rms(steady_state(tr.time[1:], rate(tr.time, tr.roll_cmd), t_c,
-                                              settle)),
+        steady_rms_d=figures.steady_rms_d,
+        steady_rms_roll_rate=figures.steady_rms_roll_rate,
     )
 
 

@@ -17,7 +17,8 @@ Summarise a per-tick flight record and plot it (the CSV of the ROS ``controller`
 
     ros2 run kite_mpc report closed_loop.csv --out DIR     (kite_mpc.flightlog.report)
 
-prints duration, ticks, the share of MPC commands, fallbacks by reason, the capture time,
+prints duration, ticks, the share of MPC commands, fallbacks by reason, which d it judged
+(the true one where the record has it: a bag of the simulated plant), the capture time,
 the cross-track RMS after capture and in the steady state (capture + ``SETTLE``), the
 RMS roll-command rate (whole run and steady state), the solve-time median / p99 and the
 state-to-command latency, and writes ``DIR/<stem>.png`` (d(t), eta2(t), roll(t) and the
@@ -31,9 +32,12 @@ from pathlib import Path
 import numpy as np
 
 from kite_mpc.evaluation.figures import run_report_figure
-from kite_mpc.evaluation.metrics import (after_capture, capture_time, CaptureParams,
-                                         fallback_counts, mpc_share, rate, rms, SETTLE,
-                                         steady_state)
+from kite_mpc.evaluation.metrics import (CaptureParams, fallback_counts, mpc_share, SETTLE,
+                                         tracking)
+
+#: which d a summary judged (``judged_d``): the simulator's truth, or what the loop saw
+JUDGED = {'true': 'true cross-track d (kite_state_true, the simulated plant)',
+          'guidance': "the guidance message's d (the measured or estimated state)"}
 
 
 def _percentile(values, q):
@@ -43,23 +47,28 @@ def _percentile(values, q):
 
 
 def summarize(trajectory, capture=CaptureParams(), latency=None, settle=SETTLE):
-    """Return the run summary of a recorded trajectory as an ordered dict."""
+    """
+    Return the run summary of a recorded trajectory as an ordered dict.
+
+    Capture, RMS d, the steady window and the roll-command rate are ``evaluate``'s own
+    (:func:`kite_mpc.evaluation.metrics.tracking`), on the true d where the trajectory has
+    it (``judged_d`` says which: a key of :data:`JUDGED`).
+    """
     tr = trajectory
-    t_c = capture_time(tr.time, tr.track_d, tr.track_eta2, capture)
-    d_after = after_capture(tr.time, tr.track_d, t_c)
-    roll_rate = rate(tr.time, tr.roll_cmd) if len(tr) > 1 else np.array([])
+    figures = tracking(tr.time, tr.track_d, tr.track_eta2, tr.roll_cmd, capture, settle)
     latency = np.full(len(tr), math.nan) if latency is None else np.asarray(latency, float)
     return {
         'duration_s': float(tr.time[-1] - tr.time[0]) if len(tr) > 1 else 0.0,
         'ticks': len(tr),
         'mpc_share': mpc_share(tr.law),
         'fallbacks': fallback_counts(tr.law, tr.reason),
-        'capture_time_s': t_c,
-        'rms_d_after_capture_m': rms(d_after),
-        'max_d_after_capture_m': float(np.max(np.abs(d_after))) if d_after.size else math.nan,
-        'steady_rms_d_m': rms(steady_state(tr.time, tr.track_d, t_c, settle)),
-        'roll_rate_rms_rad_s': rms(roll_rate),
-        'steady_roll_rate_rms_rad_s': rms(steady_state(tr.time[1:], roll_rate, t_c, settle)),
+        'judged_d': 'guidance' if tr.d_true is None else 'true',
+        'capture_time_s': figures.capture_time,
+        'rms_d_after_capture_m': figures.rms_d,
+        'max_d_after_capture_m': figures.max_d,
+        'steady_rms_d_m': figures.steady_rms_d,
+        'roll_rate_rms_rad_s': figures.rms_roll_rate,
+        'steady_roll_rate_rms_rad_s': figures.steady_rms_roll_rate,
         'solve_time_median_s': _percentile(tr.solve_time, 50),
         'solve_time_p99_s': _percentile(tr.solve_time, 99),
         'latency_median_s': _percentile(latency, 50),
@@ -82,6 +91,7 @@ def format_summary(summary, name=''):
         f"  duration            {summary['duration_s']:.2f} s, {summary['ticks']} ticks",
         f"  MPC command out     {100.0 * summary['mpc_share']:.1f} % of ticks",
         f'  fallbacks           {fallbacks}',
+        f"  d judged            {JUDGED.get(summary.get('judged_d'), 'n/a')}",
         '  captured at         ' + (f'{t_c:.2f} s' if math.isfinite(t_c) else 'never')
         + ' (from the first command)',
         f"  |d| after capture   RMS {summary['rms_d_after_capture_m']:.3f} m, "
