@@ -105,7 +105,8 @@ Equations (one per line, numbered as in the code):
       velocity plus white noise (std sigma_v per axis).
 
 Integration: fixed-step RK4 (roll command and gust held over a step, at most
-``step_size``). One kite is integrated with float math (about 70 us a step), an array of
+``step_size``); the gust and the bias step on the grid of simulated time ``k step_size``
+(``plant.grid_steps``: one seed, the same gusts however ``advance`` is called). One kite is integrated with float math (about 70 us a step), an array of
 kites (``reset(phi=array, ...)``) with numpy, from the same expressions.
 
 Stops: a kite that reaches the ground (beta < ``min_elevation``) or whose state becomes
@@ -119,7 +120,7 @@ import math
 
 import numpy as np
 
-from kite_mpc.plant import KiteMeasurement, PlantFailure, reset_state
+from kite_mpc.plant import grid_steps, KiteMeasurement, PlantFailure, reset_state
 
 #: [m/s] a_t below this is taken as this in (D4): the apparent wind exactly along the
 #: tether leaves the lift's direction undefined (a numerical guard, not physics)
@@ -350,15 +351,14 @@ class DynamicPlant:
         if duration == 0.0:
             return
         ops = _Scalar if self._scalar else _Array
-        n = max(1, int(math.ceil(duration / p.step_size - 1e-9)))
-        h = duration / n
-        a_gust = math.exp(-h / p.gust_time_constant)
+        grid = p.step_size   # the gust and the bias step on the grid of simulated time
+        a_gust = math.exp(-grid / p.gust_time_constant)
         s_gust = p.gust_intensity * math.sqrt(1.0 - a_gust * a_gust)
-        a_bias = math.exp(-h / p.position_bias_time_constant)
+        a_bias = math.exp(-grid / p.position_bias_time_constant)
         s_bias = p.position_bias * math.sqrt(1.0 - a_bias * a_bias)
         x = self._x
         f = self._derivative
-        for _ in range(n):
+        for end, h, on_grid in grid_steps(self.time, duration, grid):
             cmd = self._command_at(self.time)
             g = self.gust
             k1 = f(x, cmd, g, ops)
@@ -370,14 +370,14 @@ class DynamicPlant:
             new = self._check_step(new, ops)
             x = (_wrap(new[0], ops),) + new[1:]
             self._x = x
-            if p.gust_intensity > 0.0:
+            if p.gust_intensity > 0.0 and on_grid:
                 self.gust = a_gust * g + s_gust * (
                     self._gust_rng.standard_normal() if self._scalar
                     else self._gust_rng.standard_normal(np.shape(g)))
-            if p.position_bias > 0.0:
+            if p.position_bias > 0.0 and on_grid:
                 self.bias = a_bias * self.bias + s_bias * self._bias_rng.standard_normal(
                     np.shape(self.bias))
-            self.time += h
+            self.time = end
         slack = self.tension() < 0.0
         self.slack_seen = self.slack_seen | slack
 

@@ -54,6 +54,12 @@ below, the chart's singular zenith above) and the measurement's ``at_edge`` flag
 set; the state never becomes NaN. Gravity, tether sag and apparent-wind effects on
 the heading are not modelled (as in the paper's model).
 
+The gust (and the dynamic plant's sensor bias) steps on the fixed grid of simulated time
+``k step_size`` since the reset, one draw per grid point (:func:`grid_steps`), so one seed
+gives the same gusts however the caller splits the time into ``advance`` calls (the plant
+node's wall-clock intervals, issue 39 item 8); the measurement noise is one draw per
+``measure``.
+
 Every method works for one kite (float state, shape (4,)) or, after
 ``reset(phi=array, ...)``, for an array of N independent kites (state (N, 4)), each
 with its own gust and noise stream: that is how the tests simulate grids of initial
@@ -174,6 +180,27 @@ def kinematics(beta, chi, psi, speed, radius, lift, mass):
             lateral / speed + (speed / radius) * (sb / cb) * sc)
 
 
+def grid_steps(time, duration, grid):
+    """
+    Return [(end [s], h [s], on_grid)]: ``duration`` from ``time`` split on the time grid.
+
+    The pieces end on the multiples of ``grid`` [s] (since t = 0) and at ``time +
+    duration``; ``on_grid`` says the piece ends on a grid point (a gust step is due there).
+    A time within 1e-6 ``grid`` of a grid point counts as on it.
+    """
+    steps, t, end = [], float(time), float(time) + float(duration)
+    tol = 1e-6 * grid
+    while end - t > tol:
+        boundary = (math.floor(t / grid + 1e-6) + 1) * grid
+        if boundary < end - tol:
+            steps.append((boundary, boundary - t, True))
+            t = boundary
+        else:
+            steps.append((end, end - t, abs(boundary - end) <= tol))
+            t = end
+    return steps
+
+
 def reset_state(params, kite, phi, beta, heading, roll):
     """
     Return (phi, beta, heading, roll) [rad] of a reset, broadcast to one shape.
@@ -262,7 +289,8 @@ class KitePlant:
         Hold ``roll_command`` [rad] for ``duration`` [s] (RK4 steps of at most step_size).
 
         The command is clipped to +-psi_max; a non-finite command is taken as 0.
-        ``duration`` is split into equal steps no longer than step_size.
+        ``duration`` is split at the multiples of step_size since the reset
+        (:func:`grid_steps`), where the gust takes its next value.
         """
         if not (math.isfinite(duration) and duration >= 0.0):
             raise ValueError(f'duration must be finite and >= 0 [s], got {duration}')
@@ -273,10 +301,9 @@ class KitePlant:
                                   self.state.shape[:-1]).copy()
         command[~np.isfinite(command)] = 0.0
         command = np.clip(command, -kite.psi_max, kite.psi_max)
-        n = max(1, int(math.ceil(duration / p.step_size - 1e-9)))
-        h = duration / n
         x = self.state
-        for _ in range(n):
+        a = math.exp(-p.step_size / p.gust_time_constant)
+        for end, h, on_grid in grid_steps(self.time, duration, p.step_size):
             gust = self.gust
             k1 = self._derivative(x, command, gust)
             k2 = self._derivative(x + 0.5 * h * k1, command, gust)
@@ -293,11 +320,10 @@ class KitePlant:
             x[..., 2] = _wrap(x[..., 2])
             if not self.realistic:
                 x[..., 3] = command
-            elif p.gust_intensity > 0.0:
-                a = math.exp(-h / p.gust_time_constant)
+            elif p.gust_intensity > 0.0 and on_grid:   # the gust's next grid value
                 noise = self._gust_rng.standard_normal(np.shape(gust))
                 self.gust = a * gust + p.gust_intensity * math.sqrt(1.0 - a * a) * noise
-            self.time += h
+            self.time = end
         self.state = x
 
     # ------------------------------------------------------------- measurement

@@ -607,3 +607,50 @@ def test_tracking_is_the_figures_of_run_metrics():
     s = run_report.summarize(tr)
     assert (s['capture_time_s'], s['steady_rms_d_m'], s['steady_roll_rate_rms_rad_s']) == \
         (r.capture_time, r.steady_rms_d, r.steady_rms_roll_rate)
+
+
+# --- repeatable flights: the gusts by simulated time -------------------------------------
+
+@pytest.mark.parametrize('fidelity', ['realistic', 'dynamic'])
+def test_one_seed_gives_the_same_gusts_however_the_time_is_split(fidelity):
+    """The plant node advances by the wall time elapsed: its splits must not draw gusts."""
+    from dataclasses import replace
+
+    from kite_mpc.evaluation import scenarios as sc
+    from kite_mpc.plants import make_plant
+    setup = sc.load_setup()
+    params_ = replace(setup.realistic, fidelity=fidelity, seed=3, gust_intensity=0.3)
+    rng = np.random.default_rng(7)
+    runs = []
+    for split in ('ticks', 'jitter'):
+        plant = make_plant(params_, setup.kite)
+        plant.reset()
+        gusts, t = [], 0.0
+        for k in range(80):              # 4 s of 50 ms commands, as the node's periods
+            if split == 'ticks':
+                pieces = [0.05]
+            else:                        # the wall clock's uneven intervals
+                cut = np.sort(rng.uniform(0.0, 0.05, 3))
+                pieces = np.diff(np.concatenate([[0.0], cut, [0.05]]))
+            for h in pieces:
+                plant.advance(0.1 * math.sin(0.5 * k * 0.05), float(h))
+            t += 0.05
+            gusts.append(float(np.asarray(plant.gust)))
+        runs.append((np.array(gusts), plant.true_state()))
+    (g1, s1), (g2, s2) = runs
+    assert np.std(g1) > 0.01                        # the gusts do blow
+    np.testing.assert_allclose(g2, g1, rtol=0, atol=1e-12)
+    # the flights differ only by the integration's split (RK4 steps), not by the wind
+    assert abs(s2.phi - s1.phi) * setup.tether_length < 0.05
+    assert abs(s2.beta - s1.beta) * setup.tether_length < 0.05
+
+
+def test_time_grid_steps_end_on_the_grid_and_at_the_end():
+    from kite_mpc.plant import grid_steps
+    steps = grid_steps(0.004, 0.023, 0.01)
+    ends = [e for e, _, _ in steps]
+    assert ends == pytest.approx([0.01, 0.02, 0.027])
+    assert [on for _, _, on in steps] == [True, True, False]
+    assert sum(h for _, h, _ in steps) == pytest.approx(0.023)
+    assert [on for _, _, on in grid_steps(0.027, 0.003, 0.01)] == [True]
+    assert grid_steps(0.03, 0.0, 0.01) == []
