@@ -654,3 +654,40 @@ def test_time_grid_steps_end_on_the_grid_and_at_the_end():
     assert sum(h for _, h, _ in steps) == pytest.approx(0.023)
     assert [on for _, _, on in grid_steps(0.027, 0.003, 0.01)] == [True]
     assert grid_steps(0.03, 0.0, 0.01) == []
+
+
+# --- same start and seed in evaluate and in controller ---------------------------------------
+
+def test_a_scenario_and_seed_are_the_same_flight_in_evaluate_and_in_the_nodes(tmp_path):
+    """evaluate --write-start gives the plant node that start and seed; back again."""
+    from dataclasses import replace
+
+    from kite_mpc.evaluation import cli
+    from kite_mpc.evaluation import controllers as ctl
+    from kite_mpc.evaluation import scenarios as sc
+    from kite_mpc.nodes import parameters as params
+    assert cli.main(['--out', str(tmp_path), '--write-start', 'eight_realistic',
+                     '--seed', '2']) == 0
+    start = tmp_path / 'start_eight_realistic_seed2.yaml'
+    values = params.load_layered(sc.default_config_file(), str(start))
+    setup = sc.load_setup()
+    scenario = sc.scenarios_by_name(['eight_realistic'], duration=4.0)[0]
+    # the plant node's plant (plant_node._make_plant) is evaluate's, seed included
+    node_plant = params.plant_params(values)
+    want = sc.plant_params(setup, scenario, 2)
+    assert node_plant == replace(want, initial_azimuth=node_plant.initial_azimuth,
+                                 initial_elevation=node_plant.initial_elevation,
+                                 initial_heading=node_plant.initial_heading)
+    flown = sc.simulate(setup, scenario, ctl.GuidanceController(), seed=2)
+    assert (flown.phi_true[0], flown.beta_true[0]) == pytest.approx(
+        (node_plant.initial_azimuth, node_plant.initial_elevation), abs=1e-12)
+    # and the nodes' flight from those files, headless: the same flight
+    back = sc.simulate(sc.load_setup(str(start)),
+                       sc.scenarios_by_name([sc.PARAMETERS], duration=4.0)[0],
+                       ctl.GuidanceController(), seed=2)
+    assert back.meta['fidelity'] == 'realistic'
+    np.testing.assert_allclose(back.d_true, flown.d_true, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back.d, flown.d, rtol=0, atol=1e-9)
+    # the great circle is not the nodes' path: refused by name
+    assert cli.main(['--out', str(tmp_path), '--write-start', 'gc_offset']) == 2
+    assert sc.PARAMETERS not in [s.name for s in sc.scenarios_by_name(None)]

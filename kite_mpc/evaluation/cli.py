@@ -75,7 +75,13 @@ def build_parser():
                    help='shorter runs and a coarser domain-of-attraction grid (~1 min)')
     p.add_argument('--scenarios', nargs='+', metavar='NAME',
                    help='scenarios to run (default: all): '
-                        + ', '.join(s.name for s in sc.scenario_list()))
+                        + ', '.join(s.name for s in sc.scenario_list())
+                        + f'; and {sc.PARAMETERS!r}: the nodes\' flight, from plant.initial_* '
+                        'and plant.fidelity of the --config files')
+    p.add_argument('--write-start', metavar='SCENARIO', default=None,
+                   help='write OUT/start_SCENARIO_seedN.yaml, the plant parameters '
+                        '(plant.initial_*, plant.fidelity, plant.seed = --seed) with which '
+                        '`controller --params-file` starts that scenario, and exit')
     p.add_argument('--controllers', nargs='+', metavar='NAME', default=list(ctl.NAMES),
                    help='controllers to compare (default: all): ' + ', '.join(ctl.NAMES))
     p.add_argument('--seed', type=int, default=1,
@@ -179,6 +185,18 @@ def main(argv=None):
     except (OSError, ValueError) as err:
         print(f'evaluate: {err}', file=sys.stderr)
         return 2
+    if args.write_start:     # the same start and seed through the nodes (issue 39 item 5)
+        try:
+            scenario = sc.scenarios_by_name([args.write_start])[0]
+            text = sc.start_file(setup, scenario, args.seed)
+            out = Path(args.out) / f'start_{scenario.name}_seed{args.seed}.yaml'
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text)
+        except (OSError, ValueError) as err:
+            print(f'evaluate: {err}', file=sys.stderr)
+            return 2
+        print(f'wrote {out}: controller --params-file it (after the --config files)')
+        return 0
     if any(n in ctl.MPC_COSTS for n in args.controllers) and setup.mpc is None:
         print('evaluate: kite_mpc.mpc is not available; choose --controllers guidance '
               'fixed_l1', file=sys.stderr)

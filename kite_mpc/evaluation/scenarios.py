@@ -89,6 +89,8 @@ class Setup:
     #                                   the output stage (with the rate limit kite.roll_rate_max)
     dynamic: PlantParams = None       # [-] the dynamic plant (forces; None: realistic's
     #                                   fields with fidelity 'dynamic')
+    plant_fidelity: str = 'paper'     # [-] the files' plant.fidelity: what the plant node
+    #                                   flies, and the 'parameters' scenario
 
     @property
     def lookahead(self):
@@ -162,7 +164,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                  driver_tick=float(driver_tick),
                  capture=capture or CaptureParams(), estimator=estimator,
                  envelope=params.envelope_params(values),
-                 dynamic=replace(plant, fidelity='dynamic'))
+                 dynamic=replace(plant, fidelity='dynamic'),
+                 plant_fidelity=str(values['plant.fidelity']))
 
 
 def override(setup, saturation=None, epsilon=None, estimator=None):
@@ -238,13 +241,30 @@ def scenario_list(quick=False):
     ]
 
 
+#: the scenario of the parameter files (not in the default list): the plant node's start
+#: ``plant.initial_*`` and its ``plant.fidelity``, with the run's seed as ``plant.seed``
+PARAMETERS = 'parameters'
+
+
+def parameters_scenario(quick=False):
+    """Return the scenario the nodes fly: start and plant from the parameter files."""
+    return Scenario(PARAMETERS, "the nodes' flight: the figure-of-eight from plant.initial_* "
+                    'on the plant.fidelity of the parameter files', 'eight', PARAMETERS,
+                    0.0, 0.0, 0.0, 16.0 if quick else 40.0)
+
+
 def scenarios_by_name(names, quick=False, duration=None):
-    """Return the scenarios called ``names`` (all if None); ``duration`` [s] overrides theirs."""
+    """
+    Return the scenarios called ``names`` (all if None); ``duration`` [s] overrides theirs.
+
+    ``'parameters'`` (:func:`parameters_scenario`) is chosen only by its name.
+    """
     every = {s.name: s for s in scenario_list(quick)}
+    every[PARAMETERS] = parameters_scenario(quick)
     unknown = [n for n in (names or []) if n not in every]
     if unknown:
         raise ValueError(f'unknown scenario(s) {unknown}; choose from {sorted(every)}')
-    chosen = [every[n] for n in names] if names else list(every.values())
+    chosen = [every[n] for n in names] if names else scenario_list(quick)
     if duration is not None:
         if not duration > 0.0:
             raise ValueError('duration must be > 0 [s]')
@@ -276,6 +296,8 @@ def cached_path(params, tether_length):
 def plant_params(setup, scenario, seed):
     """Return the PlantParams of a scenario with ``seed``."""
     _, tether = scenario_path_params(setup, scenario)
+    if scenario.fidelity == PARAMETERS:    # the plant node's: plant.fidelity of the files
+        scenario = replace(scenario, fidelity=setup.plant_fidelity)
     if scenario.fidelity == 'dynamic':
         base = setup.dynamic if setup.dynamic is not None else \
             replace(setup.realistic, fidelity='dynamic')
@@ -309,10 +331,14 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     """
     path_params, tether = scenario_path_params(setup, scenario)
     path = cached_path(path_params, tether)
-    s0, d0, eta2_0 = scenario.start(path, setup.lookahead) if start is None else start
     pp = plant_params(setup, scenario, seed)
     plant = make_plant(pp, setup.kite)
-    phi0, beta0, chi0 = initial_state(path, s0, d0, eta2_0)
+    if scenario.fidelity == PARAMETERS and start is None:   # the plant node's own start
+        phi0, beta0, chi0 = pp.initial_azimuth, pp.initial_elevation, pp.initial_heading
+        s0 = d0 = eta2_0 = math.nan
+    else:
+        s0, d0, eta2_0 = scenario.start(path, setup.lookahead) if start is None else start
+        phi0, beta0, chi0 = initial_state(path, s0, d0, eta2_0)
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
     # as the guidance node: the law at the state, K_GL at it predicted over
     # guidance.command_delay (kite_mpc.delay; docs/design.md, "Who predicts over the delays")
@@ -410,10 +436,43 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     meta = dict(scenario=scenario.name, controller=controller.name, seed=int(seed),
                 start=(float(s0), float(d0), float(eta2_0)), lookahead=setup.lookahead,
                 tether_length=tether, path_kind=scenario.path_kind,
-                fidelity=scenario.fidelity, at_edge=bool(np.any(plant.at_edge)),
+                fidelity=pp.fidelity, at_edge=bool(np.any(plant.at_edge)),
                 budget=setup.budget, sample_period=delta, failure=failure,
                 slack=bool(np.any(getattr(plant, 'slack_seen', False))))
     return Trajectory(meta=meta, **arrays)
+
+
+def start_parameters(setup, scenario, seed):
+    """
+    Return the plant node's parameters that fly ``scenario`` with ``seed`` (a dict).
+
+    ``plant.initial_*`` of the scenario's start, ``plant.fidelity`` and ``plant.seed``:
+    ``controller --params-file`` of them starts where ``evaluate`` starts (the
+    figure-of-eight scenarios; the great circle is not the nodes' path: ValueError).
+    """
+    if scenario.path_kind != 'eight':
+        raise ValueError(f'scenario {scenario.name!r} flies the {scenario.path_kind}, not '
+                         "the nodes' path: no plant.initial_* give it")
+    fidelity = setup.plant_fidelity if scenario.fidelity == PARAMETERS else scenario.fidelity
+    if scenario.fidelity == PARAMETERS:
+        p = setup.plant
+        phi, beta, chi = p.initial_azimuth, p.initial_elevation, p.initial_heading
+    else:
+        path = cached_path(setup.path, setup.tether_length)
+        phi, beta, chi = initial_state(path, *scenario.start(path, setup.lookahead))
+    return {'plant.fidelity': fidelity, 'plant.initial_azimuth': float(phi),
+            'plant.initial_elevation': float(beta), 'plant.initial_heading': float(chi),
+            'plant.seed': int(seed)}
+
+
+def start_file(setup, scenario, seed):
+    """Return the partial parameter file (YAML text) of :func:`start_parameters`."""
+    lines = [f'# kite_mpc: the start of evaluate scenario {scenario.name!r}, seed {seed}',
+             '# (controller --params-file this over the --config files evaluate read)',
+             '/**:', '  ros__parameters:', '    plant:']
+    for name, value in start_parameters(setup, scenario, seed).items():
+        lines.append(f"      {name.split('.', 1)[1]}: {value!r}")
+    return '\n'.join(lines) + '\n'
 
 
 def driver_time(t, tick, phase=0.0):
