@@ -106,8 +106,9 @@ Equations (one per line, numbered as in the code):
 
 Integration: fixed-step RK4 (roll command and gust held over a step, at most
 ``step_size``); the gust and the bias step on the grid of simulated time ``k step_size``
-(``plant.grid_steps``: one seed, the same gusts however ``advance`` is called). One kite is integrated with float math (about 70 us a step), an array of
-kites (``reset(phi=array, ...)``) with numpy, from the same expressions.
+(``plant.grid_steps``: one seed, the same gusts however ``advance`` is called). One
+kite is integrated with float math (about 70 us a step), an array of kites
+(``reset(phi=array, ...)``) with numpy, from the same expressions.
 
 Stops: a kite that reaches the ground (beta < ``min_elevation``) or whose state becomes
 non-finite raises :class:`kite_mpc.plant.PlantFailure` with the reason; near the zenith

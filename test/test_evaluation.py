@@ -518,11 +518,11 @@ def test_evaluation_imports_no_ros():
 
 def _simulated_bag(path, seconds=30.0):
     """
-    Write a bag as the nodes record a simulated flight: kite_state (noisy) and its true
-    state at 40 Hz, guidance on the measurement, K_GL at 20 Hz (roll_cmd, mpc_decision).
+    Write a bag as the nodes record a simulated flight.
 
-    Return (tick stamps [s], the true d and eta2 at the ticks, the commands) by a law of
-    the test's own on the plant's true state.
+    kite_state (noisy) and its true state at 40 Hz, guidance on the measurement, K_GL at
+    20 Hz (roll_cmd, mpc_decision). Return (tick stamps [s], the true d and eta2 at the
+    ticks, the commands) by a law of the test's own on the plant's true state.
     """
     from dataclasses import replace
 
@@ -659,7 +659,7 @@ def test_time_grid_steps_end_on_the_grid_and_at_the_end():
 # --- same start and seed in evaluate and in controller ---------------------------------------
 
 def test_a_scenario_and_seed_are_the_same_flight_in_evaluate_and_in_the_nodes(tmp_path):
-    """evaluate --write-start gives the plant node that start and seed; back again."""
+    """Give the plant node a scenario's start and seed (evaluate --write-start); back."""
     from dataclasses import replace
 
     from kite_mpc.evaluation import cli

@@ -80,8 +80,10 @@ def test_guidance_answers_the_state_predicted_over_the_command_delay(ros, tmp_pa
 
         def compare(t0):
             """
-            Return (n, max |K_GL - law ahead|, max |K_GL - law at the state|, max |state -
-            law at the state|) of the node's messages since t0.
+            Return the errors of the node's messages since t0.
+
+            (n, max |K_GL - law ahead|, max |K_GL - law at the state|, max |state - law
+            at the state|).
             """
             # both laws follow every state sent, in order, as the node's does
             ahead_law = GuidanceLaw(path, kite, params.guidance_params(values), radius)

@@ -96,7 +96,7 @@ def _ahead(values, meas, delay):
 
 
 def _check_once(values, delay):
-    """The MPC's x0 and the K_GL that flies are both at the state ``delay`` ahead, once."""
+    """Check that the MPC's x0 and the K_GL that flies lie ``delay`` ahead, once."""
     from kite_mpc.nodes.plan import guidance_at_x0
     x0, meas, sample, result = _fly_node_pieces(values)
     raw = _law_at(values, meas)
@@ -111,8 +111,8 @@ def _check_once(values, delay):
     assert step_d > 0.3 and step_e > 0.02, (step_d, step_e)
     # x0 (the local model through the commands sent) is the state one delay ahead
     err = (abs(x0[0] - float(once.d)), abs(x0[1] - float(once.eta2)))
-    assert err[0] < 0.1 * step_d and err[1] < 0.2 * step_e, (err, step_d, step_e, x0,
-                                                              float(twice.d))
+    assert err[0] < 0.1 * step_d and err[1] < 0.2 * step_e, \
+        (err, step_d, step_e, x0, float(twice.d))
     # K_GL alone (mode guidance: the message's) is the law at that predicted state, and
     # K_GL at x0 (the MPC's own u = 0: its local model there) is nearer it than the state's
     assert sample.K_GL == pytest.approx(float(once.roll), abs=1e-9)
@@ -184,7 +184,7 @@ class _Spy:
 
 
 def _check_headless(setup):
-    """The headless loop: the MPC's input is the state's, K_GL is predicted (not both)."""
+    """Check the headless loop: the MPC's input is the state's, K_GL predicted (not both)."""
     from kite_mpc import local_model as lm
     scenario = replace(sc.scenarios_by_name(['eight_paper'])[0], duration=3.0)
     spy = _Spy()

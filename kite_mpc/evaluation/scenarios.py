@@ -385,8 +385,7 @@ def simulate(setup, scenario, controller, seed=0, start=None):
         if ahead and decision.law == 'guidance' and getattr(controller, 'uses_mpc', False):
             # the mpc node's fallback: the guidance message's K_GL (predicted over the delay)
             decision = replace(decision, roll=float(obs.k_gl))
-        dec = output.apply(decision, Pose(meas.phi, meas.beta, meas.heading,
-                                                         k * delta),
+        dec = output.apply(decision, Pose(meas.phi, meas.beta, meas.heading, k * delta),
                            g.d if g.valid else None, k * delta,
                            sent=getattr(controller, 'command_sent', None))
         if truth_law is not None:
