@@ -691,3 +691,12 @@ def test_a_scenario_and_seed_are_the_same_flight_in_evaluate_and_in_the_nodes(tm
     # the great circle is not the nodes' path: refused by name
     assert cli.main(['--out', str(tmp_path), '--write-start', 'gc_offset']) == 2
     assert sc.PARAMETERS not in [s.name for s in sc.scenarios_by_name(None)]
+
+
+def test_the_roll_rate_counts_a_repeated_tick_time_once():
+    # a ROS tick that answered the same state again has its time (the state's stamp): the
+    # rate is between the last commands of 0.00, 0.05 and 0.10 s, not a division by zero
+    t = np.array([0.0, 0.05, 0.05, 0.10])
+    roll = np.array([0.0, 0.01, 0.02, 0.04])
+    figures = m.tracking(t, np.zeros(4), np.zeros(4), roll)
+    assert figures.rms_roll_rate == pytest.approx(math.sqrt((0.4 ** 2 + 0.4 ** 2) / 2))

@@ -326,18 +326,21 @@ def tracking(time, d, eta2, roll_cmd, capture=CaptureParams(), settle=SETTLE):
 
     The steady window starts ``settle`` [s] after the capture (:func:`steady_state`); the
     roll-command rate is the finite difference between consecutive ticks (:func:`rate`),
-    each rate counted at the later tick.
+    each rate counted at the later tick. Ticks of one time (a ROS tick that answered the
+    same state again: tick times are the stamps of the states) count once, the last.
     """
     time = np.asarray(time, dtype=float)
     t_c = capture_time(time, d, eta2, capture)
     d_after = np.abs(after_capture(time, d, t_c))
-    roll_rate = rate(time, roll_cmd) if time.size > 1 else np.zeros(0)
+    last = np.append(time[1:] > time[:-1], True) if time.size else np.zeros(0, dtype=bool)
+    t_r, roll = time[last], np.asarray(roll_cmd, dtype=float)[last]
+    roll_rate = rate(t_r, roll) if t_r.size > 1 else np.zeros(0)
     return Tracking(
         capture_time=t_c, rms_d=rms(d_after),
         max_d=float(np.max(d_after)) if d_after.size else math.nan,
         steady_rms_d=rms(steady_state(time, d, t_c, settle)),
         rms_roll_rate=rms(roll_rate),
-        steady_rms_roll_rate=rms(steady_state(time[1:], roll_rate, t_c, settle)))
+        steady_rms_roll_rate=rms(steady_state(t_r[1:], roll_rate, t_c, settle)))
 
 
 @dataclass(frozen=True)
