@@ -21,7 +21,10 @@ then publishes the measurement on ``kite_state`` stamped with the time it was ta
 (with the seeded position and velocity noise of plant.position_noise / velocity_noise
 when plant.fidelity is realistic; exact on the paper plant), and the true state
 (azimuth, elevation, heading, speed, actual roll) with the same stamp on
-``kite_state_true``, the ground truth an estimate is judged against.
+``kite_state_true``, the ground truth an estimate is judged against (and ``report``
+judges the true d on). The wall time's uneven steps do not change the wind: the plants
+draw their gusts on a fixed grid of simulated time (``plant.grid_steps``), so one
+``plant.seed`` gives the same gusts from run to run.
 Subscribes ``roll_cmd``; a bad command is rejected (counted, logged, not applied).
 Before the first command the roll is 0; with ``plant.wait_for_command`` (default) the
 kite does not move at all until then (its state is published, stamped now), so a run
