@@ -75,7 +75,13 @@ def build_parser():
                    help='shorter runs and a coarser domain-of-attraction grid (~1 min)')
     p.add_argument('--scenarios', nargs='+', metavar='NAME',
                    help='scenarios to run (default: all): '
-                        + ', '.join(s.name for s in sc.scenario_list()))
+                        + ', '.join(s.name for s in sc.scenario_list())
+                        + f'; and {sc.PARAMETERS!r}: the nodes\' flight, from plant.initial_* '
+                        'and plant.fidelity of the --config files')
+    p.add_argument('--write-start', metavar='SCENARIO', default=None,
+                   help='write OUT/start_SCENARIO_seedN.yaml, the plant parameters '
+                        '(plant.initial_*, plant.fidelity, plant.seed = --seed) with which '
+                        '`controller --params-file` starts that scenario, and exit')
     p.add_argument('--controllers', nargs='+', metavar='NAME', default=list(ctl.NAMES),
                    help='controllers to compare (default: all): ' + ', '.join(ctl.NAMES))
     p.add_argument('--seed', type=int, default=1,
@@ -101,9 +107,11 @@ def build_parser():
                         'median state-to-command latency, --driver-tick from its kite_state '
                         'period (what controller --params-file flew)')
     p.add_argument('--compensate', choices=('on', 'off'), default='off',
-                   help='delay compensation (kite_mpc.delay): every law sees the state '
-                        'predicted over --command-delay with the command in effect '
-                        '(default off)')
+                   help='delay compensation of K_GL (kite_mpc.delay): guidance.command_delay '
+                        '= --command-delay, K_GL at the state predicted that far with the '
+                        'command in effect, as the guidance node (the MPC predicts its x0 '
+                        'over mpc.dead_time itself); default off: guidance.command_delay of '
+                        'the --config files')
     p.add_argument('--config', nargs='+', action='extend', default=None, metavar='YAML',
                    help='parameter file(s) read over the installed config/kite_mpc.yaml, in '
                         'order, as the plant, guidance and mpc nodes read --params-file '
@@ -177,6 +185,18 @@ def main(argv=None):
     except (OSError, ValueError) as err:
         print(f'evaluate: {err}', file=sys.stderr)
         return 2
+    if args.write_start:     # the same start and seed through the nodes (issue 39 item 5)
+        try:
+            scenario = sc.scenarios_by_name([args.write_start])[0]
+            text = sc.start_file(setup, scenario, args.seed)
+            out = Path(args.out) / f'start_{scenario.name}_seed{args.seed}.yaml'
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(text)
+        except (OSError, ValueError) as err:
+            print(f'evaluate: {err}', file=sys.stderr)
+            return 2
+        print(f'wrote {out}: controller --params-file it (after the --config files)')
+        return 0
     if any(n in ctl.MPC_COSTS for n in args.controllers) and setup.mpc is None:
         print('evaluate: kite_mpc.mpc is not available; choose --controllers guidance '
               'fixed_l1', file=sys.stderr)
