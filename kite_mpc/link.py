@@ -23,7 +23,9 @@ back the ones due with ``pop_due(t)``. Each packet, in the order offered:
   ``gilbert_elliott`` (a two-state Markov chain, Gilbert 1960 / Elliott 1963, with
   every packet lost in the bad state: P(good -> bad) = p, P(bad -> good) = r; the
   stationary loss rate is p / (p + r) = ``loss`` and a burst lasts 1 / r =
-  ``burst_length`` packets on average, so r = 1 / burst_length, p = loss r / (1 - loss)),
+  ``burst_length`` packets on average, so r = 1 / burst_length, p = loss r / (1 - loss);
+  a good run lasts 1 / p >= 1 packet, so the chain makes loss <= B / (1 + B) with bursts
+  of B = ``burst_length``, and a higher loss for that B is refused, not clipped),
 * else is delivered after ``delay`` + U(0, ``jitter``) s; with ``reorder`` packets whose
   delays cross arrive out of order (a radio with retries), without it each waits for
   the one before (FIFO),
@@ -70,11 +72,23 @@ class DirectionParams:
             raise ValueError('delay, jitter must be >= 0 and duplicate in [0, 1]')
         if self.max_queue < 1:
             raise ValueError(f'max_queue {self.max_queue!r} < 1')
+        if self.loss_model == 'gilbert_elliott' and self.loss > self.max_loss() * (1 + 1e-12):
+            raise ValueError(
+                f'loss {self.loss!r} in bursts of {self.burst_length!r} packets: the '
+                f'Gilbert-Elliott chain makes at most {self.max_loss():.6g} with that burst '
+                f'length (a burst is followed by at least one delivered packet: loss <= '
+                f'B / (1 + B)); give longer bursts or a lower loss')
+
+    def max_loss(self) -> float:
+        """Return the highest loss rate the loss model makes with ``burst_length``."""
+        if self.loss_model == 'gilbert_elliott':
+            return self.burst_length / (1.0 + self.burst_length)
+        return 1.0
 
     def transitions(self) -> Tuple[float, float]:
         """Return (p, r) of the Gilbert-Elliott chain: P(good -> bad), P(bad -> good)."""
         r = 1.0 / self.burst_length
-        return min(1.0, self.loss * r / (1.0 - self.loss)), r
+        return min(1.0, self.loss * r / (1.0 - self.loss)), r   # <= 1 by __post_init__
 
 
 @dataclass(frozen=True)
@@ -124,6 +138,7 @@ class Counts:
     lost_outage: int = 0
     duplicated: int = 0
     overflow: int = 0
+    failed: int = 0         # handed over but not published (counted out of delivered)
     reordered: int = 0      # delivered after a packet offered later
     bursts: int = 0         # runs of consecutive random losses
     delay_max: float = 0.0  # [s] largest delay drawn
@@ -221,6 +236,11 @@ class LinkDirection:
             self._delivered_seq = max(self._delivered_seq, packet.seq)
             out.append(packet.payload)
         return out
+
+    def count_failed(self) -> None:
+        """Count a packet ``pop_due`` handed over whose publication failed: not delivered."""
+        self.counts.delivered -= 1
+        self.counts.failed += 1
 
     def in_flight(self) -> int:
         """Return the number of packets queued (copies included)."""

@@ -34,14 +34,12 @@ their type built in (:data:`TYPES`). Nothing else connects the two domains.
 """
 
 import importlib
-import signal
 import sys
 import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -94,12 +92,51 @@ def _message_type(kind):
         raise params.ParameterError('link', f'no message type {kind!r}: {exc}') from exc
 
 
-class LinkEmulator:
-    """The two sides' nodes, the two channels and the delivery thread."""
+def hand_over(due, logger):
+    """
+    Publish each ``(channel, (publisher, data))`` of ``due``; return how many went out.
 
-    def __init__(self, ground: Node, values, kite_context, stop):
-        self.ground = ground
-        self._values = values
+    ``pop_due`` counted each as delivered: one whose publication fails (a context
+    shutting down, a middleware error) is counted out of it (``failed``) and logged
+    (WARN, at most once a second).
+    """
+    sent = 0
+    for channel, (publisher, data) in due:
+        try:
+            publisher.publish(data)
+            sent += 1
+        except Exception as exc:   # noqa: B902 - rclpy raises several kinds
+            channel.count_failed()
+            logger.warning(f'relay of a packet on {publisher.topic_name} failed, not '
+                           f'delivered ({channel.counts.failed} so far): {exc}',
+                           throttle_duration_sec=1.0)
+    return sent
+
+
+class LinkEmulator(Node):
+    """The ground side's node, the kite side's node, the two channels and the delivery thread."""
+
+    def __init__(self, kite_context, stop):
+        super().__init__('link_emulator')
+        self._stop = stop
+        self._thread = None
+        self.kite = None
+        try:
+            self._setup(kite_context)
+        except Exception:          # a parameter that cannot be used: leave nothing behind
+            self.close()
+            if self.kite is not None:
+                self.kite.destroy_node()
+            rclpy.try_shutdown(context=kite_context)
+            self.destroy_node()
+            raise
+
+    def _setup(self, kite_context):
+        values = self._values = params.declare(self, params.LINK_NODE)
+        domain = values['link.kite_domain']
+        if domain == self.context.get_domain_id():
+            raise params.ParameterError('link.kite_domain', f'{domain} is the ground domain '
+                                        '(ROS_DOMAIN_ID): the link would not be the only path')
         try:
             outages = OutageSchedule(values['link.outage_duration'], values['link.outage_period'],
                                      values['link.outage_start'])
@@ -110,8 +147,10 @@ class LinkEmulator:
             topics = {side: parse_topics(values[f'link.{side}_topics']) for side in SIDES}
         except ValueError as exc:
             raise params.ParameterError('link', str(exc)) from exc
+        rclpy.init(args=[sys.argv[0] if sys.argv else 'link_emulator'], context=kite_context,
+                   domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        ground = self
         self.kite = Node('link_emulator', context=kite_context, enable_rosout=False)
-        self._stop = stop
         self._cond = threading.Condition()
         self._outage = False
         ends = {'uplink': (self.kite, ground), 'downlink': (ground, self.kite)}
@@ -128,7 +167,7 @@ class LinkEmulator:
         self._thread = threading.Thread(target=self._deliver, name='link_delivery',
                                         daemon=True)
         self._thread.start()
-        ground.get_logger().info(
+        self.get_logger().info(
             f"relaying {', '.join(t[0] for t in topics['uplink'])} kite (domain "
             f"{values['link.kite_domain']}) -> ground, "
             f"{', '.join(t[0] for t in topics['downlink'])} ground -> kite; "
@@ -156,18 +195,13 @@ class LinkEmulator:
         while not self._stop.is_set():
             with self._cond:
                 now = time.monotonic()
-                due = [p for c in self.channels.values() for p in c.pop_due(now)]
+                due = [(c, p) for c in self.channels.values() for p in c.pop_due(now)]
                 if not due:
                     nexts = [t for t in (c.next_due() for c in self.channels.values())
                              if t is not None]
                     self._cond.wait(min([0.1] + [t - now for t in nexts]))
                     continue
-            for publisher, data in due:
-                try:
-                    publisher.publish(data)
-                except Exception as exc:   # a context shutting down: the run is ending
-                    self.ground.get_logger().warning(f'relay failed: {exc}',
-                                                     throttle_duration_sec=1.0)
+            hand_over(due, self.get_logger())
 
     def _on_diagnostics(self):
         values = {}
@@ -177,72 +211,30 @@ class LinkEmulator:
                 values.update(channel.values(f'{side}_'))
         if out != self._outage:
             self._outage = out
-            self.ground.get_logger().info('link outage: nothing passes' if out
+            self.get_logger().info('link outage: nothing passes' if out
                                           else 'link back after the outage')
         values.update(outage=out, kite_domain=self._values['link.kite_domain'])
         level, text = (diag.WARN, 'outage') if out else (diag.OK, 'relaying')
-        status = diag.status(f'{self.ground.get_fully_qualified_name()}: link', level, text,
-                             values)
-        for node, pub in zip((self.ground, self.kite), self._diag_pubs):
+        status = diag.status(f'{self.get_fully_qualified_name()}: link', level, text, values)
+        for node, pub in zip((self, self.kite), self._diag_pubs):
             pub.publish(diag.array(node.get_clock().now().to_msg(), [status]))
 
     def close(self):
-        """Stop the delivery thread."""
+        """Stop the delivery thread (runtime.run calls this before destroying the nodes)."""
         self._stop.set()
-        with self._cond:
-            self._cond.notify()
-        self._thread.join(timeout=2.0)
+        if self._thread is not None:
+            with self._cond:
+                self._cond.notify()
+            self._thread.join(timeout=2.0)
+            self._thread = None
 
 
 def main(args=None):
     """Run the emulator until Ctrl-C / SIGTERM; return the exit code."""
-    sys.setswitchinterval(runtime.SWITCH_INTERVAL)
-    argv = runtime.with_default_params(sys.argv if args is None else args)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    logger = rclpy.logging.get_logger('link_emulator')
-    kite_context = rclpy.Context()
-    emulator, executors, threads = None, [], []
-    try:
-        ground = Node('link_emulator')
-        try:
-            values = params.declare(ground, params.LINK_NODE)
-            domain = values['link.kite_domain']
-            if domain == rclpy.get_default_context().get_domain_id():
-                raise params.ParameterError('link.kite_domain', f'{domain} is the ground '
-                                            'domain (ROS_DOMAIN_ID): the link would not be '
-                                            'the only path')
-            rclpy.init(args=[argv[0]], context=kite_context, domain_id=domain,
-                       signal_handler_options=SignalHandlerOptions.NO)
-            emulator = LinkEmulator(ground, values, kite_context, stop)
-        except params.ParameterError as exc:
-            logger.fatal(f'cannot start: {exc}')
-            return runtime.EXIT_BAD_PARAMETER
-        for node, context in ((ground, None), (emulator.kite, kite_context)):
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(node)
-            executors.append(executor)
-            thread = threading.Thread(target=runtime._spin, args=(executor, stop, logger),
-                                      daemon=True)
-            threads.append(thread)
-            thread.start()
-        while not stop.wait(0.2):
-            pass
-    finally:
-        stop.set()
-        if emulator is not None:
-            emulator.close()
-        for thread in threads:
-            thread.join(timeout=5.0)
-        for executor in executors:
-            executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown(context=kite_context)
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return runtime.EXIT_OK
+    def make_nodes(stop):
+        emulator = LinkEmulator(rclpy.Context(), stop)
+        return [emulator, emulator.kite]    # both spun, closed, destroyed by runtime.run
+    return runtime.run(make_nodes, args=args, name='link_emulator')
 
 
 if __name__ == '__main__':

@@ -64,12 +64,16 @@ def with_default_params(argv):
 SWITCH_INTERVAL = 1e-4
 
 
-def make_executor(kind='single_threaded'):
-    """Return a new executor: SingleThreadedExecutor, or the EventsExecutor for 'events'."""
+def make_executor(kind='single_threaded', context=None):
+    """
+    Return a new executor: SingleThreadedExecutor, or the EventsExecutor for 'events'.
+
+    ``context``: the rclpy context of the nodes it will spin (None: the default one).
+    """
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def _spin(executor, stop, logger):
@@ -95,7 +99,12 @@ def run(make_nodes, args=None, name='kite_mpc'):
     50 ms timer), so it is not used. The first node's ``executor_kind`` ('events': rclpy's
     experimental EventsExecutor, see make_executor) chooses the executors of all.
     ``make_nodes`` returns a list of nodes; it may set
-    ``stop_event`` to end the run (``run_duration``). Returns the process exit code.
+    ``stop_event`` to end the run (``run_duration``). A node may live in a context of
+    its own (``rclpy.init(context=..., domain_id=...)``: a second ROS domain, as
+    link_emulator's kite side): its executor is made for that context, and every such
+    context is shut down after the nodes are destroyed. Before destruction each node's
+    ``close()``, if it has one, is called (after the spin threads end). Returns the
+    process exit code.
     """
     sys.setswitchinterval(SWITCH_INTERVAL)
     argv = with_default_params(sys.argv if args is None else args)
@@ -114,7 +123,7 @@ def run(make_nodes, args=None, name='kite_mpc'):
             return EXIT_BAD_PARAMETER
         kind = getattr(nodes[0], 'executor_kind', 'single_threaded') if nodes else ''
         for node in nodes:
-            executor = make_executor(kind)
+            executor = make_executor(kind, node.context)
             executor.add_node(node)
             executors.append(executor)
             thread = threading.Thread(target=_spin, args=(executor, stop, logger),
@@ -136,8 +145,14 @@ def run(make_nodes, args=None, name='kite_mpc'):
                 close()
         for executor in executors:
             executor.shutdown(timeout_sec=1.0)
+        contexts = []
         for node in reversed(nodes):
+            if node.context is not rclpy.get_default_context() and \
+                    node.context not in contexts:
+                contexts.append(node.context)
             node.destroy_node()
+        for context in contexts:
+            rclpy.try_shutdown(context=context)
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
