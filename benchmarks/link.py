@@ -13,22 +13,27 @@
 # limitations under the License.
 
 """
-The loop over a lossy kite link: plan playback vs hold-last-command, vs the lossless link.
+The loop over a lossy kite link: each ground mode against itself over a clean link.
 
     . scripts/env.sh
-    nice python benchmarks/link.py [--plants paper dynamic] [--seeds 0 1 2]
-        [--loss 0.2] [--outage 0 0.5 2.0] [--modes plan hold] [--duration 35]
+    nice python benchmarks/link.py [--plants paper dynamic stranger] [--seeds 0 1 2]
+        [--loss 0.2] [--outage 0 0.5 2.0] [--modes plan hold]
+        [--ground-modes auto mpc guidance] [--shipped] [--duration 35]
         [--json results/link.json]
 
 Each flight runs over real DDS in two ROS domains: the kite domain holds ``plant``
-(plant.fidelity by --plants; dynamic with config/dynamic_kite.yaml), ``steering_buffer``
+(--plants: ``paper``; ``dynamic`` with config/dynamic_kite.yaml; ``stranger``, the
+dynamic plant with benchmarks/kites/stranger.yaml, a kite the package was never tuned
+on; the same file goes to every node of both sides), ``steering_buffer``
 (mode ``plan``) and a second ``guidance`` node on kite_state_true (the true d, for the
 measurement only); the ground domain holds ``controller`` with ``external_kite:=true``
 (armed through its lifecycle services; mpc.compensate_age by --compensate-age, on by
 default; mpc.link_delay = the link's mean delay, 50 ms, on an impaired link, by
 --link-delay; mpc.curvature_ahead by --curvature-ahead, on; on the paper plant, which has
-no actuator dead time, mpc.dead_time 0 by --match-dead-time, on); ``link_emulator`` is
-the only path between them.
+no actuator dead time, mpc.dead_time 0 by --match-dead-time, on; --shipped: none of
+the three link options is given, the shipped defaults fly; mpc.mode by --ground-modes,
+``auto`` (shipped), ``mpc`` or ``guidance``); ``link_emulator`` is the only path between
+them.
 Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
 ``hold``: roll_cmd goes straight to the plant, which holds the last one (the baseline).
 For every (loss, outage) of the grid the link has Gilbert-Elliott loss of that rate in
@@ -42,8 +47,9 @@ the lowest elevation (a ground hit ends the dynamic plant), the buffer's safe en
 and longest newest-plan -> safe time (its bound: steering.max_age + steering.hold), the
 time from each outage's end (the first packet through) to the first plan answering a
 fresh state at the kite, warnings per second per cause and exceptions in the logs.
-The table prints each cell's ratios to the lossless hold flight of the same plant and
-seed and plan / hold. Not a test: the numbers depend on the machine's load.
+The table prints each cell's ratios to the clean-link flight (the lossless relay, no
+delay) of the same plant, seed, kite mode and ground mode, and plan / hold. Not a test:
+the numbers depend on the machine's load.
 """
 
 import argparse
@@ -63,6 +69,10 @@ import loop_timing
 ROOT = Path(__file__).resolve().parents[1]
 DELAY, JITTER = 0.02, 0.06       # [s] each way: 20-80 ms
 OUTAGE_START = 12.0              # [s] after the emulator starts (~1 s before the first command)
+#: the kites: (plant.fidelity, parameter file loaded after the shipped defaults or None)
+PLANTS = {'paper': ('paper', None),
+          'dynamic': ('dynamic', ROOT / 'config' / 'dynamic_kite.yaml'),
+          'stranger': ('dynamic', ROOT / 'benchmarks' / 'kites' / 'stranger.yaml')}
 
 
 class KiteSide:
@@ -207,14 +217,15 @@ def _resumes(kite, ground_states, outage):
     return out
 
 
-def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
-    """Fly one flight; return its measurements."""
+def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'):
+    """Fly one flight (kite side ``mode``, ground mpc.mode ``ground``); return its measurements."""
     ground_domain, kite_domain = domains
     kite_env = {'ROS_DOMAIN_ID': str(kite_domain)}
-    extra = (['--params-file', str(ROOT / 'config' / 'dynamic_kite.yaml')]
-             if plant == 'dynamic' else [])
-    ros_args = extra + ['-p', f'plant.fidelity:={plant}']
-    log = Path(tempfile.mkdtemp(prefix=f'{plant}_{mode}_{loss}_{outage}_', dir=folder))
+    fidelity, file = PLANTS[plant]
+    extra = ['--params-file', str(file)] if file is not None else []
+    ros_args = extra + ['-p', f'plant.fidelity:={fidelity}']
+    log = Path(tempfile.mkdtemp(prefix=f'{plant}_{mode}_{ground}_{loss}_{outage}_',
+                                dir=folder))
     procs = []
     kite = KiteSide(kite_domain)
     probe = h.Probe('/', name='link_benchmark_ground')
@@ -227,10 +238,12 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
             procs.append(h.RosProcess('steering_buffer', env=kite_env, ros_args=extra,
                                       log_dir=log))
         lead = DELAY + 0.5 * JITTER if (loss > 0.0 or outage > 0.0) else 0.0
-        procs.append(h.RosProcess('controller', params={
-            'external_kite': True, 'mpc.compensate_age': args.compensate_age,
+        options = {} if args.shipped else {
+            'mpc.compensate_age': args.compensate_age,
             'mpc.link_delay': lead if args.link_delay else 0.0,
-            'mpc.curvature_ahead': args.curvature_ahead,
+            'mpc.curvature_ahead': args.curvature_ahead}
+        procs.append(h.RosProcess('controller', params={
+            'external_kite': True, 'mpc.mode': ground, **options,
             # the paper plant has no actuator dead time (plant.actuator_dead_time: dynamic)
             **({'mpc.dead_time': 0.0} if plant == 'paper' and args.match_dead_time else {})},
             ros_args=extra, log_dir=log))
@@ -256,6 +269,7 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
         steady = (t0 + args.settle, t0 + args.duration)
         result = {
             'plant': plant, 'seed': seed, 'loss': loss, 'outage': outage, 'mode': mode,
+            'ground': ground, 'shipped': args.shipped,
             'rms_d': _rms(d), 'max_d': max(map(abs, d)) if d else math.nan,
             'rate': _roll_rate(kite.roll, *steady, 0.05),
             'rate_whole': _roll_rate(kite.roll, t0, t0 + args.duration, 0.05),
@@ -277,13 +291,19 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder):
 def main():
     """Fly the grid; print and optionally store the table."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--plants', nargs='+', default=['paper', 'dynamic'])
     ap.add_argument('--seeds', nargs='+', type=int, default=[0, 1, 2])
     ap.add_argument('--loss', nargs='+', type=float, default=[0.2])
     ap.add_argument('--outage', nargs='+', type=float, default=[0.0, 0.5, 2.0])
     ap.add_argument('--outage-period', type=float, default=10.0)
     ap.add_argument('--burst', type=float, default=4.0)
-    ap.add_argument('--modes', nargs='+', default=['plan', 'hold'])
+    ap.add_argument('--plants', nargs='+', default=['paper', 'dynamic'], choices=list(PLANTS))
+    ap.add_argument('--modes', nargs='+', default=['plan', 'hold'], choices=['plan', 'hold'],
+                    help='the kite side: steering_buffer plays the plan | the plant holds')
+    ap.add_argument('--ground-modes', nargs='+', default=['auto'],
+                    choices=['auto', 'mpc', 'guidance'], help='mpc.mode of the controller')
+    ap.add_argument('--shipped', action='store_true',
+                    help='give the controller no link option (compensate_age, link_delay, '
+                    'curvature_ahead): the shipped defaults')
     ap.add_argument('--duration', type=float, default=35.0)
     ap.add_argument('--settle', type=float, default=10.0)
     ap.add_argument('--compensate-age', action=argparse.BooleanOptionalAction, default=True,
@@ -310,11 +330,12 @@ def main():
         for plant in args.plants:
             for seed in args.seeds:
                 for loss, outage in cells:
-                    for mode in args.modes:
-                        r = fly(h, args, plant, seed, loss, outage, mode,
-                                (ground_domain, kite_domain), folder)
-                        results.append(r)
-                        print(json.dumps(r), flush=True)
+                    for ground in args.ground_modes:
+                        for mode in args.modes:
+                            r = fly(h, args, plant, seed, loss, outage, mode,
+                                    (ground_domain, kite_domain), folder, ground)
+                            results.append(r)
+                            print(json.dumps(r), flush=True)
     finally:
         h.kill_leftovers()
         rclpy.try_shutdown()
@@ -326,30 +347,41 @@ def main():
         Path(args.json).write_text(json.dumps(results, indent=1))
 
 
+def _describe(loss, outage, burst=4.0):
+    if loss <= 0.0 and outage <= 0.0:
+        return 'clean (lossless relay)'
+    text = f'{100 * loss:g} % GE bursts {burst:g}, 20-80 ms'
+    return text + (f', {outage:g} s outages' if outage > 0.0 else '')
+
+
 def report(results):
-    """Print per plant and cell: RMS d, rate, ratios to lossless hold, plan / hold."""
-    by = {(r['plant'], r['seed'], r['loss'], r['outage'], r['mode']): r for r in results}
+    """Print per plant, cell, kite mode and ground mode: RMS d, rate, x the clean link."""
+    by = {(r['plant'], r['seed'], r['loss'], r['outage'], r['mode'], r.get('ground', 'auto')):
+          r for r in results}
     rows = defaultdict(list)
-    for (plant, seed, loss, outage, mode), r in by.items():
-        base = by.get((plant, seed, 0.0, 0.0, 'hold'))
-        other = by.get((plant, seed, loss, outage, 'hold' if mode == 'plan' else 'plan'))
-        rows[(plant, loss, outage, mode)].append((
+    for (plant, seed, loss, outage, mode, ground), r in by.items():
+        base = by.get((plant, seed, 0.0, 0.0, mode, ground))      # the same mode, clean
+        other = by.get((plant, seed, loss, outage, 'hold', ground))
+        rows[(plant, loss, outage, mode, ground)].append((
             r['rms_d'], r['rate'], r['rms_d'] / base['rms_d'] if base else math.nan,
             r['rate'] / base['rate'] if base else math.nan,
-            r['rms_d'] / other['rms_d'] if other and mode == 'plan' else math.nan))
-    print('\nplant    loss outage mode | RMS d [m]   rate [deg/s] | d/lossless  rate/lossless'
-          ' | plan/hold d   (mean, min-max over seeds)')
+            r['rms_d'] / other['rms_d'] if other and mode == 'plan' else math.nan,
+            r['mpc_share']))
 
     def cell(values):
         values = [v for v in values if math.isfinite(v)]
         if not values:
-            return '      -      '
-        return f'{statistics.mean(values):5.2f} ({min(values):.2f}-{max(values):.2f})'
-    for key in sorted(rows):
+            return '-'
+        if len(values) == 1:
+            return f'{values[0]:.2f}'
+        return f'{statistics.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})'
+    print('\n| plant | link | kite | ground mode | steady RMS d [m] | roll rate [deg/s] | '
+          'd x clean | rate x clean | plan / hold | mpc share | seeds |\n'
+          '|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|')
+    for key in sorted(rows, key=lambda k: (k[0], k[4], k[1], k[2], k[3])):
         cols = list(zip(*rows[key]))
-        print(f'{key[0]:8s} {key[1]:4.2f} {key[2]:5.1f}  {key[3]:4s} | ' +
-              ' '.join(cell(c) for c in cols[:2]) + ' | ' + ' '.join(cell(c) for c in cols[2:4])
-              + ' | ' + cell(cols[4]))
+        print(f'| {key[0]} | {_describe(key[1], key[2])} | {key[3]} | {key[4]} | '
+              + ' | '.join(cell(c) for c in cols) + f' | {len(rows[key])} |')
     safety = Counter()
     for r in results:
         safety['flights'] += 1
