@@ -115,6 +115,10 @@ class OutageSchedule:
             since = math.fmod(since, self.period)
         return since < self.duration
 
+    def time_out(self, until: float) -> float:
+        """Return how long [s] the link has been out in [0, ``until``)."""
+        return sum(max(0.0, min(b, until) - a) for a, b in self.windows(until))
+
     def windows(self, until: float) -> List[Tuple[float, float]]:
         """Return the (begin, end) [s] of every outage that begins before ``until``."""
         if self.duration <= 0.0:

@@ -22,12 +22,16 @@ link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both ways, 20-80 ms 
 """
 
 import importlib.util
+import math
 from pathlib import Path
 import signal
 import time
 
+from kite_mpc.link import DirectionParams, OutageSchedule
+from kite_mpc.nodes import parameters as params
 import pytest
 from ros_processes import claim_domain_id, diag_values, Probe, RosProcess, stop_all
+from test_link import loss_rate_sigma, SIGMAS
 
 pytestmark = pytest.mark.integration
 FLIGHT = 12.5          # [s] after the emulator starts: two outages, the second one over
@@ -35,6 +39,9 @@ OUTAGE = 2.0           # [s]
 PERIOD = 5.0           # [s]
 START = 4.0            # [s] (the loop armed and the first plans played)
 RATE = 40.0            # [Hz] steering.rate (shipped)
+LOSS = DirectionParams(loss=0.2, loss_model='gilbert_elliott', burst_length=4.0, delay=0.02,
+                       jitter=0.06, duplicate=0.02)   # each way
+VALUES = params.load_yaml_values(params.default_params_file())
 
 
 def _benchmark():
@@ -56,9 +63,8 @@ def flight(ros, tmp_path_factory):
             'link.downlink_topics': 'roll_cmd::roll_cmd_ground,roll_plan',
             'diagnostics.period': 0.5}
     for side in ('uplink', 'downlink'):
-        link.update({f'link.{side}.loss': 0.2, f'link.{side}.loss_model': 'gilbert_elliott',
-                     f'link.{side}.burst_length': 4.0, f'link.{side}.delay': 0.02,
-                     f'link.{side}.jitter': 0.06, f'link.{side}.duplicate': 0.02})
+        link.update({f'link.{side}.{k}': getattr(LOSS, k) for k in (
+            'loss', 'loss_model', 'burst_length', 'delay', 'jitter', 'duplicate')})
     kite = bench.KiteSide(kite_domain)
     probe = Probe('/', name='link_test')
     procs = []
@@ -116,11 +122,38 @@ def test_the_buffer_goes_safe_within_its_bound_in_each_outage_and_plays_plans_ag
 
 
 def test_the_link_counts_what_it_did_and_the_ground_went_stale_and_resumed(flight):
+    # every bound below comes from the configured loss and outage schedule (the test's
+    # own constants, not the emulator's report of them): no outages, no random loss, or
+    # a loss rate other than asked for fails one of them
     v = flight['link']
-    assert int(v['uplink_lost_outage']) > 0 and int(v['downlink_lost_outage']) > 0
     assert int(v['uplink_reordered']) > 0 and int(v['downlink_duplicated']) > 0
-    assert 0.15 < float(v['uplink_loss_measured']) < 0.8        # 20 % + 4 s of ~12 s outages
     assert int(v['uplink_overflow']) == 0 and int(v['uplink_in_flight']) < 20
+    elapsed = float(v['elapsed'])                   # [s] of the link at its last status
+    windows = [w for w in OutageSchedule(OUTAGE, PERIOD, START).windows(elapsed)]
+    out_time = sum(min(b, elapsed) - a for a, b in windows)
+    assert len(windows) == 2 and out_time > 1.5 * OUTAGE, (elapsed, windows)
+    # the outages: kite_state (plant.publish_rate) is lost for as long as the link is out
+    rate = VALUES['plant.publish_rate']
+    lost_out = int(v['uplink_lost_outage'])
+    assert abs(lost_out - rate * out_time) <= 0.1 * rate * out_time + 2 * len(windows), \
+        (lost_out, rate * out_time)
+    assert int(v['downlink_lost_outage']) > 0
+    # the random loss: of the packets offered outside the outages, both ways, 20 % within
+    # a few standard errors of the bursty chain (bursts of 4 packets)
+    lost = sum(int(v[f'{side}_lost_random']) for side in ('uplink', 'downlink'))
+    offered = sum(int(v[f'{side}_offered']) - int(v[f'{side}_lost_outage'])
+                  for side in ('uplink', 'downlink'))
+    tol = SIGMAS * loss_rate_sigma(LOSS, offered)
+    assert abs(lost / offered - LOSS.loss) < tol, (lost, offered, tol)
+    # the ground: stale through each outage, less its state timeout and the link's delay
     log = flight['logs']['controller']
     assert 'guidance stale' in log and 'MPC resumes' in log
-    assert float(flight['mpc']['mpc_share']) > 0.3     # of all ticks, 4 s of ~12 s stale
+    m = flight['mpc']
+    delta = VALUES['mpc.sample_period']             # [s] one tick
+    blind = sum(max(0.0, (min(b, elapsed) - a) - VALUES['mpc.state_timeout']
+                    - LOSS.delay - LOSS.jitter) for a, b in windows)
+    stale = int(m['hold_commands']) + int(m['loiter_commands'])
+    assert stale >= math.floor(blind / delta) - 2, (stale, blind / delta)
+    published = int(m['published'])
+    share = float(m['mpc_share'])
+    assert 0.3 < share <= 1.0 - (math.floor(blind / delta) - 2) / published, (share, published)

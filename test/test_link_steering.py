@@ -117,17 +117,41 @@ class _Tick:
 
 
 def test_the_plan_message_carries_the_rollout_as_rolls_from_the_state_stamp():
-    ratio = np.linspace(-1.2, 1.2, 20)     # beyond +-1: clipped to psi_max
-    tick = _Tick(type('R', (), {'accel_ratio': ratio}))
-    offsets, rolls = plan_rolls(tick, P.psi_max, H)
-    assert offsets[0] == pytest.approx(0.04) and offsets[1] - offsets[0] == pytest.approx(H)
-    assert rolls[0] == 0.05 and rolls[-1] == pytest.approx(P.psi_max)
-    assert rolls[5] == pytest.approx(math.asin(ratio[5] * math.sin(P.psi_max)))
+    # the expected values come from the plan's definition, not from plan.py's formula:
+    # rolls chosen by hand; the rollout's a_s + u of each interval made from them by the
+    # model's forward map (local_model.accel_from_roll: a = F_L sin(psi) / m), as the
+    # ratio to the largest acceleration abar = a(psi_max) that MpcResult.accel_ratio is
+    from kite_mpc import local_model as lm
+    lift, mass, psi_max = 4000.0, 20.0, P.psi_max
+    abar = lm.accel_from_roll(psi_max, lift, mass, psi_max)
+    wanted = [0.05, 0.1, -0.1, 0.2, 0.0, -0.25, 0.15, 0.01, -0.02, 0.03,
+              0.12, -0.12, 0.08, 0.0, -0.05, 0.2, 0.1, -0.1, 0.05, 0.0]
+    ratio = np.array([lm.accel_from_roll(r, lift, mass, psi_max) / abar for r in wanted])
+    ratio[7], ratio[8] = 1.3, -1.1     # beyond the largest acceleration: +-psi_max (clipped)
+    wanted[7], wanted[8] = psi_max, -psi_max
+    tick = _Tick(type('R', (), {'accel_ratio': ratio}))   # tick 40 ms after the stamp
+    link_delay = 0.03
+    offsets, rolls = plan_rolls(tick, P.psi_max, 0.1, link_delay)
+    # point k is due 40 ms (the tick after the stamp) + 30 ms (link_delay) + k 0.1 s
+    assert offsets == pytest.approx([0.07 + 0.1 * k for k in range(20)], abs=1e-12)
+    assert offsets[:3] == pytest.approx([0.07, 0.17, 0.27]) and offsets[-1] == pytest.approx(1.97)
+    assert rolls[0] == 0.05                           # point 0 is the tick's roll_cmd
+    assert rolls == pytest.approx(wanted, abs=1e-12)
     parsed = parse_plan(plan_message(tick.sample.stamp_ns, offsets, rolls), P.psi_max)
     assert parsed.stamp == 100.0 and parsed.rolls == pytest.approx(rolls)
     assert parsed.offsets == pytest.approx(offsets, abs=1e-9)
+    # played by the message's meaning: roll k from stamp + offset k until the next point
+    # (a zero-order hold), the first point before the plan starts, the last for one step
+    b = SteeringBuffer(replace(P, max_age=5.0))       # the whole 2 s plan within its age
+    assert b.offer_plan(parsed)
+    assert b.output(100.0 + 0.02) == (0.05, 'plan')       # before point 0 is due
+    for k in range(20):
+        assert b.output(100.0 + 0.07 + 0.1 * k + 0.001) == (pytest.approx(wanted[k]), 'plan')
+        assert b.output(100.0 + 0.07 + 0.1 * k + 0.099)[0] == pytest.approx(wanted[k])
+    assert b.output(100.0 + 1.97 + 0.1 + 0.001)[1] == 'hold'   # the last point + one step
     held = plan_rolls(_Tick(None, law='manual', roll=0.1, reason='manual'), P.psi_max, H)
     assert held[1] == [0.1, 0.1]                      # no rollout flies: held one step
+    assert held[0] == pytest.approx([0.04, 0.04 + H])
     assert plan_rolls(_Tick(None, law='hold', reason='stale'), P.psi_max, H) is None
 
 
@@ -211,3 +235,39 @@ def test_the_fallback_over_a_link_is_k_gl_where_x0_is_not_at_the_stale_state():
     for none in (SimpleNamespace(accel_ratio=None), SimpleNamespace(),
                  SimpleNamespace(accel_ratio=np.array([math.nan]))):
         assert guidance_at_x0(none, psi_max, 0.3) == 0.3             # the law's own
+
+
+def test_a_new_plan_is_spliced_onto_the_command_flying_at_a_bounded_rate():
+    # issue 40 item 2: a newer plan's command for now differs from the one going out;
+    # the step between them decays at `rate` instead of reaching the actuator at once
+    from kite_mpc.nodes.plan import splice_plan
+    rate, tick = 0.5, 0.025                        # [rad/s], [s] (steering.rate 40 Hz)
+    wanted = [0.1, 0.1, 0.12, 0.12, 0.15, 0.15, 0.15, 0.1, 0.05, 0.0] * 2
+    new = plan(50.0, wanted, first=0.02)           # points at 50.02 + 0.1 k
+    now = 50.3                                     # the plan arrives 0.3 s after its stamp
+    flying = -0.1                                  # what went out last
+    spliced = splice_plan(new, now, flying, rate, tick, P.psi_max)
+    assert spliced.issued == new.issued and spliced.end == pytest.approx(new.end)
+    # by hand: the step is flying - wanted[2] (point 2 is due at 50.22) = -0.22 rad, gone
+    # after 0.22 / 0.5 = 0.44 s; in between the offset left at t is -(0.22 - 0.5 (t - now))
+    step = flying - 0.12
+    b = SteeringBuffer(P)                           # no actuator rate limit: the splice's own
+    assert b.offer_plan(spliced)
+    ticks = [now + k * tick + 1e-6 for k in range(int(0.68 / tick))]   # within max_age
+    out = [b.output(t)[0] for t in ticks]
+    assert out[0] == pytest.approx(flying)         # continuous at the splice
+    for k, roll in enumerate(out):
+        left = max(0.0, abs(step) - rate * k * tick)
+        assert roll == pytest.approx(new.at(ticks[k]) - left, abs=1e-9), k
+    own = [new.at(t) for t in ticks]
+    splice_rate = [abs((a - a0) - (b1 - b0)) / tick
+                   for a0, a, b0, b1 in zip(out, out[1:], own, own[1:])]
+    assert max(splice_rate) <= rate + 1e-9          # the splice adds at most `rate`
+    assert out[int(0.45 / tick) + 1:] == pytest.approx(own[int(0.45 / tick) + 1:])
+    # unspliced, the whole step would go out in one tick: 8.8 rad/s
+    assert abs(new.at(now) - flying) / tick > 8.0
+    # nothing to splice: the plan itself; a splice never leaves +-psi_max
+    assert splice_plan(new, now, new.at(now), rate, tick, P.psi_max) is new
+    edge = splice_plan(plan(50.0, [P.psi_max] * 20), now, -P.psi_max, rate, tick, P.psi_max)
+    assert max(map(abs, edge.rolls)) <= P.psi_max
+    assert edge.rolls[-1] == P.psi_max and edge.end == pytest.approx(new.end)

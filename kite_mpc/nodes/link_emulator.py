@@ -140,7 +140,8 @@ class LinkEmulator(Node):
         try:
             outages = OutageSchedule(values['link.outage_duration'], values['link.outage_period'],
                                      values['link.outage_start'])
-            now = time.monotonic()
+            now = self._t0 = time.monotonic()
+            self._outages = outages
             self.channels = {side: LinkDirection(direction_params(values, side),
                                                  values['link.seed'] * 2 + i, outages, now)
                              for i, side in enumerate(SIDES)}
@@ -204,15 +205,17 @@ class LinkEmulator(Node):
             hand_over(due, self.get_logger())
 
     def _on_diagnostics(self):
-        values = {}
+        now = time.monotonic()
+        elapsed = now - self._t0            # [s] since the link started (the schedule's clock)
+        values = {'elapsed': elapsed, 'outage_time': self._outages.time_out(elapsed)}
         with self._cond:
-            out = self.channels['uplink'].in_outage(time.monotonic())
+            out = self.channels['uplink'].in_outage(now)
             for side, channel in self.channels.items():
                 values.update(channel.values(f'{side}_'))
         if out != self._outage:
             self._outage = out
             self.get_logger().info('link outage: nothing passes' if out
-                                          else 'link back after the outage')
+                                   else 'link back after the outage')
         values.update(outage=out, kite_domain=self._values['link.kite_domain'])
         level, text = (diag.WARN, 'outage') if out else (diag.OK, 'relaying')
         status = diag.status(f'{self.get_fully_qualified_name()}: link', level, text, values)

@@ -128,6 +128,53 @@ def parse_plan(msg, psi_max) -> Plan:
         raise msgs.Rejected(str(exc), f'roll plan of {len(offsets)} points refused') from exc
 
 
+#: the roll rate [rad/s] a splice may add, as a share of kite.roll_rate_max (steering_buffer)
+SPLICE_RATE_SHARE = 0.5
+
+
+def splice_plan(new: Plan, now: float, current: float, rate: float, step: float,
+                psi_max: float) -> Plan:
+    """
+    Return ``new`` spliced onto the command ``current`` [rad] that went out at ``now`` [s].
+
+    A newer plan answers a newer state, so its command for ``now`` differs from the one
+    flying (after a loss or an outage, by much): played as it is, the difference is a step
+    that reaches the actuator at its full rate limit. Spliced, the plan carries that
+    difference as an offset that decays linearly at ``rate`` [rad/s] from the time it
+    takes over (``now``, or its first point if that is later): the command is the plan's
+    own plus the offset, on a grid of ``step`` [s] (the buffer's tick) merged with the
+    plan's points, so the splice adds at most ``rate`` to the plan's own roll rate (one
+    grid step of offset, ``rate step``, per step) and the plan flies unchanged
+    |offset| / ``rate`` s later. The decay ends at the plan's last-but-one point at the
+    latest (a plan is never played that far: steering.max_age). The first point keeps its
+    time (the plan's order among plans) and the last two theirs (its end); the rolls are
+    clipped to +-``psi_max``. A plan of one point, one that is over, or no difference: ``new`` itself.
+    """
+    o = new.offsets
+    offset = current - new.at(now)
+    start = max(now - new.stamp, o[0])
+    if len(o) < 2 or not (rate > 0.0 and step > 0.0 and math.isfinite(offset)) \
+            or abs(offset) < 1e-9 or start >= o[-2]:
+        return new
+    limit = min(start + abs(offset) / rate, o[-2])
+
+    def rolled(t):
+        left = max(0.0, abs(offset) - rate * max(0.0, t - start))
+        return min(psi_max, max(-psi_max, new.at(new.stamp + t) + math.copysign(left, offset)))
+    grid = {start + k * step for k in range(int((limit - start) / step) + 1)} | {limit}
+    grid |= {t for t in o if start < t < limit}
+    times, rolls = [o[0]], [rolled(start)]
+    for t in sorted(grid):
+        if t > times[-1] + 1e-9:
+            times.append(t)
+            rolls.append(rolled(t))
+    for t, roll in zip(o, new.rolls):
+        if t > times[-1] + 1e-9:
+            times.append(t)
+            rolls.append(roll)
+    return Plan(new.stamp, tuple(times), tuple(rolls))
+
+
 class PlanPublisher:
     """The mpc node's roll_plan publisher."""
 

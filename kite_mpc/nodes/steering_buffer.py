@@ -29,6 +29,11 @@ commands received and refused go to ``/diagnostics`` (WARN while holding, ERROR
 while safe). A new plan (or, without plans, a new command) is also sent on at once, so
 the buffer adds no sampling delay to the link's. Plans are ordered by their time, so a
 late or repeated plan is refused (counted, not logged: reordering is what links do).
+Each new plan is spliced onto the command that went out last (kite_mpc.nodes.plan
+.splice_plan): the step between the two decays at SPLICE_RATE_SHARE kite.roll_rate_max,
+so a change of plan (a fresher state, the link back after a loss or an outage) adds at
+most that to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest step
+taken out, rad) go to ``/diagnostics``.
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -40,7 +45,7 @@ from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
-from kite_mpc.nodes.plan import parse_plan
+from kite_mpc.nodes.plan import parse_plan, splice_plan, SPLICE_RATE_SHARE
 from kite_mpc.steering import SteeringBuffer, SteeringParams
 
 
@@ -62,6 +67,8 @@ class SteeringBufferNode(Node):
         super().__init__('steering_buffer', **kwargs)
         self._values = params.declare(self, params.STEERING_NODE)
         self.buffer = SteeringBuffer(steering_params(self._values))
+        self._last_roll = None          # [rad] the command that went out last
+        self.splices, self.splice_max = 0, 0.0
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
@@ -93,9 +100,22 @@ class SteeringBufferNode(Node):
             self.buffer.reject(exc.code)
             self._plans.reject(exc.code, exc.detail)
             return
+        if self._last_roll is not None and plan.issued > self._issued():
+            now = self._now()
+            step = abs(self._last_roll - plan.at(now))
+            plan = splice_plan(plan, now, self._last_roll,
+                               SPLICE_RATE_SHARE * self.buffer.params.rate_max,
+                               1.0 / self._values['steering.rate'], self.buffer.params.psi_max)
+            if step > 1e-9:
+                self.splices += 1
+                self.splice_max = max(self.splice_max, step)
         if self.buffer.offer_plan(plan):
             self._plans.accepted += 1
             self._on_tick()       # at once: the link's delay, not the tick's, on top
+
+    def _issued(self):
+        plan = self.buffer.plan
+        return -float('inf') if plan is None else plan.issued
 
     def _on_command(self, msg):
         try:
@@ -114,6 +134,7 @@ class SteeringBufferNode(Node):
         roll, mode = self.buffer.output(self._now())
         if roll is not None:
             self._pub.publish(msgs.roll_message(roll))
+            self._last_roll = roll
         if mode != before and mode in ('hold', 'safe'):
             p = self.buffer.params
             text = (f'no plan or command younger than {p.max_age:g} s: holding the last '
@@ -128,7 +149,8 @@ class SteeringBufferNode(Node):
         values = {f'ticks_{m}': n for m, n in b.counts.items()}
         values.update(mode=b.mode, plans=b.plans, commands=b.commands,
                       safe_entered=b.safe_entered, safe_after=b.params.safe_after,
-                      safe_delay_max=b.safe_delay_max)
+                      safe_delay_max=b.safe_delay_max, splices=self.splices,
+                      splice_max=self.splice_max)
         values.update({f'rejected_{k}': v for k, v in b.rejected.items()})
         if b.plan is not None:
             values['plan_age'] = self._now() - b.plan.stamp
