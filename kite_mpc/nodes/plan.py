@@ -160,7 +160,8 @@ def splice_plan(new: Plan, now: float, current: float, rate: float, step: float,
 
     def rolled(t):
         left = max(0.0, abs(offset) - rate * max(0.0, t - start))
-        return min(psi_max, max(-psi_max, new.at(new.stamp + t) + math.copysign(left, offset)))
+        roll = new.at(new.stamp + t) + math.copysign(left, offset)
+        return min(psi_max, max(-psi_max, roll))
     grid = {start + k * step for k in range(int((limit - start) / step) + 1)} | {limit}
     grid |= {t for t in o if start < t < limit}
     times, rolls = [o[0]], [rolled(start)]
