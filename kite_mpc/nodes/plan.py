@@ -148,7 +148,8 @@ def splice_plan(new: Plan, now: float, current: float, rate: float, step: float,
     |offset| / ``rate`` s later. The decay ends at the plan's last-but-one point at the
     latest (a plan is never played that far: steering.max_age). The first point keeps its
     time (the plan's order among plans) and the last two theirs (its end); the rolls are
-    clipped to +-``psi_max``. A plan of one point, one that is over, or no difference: ``new`` itself.
+    clipped to +-``psi_max``. A plan of one point, one that is over, or no difference:
+    ``new`` itself.
     """
     o = new.offsets
     offset = current - new.at(now)
