@@ -47,9 +47,11 @@ the lowest elevation (a ground hit ends the dynamic plant), the buffer's safe en
 and longest newest-plan -> safe time (its bound: steering.max_age + steering.hold), the
 time from each outage's end (the first packet through) to the first plan answering a
 fresh state at the kite, warnings per second per cause and exceptions in the logs.
-The table prints each cell's ratios to the clean-link flight (the lossless relay, no
-delay) of the same plant, seed, kite mode and ground mode, and plan / hold. Not a test:
-the numbers depend on the machine's load.
+The table prints each cell's ratios ("x ref") to the clean-link flight (the lossless
+relay, no delay) of the same plant, seed, kite mode and ground mode; the clean link's
+own to the same mode with no link at all (``--modes direct``: the plant in the ground's
+domain, no emulator, no buffer; flown on the clean cell only), if flown; and plan /
+hold. Not a test: the numbers depend on the machine's load.
 """
 
 import argparse
@@ -220,6 +222,9 @@ def _resumes(kite, ground_states, outage):
 def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'):
     """Fly one flight (kite side ``mode``, ground mpc.mode ``ground``); return its measurements."""
     ground_domain, kite_domain = domains
+    direct = mode == 'direct'       # no link: the kite in the ground's own domain
+    if direct:
+        kite_domain = ground_domain
     kite_env = {'ROS_DOMAIN_ID': str(kite_domain)}
     fidelity, file = PLANTS[plant]
     extra = ['--params-file', str(file)] if file is not None else []
@@ -248,8 +253,9 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'
             **({'mpc.dead_time': 0.0} if plant == 'paper' and args.match_dead_time else {})},
             ros_args=extra, log_dir=log))
         probe.arm('mpc')
-        procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
-            loss, outage, args, mode, seed, kite_domain)))
+        if not direct:
+            procs.append(h.RosProcess('link_emulator', log_dir=log, params=_link_params(
+                loss, outage, args, mode, seed, kite_domain)))
         if not probe.wait_for(lambda: kite.roll, 20.0):
             raise RuntimeError('no roll_cmd reached the kite:\n' + '\n'.join(
                 p.output()[-2000:] for p in procs))
@@ -297,8 +303,11 @@ def main():
     ap.add_argument('--outage-period', type=float, default=10.0)
     ap.add_argument('--burst', type=float, default=4.0)
     ap.add_argument('--plants', nargs='+', default=['paper', 'dynamic'], choices=list(PLANTS))
-    ap.add_argument('--modes', nargs='+', default=['plan', 'hold'], choices=['plan', 'hold'],
-                    help='the kite side: steering_buffer plays the plan | the plant holds')
+    ap.add_argument('--modes', nargs='+', default=['plan', 'hold'],
+                    choices=['plan', 'hold', 'direct'],
+                    help='the kite side: steering_buffer plays the plan | the plant holds '
+                    'the last relayed roll_cmd | direct: no link at all, the plant in the '
+                    "ground's domain (flown on the clean cell only)")
     ap.add_argument('--ground-modes', nargs='+', default=['auto'],
                     choices=['auto', 'mpc', 'guidance'], help='mpc.mode of the controller')
     ap.add_argument('--shipped', action='store_true',
@@ -332,6 +341,8 @@ def main():
                 for loss, outage in cells:
                     for ground in args.ground_modes:
                         for mode in args.modes:
+                            if mode == 'direct' and (loss, outage) != (0.0, 0.0):
+                                continue
                             r = fly(h, args, plant, seed, loss, outage, mode,
                                     (ground_domain, kite_domain), folder, ground)
                             results.append(r)
@@ -347,7 +358,9 @@ def main():
         Path(args.json).write_text(json.dumps(results, indent=1))
 
 
-def _describe(loss, outage, burst=4.0):
+def _describe(loss, outage, mode='plan', burst=4.0):
+    if mode == 'direct':
+        return 'no link (one domain)'
     if loss <= 0.0 and outage <= 0.0:
         return 'clean (lossless relay)'
     text = f'{100 * loss:g} % GE bursts {burst:g}, 20-80 ms'
@@ -360,7 +373,11 @@ def report(results):
           r for r in results}
     rows = defaultdict(list)
     for (plant, seed, loss, outage, mode, ground), r in by.items():
-        base = by.get((plant, seed, 0.0, 0.0, mode, ground))      # the same mode, clean
+        # the reference: a lossy link's is the clean link (same kite side and mode); the
+        # clean link's the same mode with no link at all (--modes direct), if flown
+        base = by.get((plant, seed, 0.0, 0.0, mode, ground))
+        if mode != 'direct' and (loss, outage) == (0.0, 0.0):
+            base = by.get((plant, seed, 0.0, 0.0, 'direct', ground)) or base
         other = by.get((plant, seed, loss, outage, 'hold', ground))
         rows[(plant, loss, outage, mode, ground)].append((
             r['rms_d'], r['rate'], r['rms_d'] / base['rms_d'] if base else math.nan,
@@ -376,11 +393,11 @@ def report(results):
             return f'{values[0]:.2f}'
         return f'{statistics.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})'
     print('\n| plant | link | kite | ground mode | steady RMS d [m] | roll rate [deg/s] | '
-          'd x clean | rate x clean | plan / hold | mpc share | seeds |\n'
+          'd x ref | rate x ref | plan / hold | mpc share | seeds |\n'
           '|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|')
     for key in sorted(rows, key=lambda k: (k[0], k[4], k[1], k[2], k[3])):
         cols = list(zip(*rows[key]))
-        print(f'| {key[0]} | {_describe(key[1], key[2])} | {key[3]} | {key[4]} | '
+        print(f'| {key[0]} | {_describe(key[1], key[2], key[3])} | {key[3]} | {key[4]} | '
               + ' | '.join(cell(c) for c in cols) + f' | {len(rows[key])} |')
     safety = Counter()
     for r in results:
