@@ -207,7 +207,7 @@ def test_a_packet_whose_publication_fails_is_counted_out_of_delivered_and_logged
     assert all(kw.get('throttle_duration_sec') == 1.0 for _, kw in logger.lines)
 
 
-def test_runtime_runs_nodes_of_two_contexts_then_closes_destroys_and_shuts_both_down():
+def test_runtime_runs_nodes_of_two_contexts_then_closes_destroys_and_shuts_both_down(tmp_path):
     # link_emulator's kite side lives in a context of its own (another ROS domain): its
     # executor, close, destruction and context shutdown are runtime.run's (issue 40)
     script = textwrap.dedent('''
@@ -249,7 +249,7 @@ def test_runtime_runs_nodes_of_two_contexts_then_closes_destroys_and_shuts_both_
                               destroyed=sorted(seen['destroyed']))))
     ''') % str(Path(__file__).resolve().parent)
     out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
-                         timeout=60)
+                         timeout=60, cwd=tmp_path)     # kite_mpc from install/, not the sources
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r['code'] == 0 and r['ticks'] >= 3 and r['closed'] == 1   # spun in its context
