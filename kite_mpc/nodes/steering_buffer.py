@@ -29,11 +29,12 @@ commands received and refused go to ``/diagnostics`` (WARN while holding, ERROR
 while safe). A new plan (or, without plans, a new command) is also sent on at once, so
 the buffer adds no sampling delay to the link's. Plans are ordered by their time, so a
 late or repeated plan is refused (counted, not logged: reordering is what links do).
-Each new plan is spliced onto the command that went out last (kite_mpc.nodes.plan
-.splice_plan): the step between the two decays at SPLICE_RATE_SHARE kite.roll_rate_max,
-so a change of plan (a fresher state, the link back after a loss or an outage) adds at
-most that to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest step
-taken out, rad) go to ``/diagnostics``.
+The first plan after a hold or the safe roll (the link back after an outage; the ground's
+plain command may have flown in between) is spliced
+onto the command that went out last (kite_mpc.nodes.plan.splice_plan): the step between
+the two decays at SPLICE_RATE_SHARE kite.roll_rate_max, so the return adds at most that
+to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest step taken out,
+rad) go to ``/diagnostics``.
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -46,6 +47,12 @@ from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
 from kite_mpc.nodes.plan import parse_plan, splice_plan, SPLICE_RATE_SHARE
+
+#: the buffer's modes after which a new plan is spliced: it flew its own roll (hold, safe),
+#: which no plan foresaw. A plan replacing a plan (or the ground's command) is not: spliced
+#: every 50 ms, the splice is a rate limiter inside the loop (2026-12-25, benchmarks/link.py,
+#: paper plant, lossy link, auto: 0.69 -> 5.49 m; docs/link.md)
+SPLICED_MODES = ('hold', 'safe')
 from kite_mpc.steering import SteeringBuffer, SteeringParams
 
 
@@ -68,6 +75,7 @@ class SteeringBufferNode(Node):
         self._values = params.declare(self, params.STEERING_NODE)
         self.buffer = SteeringBuffer(steering_params(self._values))
         self._last_roll = None          # [rad] the command that went out last
+        self._own_roll = False          # [-] hold or safe flew since the last plan taken
         self.splices, self.splice_max = 0, 0.0
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -100,7 +108,7 @@ class SteeringBufferNode(Node):
             self.buffer.reject(exc.code)
             self._plans.reject(exc.code, exc.detail)
             return
-        if self._last_roll is not None and plan.issued > self._issued():
+        if self._last_roll is not None and self._own_roll and plan.issued > self._issued():
             now = self._now()
             step = abs(self._last_roll - plan.at(now))
             plan = splice_plan(plan, now, self._last_roll,
@@ -110,6 +118,7 @@ class SteeringBufferNode(Node):
                 self.splices += 1
                 self.splice_max = max(self.splice_max, step)
         if self.buffer.offer_plan(plan):
+            self._own_roll = False
             self._plans.accepted += 1
             self._on_tick()       # at once: the link's delay, not the tick's, on top
 
@@ -135,6 +144,7 @@ class SteeringBufferNode(Node):
         if roll is not None:
             self._pub.publish(msgs.roll_message(roll))
             self._last_roll = roll
+        self._own_roll = self._own_roll or mode in SPLICED_MODES
         if mode != before and mode in ('hold', 'safe'):
             p = self.buffer.params
             text = (f'no plan or command younger than {p.max_age:g} s: holding the last '
