@@ -240,8 +240,10 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'
             '-r', '__node:=guidance_true', '-r', 'kite_state:=kite_state_true',
             '-r', 'guidance:=guidance_true', '-p', 'estimator.enabled:=false']))
         if mode == 'plan':
-            procs.append(h.RosProcess('steering_buffer', env=kite_env, ros_args=extra,
-                                      log_dir=log))
+            procs.append(h.RosProcess('steering_buffer', env=kite_env, log_dir=log,
+                                      ros_args=extra + ([] if args.buffer_rate_max is None else
+                                                        ['-p', 'kite.roll_rate_max:='
+                                                         f'{args.buffer_rate_max}'])))
         lead = DELAY + 0.5 * JITTER if (loss > 0.0 or outage > 0.0) else 0.0
         options = {} if args.shipped else {
             'mpc.compensate_age': args.compensate_age,
@@ -275,7 +277,7 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'
         steady = (t0 + args.settle, t0 + args.duration)
         result = {
             'plant': plant, 'seed': seed, 'loss': loss, 'outage': outage, 'mode': mode,
-            'ground': ground, 'shipped': args.shipped,
+            'ground': ground, 'shipped': args.shipped, 'buffer_rate_max': args.buffer_rate_max,
             'rms_d': _rms(d), 'max_d': max(map(abs, d)) if d else math.nan,
             'rate': _roll_rate(kite.roll, *steady, 0.05),
             'rate_whole': _roll_rate(kite.roll, t0, t0 + args.duration, 0.05),
@@ -323,6 +325,9 @@ def main():
                     help='mpc.curvature_ahead of the controller (default: on)')
     ap.add_argument('--match-dead-time', action=argparse.BooleanOptionalAction, default=True,
                     help='mpc.dead_time 0 on the paper plant, which has none (default: on)')
+    ap.add_argument('--buffer-rate-max', type=float, default=None,
+                    help="kite.roll_rate_max of steering_buffer only [rad/s] (default: the "
+                    "kite's, as every node)")
     ap.add_argument('--json', default='')
     args = ap.parse_args()
     h = loop_timing.load_helpers()
