@@ -38,6 +38,8 @@ Not a test: the numbers depend on the machine and on what else runs on it.
 """
 
 import argparse
+from collections import Counter
+import csv
 import json
 import os
 from pathlib import Path
@@ -76,6 +78,28 @@ def judge(checks, probe, t0, t1):
     return {'window': t1 - t0, 'node': node, 'floor': floor, 'verdict': verdict}
 
 
+def attribute(record, t0_wall, t1_wall, delta, tolerance):
+    """
+    Return where the node's irregular intervals in [t0_wall, t1_wall) come from (record_file).
+
+    'timer': the tick fired off its period (tick_time intervals); 'step': the tick fired
+    on time and its step (tick to publication) took longer or shorter than its
+    neighbour's; plus the laws and fallback reasons of the window's ticks.
+    """
+    with open(record, newline='') as handle:
+        rows = [r for r in csv.DictReader(handle)
+                if t0_wall <= float(r['publish_time']) < t1_wall]
+    tick = np.array([float(r['tick_time']) for r in rows])
+    sent = np.array([float(r['publish_time']) for r in rows])
+    out = {'timer': 0, 'step': 0, 'laws': dict(Counter(r['law'] for r in rows)),
+           'reasons': dict(Counter(r['reason'] for r in rows if r['reason'])),
+           'step_max': float(np.max(sent - tick)) if rows else float('nan')}
+    for k in np.flatnonzero(np.abs(np.diff(sent) - delta) > tolerance):
+        late_timer = abs(tick[k + 1] - tick[k] - delta) > 0.5 * tolerance
+        out['timer' if late_timer else 'step'] += 1
+    return out
+
+
 def rebuild(checks, probe, intervals, code):
     """Ask for N = ``intervals`` with both code switches ``code``; return when it is done."""
     t = time.monotonic()
@@ -102,6 +126,10 @@ def report(rows):
             print(f"{label if who == 'node' else '':28s}{who:>8s}{f['count']:7d}{f['gaps']:6d}"
                   f"{f['irregular'] * 100:10.1f}%{f['longest'] * 1e3:8.1f}ms"
                   + (f'{ratio:8.2f}  {r["verdict"]}' if who == 'node' else ''))
+        a = r['attribution']
+        print(f"{'':28s}irregular intervals of the node: {a['timer']} the timer fired off its "
+              f"period, {a['step']} a step longer or shorter (longest step "
+              f"{a['step_max'] * 1e3:.1f} ms); laws {a['laws']}, fallbacks {a['reasons']}")
 
 
 def main(argv=None):
@@ -136,7 +164,10 @@ def main(argv=None):
         rows, durations = [], []
         namespace = '/bench_rebuild'
         probe = helpers.Probe(namespace, name='bench_rebuild_probe', floor_period=checks.DELTA)
-        topology = helpers.Topology('controller', namespace, {}, log_dir=folder)
+        record = folder / 'ticks.csv'
+        topology = helpers.Topology('controller', namespace, {'record_file': str(record)},
+                                    log_dir=folder)
+        wall = time.time() - time.monotonic()     # monotonic -> the record's wall clock
         try:
             checks.wait_for_commands(probe)
             checks.wait_until_idle(probe, timeout=60.0)
@@ -144,7 +175,9 @@ def main(argv=None):
             if args.quiet > 0.0:
                 t0 = time.monotonic()
                 time.sleep(args.quiet)
-                rows.append(('no change', judge(checks, probe, t0, time.monotonic())))
+                t1 = time.monotonic()
+                rows.append(('no change', judge(checks, probe, t0, t1)))
+                rows[-1][1]['record'] = (t0 + wall, t1 + wall)
             t0 = time.monotonic()
             for k in range(max(1, args.rebuilds)):
                 seconds, solver = rebuild(checks, probe, *((12, False) if k % 2 == 0
@@ -155,8 +188,9 @@ def main(argv=None):
             if args.rebuilds % 2:
                 rebuild(checks, probe, 20, True)      # the shipped solver again
             time.sleep(1.0)
-            rows.append((f'{max(1, args.rebuilds)} rebuilds',
-                         judge(checks, probe, t0, time.monotonic())))
+            t1 = time.monotonic()
+            rows.append((f'{max(1, args.rebuilds)} rebuilds', judge(checks, probe, t0, t1)))
+            rows[-1][1]['record'] = (t0 + wall, t1 + wall)
         finally:
             topology.stop(signal.SIGINT)
             probe.close()
@@ -166,6 +200,9 @@ def main(argv=None):
         for p in busy:
             p.kill()
             p.wait()
+    time.sleep(0.5)
+    for _, r in rows:
+        r['attribution'] = attribute(record, *r.pop('record'), checks.DELTA, checks.IRREGULAR)
     report(rows)
     print(f'rebuild durations [s]: {", ".join(f"{d:.2f}" for d in durations)}')
     print(f'load average after: {os.getloadavg()[0]:.2f}')
