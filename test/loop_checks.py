@@ -39,6 +39,9 @@ from kite_mpc.nodes import parameters as params
 _SHIPPED = params.load_yaml_values(params.default_params_file())
 DELTA = _SHIPPED['mpc.sample_period']         # [s] 0.05 in the shipped YAML
 SHIPPED_BUDGET = _SHIPPED['mpc.solve_budget']  # [s]
+#: [Hz] kite_state's rate (plant.publish_rate, 40 in the shipped YAML); the guidance node
+#: publishes one guidance message per state, so guidance comes at this rate too
+STATE_RATE = _SHIPPED['plant.publish_rate']
 RATE_WINDOW = 5.0            # [s] window of the rate check
 COUNT_TOLERANCE = 0.10       # [-] share of ticks the diagnostics' counters may differ by
 FLOOR_COUNT_MARGIN = 0.03    # [-] of window / delta: commands fewer than the floor's ticks
@@ -61,6 +64,27 @@ def wait_for_commands(probe, timeout=60.0):
     """Wait until roll_cmd flows; fail with a clear message otherwise."""
     ok = probe.wait_for(lambda: len(probe.roll) >= 10, timeout)
     assert ok, f'no roll_cmd on {probe.namespace} within {timeout} s'
+
+
+def check_samples(count, received, window, rate=STATE_RATE, what='states'):
+    """
+    Check that ``count`` samples judged are all but a few of the ``received`` ones.
+
+    ``received``: how many of the stream the probe itself received in the same ``window``
+    [s] (its floor: what the machine delivered in this run); ``rate`` [Hz]: the configured
+    rate, what the stream can deliver at most (from the parameters, never a literal).
+    The probe must have received at least half of what the rate delivers (else the
+    harness is broken) and no more than the rate can (else the rate is not the one the
+    test thinks); ``count`` may fall short of ``received`` by the timing checks' margin
+    (FLOOR_COUNT_MARGIN of the window's samples, at least 2).
+    """
+    expected = window * rate
+    margin = max(2.0, FLOOR_COUNT_MARGIN * expected)
+    summary = (f'{count} {what} judged, {received} received by the probe in {window:.2f} s '
+               f'at {rate:g} Hz (about {expected:.0f} sent)')
+    assert received >= 0.5 * expected, f'the probe received too few: {summary}'
+    assert received <= expected + margin, f'more than the configured rate sends: {summary}'
+    assert count >= received - margin, f'samples missing from the judged set: {summary}'
 
 
 def irregular_share(times, tolerance=IRREGULAR):
@@ -152,7 +176,7 @@ def check_captured(probe, since):
     def captured():
         now = time.monotonic()
         recent = probe.guidance_since(max(since, now - CAPTURE_DWELL))
-        if now - since < CAPTURE_DWELL or len(recent) < 0.8 * CAPTURE_DWELL * 20:
+        if now - since < CAPTURE_DWELL or len(recent) < 0.5 * CAPTURE_DWELL * STATE_RATE:
             return False
         return all(abs(g.d) < CAPTURE_D and abs(g.eta2) < CAPTURE_ETA2 for _, g in recent)
     ok = probe.wait_for(captured, CAPTURE_TIMEOUT + CAPTURE_DWELL, period=0.2)

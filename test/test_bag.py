@@ -35,6 +35,7 @@ from kite_mpc import bag
 from kite_mpc.evaluation import run_report
 from kite_mpc.flightlog import report as flight_report
 from kite_mpc.flightlog.log import read_flight
+from kite_mpc.nodes import parameters as node_params
 
 SEPARATOR = '=' * 80
 
@@ -242,7 +243,10 @@ def test_controller_bag_reads_back_with_the_mcap_ros2_reader(recorded):
     assert counts['/diagnostics'] > 0
     ticks = counts[f'{NAMESPACE}/mpc_decision']
     assert counts[f'{NAMESPACE}/roll_cmd'] == pytest.approx(ticks, abs=2)
-    assert counts[f'{NAMESPACE}/kite_state'] >= 1.5 * ticks      # 40 Hz against 20 Hz
+    # kite_state at plant.publish_rate against one tick per mpc.sample_period (40 vs 20 Hz)
+    shipped = node_params.load_yaml_values(node_params.default_params_file())
+    per_tick = shipped['plant.publish_rate'] * shipped['mpc.sample_period']
+    assert counts[f'{NAMESPACE}/kite_state'] >= 0.75 * per_tick * ticks
     with open(recorded / 'run.mcap', 'rb') as handle:
         meta = {m.name: m.metadata for m in make_reader(handle).iter_metadata()}
     assert meta['kite_mpc_parameters']['bag_file'].endswith("run.mcap'")

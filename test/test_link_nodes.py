@@ -29,12 +29,14 @@ import time
 import pytest
 from ros_processes import claim_domain_id, diag_values, Probe, RosProcess, stop_all
 
+from kite_mpc.nodes import parameters as params
+
 pytestmark = pytest.mark.integration
 FLIGHT = 12.5          # [s] after the emulator starts: two outages, the second one over
 OUTAGE = 2.0           # [s]
 PERIOD = 5.0           # [s]
 START = 4.0            # [s] (the loop armed and the first plans played)
-RATE = 40.0            # [Hz] steering.rate (shipped)
+RATE = params.load_yaml_values(params.default_params_file())['steering.rate']   # [Hz]
 
 
 def _benchmark():

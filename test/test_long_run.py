@@ -34,12 +34,14 @@ ROS_DURATION, ROS_WINDOW = 20.0, 10.0      # [s] real time
 CORE_RSS_GROWTH = 15.0                     # [MB] over the core run (first tick -> end)
 ROS_RSS_GROWTH = 15.0                      # [MB] over the ROS run (first tick -> end)
 CAPTURED_RMS = 5.0                         # [m] cross-track RMS of the 2nd core window
-PSI_MAX = params.load_yaml_values(params.default_params_file())['kite.psi_max']
+SHIPPED = params.load_yaml_values(params.default_params_file())
+PSI_MAX = SHIPPED['kite.psi_max']
+DELTA = SHIPPED['mpc.sample_period']       # [s] one tick per period (run_core's setup)
 
 
 def test_core_closed_loop_for_two_minutes_misses_no_tick_and_does_not_grow():
     rows, summary = long_run.run_core(CORE_DURATION, CORE_WINDOW, progress=False)
-    assert summary['ticks'] == round(CORE_DURATION / 0.05)
+    assert summary['ticks'] == round(CORE_DURATION / DELTA)
     assert summary['missed'] == 0 and summary['non_finite'] == 0, summary
     assert not summary['at_edge'], 'the kite hit the ground or the zenith clamp'
     assert rows[-1]['d_rms'] < CAPTURED_RMS, rows

@@ -99,16 +99,22 @@ def _position_error(a, b, r):
     return math.hypot(dphi * r * math.cos(b.beta), (a.beta - b.beta) * r)
 
 
+def _seconds(t0_ns, states):
+    """Return the window [s] the ``states`` (by stamp, from ``t0_ns`` on) span."""
+    return (max(states) - t0_ns) * 1e-9 if states else 0.0
+
+
 def _shipped():
     from kite_mpc.nodes import parameters as params
     return params.load_yaml_values(params.default_params_file())
 
 
 def test_estimate_error_is_consistent_with_the_filter_and_below_the_noise(loop):
-    _, (true, est), raw, _ = loop.window
+    t0, (true, est), raw, _ = loop.window
     r = _shipped()['kite.tether_length']
     stamps = sorted(set(true) & set(est) & set(raw))
-    assert len(stamps) > 0.8 * WINDOW * 50.0, (len(stamps), loop.outputs())
+    # every state the probe received in the window has its estimate and its true state
+    checks.check_samples(len(stamps), len(raw), _seconds(t0, raw), what='estimated states')
     e = np.array([[est[k].phi - true[k].phi, est[k].beta - true[k].beta,
                    est[k].heading - true[k].heading, est[k].speed - true[k].speed,
                    est[k].roll - true[k].roll] for k in stamps])
@@ -129,7 +135,7 @@ def test_guidance_and_so_the_mpc_work_on_the_estimate(loop):
     from kite_mpc.guidance import GuidanceLaw
     from kite_mpc.nodes import parameters as params
     from kite_mpc.path import make_path
-    _, (true, _), raw, guidance = loop.window
+    t0, (true, _), raw, guidance = loop.window
     values = _shipped()
     r = values['kite.tether_length']
     path = make_path(params.path_params(values), r)
@@ -144,7 +150,8 @@ def test_guidance_and_so_the_mpc_work_on_the_estimate(loop):
         d_raw = on_raw.compute(m.phi, m.beta, m.phi_dot, m.beta_dot).d
         errors['guidance'].append(guidance[k].d - d_true)
         errors['raw'].append(d_raw - d_true)
-    assert len(errors['raw']) > 0.8 * WINDOW * 50.0
+    checks.check_samples(len(errors['raw']), len(raw), _seconds(t0, raw),
+                         what='guidance messages')
     rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errors.items()}
     assert rms['raw'] > 0.2, rms
     assert rms['guidance'] < 0.4 * rms['raw'], rms

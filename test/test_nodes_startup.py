@@ -188,8 +188,10 @@ def test_on_simulated_time_the_plant_is_the_clock_at_its_real_time_factor(ros, t
         rows = list(csv.DictReader(handle))
     stamps = [float(r['stamp']) for r in rows]
     assert stamps and 0.0 < stamps[0] and stamps[-1] <= s1 + 1e-6, (stamps[:3], stamps[-3:])
+    from kite_mpc.nodes import parameters as params
+    delta = params.load_yaml_values(params.default_params_file())['mpc.sample_period']
     ticks = [float(r['tick_time']) for r in rows]
-    assert abs(len(rows) - (ticks[-1] - ticks[0]) / 0.05) <= 0.1 * len(rows)   # one per delta
+    assert abs(len(rows) - (ticks[-1] - ticks[0]) / delta) <= 0.1 * len(rows)   # one per delta
     ages = [float(r['input_age']) for r in rows]
     assert max(ages) < 0.25, max(ages)   # stamps and ages on the same (simulated) clock
     share = sum(r['law'] == 'mpc' for r in rows) / len(rows)

@@ -100,8 +100,8 @@ def test_guidance_node_rejects_malformed_kite_states_and_keeps_going(loop):
     def rejected(since):
         s = probe.last_status('guidance', since=since)
         return int(diag_values(s).get('kite_state_rejected_misnamed', 0)) if s else None
-    # The plant publishes kite_state at 50 Hz too: a malformed message not taken within
-    # 20 ms is overwritten in the depth-1 subscription (a stall), so up to 10 are sent
+    # The plant publishes kite_state at plant.publish_rate (40 Hz): a malformed message not
+    # taken within 25 ms is overwritten in the depth-1 subscription (a stall), so up to 10 are sent
     # until 3 are counted; every count must be one of the messages sent.
     sent = 0
     try:
