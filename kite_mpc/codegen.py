@@ -19,6 +19,17 @@ A library is built from generated (or shipped) source once per content: its file
 carries a hash of the source, the CasADi version, the compiler and its flags, so a cache
 hit never compiles and a changed input never loads a stale file.  Nothing here changes
 the process's working directory (nodes are multi-threaded).
+
+Generating the source only to find its hash costs more than loading the library (the
+whole Fatrop solver: ~0.1-0.2 s of CasADi code generation on every start and every
+run-time rebuild, beside the ticks): a writer made by :func:`fingerprinted` carries a
+fingerprint of what it writes (the Function's serialization, ~20 ms, and the writer's
+own code), and a small index file ``name_<fingerprint>.key`` in the cache maps it to
+the library's content key.  An index hit loads the library without writing any source;
+a miss (or an index entry whose library is gone) writes, hashes and compiles as before
+and records the entry.  Compilers and code generators run as child processes at a
+lower CPU priority (``nice``), so a compilation beside a flying loop takes CPU the
+loop does not need.
 """
 
 import hashlib
@@ -38,13 +49,42 @@ def default_cache_dir():
     return Path(base) / 'kite_mpc'
 
 
+#: how much lower than the process the compiler and code generator run (``nice -n``)
+CHILD_NICENESS = 10
+
+
+def _lowered(cmd):
+    """Return ``cmd`` run by ``nice`` (lower CPU priority) where nice exists."""
+    nice = shutil.which('nice')
+    return [nice, '-n', str(CHILD_NICENESS), *cmd] if nice else list(cmd)
+
+
+def fingerprinted(write, function, *modules):
+    """
+    Return ``write`` with a fingerprint of what it writes: ``function`` and the writer's code.
+
+    ``function``: the casadi.Function whose code ``write`` generates (its serialization
+    identifies it, the same in every process), or a callable returning bytes that do;
+    ``modules``: the Python modules whose code shapes the written source (each one's
+    file is part of the fingerprint, so an edited writer never loads a library of the
+    old one).  See the module docstring.
+    """
+    def fingerprint():
+        parts = [function.serialize().encode() if isinstance(function, ca.Function)
+                 else function()]
+        parts += [Path(m.__file__).read_bytes() for m in (sys.modules[__name__], *modules)]
+        return b'\0'.join(parts)
+    write.fingerprint = fingerprint
+    return write
+
+
 def function_writer(fn):
     """Return write(path): generate the C code of ``fn`` into ``path`` (absolute, no chdir)."""
     def write(path):
         gen = ca.CodeGenerator(path.name)
         gen.add(fn)
         gen.generate(str(path.parent) + os.sep)
-    return write
+    return fingerprinted(write, fn)
 
 
 def dependencies_writer(solver):
@@ -60,13 +100,41 @@ def dependencies_writer(solver):
         code = ('import sys, casadi; casadi.Function.deserialize(sys.stdin.read())'
                 f'.generate_dependencies({path.name!r})')
         try:
-            subprocess.run([sys.executable, '-c', code], input=solver.serialize(), text=True,
-                           cwd=str(path.parent), check=True, capture_output=True)
+            subprocess.run(_lowered([sys.executable, '-c', code]), input=solver.serialize(),
+                           text=True, cwd=str(path.parent), check=True, capture_output=True)
         except (OSError, subprocess.CalledProcessError) as exc:
             detail = getattr(exc, 'stderr', '') or str(exc)
             raise RuntimeError(f'jit: generating the solver code failed '
                                f'({detail.strip()[-500:]})') from exc
-    return write
+    return fingerprinted(write, solver)
+
+
+def _index_path(name, fingerprint, cache_dir, compiler, flags, libs):
+    """Return the index file of a writer's fingerprint (the module docstring)."""
+    key = hashlib.sha256(b'\0'.join(
+        [fingerprint, name.encode(), ca.__version__.encode(), compiler.encode()]
+        + [f.encode() for f in [*flags, *libs]])).hexdigest()[:24]
+    return Path(cache_dir) / f'{name}_{key}.key'
+
+
+def _indexed(index, name):
+    """Return the library an index file names if it is there, else None."""
+    try:
+        lib = index.with_name(index.read_text().strip())
+    except OSError:
+        return None
+    ok = lib.name.startswith(f'{name}_') and lib.suffix == '.so' and lib.is_file()
+    return lib if ok else None
+
+
+def _record(index, lib):
+    """Write the index entry ``index`` -> ``lib`` atomically (a read-only cache: none)."""
+    part = index.with_name(f'{index.name}.{os.getpid()}.part')
+    try:
+        part.write_text(lib.name + '\n')
+        os.replace(part, index)
+    except OSError:
+        part.unlink(missing_ok=True)
 
 
 def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', libs=(),
@@ -80,9 +148,18 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
     source: libraries such as ``('-lstdc++',)``, include and library folders), compiled
     only when that file does not exist yet and installed atomically, so that concurrent
     starts see all of it or nothing.  A failed compilation raises RuntimeError with the
-    compiler's message and ``hint``.
+    compiler's message and ``hint``.  A ``write_source`` with a ``fingerprint()`` (made
+    by :func:`fingerprinted`) is looked up in the cache's index first: a hit returns the
+    library without writing the source.
     """
     flags = str(flags).split()
+    fingerprint = getattr(write_source, 'fingerprint', None)
+    index = None
+    if fingerprint is not None:
+        index = _index_path(name, fingerprint(), cache_dir, compiler, flags, libs)
+        lib = _indexed(index, name)
+        if lib is not None:
+            return lib, False
     with tempfile.TemporaryDirectory(prefix='kite_mpc_jit_') as tmp:
         src = Path(tmp) / f'{name}{suffix}'
         write_source(src)   # never through the process cwd: nodes are multi-threaded
@@ -91,12 +168,14 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
             + [f.encode() for f in [*flags, *libs]])).hexdigest()[:24]
         lib = Path(cache_dir) / f'{name}_{key}.so'
         if lib.exists():
+            if index is not None:
+                _record(index, lib)
             return lib, False
         lib.parent.mkdir(parents=True, exist_ok=True)
         out = Path(tmp) / lib.name
         cmd = [compiler, *flags, '-fPIC', '-shared', str(src), '-o', str(out), *libs]
         try:
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
+            subprocess.run(_lowered(cmd), check=True, capture_output=True, text=True)
         except (OSError, subprocess.CalledProcessError) as exc:
             detail = getattr(exc, 'stderr', '') or str(exc)
             raise RuntimeError(f"'{' '.join(cmd)}' failed ({detail.strip()[-500:]}); "
@@ -104,6 +183,8 @@ def compile_cached(name, write_source, cache_dir, compiler, flags, suffix='.c', 
         part = lib.with_name(f'{lib.name}.{os.getpid()}.part')
         shutil.copyfile(out, part)
         os.replace(part, lib)        # atomic: a concurrent start sees all or nothing
+        if index is not None:
+            _record(index, lib)
         return lib, True
 
 

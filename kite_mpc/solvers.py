@@ -29,6 +29,7 @@ An accelerator that cannot be made ready is recorded as :class:`Degraded` and th
 more portable backend is built instead.
 """
 
+import json
 from typing import NamedTuple
 
 import casadi as ca
@@ -145,6 +146,47 @@ class Built(NamedTuple):
     degraded: list             # [Degraded] accelerators asked for but not made ready
 
 
+class _Plugin:
+    """
+    CasADi's solver plugin on the interpreted NLP, built on first use only.
+
+    A cache hit of the generated or the compiled solver never needs it (``nlpsol`` with
+    Fatrop's structure detection: ~50-100 ms of CPU per build, beside the ticks on a
+    run-time rebuild); its code writers and the portable fallback do.  ``fingerprint``
+    identifies it without building it: the serialized NLP (a Function of x and p), the
+    plugin's name and its options, the same in every process.
+    """
+
+    def __init__(self, name, solver, nlp, options):
+        self.name, self._args = name, (name, solver, nlp, options)
+        self._function = None
+
+    def __call__(self):
+        if self._function is None:
+            self._function = ca.nlpsol(*self._args)
+        return self._function
+
+    def fingerprint(self):
+        name, solver, nlp, options = self._args
+        problem = ca.Function(f'{name}_nlp', [nlp['x'], nlp['p']], [nlp['f'], nlp['g']])
+        text = json.dumps([solver, options], sort_keys=True, default=repr)
+        return b'\0'.join([problem.serialize().encode(), text.encode()])
+
+
+def _generated_writer(plugin):
+    """Return the writer of the whole generated solver, fingerprinted (no plugin built)."""
+    def write(path):
+        casadi_internals.generated_solver_writer(plugin())(path)
+    return codegen.fingerprinted(write, plugin.fingerprint, casadi_internals)
+
+
+def _dependencies_writer(plugin):
+    """Return the writer of the plugin's compiled NLP functions, fingerprinted."""
+    def write(path):
+        codegen.dependencies_writer(plugin())(path)
+    return codegen.fingerprinted(write, plugin.fingerprint)
+
+
 def build(name, solver, nlp, options, rollout, params, cache):
     """
     Return the backend ``params`` ask for (and the rollout alike), or the next portable one.
@@ -152,14 +194,16 @@ def build(name, solver, nlp, options, rollout, params, cache):
     ``solver``: the nlpsol plugin ('fatrop', 'ipopt', 'sqpmethod'); ``nlp``, ``options``:
     as for ``casadi.nlpsol``; ``rollout``: a Function compiled along with the NLP under
     ``jit``; ``cache``: a :class:`kite_mpc.codegen.CodeCache`.  ``generated_solver`` needs
-    fatrop and jit.
+    fatrop and jit.  The interpreted plugin is built only where it is used (a cache miss
+    writes code from it; the portable path runs it).
     """
-    plain = ca.nlpsol(name, solver, nlp, options)
+    plugin = _Plugin(name, solver, nlp, options)
     backend, degraded = None, []
     if params.jit and params.generated_solver and solver == 'fatrop':
         try:
+            # fingerprinted: a cache hit loads the library without generating its code
             generated = cache.load(
-                f'{name}_generated', casadi_internals.generated_solver_writer(plain),
+                f'{name}_generated', _generated_writer(plugin),
                 lambda lib: casadi_internals.GeneratedSolver(lib, name),
                 libs=casadi_internals.fatrop_link_flags())
             backend = GeneratedBackend(generated)
@@ -169,10 +213,10 @@ def build(name, solver, nlp, options, rollout, params, cache):
         try:
             if backend is None:
                 backend = CompiledBackend(cache.load(
-                    name, codegen.dependencies_writer(plain),
+                    name, _dependencies_writer(plugin),
                     lambda lib: ca.nlpsol(name, solver, str(lib), options)))
             rollout = cache.load(rollout.name(), codegen.function_writer(rollout),
                                  lambda lib: ca.external(rollout.name(), str(lib)))
         except Exception as exc:   # noqa: B902 - any failure: plain CasADi functions
             degraded.append(Degraded('mpc.jit', degraded_reason(exc)))
-    return Built(backend or SolverBackend(plain), rollout, degraded)
+    return Built(backend or SolverBackend(plugin()), rollout, degraded)

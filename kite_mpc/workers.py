@@ -23,11 +23,17 @@ hand-off (``mpc.native_handoff``, :mod:`kite_mpc.handoff`: a thread that never l
 or a Python thread (portable), to which the native one degrades if it cannot be made
 ready.  Both give jobs with the same interface (``finished``, ``wait``, ``error``,
 ``solve_time``, ``solution``).
+
+Background work beside the ticks (a run-time rebuild of the solver) runs through an
+:class:`OffTickGate`: its Python pauses while a tick is under way or due, so that it
+never holds the GIL, nor takes a CPU, when the tick needs them.
 """
 
+import contextlib
 import math
 import os
 import queue
+import sys
 import threading
 import time
 
@@ -218,3 +224,84 @@ def start_worker(ocp, params, native=True):
     worker = PythonWorker()
     worker.start()
     return worker, degraded
+
+
+class OffTickGate:
+    """
+    Lets background threads run Python only while the periodic tick does not need it.
+
+    The tick calls :meth:`tick_started` when it starts and :meth:`tick_done` when it has
+    sent its command. A thread inside :meth:`paced` pauses at its next Python function
+    call while a tick is under way, or from ``lead`` [s] before the next tick is due
+    (the last start + ``period``) until it starts (at most ``lead`` / 2 past its due
+    time: a tick that does not come, an inactive node, never stops the work), and goes
+    on once the tick is done. What pauses is the thread's Python, through a trace
+    function of that thread only (``sys.settrace``); a C call under way (CasADi releases
+    the GIL in it) runs to its end.
+
+    Why: on a loaded machine a thread that holds the GIL can be preempted by another
+    process, and the tick that wakes then waits for the GIL until that thread runs
+    again (measured beside two busy processes: a run-time rebuild made 7-10 % of the
+    ticks' intervals irregular while a bare timer stayed regular).
+    """
+
+    def __init__(self, period, lead=0.01):
+        if not period > 0.0 or not 0.0 <= lead < period:
+            raise ValueError('need period > 0 and 0 <= lead < period')
+        self.period, self.lead = float(period), float(lead)
+        self._cond = threading.Condition()
+        self._busy_since = None     # [s, monotonic] start of the tick under way
+        self._due = None            # [s, monotonic] when the next tick is due
+        self.pauses = 0             # times a paced thread waited for a tick
+
+    def tick_started(self):
+        """Call at the start of every tick (from the tick's thread)."""
+        now = time.monotonic()
+        with self._cond:
+            self._busy_since = now
+            self._due = now + self.period
+
+    def tick_done(self):
+        """Call once the tick has sent its command: paced threads go on."""
+        with self._cond:
+            self._busy_since = None
+            self._cond.notify_all()
+
+    def _blocked_until(self, now):
+        """Return until when [s, monotonic] a paced thread must wait at ``now``, or None."""
+        if self._busy_since is not None:     # a tick under way (not longer than a period)
+            end = self._busy_since + self.period
+            return end if now < end else None
+        due = self._due
+        if due is not None and due - self.lead <= now < due + 0.5 * self.lead:
+            return due + 0.5 * self.lead
+        return None
+
+    def wait(self):
+        """Return once the tick does not need the interpreter (from a paced thread)."""
+        with self._cond:
+            paused = False
+            while True:
+                until = self._blocked_until(time.monotonic())
+                if until is None:
+                    break
+                paused = True
+                self._cond.wait(max(0.0, until - time.monotonic()))
+            self.pauses += paused
+
+    def _trace(self, frame, event, arg):
+        due = self._due
+        if self._busy_since is not None or due is not None and \
+                due - self.lead <= time.monotonic() < due + 0.5 * self.lead:
+            self.wait()
+        return None            # no line events: only calls are checked
+
+    @contextlib.contextmanager
+    def paced(self):
+        """Run the block of the calling thread paced by the ticks (see the class)."""
+        previous = sys.gettrace()
+        sys.settrace(self._trace)
+        try:
+            yield self
+        finally:
+            sys.settrace(previous)

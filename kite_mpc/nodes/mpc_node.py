@@ -43,7 +43,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from kite_mpc import speed_profile
+from kite_mpc import speed_profile, workers
 from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import fault_injection as faults
 from kite_mpc.nodes.decision import DecisionOutputs
@@ -120,6 +120,8 @@ class MpcNode(LifecycleNode):
         self._rebuilds = 0
         self._rebuild_failures = 0
         self._building = False                # a rebuild thread is running
+        #: a rebuild's Python runs between the ticks only (kite_mpc.workers.OffTickGate)
+        self._rebuild_gate = workers.OffTickGate(self._settings.sample_period)
         self._reverting = False               # set_parameters of a failed rebuild's revert
         self._last_tick_ns = None
         self._last_tick: Optional[Tick] = None
@@ -289,7 +291,8 @@ class MpcNode(LifecycleNode):
         """Build a new MpcController on this thread and swap it in, or revert the change."""
         t0 = time.perf_counter()
         try:
-            new = self._make_controller(values, rebuild=True)
+            with self._rebuild_gate.paced():      # off the ticks' way (GIL and CPU)
+                new = self._make_controller(values, rebuild=True)
         except Exception as exc:
             self._rebuild_failures += 1
             self.get_logger().error(f"cannot rebuild the MPC for {', '.join(changed)}: {exc}; "
@@ -358,6 +361,13 @@ class MpcNode(LifecycleNode):
 
     # -- the tick ----------------------------------------------------------------------------
     def _on_tick(self):
+        self._rebuild_gate.tick_started()    # a rebuild's Python waits until it is done
+        try:
+            self._tick()
+        finally:
+            self._rebuild_gate.tick_done()
+
+    def _tick(self):
         t_tick = time.monotonic()
         now_ns = self.get_clock().now().nanoseconds
         settings = self._settings
