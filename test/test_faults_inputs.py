@@ -28,7 +28,7 @@ then checks the invariant of the fault table over its window: roll_cmd once per 
 process alive; and the diagnostic counter that names the fault.
 """
 
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import asdict
 import math
 import queue
@@ -74,6 +74,7 @@ class Feeder:
         self.delay = 0.0              # [s] stamp = now - delay
         self.paused = False
         self.last_ns = None           # stamp of the last valid state sent
+        self.sent_at = deque(maxlen=1000)   # [s, monotonic] each valid state's publication
         self.faults = queue.SimpleQueue()   # (topic, make(now_ns, last_ns) -> JointState)
         self.sent = 0                 # faulty messages sent
         self._stop = threading.Event()
@@ -90,6 +91,7 @@ class Feeder:
                 self.state_pub.publish(msgs.kite_state_message(
                     stamp, s['phi'], s['beta'], s['phi_dot'], s['beta_dot']))
                 self.last_ns = stamp
+                self.sent_at.append(time.monotonic())
             self._sleep_until(next_t + FAULT_OFFSET)
             try:
                 topic, make = self.faults.get_nowait()
@@ -328,10 +330,23 @@ def test_valid_but_extreme_kite_states_get_a_bounded_command_every_tick(loop, na
     loop.feeder.state = dict(VALID, **state)
     try:
         time.sleep(checks.RATE_WINDOW)   # the window the count tolerance is stated for
-        level, values, message = status(loop, 'mpc', time.monotonic())
+        t1 = time.monotonic()
+        # a snapshot of the node: stale if the newest state is older than mpc.state_timeout
+        # at that instant, which a stall of this process's 10 Hz feeder (or of the nodes)
+        # of 0.15 s makes true; the node is right then. Guidance that does not flow for
+        # an extreme state is stale in every snapshot: up to three are looked at
+        for _ in range(3):
+            level, values, message = status(loop, 'mpc', time.monotonic())
+            if level < 2:
+                break
     finally:
         loop.feeder.state = dict(VALID)
-    check_loop_survives(loop, t0)
+    check_loop_survives(loop, t0, t1)
+    # a guidance message for (all but a few of) the states the feeder sent in the window
+    sent = [t for t in loop.feeder.sent_at if t0 <= t < t1]
+    guidance = [g for t, g in loop.probe.guidance_since(t0) if t < t1 + 0.2]
+    checks.check_samples(len(guidance), len(sent), t1 - t0, 1.0 / FEED_PERIOD,
+                         f'guidance messages for the {name} states')
     assert level < 2, message                 # guidance flows: not stale
     assert values['last_law'] in ('mpc', 'guidance'), values
 
