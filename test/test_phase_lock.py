@@ -198,3 +198,22 @@ def test_a_large_shift_is_made_in_steps_that_keep_every_interval_near_delta(peri
     assert stepped.max_step == MAX_STEP
     moved = (_settle(stepped, grid) - grid) * 1e-9
     assert moved == pytest.approx(once, abs=1.1e-3)      # within the deadband
+
+
+@pytest.mark.parametrize('late', [0.6, 0.8])
+def test_runs_of_late_deliveries_are_not_read_as_lost_messages(late):
+    # a receiver stall that delays three messages in a row by 12-16 ms (not bunched),
+    # twice in the window: counted as lost messages, a 20 ms feed read as 19.5 ms and the
+    # lock said 'not commensurate' (test_nodes_mpc_policy, beside two busy processes)
+    t = _arrivals(0.02, 0.0, jitter=0.0003, seed=2).astype(float)
+    for k in (10, 28):
+        t[k:k + 3] += late * 0.02 * NS
+    lock = _lock(np.sort(t).astype(np.int64))
+    lock.shift(int(t[-1]) + int(0.013 * NS))
+    assert lock.status == 'locked', lock.status
+    assert lock.stream_period == pytest.approx(0.02, abs=5e-5)
+    # messages really lost: every later arrival stays shifted, still read right
+    lost = np.delete(_arrivals(0.02, 0.0, n=70, jitter=0.0003), [10, 11, 30, 31, 32, 50])
+    lock = _lock(lost[:64])
+    lock.shift(int(lost[63]) + int(0.013 * NS))
+    assert lock.status == 'locked' and lock.stream_period == pytest.approx(0.02, abs=5e-5)

@@ -46,6 +46,23 @@ MIN_ARRIVALS = 16
 MAX_STEP = 0.005
 
 
+def _lost_for_good(arrivals, i, steps, t, ahead=4):
+    """
+    Return True if the long interval after arrival ``i`` (``steps`` periods) lost messages.
+
+    Lost messages shift every later arrival by the steps: each of the next ``ahead``
+    arrivals is then ``steps + j`` periods after arrival i. A run of messages delivered
+    late (a stall of the receiver that delays them without bunching them) comes back to
+    the grid within a few arrivals: one of them is ``1 + j`` periods after arrival i,
+    and nothing was lost (counted as lost, two such runs in 1.3 s made a 20 ms feed read
+    as 19.5 ms and "not commensurate").
+    """
+    for j in range(min(ahead, arrivals.size - i - 1)):
+        if round((arrivals[i + 1 + j] - arrivals[i]) * 1e-9 / t) < steps + j:
+            return False
+    return True
+
+
 def _stream_period(arrivals):
     """
     Return the period [s] of the stream that sent ``arrivals`` [ns], or None if irregular.
@@ -66,6 +83,8 @@ def _stream_period(arrivals):
     steps = np.round(intervals / t)
     burst_next = np.append(steps[1:] == 0.0, False)
     lost = (steps >= 2.0) & ~burst_next
+    for i in np.flatnonzero(lost):
+        lost[i] = _lost_for_good(arrivals, i, steps[i], t)
     index = np.concatenate(([0.0], np.cumsum(np.where(lost, steps, 1.0))))
     x = (arrivals - arrivals[0]) * 1e-9
     h = x.size // 2                      # a start the stalls do not pull (Theil-Sen)
