@@ -30,7 +30,10 @@ and the floor's ticks side by side (publication stamps, as the timing checks jud
 them, test/loop_checks.py): count, skipped periods (> 1.5 delta), the share of
 irregular intervals (> 10 ms off delta), the longest interval, and the node's
 irregular share over the floor's (the checks allow the floor's + 5 points), and the
-verdict of the tests' check_window on it.
+verdict of the tests' check_window on it. From the node's record_file it then says where
+the node's irregular intervals came from: the timer firing off its period, or a step
+(tick to publication) longer or shorter than its neighbour's; and the window's laws
+and fallback reasons.
 
 ``--busy N`` starts N CPU-bound processes (``python3 -c "while True: pass"``) for the
 whole run and kills them at the end: the load of a busy workstation.
