@@ -38,10 +38,10 @@ FLIGHT = 12.5          # [s] after the emulator starts: two outages, the second 
 OUTAGE = 2.0           # [s]
 PERIOD = 5.0           # [s]
 START = 4.0            # [s] (the loop armed and the first plans played)
-RATE = 40.0            # [Hz] steering.rate (shipped)
 LOSS = DirectionParams(loss=0.2, loss_model='gilbert_elliott', burst_length=4.0, delay=0.02,
                        jitter=0.06, duplicate=0.02)   # each way
 VALUES = params.load_yaml_values(params.default_params_file())
+RATE = VALUES['steering.rate']   # [Hz]
 
 
 def _benchmark():
