@@ -57,7 +57,7 @@ overrides further fields).  The values used are printed.
 ``--learning`` adds, after each configuration's rows, the same configuration with
 ``learning.enabled`` and an active learned profile (``+learn``; issue 31): a synthetic
 periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed;
-its step time includes the adapter's learning work before the step (the learner's
+its step time includes the learning work the step does itself (``on_path``: the learner's
 observation, the learned speeds and the horizon's residual profile), the ``lrn %`` column
 the share of its steps the profile acted on, and a closing table the ratios of its median
 and p99 to the row without learning, in the same run.
@@ -82,8 +82,9 @@ import host_stalls
 import numpy as np
 
 from kite_mpc import local_model as lm
-from kite_mpc import prediction_model, residual
+from kite_mpc import residual
 from kite_mpc.mpc import FallbackReason, MpcController
+from kite_mpc.mpc_inputs import OnPath
 from kite_mpc.nodes.parameters import kite_params, load_layered, mpc_params, path_params
 from kite_mpc.nodes.parameters import plant_params
 from kite_mpc.path import make_path
@@ -145,16 +146,16 @@ def timed_step(ctrl, repeats, *args, **kwargs):
     host's stalls; the first run's result (and its time) is what the loop uses.  A
     replay is skipped when the first run left a solve running (it would answer LATE).
     """
-    saved = (ctrl._warm, ctrl._step_index)     # the controller's warm-start state
+    saved = ctrl.checkpoint()        # the controller's warm start and step counter
     first = ctrl.step(*args, **kwargs)
     best = first.step_time
     for _ in range(repeats - 1):
         if ctrl.busy:
             break
-        after = (ctrl._warm, ctrl._step_index)
-        ctrl._warm, ctrl._step_index = saved
+        after = ctrl.checkpoint()
+        ctrl.restore(saved)          # (the learner sees the same stamp: not learned again)
         again = ctrl.step(*args, **kwargs)
-        ctrl._warm, ctrl._step_index = after
+        ctrl.restore(after)
         if again.law == first.law and again.iterations == first.iterations:
             best = min(best, again.step_time)
     return first, best
@@ -170,7 +171,7 @@ def learn_profile(learner, length, kite, speed=25.0, samples=2000):
     """
     p = learner.params
     learner.reset(length)
-    abar = kite.lift_force(speed) * math.sin(kite.psi_max) / kite.mass
+    abar = lm.accel_bound(kite.lift_force(speed), kite.mass, kite.psi_max)
     for sigma in np.linspace(0.0, 1.0, samples, endpoint=False):
         phi = residual.basis(p.basis, p.size, sigma)[0]
         wave = 2.0 * math.pi * sigma
@@ -183,30 +184,34 @@ def learn_profile(learner, length, kite, speed=25.0, samples=2000):
         raise SystemExit('mpc_step: the synthetic learned profile does not act')
 
 
-def learned_inputs(ctrl, path, s_q, d, eta2, v, lift):
-    """Return (step keywords, whether the profile acts, time [s]): the adapter's learning work."""
-    t = time.perf_counter()
-    residual.observe_controller(ctrl, path, s_q, d, eta2, v, lift, 0.0)
-    # most states here are outside the learner's tracking window (|d| > L0, |eta2| >
-    # eta2_max), and this plant lacks the profile (its innovations turn the confidence
-    # gate off), where the correction is off by design: the rows time it on
-    ctrl.learner.tracking = True
-    ctrl.learner.recent = 0.0
-    ahead = prediction_model.learned_speeds(ctrl, path, s_q, v)
-    gravity = prediction_model.gravity_for_controller(ctrl, path, s_q, v, ahead)
-    kwargs = dict(speed_ahead=ahead, gravity=gravity)
-    acts = gravity is not None and bool(np.any(gravity[0] != 0.0))
-    return kwargs, acts, time.perf_counter() - t
+def learning_params(learning):
+    """
+    Return the ``+learn`` rows' learning settings: ``learning`` on, acting on every state.
+
+    The benchmark's random states are mostly outside the learner's tracking window
+    (|eta2| > eta2_max) and its plant lacks the profile (its innovations would turn the
+    confidence gate off), where the correction is off by design: these rows time it on
+    (eta2_max pi, no speed floor, confidence gate off); |d| > L0 still turns it off, the
+    ``lrn %`` column says how often it acted.
+    """
+    return replace(learning, enabled=True, eta2_max=math.pi, min_speed=0.0, confidence=0.0)
 
 
-def learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget):
-    """Return (result, best time, step time, profile acts) of one step (path None: no learning)."""
+def learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget, stamp=math.nan):
+    """
+    Return (result, best time, step time, profile acts) of one step (path None: no learning).
+
+    With a path the step gets where the state is (``on_path``, the state's ``stamp``)
+    and does the learning itself (observe, learned speeds, residual profile), as in the
+    node; the profile acts when the learner says so (its verdict and ``applies``).
+    """
     if path is None:
         r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
         return r, best, r.step_time, False
-    kwargs, acts, extra = learned_inputs(ctrl, path, s_q, d, eta2, v, lift)
-    r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget, **kwargs)
-    return r, best + extra, r.step_time + extra, acts
+    r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget,
+                         on_path=OnPath(path, s_q, stamp=stamp))
+    acts = ctrl.learner.applies(lm.accel_bound(lift, ctrl.kite.mass, ctrl.kite.psi_max))
+    return r, best, r.step_time, bool(acts)
 
 
 def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
@@ -226,7 +231,8 @@ def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
             if k > 0 and k % kick_every == 0:
                 eta2 = float(lm.wrap_angle(eta2 + rng.normal(0.0, KICK_STD)))
             t = time.perf_counter()
-            row = learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget)
+            row = learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget,
+                               stamp=k * SAMPLE_PERIOD)
             out.append(row)
             pace(ctrl, t)
             d, eta2 = plant_step(d, eta2, v, row[0].accel, SAMPLE_PERIOD)
@@ -238,12 +244,12 @@ def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
 def run_random(ctrl, kite, rng, n, budget, repeats=1, path=None):
     """Return (result, best time, step time, profile acts) of independent cold steps."""
     out = []
-    for d, eta2, v in zip(*random_states(rng, n, ctrl.lookahead)):
+    for i, (d, eta2, v) in enumerate(zip(*random_states(rng, n, ctrl.lookahead))):
         ctrl.reset()
         s_q = float(rng.uniform(0.0, path.length)) if path is not None else 0.0
         t = time.perf_counter()
         out.append(learned_step(ctrl, repeats, path, s_q, d, eta2, v, kite.lift_force(v),
-                                budget))
+                                budget, stamp=float(i)))     # each a new state
         pace(ctrl, t)
     return out
 
@@ -306,8 +312,7 @@ def with_learning(configs, path):
     for label, prm in configs:
         yield label, replace(prm, learning=replace(prm.learning, enabled=False)), None
         if path is not None:
-            yield label + '+learn', replace(prm, learning=replace(prm.learning,
-                                                                  enabled=True)), path
+            yield label + '+learn', replace(prm, learning=learning_params(prm.learning)), path
 
 
 def print_learning_ratios(rows):

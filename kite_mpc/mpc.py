@@ -66,13 +66,14 @@ from kite_mpc import local_model as lm, workers
 from kite_mpc.estimator import CommandHistory
 from kite_mpc.monitor import ModelMonitor
 from kite_mpc.local_model import roll_from_accel, wrap_angle
-from kite_mpc.mpc_inputs import StepInputs
+from kite_mpc.mpc_inputs import OnPath, StepInputs  # noqa: F401 (the step's on_path)
 # the parameters and their choices are kite_mpc.mpc's names too
 from kite_mpc.mpc_params import ITERATION_MODES, LIVE_FIELDS, MODES, MpcParams  # noqa: F401
 from kite_mpc.ocp import KiteOcp, OFFSET_INDEX
 from kite_mpc.ocp_types import OcpRequest
-from kite_mpc.prediction_model import PredictionModel
-from kite_mpc.residual import make_learner
+from kite_mpc.prediction_model import (gravity_profile, learned_speeds, PredictionModel,
+                                      residual_profile)
+from kite_mpc.residual import LearningFeed, make_learner, MAX_GAP
 
 
 class FallbackReason(str, enum.Enum):
@@ -108,6 +109,10 @@ class MpcResult:
     #                                 (None: no prediction was made)
     accel_ratio: np.ndarray = None  # [-] (N,) (a_s + u) / abar of each interval of what
     #                                 went out: the roll plan (None: no prediction)
+    learning: str = None            # [-] the learner's verdict on this step's state
+    #                                 (kite_mpc.residual: 'ok', 'repeated', ...; None: none)
+    notes: tuple = ()               # [-] what the step could not use (text for a log line):
+    #                                 a gravity or learned profile that failed, dropped alone
 
 
 def _await(job, spin):
@@ -157,11 +162,15 @@ class MpcController:
         self._job = None                 # the last job handed to the worker, until harvested
         self._closed = False
         self._mode = params.mode
+        self._verdict = None             # the learner's verdict of the last step
         #: the model-mismatch monitor (kite_mpc.monitor): its logger may be replaced
         self.monitor = ModelMonitor(params, self.lookahead, self.sample_period, self.ocp.step)
         self.monitor.mode = params.mode
-        #: the lap-indexed residual learner (kite_mpc.residual; None: learning off)
+        #: the lap-indexed residual learner (kite_mpc.residual; None: learning off), fed
+        #: by the step itself (its ``on_path``)
         self.learner = make_learner(params, self.sample_period, self.lookahead)
+        self._feed = LearningFeed(self.learner, self.model, kite) \
+            if self.learner is not None else None
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
@@ -181,9 +190,13 @@ class MpcController:
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
             self.inputs.reset()          # the lag model's actual roll
+            if getattr(self, '_feed', None) is not None:
+                self._feed.reset()       # the learner's last state (its profile stays)
             self._sent = None            # roll [rad] of the last command this step returned
-            #: the commands returned, at the step's time (k delta): the dead time's buffer
-            self._history = CommandHistory(keep=self.model.dead_time + 4.0 * self.sample_period)
+            #: the commands returned, at the step's time (k delta): the dead time's buffer,
+            #: over the oldest state a step takes (1 s of age) and the learner's period
+            self._history = CommandHistory(keep=self.model.dead_time + 1.0
+                                           + (MAX_GAP + 4.0) * self.sample_period)
         # a job still in flight stays the worker's: steps fall back LATE until it is done
 
     @property
@@ -198,27 +211,55 @@ class MpcController:
 
     def retune(self, params: MpcParams):
         """
-        Take the LIVE_FIELDS (mode, monitor_*) of ``params`` without a rebuild.
+        Take the LIVE_FIELDS (mode, monitor_*) and the learner's live settings of ``params``.
 
         The other fields of ``params`` are ignored (they need a new MpcController); a
         MpcParams is valid by construction, so an invalid value never gets here.  Takes
-        effect at the next step.
+        effect at the next step.  The learner's thresholds (``residual.LIVE_FIELDS``;
+        ``learning.enabled`` needs a rebuild) keep what was learned; return None, or why
+        the learned profile was dropped (another basis or size: a log line's text).
         """
         if not isinstance(params, MpcParams):
             raise TypeError('retune takes a MpcParams')
         new = replace(self.params, **{f: getattr(params, f) for f in LIVE_FIELDS})
+        note = None
+        learning = getattr(params, 'learning', None)
+        if self.learner is not None and learning is not None and learning.enabled:
+            note = self.learner.configure(learning)
+            new = replace(new, learning=learning)
         self.monitor.configure(new)
         self.monitor.mode = new.mode
         self.params = new
         self._mode = new.mode
+        return note
 
     def continue_from(self, other):
-        """Take over the live fields and the monitor's verdict and counts of ``other``."""
-        self.retune(other.params)
+        """
+        Take over the live fields, the monitor's verdict and counts and what ``other`` learned.
+
+        What was learned survives a rebuild whose change does not invalidate it (another
+        L0, solver, horizon: the profile is indexed by the path position only); another
+        basis or size drops it.  Return None, or the text of a log line saying what was
+        dropped.  A learner ``other`` reset meanwhile hands over its reset state.
+        """
+        both = self.learner is not None and other.learner is not None
+        # the learner's live settings are the running one's (a change during the build)
+        self.retune(replace(other.params, learning=other.params.learning if both
+                            else self.params.learning))
         self.monitor.take_over(other.monitor)
-        if self.learner is not None and other.learner is not None \
-                and self.learner.params == other.learner.params:
-            self.learner = other.learner     # what was learned survives a rebuild
+        if self.learner is None or other.learner is None:
+            return None
+        return self.learner.take_over(other.learner)
+
+    def checkpoint(self):
+        """Return the warm start and step counter (for :meth:`restore`: a replayed step)."""
+        with self._lock:
+            return self._warm, self._step_index
+
+    def restore(self, checkpoint):
+        """Go back to a :meth:`checkpoint` (the benchmark replays a step from one state)."""
+        with self._lock:
+            self._warm, self._step_index = checkpoint
 
     @property
     def handoff(self):
@@ -284,7 +325,7 @@ class MpcController:
 
     def step(self, d, eta2, speed, lift, budget: float, curvature=0.0,
              guidance_accel=None, actual_roll=None, speed_ahead=None, accel_bias=None,
-             gravity=None, state_age=None) -> MpcResult:
+             gravity=None, state_age=None, on_path: OnPath = None) -> MpcResult:
         """
         Return the roll command for state (d [m], eta2 [rad]) within ``budget`` [s].
 
@@ -304,20 +345,32 @@ class MpcController:
         the lift going with its square; None: ``speed`` held over the horizon.
         ``accel_bias`` [m/s^2]: the estimator's lateral acceleration bias (> 0 turns right),
         and ``gravity`` = (g_sin, g_cos) [m/s^2] of each interval
-        (``prediction_model.gravity_for_controller``): a_dist of the model, when it has it
-        (``mpc.gravity``, ``mpc.disturbance``); None: 0.  ``state_age`` [s]: how old the
+        (``prediction_model.gravity_profile``; with ``on_path`` the step makes it): a_dist
+        of the model, when it has it (``mpc.gravity``, ``mpc.disturbance``); None: 0.  ``state_age`` [s]: how old the
         state is now (tick - its stamp, e.g. a radio link's delay); x0 is propagated over
         it before the dead time, with the commands sent (at most 1 s); None: 0.
+
+        ``on_path`` (:class:`~kite_mpc.mpc_inputs.OnPath`): where the state is on the path
+        and its stamp.  With it the step does the path's work itself, from where x0 is
+        (the state's age and the dead time past Q, as the curvature): gravity's profile
+        (``mpc.gravity``, unless ``gravity`` is given), and with learning
+        (``learning.enabled``) it feeds the learner the state (once per stamp: a state
+        seen again is not learned twice), takes the learned speeds (unless
+        ``speed_ahead`` is given) and the learned residual, a parameter of its own.  A
+        profile that fails is dropped alone, its text in ``MpcResult.notes``.
         """
         t0 = time.perf_counter()
         self.inputs.age(state_age)
+        notes = []
         try:
             with np.errstate(all='ignore'):     # absurd inputs end as NON_FINITE, quietly
-                result = self._step(t0, budget, d, eta2, speed, lift, curvature,
-                                    guidance_accel, actual_roll, speed_ahead, accel_bias,
-                                    gravity)
+                result = self._step(t0, budget, on_path, notes, d, eta2, speed, lift,
+                                    curvature, guidance_accel, actual_roll, speed_ahead,
+                                    accel_bias, gravity)
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
+        if notes or self._verdict is not None:
+            result = replace(result, learning=self._verdict, notes=tuple(notes))
         self._sent = result.roll
         self._history.add(self._step_index * self.sample_period, result.roll)
         try:                # what went out, predicted: judged when its time has come
@@ -328,10 +381,11 @@ class MpcController:
             self.monitor.forget()
         return result
 
-    def _step(self, t0, budget, *measured):
+    def _step(self, t0, budget, on_path, notes, *measured):
         """Take the paper's steps: build x0, solve (warm-started), accept, else fall back."""
         mode = self._mode        # read once: a change takes effect at the next step
         self._baseline_states = None
+        self._verdict = None
         solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped)
         if solving:
             self._worker.arm()   # the native worker wakes while the request is prepared
@@ -342,8 +396,13 @@ class MpcController:
         untimed = budget is None    # deterministic mode (step): no deadline, see _await
         budget = math.inf if untimed else float(budget)
         budget = budget if untimed or math.isfinite(budget) else 0.0
-        # 1. x0: the measured state with the model's states, through the dead time
-        inputs = self.inputs.build(k, *measured, sent=self._sent, history=self._history)
+        # 1. x0: the measured state with the model's states, through the dead time; the
+        # path's profiles (and the learner's sample) from where x0 is
+        residual = None
+        if on_path is not None:
+            measured, residual = self._on_path(k, on_path, measured, notes)
+        inputs = self.inputs.build(k, *measured, sent=self._sent, history=self._history,
+                                   residual=residual)
         if inputs is None:
             return self._unusable(t0)               # no state to compute K_GL from
         if not inputs.usable:
@@ -358,6 +417,62 @@ class MpcController:
             return self._fallback(t0, inputs, reason, baseline)
         # 3. accept the answer if its exact rollout passes (b)-(d); 4. else fall back
         return self._accept(job, inputs, baseline, t0)
+
+    def _on_path(self, k, on_path, measured, notes):
+        """
+        Learn from this state, and return (the step's inputs, the learned residual or None).
+
+        ``measured`` = (d, eta2, speed, lift, curvature, guidance_accel, actual_roll,
+        speed_ahead, accel_bias, gravity) as given to the step; the speeds and gravity
+        are filled in (when not given) at the path positions from where x0 is.
+        """
+        (d, eta2, speed, lift, curvature, guidance_accel, actual_roll, speed_ahead,
+         accel_bias, gravity) = measured
+        model, learner, n, h = self.model, self.learner, self.intervals, self.ocp.step
+        path, s_q = on_path.path, float(on_path.s_q)
+        if path is None or not math.isfinite(s_q):
+            return measured, None
+        age = self.inputs.state_age
+        start = age + model.dead_time if self._sent is not None else 0.0   # where x0 is
+        speed, lift = float(speed), float(lift)
+        if learner is not None:
+            stamp = float(on_path.stamp)
+            if math.isfinite(stamp):
+                kappa = float(on_path.curvature)
+                if not math.isfinite(kappa):
+                    kappa = float(np.asarray(path.curvature(s_q)).reshape(-1)[0])
+                self._verdict = self._feed.observe(
+                    stamp, k * self.sample_period - age, self._history, path, s_q, d, eta2,
+                    speed, lift, kappa, accel_bias)
+            else:
+                self._verdict = 'no_stamp'
+            if learner.params.speed and speed_ahead is None and model.learned:
+                try:
+                    speed_ahead = learned_speeds(learner, path, s_q, speed, n, h, start)
+                except (ArithmeticError, ValueError, TypeError) as exc:
+                    notes.append(f'learning: no learned speeds ({exc})')
+        try:
+            speeds = np.full(n, speed) if speed_ahead is None \
+                else np.asarray(speed_ahead, dtype=float).reshape(n)
+        except (TypeError, ValueError):
+            speeds = np.full(n, speed)          # the step refuses the speeds itself
+        if gravity is None and model.gravity > 0.0:
+            try:
+                gravity = gravity_profile(path, s_q, speeds, h, model.gravity, start)
+            except (ArithmeticError, ValueError, TypeError) as exc:
+                notes.append(f'mpc.gravity: no gravity profile ({exc}); this step predicts '
+                             'without it')
+        residual = None
+        if learner is not None and model.learned:
+            try:
+                abar = float(lm.accel_bound(lift, self.kite.mass, self.kite.psi_max))
+                residual = residual_profile(learner, path, s_q, speeds, h,
+                                            abar if math.isfinite(abar) else 0.0, start)
+            except (ArithmeticError, ValueError, TypeError) as exc:
+                notes.append(f'learning: no learned residual ({exc}); this step predicts '
+                             'without it')
+        return (d, eta2, speed, lift, curvature, guidance_accel, actual_roll, speed_ahead,
+                accel_bias, gravity), residual
 
     def _solve(self, inputs, k, epoch, deadline, untimed):
         """
@@ -483,7 +598,7 @@ class MpcController:
         except (TypeError, ValueError, AttributeError):
             return
         par = job.request.parameters
-        abar = float(par[2]) * math.sin(float(par[4])) / float(par[3])   # eq. 15 bound
+        abar = float(lm.accel_bound(float(par[2]), float(par[3]), float(par[4])))  # eq. 15
         # |u| <= 2 abar for any u in U: a larger (garbage) answer must not seed the next solve;
         # real-time iteration continues from its (unconverged) iterate
         converged = bool(getattr(job.solution, 'success', False)) \

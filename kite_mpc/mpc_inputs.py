@@ -44,6 +44,20 @@ ENVELOPE = {
 
 
 @dataclass(frozen=True)
+class OnPath:
+    """
+    Where the measured state is on the path, and when it was measured: for the step's own
+    learning (:mod:`kite_mpc.residual`), learned speeds, gravity and residual profiles.
+    """
+
+    path: object                # [-] the path (kite_mpc.path: length, point, heading, curvature)
+    s_q: float                  # [m] arc length of Q, the path point of the state
+    stamp: float = math.nan     # [s] the state's own stamp (any clock steady over a flight;
+    #                             a state seen again has the same one); NaN: not learned
+    curvature: float = math.nan  # [1/m] the path's curvature at Q (NaN: the path's own)
+
+
+@dataclass(frozen=True)
 class Inputs:
     """One step's OCP inputs and the guidance law's command at x0."""
 
@@ -83,14 +97,30 @@ def speed_ratios(speed_ahead, speed, intervals):
     return ratio
 
 
-def disturbance_inputs(bias, gravity, intervals):
-    """Return (accel_bias [m/s^2], gravity (2, N) or None) of this step, non-finite: 0."""
-    bias = float(bias) if bias is not None and math.isfinite(float(bias)) else 0.0
-    if gravity is not None:
-        gravity = np.asarray(gravity, dtype=float)
-        if gravity.shape != (2, intervals) or not np.all(np.isfinite(gravity)):
-            gravity = None
-    return bias, gravity
+def disturbance_inputs(bias, gravity, intervals, residual=None):
+    """
+    Return (accel_bias [m/s^2], gravity (2, N), residual (N,)) of this step.
+
+    Each is checked alone: a non-finite or misshapen one is 0 (None for the profiles),
+    the others stay (a learner's failure does not drop gravity, nor the reverse).
+    """
+    try:
+        bias = float(bias) if bias is not None else 0.0
+    except (TypeError, ValueError):
+        bias = 0.0
+    bias = bias if math.isfinite(bias) else 0.0
+    return bias, _profile(gravity, (2, intervals)), _profile(residual, (intervals,))
+
+
+def _profile(values, shape):
+    """Return ``values`` as a finite array of ``shape``, or None."""
+    if values is None:
+        return None
+    try:
+        values = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return values if values.shape == shape and np.all(np.isfinite(values)) else None
 
 
 def plausible(x0, par):
@@ -126,6 +156,11 @@ class StepInputs:
         self._roll = None            # (actual roll [rad], step index) of the lag model
         self._age = 0.0              # [s] the state's age of this step (age)
 
+    @property
+    def state_age(self):
+        """Return this step's state age [s] (:meth:`age`: what x0 is propagated over)."""
+        return self._age
+
     def age(self, state_age):
         """Take this step's ``state_age`` [s] (at most 1 s; None, NaN, <= 0: none)."""
         try:
@@ -135,13 +170,14 @@ class StepInputs:
         self._age = min(1.0, age) if age > 0.0 else 0.0
 
     def build(self, k, d, eta2, speed, lift, curvature, guidance_accel, actual_roll,
-              speed_ahead, accel_bias, gravity, sent, history):
+              speed_ahead, accel_bias, gravity, sent, history, residual=None):
         """
         Return step k's :class:`Inputs`; None if the state is non-finite or non-physical.
 
         The measurement is ``MpcController.step``'s arguments; ``sent``: the roll [rad]
         of the last command that went out (None: none yet); ``history``: the commands
-        sent (the dead time's buffer).
+        sent (the dead time's buffer); ``residual`` [m/s^2] the learned one of each
+        interval (None: none).
         """
         d, eta2, speed, lift = (float(x) for x in (d, eta2, speed, lift))
         if guidance_accel is not None:
@@ -165,13 +201,14 @@ class StepInputs:
         if guidance_accel is not None:
             accel_g = guidance_accel
             offset = accel_g - a_model
-            if not abs(offset) <= lift * math.sin(kite.psi_max) / kite.mass:   # abar
+            if not abs(offset) <= lm.accel_bound(lift, kite.mass, kite.psi_max):   # abar
                 # only at eta = +-pi, where the law's sign jumps: the law and the model chose
                 # opposite turns; the model keeps its own (a constant offset would turn forever)
                 offset = 0.0
-        bias, gravity = disturbance_inputs(accel_bias, gravity, self.intervals)
+        bias, gravity, residual = disturbance_inputs(accel_bias, gravity, self.intervals,
+                                                     residual)
         par = self.ocp.parameters(speed, L0, lift, kite.mass, kite.psi_max, kappa, offset,
-                                  ratio, bias, gravity)
+                                  ratio, bias, gravity, residual)
         roll_g = roll_from_accel(accel_g, lift, kite.mass, kite.psi_max)
         if self.ocp.roll_lag > 0.0:    # the actual acceleration, lagging the commands
             x0 = np.append(x0, self._actual_accel(

@@ -103,7 +103,8 @@ class KiteOcp:
         #: rate limit) is the command [m/s^2] of the interval before (at x0: the last sent)
         self.command_rate_weight = float(getattr(params, 'command_rate_weight', 0.0))
         self.nx = self.prediction.nx
-        #: index of the first a_dist parameter (bias, N g_sin, N g_cos) in the NLP vector
+        #: index of the first a_dist parameter (bias, N g_sin, N g_cos[, N residual]) in
+        #: the NLP vector
         self.disturbance_index = OFFSET_INDEX + 1 + 2 * self.intervals
         self._cache = codegen.CodeCache(params.cache_dir, params.jit_compiler, params.jit_flags)
         self.cache_dir = self._cache.cache_dir
@@ -188,9 +189,10 @@ class KiteOcp:
                                             sat, chord) + off
         turn = lm.frenet_turn_rate(x[0], x[1], v, kap)
         w = ca.fmin(abar, ca.fmax(-abar, a_model + u))          # a + u clipped to U
-        #: a_dist's parameters of one interval: bias, g cos(beta) sin(chi_path), ... cos(..)
-        dist = ca.SX.sym('dist', 3)
-        a_dist = model.disturbance_accel(x[1], dist[0], dist[1], dist[2], ca) \
+        #: a_dist's parameters of one interval: bias, g cos(beta) sin(chi_path), ... cos(..),
+        #: the learned residual (0 without learning)
+        dist = ca.SX.sym('dist', 4)
+        a_dist = model.disturbance_accel(x[1], dist[0], dist[1], dist[2], ca, dist[3]) \
             if model.has_disturbance else 0.0
         held = ca.SX.sym('held')    # the interval's command, held over it (rate limit)
         acting = held if model.holds_command else w
@@ -200,7 +202,7 @@ class KiteOcp:
         #: and the model's a(x) in both, for tests and plots (no a_dist, no held command)
         self.model = ca.Function(
             'kite_model', [x, u, p, off, kap],
-            [ca.substitute(e, ca.vertcat(dist, held), ca.DM.zeros(4))
+            [ca.substitute(e, ca.vertcat(dist, held), ca.DM.zeros(5))
              for e in (model.rhs(x, w, a_dist, v, 1.0 / v, turn), f_solver)]
             + [a_model, a_smooth],
             ['x', 'u', 'p', 'a_offset', 'kappa'], ['f', 'f_solver', 'a', 'a_solver'])
@@ -212,7 +214,7 @@ class KiteOcp:
         dur = ca.SX.sym('duration')
         P = ca.SX.sym('P', self.disturbance_index + model.disturbance_parameters(N))
         p0, off0, kap0, dist0 = self._interval_parameters(P, 0)
-        a_dist0 = model.disturbance_accel(x[1], dist0[0], dist0[1], dist0[2], ca) \
+        a_dist0 = model.disturbance_accel(x[1], dist0[0], dist0[1], dist0[2], ca, dist0[3]) \
             if model.has_disturbance else 0.0
         f_dead = ca.Function('f_dead', [x, held, P], [model.rhs(
             x, held, a_dist0, p0[0], 1.0 / p0[0], lm.frenet_turn_rate(x[0], x[1], p0[0], kap0))])
@@ -260,16 +262,17 @@ class KiteOcp:
             ['x0', 'u', 'p'], ['out'])
 
     def _interval_parameters(self, P, k):
-        """Return (p, a_offset, kappa, a_dist's 3) of interval k from the NLP vector P."""
+        """Return (p, a_offset, kappa, a_dist's 4) of interval k from the NLP vector P."""
         N = self.intervals
         v, L0, F, m, psi = (P[i] for i in range(5))
         kk, sk = P[OFFSET_INDEX + 1 + k], P[OFFSET_INDEX + 1 + N + k]
         pk = ca.vertcat(v * sk, L0, F * sk ** 2, m, psi)
         if self.prediction.has_disturbance:
             i = self.disturbance_index
-            dist = ca.vertcat(P[i], P[i + 1 + k], P[i + 1 + N + k])
+            learned = P[i + 1 + 2 * N + k] if self.prediction.learned else 0.0
+            dist = ca.vertcat(P[i], P[i + 1 + k], P[i + 1 + N + k], learned)
         else:
-            dist = ca.DM.zeros(3)
+            dist = ca.DM.zeros(4)
         return pk, P[OFFSET_INDEX] * sk ** 2, kk, dist
 
     def _build_nlp(self):
@@ -295,7 +298,8 @@ class KiteOcp:
         consts = [ca.vertcat(*base, p[OFFSET_INDEX + 1 + k] * L0, *chords[k],
                              p[OFFSET_INDEX + 1 + N + k],
                              *([p[i_dist] / abar, p[i_dist + 1 + k] / abar,
-                                p[i_dist + 1 + N + k] / abar]
+                                p[i_dist + 1 + N + k] / abar,
+                                (p[i_dist + 1 + 2 * N + k] if model.learned else 0.0) / abar]
                                if model.has_disturbance else []))
                   for k in range(N)]                         # per interval, not per stage
         c = ca.SX.sym('c', consts[0].numel())
@@ -312,7 +316,7 @@ class KiteOcp:
         command = s * s * a_over_abar + us
         turning = rate_d * s * lm.frenet_turn_rate(xs[0], xs[1], 1.0, turn)
         # a_dist / abar (gravity and bias, kite_mpc.prediction_model), 0 without
-        dist = model.disturbance_accel(xs[1], c[8], c[9], c[10], ca) \
+        dist = model.disturbance_accel(xs[1], c[8], c[9], c[10], ca, c[11]) \
             if model.has_disturbance else 0.0
         held = ca.SX.sym('held') if model.holds_command else command
         rhs = model.rhs(xs, held, dist, rate_d * s, rate_eta2 / s, turning)   # eq. (12)
@@ -463,7 +467,8 @@ class KiteOcp:
     # -- numeric interface -------------------------------------------------------------
 
     def parameters(self, speed, lookahead, lift, mass, psi_max, curvature=0.0,
-                   accel_offset=0.0, speed_ratio=1.0, accel_bias=0.0, gravity=None):
+                   accel_offset=0.0, speed_ratio=1.0, accel_bias=0.0, gravity=None,
+                   residual=None):
         """
         Return the NLP parameter vector: PARAMETERS, a_offset, N curvatures, N speed ratios.
 
@@ -473,7 +478,8 @@ class KiteOcp:
         speed held); an interval's lift is ``lift`` times its square.  With a_dist in the
         model (``prediction.has_disturbance``) the vector continues with ``accel_bias``
         [m/s^2] and ``gravity`` = (g_sin, g_cos) [m/s^2], N each
-        (:func:`kite_mpc.prediction_model.gravity_profile`; None: no gravity).
+        (:func:`kite_mpc.prediction_model.gravity_profile`; None: no gravity), then with
+        learning (``prediction.learned``) the learned ``residual`` [m/s^2], N (None: 0).
         """
         def per_interval(value, name):
             x = np.asarray(value, dtype=float)
@@ -489,6 +495,8 @@ class KiteOcp:
             g_sin, g_cos = (0.0, 0.0) if gravity is None else gravity
             parts += [[accel_bias], per_interval(g_sin, 'gravity'),
                       per_interval(g_cos, 'gravity')]
+            if self.prediction.learned:
+                parts.append(per_interval(0.0 if residual is None else residual, 'residual'))
         return np.concatenate(parts)
 
     def evaluate(self, x0, controls, parameters):
@@ -522,7 +530,7 @@ class KiteOcp:
         N = self.intervals
         par = np.asarray(request.parameters, dtype=float)
         v, L0, lift, mass, psi_max = (float(x) for x in par[:OFFSET_INDEX])
-        abar = lift * math.sin(psi_max) / mass                 # lm.accel_bound (eq. 15)
+        abar = float(lm.accel_bound(lift, mass, psi_max))     # eq. 15
         A0, B0 = lm.chord_terms(float(par[OFFSET_INDEX + 1]) * L0)
         xs = np.array(request.guess_states, dtype=float).reshape(N + 1, self.nx)
         xs[:, 0] /= L0

@@ -47,9 +47,10 @@ the state and the right-hand side instead of into ``if``s of the step:
   (``estimator.bias_noise``), the same for the whole horizon: a steady side force the
   model does not explain (offset-free MPC, Pannocchia and Rawlings 2003);
 * ``learned`` (``learning.enabled``, :mod:`kite_mpc.residual`): the residual r(s / L)
-  learned lap after lap at the path position each shooting interval reaches, a side
-  force across the path added to gravity's g_sin (so a_dist += r cos(eta2)), and the
-  learned speed v(s / L) as the speed along the horizon (:func:`horizon_inputs`).
+  learned lap after lap at the path position each shooting interval reaches (from where
+  x0 is: :func:`positions_ahead` after the state's age and the dead time), a side force
+  across the path, its own N parameters (a_dist += r cos(eta2)), and the learned speed
+  v(s / L) as the speed along the horizon (:func:`learned_speeds`).
 
 Pure maths (numpy, CasADi expressions through :mod:`kite_mpc.local_model`), no ROS.
 """
@@ -117,19 +118,27 @@ class PredictionModel:
         return self.gravity > 0.0 or self.disturbance or self.learned
 
     def disturbance_parameters(self, intervals):
-        """Return how many NLP parameters a_dist takes: 1 bias + N g_sin + N g_cos (or 0)."""
-        return 1 + 2 * intervals if self.has_disturbance else 0
+        """
+        Return how many NLP parameters a_dist takes (0 without it).
+
+        1 bias + N g_sin + N g_cos, and with ``learned`` N more: the learned residual of
+        each interval, a parameter of its own (a learner's failure drops it alone).
+        """
+        if not self.has_disturbance:
+            return 0
+        return 1 + (3 if self.learned else 2) * intervals
 
     # -- right-hand side (exact and solver forms share it) -------------------------------
 
-    def disturbance_accel(self, eta2, bias, g_sin, g_cos, ops):
+    def disturbance_accel(self, eta2, bias, g_sin, g_cos, ops, residual=0.0):
         """
-        Return a_dist = bias + g cos(beta) sin(chi_path - eta2) [m/s^2]. *symbolic*.
+        Return a_dist = bias + g cos(beta) sin(chi_path - eta2) + r cos(eta2). *symbolic*.
 
         ``g_sin``, ``g_cos`` = g cos(beta) sin / cos(chi_path) of the interval
-        (:func:`gravity_profile`); ``ops`` a module with sin and cos (casadi, numpy).
+        (:func:`gravity_profile`); ``residual`` r the learned side force across the path
+        there (:mod:`kite_mpc.residual`); ``ops`` a module with sin and cos (casadi, numpy).
         """
-        return bias + g_sin * ops.cos(eta2) - g_cos * ops.sin(eta2)
+        return bias + (g_sin + residual) * ops.cos(eta2) - g_cos * ops.sin(eta2)
 
     def rhs(self, x, command, dist, d_rate, eta2_gain, turning):
         """
@@ -217,57 +226,33 @@ def gravity_profile(path, s_q, speeds, step, gravity, start=0.0):
     return scale * np.sin(chi), scale * np.cos(chi)
 
 
-def gravity_for_controller(controller, path, s_q, speed, speed_ahead=None):
+def residual_profile(learner, path, s_q, speeds, step, lift_bound, start=0.0):
     """
-    Return the (g_sin, g_cos) profile of ``controller``'s horizon, or None (no a_dist profile).
+    Return the learned residual [m/s^2] of each of the N = len(``speeds``) intervals.
 
-    Gravity's (``mpc.gravity``) plus the learned residual r(s) in g_sin (``learned``,
-    once the learner is active: :mod:`kite_mpc.residual`), at the path position each
-    interval reaches; None unless one of them is on and the path and Q (``s_q`` [m]) are
-    known.  ``speed`` [m/s] measured, ``speed_ahead`` [m/s] each interval's (None: held).
+    At the midpoints :func:`positions_ahead` gives (from Q, ``s_q`` [m], after ``start``
+    [s]: the state's age and the dead time), clipped to the learner's share of
+    ``lift_bound`` abar [m/s^2]; zeros while the correction does not apply.
     """
-    model = controller.model
-    learner = getattr(controller, 'learner', None)
-    learning = model.learned and learner is not None and learner.active
-    if not (model.gravity > 0.0 or learning) or path is None or not math.isfinite(s_q):
-        return None
-    n = controller.intervals
-    speeds = np.full(n, float(speed)) if speed_ahead is None else speed_ahead
-    step = controller.ocp.step
-    if model.gravity > 0.0:
-        g_sin, g_cos = gravity_profile(path, s_q, speeds, step, model.gravity,
-                                       model.dead_time)
-    else:
-        g_sin, g_cos = np.zeros(n), np.zeros(n)
-    if learning:
-        kite = controller.kite
-        abar = kite.lift_force(float(speed)) * math.sin(kite.psi_max) / kite.mass
-        s = positions_ahead(path.length, s_q, speeds, step, model.dead_time)
-        g_sin = g_sin + learner.residual_at(s, abar if math.isfinite(abar) else 0.0)
-    return g_sin, g_cos
+    s = positions_ahead(path.length, s_q, speeds, step, start)
+    return np.asarray(learner.residual_at(s, lift_bound), dtype=float)
 
 
-def learned_speeds(controller, path, s_q, speed, speed_ahead=None):
+def learned_speeds(learner, path, s_q, speed, intervals, step, start=0.0):
     """
     Return the speeds [m/s] of the horizon's intervals from the learned speed profile.
 
     The measured ``speed`` [m/s] times the learned v(s_k) / v(s_Q) (clipped to [0.5, 2]),
-    two passes (the positions depend on the speeds), in place of a held speed
-    (``speed_ahead`` None); ``speed_ahead`` itself (the speed model's) otherwise, or when
-    learning is off or not yet active.
+    two passes (the positions depend on the speeds), from where x0 is (``start`` [s]
+    after Q); None while the learner has no covered profile (the speed held, or the
+    speed model's: the caller's choice).
     """
-    learner = getattr(controller, 'learner', None)
-    if not (controller.model.learned and learner is not None and learner.active
-            and learner.params.speed and speed_ahead is None and path is not None
-            and math.isfinite(s_q)):
-        return speed_ahead      # (a speed model of the config's, mpc.speed_model, stays)
-    n, step = controller.intervals, controller.ocp.step
     here = learner.speed_at(s_q)
     here = float(here[0]) if here is not None else math.nan
     if not here > 0.0:
-        return speed_ahead
-    speeds = np.full(n, float(speed)) if speed_ahead is None else np.asarray(speed_ahead)
+        return None
+    speeds = np.full(intervals, float(speed))
     for _ in range(2):
-        s = positions_ahead(path.length, s_q, speeds, step, controller.model.dead_time)
+        s = positions_ahead(path.length, s_q, speeds, step, start)
         speeds = float(speed) * np.clip(learner.speed_at(s) / here, 0.5, 2.0)
     return speeds

@@ -37,15 +37,25 @@ information form, R = lambda R + phi phi^T, b = lambda b + phi y, theta = (R + e
 (no wind-up: an unvisited weight decays to 0).  The basis is periodic: hat functions on
 M nodes (piecewise linear) or a Fourier series of M / 2 harmonics.
 
+The learner's clock is the states' own stamps: a state seen again (the same stamp) is not
+learned twice, and each equation spans the time that passed between two states (a missed
+tick is two periods, not one).  The commands of the window are those that acted on the
+kite between the two states: the state is ``state_age`` old when the step runs (its age
+and ``mpc.link_delay``, as x0 takes it), and a command acts ``mpc.dead_time`` after it is
+sent (:class:`LearningFeed`, the one feed of the controller and the offline ``learn``).
+
 Safety: samples with non-finite inputs, a slow kite, |d| > L0, |eta2| > eta2_max, a jump of
-the arc length or the step counter (a discontinuity: the window restarts), |y| beyond
-twice what the lift can do, or an innovation beyond ``gate`` x its RMS are refused; the
+the arc length or a gap of the stamps (a discontinuity: the window restarts), |y| beyond
+twice what the lift can do, or an innovation beyond ``gate`` x its RMS are refused; a
+refused innovation still ages the estimate (forgetting, coverage) and enters the
+innovations' RMS, so a lasting change is relearned instead of being refused forever; the
 correction is clipped to ``max_fraction`` abar and is zero until every segment of the
 path has ``min_samples`` (coverage); a new path or :meth:`ResidualLearner.reset` drops
 everything.  Pure numpy, no ROS.
 """
 
 from collections import deque
+import copy
 from dataclasses import dataclass
 import json
 import math
@@ -56,6 +66,13 @@ import numpy as np
 BASES = ('hat', 'fourier')
 #: file format tag of a saved profile
 FORMAT = 'kite_mpc.residual/1'
+#: LearningParams fields a learner needs no rebuild of the MPC for (ResidualLearner.configure;
+#: basis and size give a new, empty profile); ``enabled`` changes the NLP, ``file`` is the node's
+LIVE_FIELDS = ('basis', 'size', 'window', 'memory', 'ridge', 'min_samples', 'max_fraction',
+               'min_correction', 'gate', 'confidence', 'confidence_time', 'eta2_max',
+               'min_speed', 'speed')
+#: [-] a gap between two states longer than this many sample periods restarts the window
+MAX_GAP = 4.0
 
 
 @dataclass(frozen=True)
@@ -137,6 +154,18 @@ class _Channel:
         self.sq_weight = 0.0
         self.before = 0.0        # ... of the targets themselves (the residual before)
 
+    def age(self, forget, innovation=None):
+        """Forget as a sample would (a refused one): the estimate ages, R and b alike."""
+        self.R *= forget
+        self.b *= forget
+        self.before *= forget
+        self.sq *= forget
+        self.sq_weight *= forget
+        if innovation is not None:      # a refused innovation: in the RMS, not in theta
+            self.sq += innovation * innovation
+            self.sq_weight += 1.0
+        self._dirty = True
+
     def add(self, phi, y, forget):
         innovation = y - float(phi @ self.theta)
         self.R *= forget
@@ -182,18 +211,20 @@ class ResidualLearner:
     """
     The learned residual r(s / L) [m/s^2] and speed v(s / L) [m/s] of one path.
 
-    ``sample_period`` [s] the controller's delta; ``lookahead`` [m] L0.  Feed it every
-    tick (:meth:`observe`), read the horizon's profile with :meth:`residual_at` and
-    :meth:`speed_at`; :attr:`active` says whether the correction acts.
+    ``sample_period`` [s] the controller's delta (the gap a window spans at most is
+    :data:`MAX_GAP` of it); ``lookahead`` [m] L0.  Feed it each new state
+    (:meth:`observe`, or :class:`LearningFeed` which computes the known terms), read the
+    horizon's profile with :meth:`residual_at` and :meth:`speed_at`: :attr:`covered` says
+    whether every segment has its samples, :meth:`applies` whether the correction acts.
     """
 
     def __init__(self, params: LearningParams, sample_period, lookahead):
         self.params = params
         self.sample_period = float(sample_period)
         self.lookahead = float(lookahead)
-        #: the basis on 200 points of the path (the correction's RMS)
-        self._grid = basis(params.basis, params.size, np.linspace(0.0, 1.0, 200,
-                                                                  endpoint=False))
+        #: [m/s^2] abar of the last sample (what :meth:`summary` judges ``applies`` by)
+        self.lift_bound = math.nan
+        self._grid = None
         self.reset()
 
     # -- life cycle --------------------------------------------------------------------
@@ -201,77 +232,135 @@ class ResidualLearner:
     def reset(self, path_length=math.nan):
         """Drop everything learned (a reset, or a new path of ``path_length`` [m])."""
         p = self.params
+        #: the basis on 200 points of the path (the correction's RMS)
+        self._grid = basis(p.basis, p.size, np.linspace(0.0, 1.0, 200, endpoint=False))
         self.path_length = float(path_length)
         self.accel = _Channel(p.size, p.ridge)
         self.speed = _Channel(p.size, p.ridge)
         self._rms_of, self._rms = None, 0.0
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
-        self.roll_state = None     # (actual roll [rad], step) of the lag model
         self.accepted = 0
         self.restart()
 
     def restart(self):
         """Forget the window (a discontinuity): the next equation starts afresh."""
-        self._ticks = deque()       # per tick: (known terms, weight, regressor, speed, phi)
-        self._last = None           # (step index, s, eta2, turn, speed) of the last tick
+        self._ticks = deque()       # per tick: (known terms, weight, regressor, speed, phi, dt)
+        self._last = None           # (stamp, s, eta2, turn, speed) of the last usable state
+        self._stamp = math.nan      # [s] the stamp of the last state seen (repeats refused)
         #: the kite tracks (its last tick was usable): the correction acts only then, a
         #: kite far from the path (a gust, a re-capture) flies the nominal model
         self.tracking = False
         self.recent = 0.0           # short mean square of the innovations (confidence)
 
+    def configure(self, params: LearningParams):
+        """
+        Take new settings without losing the profile; return None, or why it was dropped.
+
+        The thresholds act from the next sample on; another ``basis`` or ``size`` is
+        another profile (the learned one is dropped, and the text says so); ``window``
+        restarts the window.  ``enabled`` is the controller's (it changes the NLP).
+        """
+        old, self.params = self.params, params
+        if (old.basis, old.size) != (params.basis, params.size):
+            self.reset(self.path_length)
+            return (f'learning.basis/size {old.basis} {old.size} -> {params.basis} '
+                    f'{params.size}: the learned profile is dropped (another basis)')
+        for channel in (self.accel, self.speed):
+            channel.ridge = params.ridge
+            channel._dirty = True
+        self._rms_of = None
+        if old.window != params.window:
+            self.restart()
+        return None
+
+    def take_over(self, other):
+        """
+        Continue what ``other`` (the learner of a replaced controller) learned.
+
+        Return None when taken over (or ``other`` is None), else why not: another basis.
+        This learner keeps its own settings and L0; a reset of ``other`` is kept too
+        (what it has learned since is all that is taken).
+        """
+        if other is None:
+            return None
+        mine, theirs = self.params, other.params
+        if (mine.basis, mine.size) != (theirs.basis, theirs.size):
+            return (f'the learned profile ({theirs.basis} {theirs.size}) is dropped: '
+                    f'this controller learns on {mine.basis} {mine.size}')
+        self.reset(other.path_length)
+        self.accel, self.speed = copy.deepcopy(other.accel), copy.deepcopy(other.speed)
+        for channel in (self.accel, self.speed):
+            channel.ridge = mine.ridge
+            channel._dirty = True
+        self.counts = other.counts.copy()
+        self.accepted, self.refused = other.accepted, other.refused
+        self.lift_bound = other.lift_bound
+        return None
+
     def _path(self, length):
-        """Drop what was learned on another path (a change of its length)."""
+        """Return None on the learned path, 'new_path' (dropped) or 'no_path'."""
         if not (length > 0.0 and math.isfinite(length)):
-            return False
+            return 'no_path'
         if not abs(length - self.path_length) <= 1e-6 * length:
+            had = self.accepted > 0
             self.reset(length)
-        return True
+            return 'new_path' if had else None
+        return None
 
     # -- learning ----------------------------------------------------------------------
 
-    def observe(self, index, s, d, eta2, speed, accel_over_v, turn, lift_bound, length):
+    def observe(self, stamp, s, d, eta2, speed, accel_over_v, turn, lift_bound, length):
         """
-        Take one tick; return 'ok', 'window', or why it was refused.
+        Take one state; return 'ok', 'window', 'repeated', or why it was refused.
 
-        ``index`` the controller's step counter (consecutive ticks differ by 1), ``s``
-        [m] arc length of Q on a path of ``length`` [m], (d [m], eta2 [rad], speed
-        [m/s]); ``accel_over_v`` [1/s] = (a + a_dist) / v of the commands acting over
-        the last period (known terms; from :func:`observe_controller`), ``turn`` [rad/s]
-        kappa s' now; ``lift_bound`` [m/s^2] abar now.
+        ``stamp`` [s] the state's own stamp (a state seen again has the same one: not
+        learned twice; the equation spans the time between two stamps), ``s`` [m] arc
+        length of Q on a path of ``length`` [m], (d [m], eta2 [rad], speed [m/s]);
+        ``accel_over_v`` [1/s] = (a + a_dist) / v of the commands acting since the last
+        state (known terms; from :class:`LearningFeed`), ``turn`` [rad/s] kappa s' now;
+        ``lift_bound`` [m/s^2] abar now.  'new_path': what was learned on another path
+        was dropped (this state starts the new one).
         """
         p, dt = self.params, self.sample_period
-        if not self._path(length):
-            return 'no_path'
-        values = (s, d, eta2, speed, accel_over_v, turn, lift_bound)
+        path = self._path(length)
+        if path == 'no_path':
+            return path
+        values = (stamp, s, d, eta2, speed, accel_over_v, turn, lift_bound)
         if not all(math.isfinite(float(x)) for x in values):
             self.refused += 1
             self.restart()
             return 'non_finite'
+        if stamp == self._stamp:
+            return 'repeated'              # the same state again: no period was flown
+        self._stamp = stamp
         if speed < p.min_speed or lift_bound <= 0.0 or abs(d) > self.lookahead \
                 or abs(eta2) > p.eta2_max:
             self.restart()
+            self._stamp = stamp
             return 'not_tracking'
-        last, self._last = self._last, (index, s, eta2, turn, speed)
+        last, self._last = self._last, (stamp, s, eta2, turn, speed)
         self.tracking = True
         if last is None:
-            return 'window'
+            return path or 'window'
+        elapsed = stamp - last[0]
         flown = (s - last[1] + 0.5 * length) % length - 0.5 * length
-        if index != last[0] + 1 or abs(flown - speed * dt) > 0.5 * speed * dt + 1.0:
+        if not 0.0 < elapsed <= MAX_GAP * dt \
+                or abs(flown - speed * elapsed) > 0.5 * speed * elapsed + 1.0:
             self.restart()               # a gap, a jump back or forth: no equation spans it
-            self._last = (index, s, eta2, turn, speed)
+            self._last, self._stamp = (stamp, s, eta2, turn, speed), stamp
             self.tracking = True
             return 'discontinuity'
         d_eta2 = math.remainder(eta2 - last[2], 2.0 * math.pi)
         sigma = ((s - 0.5 * flown) % length) / length
         phi = basis(p.basis, p.size, sigma)[0]
-        inv_v = 0.5 * dt * (1.0 / speed + 1.0 / last[4])        # trapezoids over the period
-        self._ticks.append((d_eta2 + accel_over_v * dt + 0.5 * (turn + last[3]) * dt, inv_v,
-                            phi * math.cos(eta2) * inv_v, speed, phi))
-        width = max(1, int(round(p.window / dt)))
-        while len(self._ticks) > width:
-            self._ticks.popleft()
-        if len(self._ticks) < width:
+        inv_v = 0.5 * elapsed * (1.0 / speed + 1.0 / last[4])   # trapezoids over the period
+        self._ticks.append((d_eta2 + accel_over_v * elapsed + 0.5 * (turn + last[3]) * elapsed,
+                            inv_v, phi * math.cos(eta2) * inv_v, speed, phi, elapsed))
+        span = sum(t[5] for t in self._ticks)
+        while len(self._ticks) > 1 and span - self._ticks[0][5] >= p.window - 0.5 * dt:
+            span -= self._ticks.popleft()[5]
+        if span < p.window - 0.5 * dt:
             return 'window'
         known = sum(t[0] for t in self._ticks)
         weight = sum(t[1] for t in self._ticks)
@@ -280,14 +369,20 @@ class ResidualLearner:
         if abs(y) > 2.0 * lift_bound:    # more than the lift can do: not this kite's turn
             self.refused += 1
             return 'outlier'
-        forget = math.exp(-dt / p.memory)
-        if self.active:
+        forget = math.exp(-elapsed / p.memory)
+        self.lift_bound = float(lift_bound)
+        if self.covered:
             _, rms = self.accel.rms
             innovation = y - float(reg @ self.accel.theta)
-            fade = math.exp(-dt / p.confidence_time)
+            fade = math.exp(-elapsed / p.confidence_time)
             self.recent = fade * self.recent + (1.0 - fade) * innovation * innovation
             if abs(innovation) > p.gate * max(rms, 0.05 * lift_bound):
+                # refused, but the estimate ages and the innovation enters its RMS: a
+                # lasting change (not a glitch) widens the gate until it is relearned
                 self.refused += 1
+                self.accel.age(forget, innovation)
+                self.speed.age(forget)
+                self.counts = forget * self.counts
                 return 'outlier'
         self.accel.add(reg, y, forget)
         self.counts = forget * self.counts + basis('hat', p.size, sigma)[0]
@@ -309,13 +404,18 @@ class ResidualLearner:
         return float(np.mean(self.coverage() >= self.params.min_samples))
 
     @property
-    def active(self):
-        """Return True once every segment is covered (the correction acts)."""
+    def covered(self):
+        """Return True once every segment has ``min_samples`` (the profile is known)."""
         return self.accepted > 0 and float(self.counts.min()) >= self.params.min_samples
 
+    @property
+    def active(self):
+        """Return :attr:`covered` (the name of the first rounds)."""
+        return self.covered
+
     def correction_rms(self):
-        """Return the RMS [m/s^2] of the learned profile over the path (0 if inactive)."""
-        if not self.active:
+        """Return the RMS [m/s^2] of the learned profile over the path (0 if not covered)."""
+        if not self.covered:
             return 0.0
         theta = self.accel.theta
         if self._rms_of is not theta:     # once per update of theta
@@ -324,8 +424,8 @@ class ResidualLearner:
         return self._rms
 
     def applies(self, lift_bound):
-        """Return True if the correction acts: active, and its RMS >= min_correction abar."""
-        return self.active and self.tracking and self.confident and \
+        """Return True if the correction acts: covered, tracking, confident, big enough."""
+        return self.covered and self.tracking and self.confident and \
             self.correction_rms() >= self.params.min_correction * float(lift_bound)
 
     @property
@@ -353,8 +453,8 @@ class ResidualLearner:
         return np.clip(r, -bound, bound)
 
     def speed_at(self, s):
-        """Return the learned speed [m/s] at arc lengths ``s`` [m] (None if inactive)."""
-        if not (self.active and self.tracking):
+        """Return the learned speed [m/s] at arc lengths ``s`` [m] (None if not covered)."""
+        if not (self.covered and self.tracking):
             return None
         p = self.params
         return basis(p.basis, p.size, np.asarray(s, dtype=float) / self.path_length) \
@@ -364,7 +464,11 @@ class ResidualLearner:
         """Return the learning state: coverage, RMS before/after, correction size [m/s^2]."""
         before, after = self.accel.rms
         size = self.correction_rms()
-        return dict(active=self.active, coverage=self.coverage_fraction,
+        bound = self.lift_bound
+        return dict(active=self.covered, covered=self.covered, confident=self.confident,
+                    tracking=self.tracking,
+                    applies=bool(math.isfinite(bound) and self.applies(bound)),
+                    coverage=self.coverage_fraction,
                     residual_rms_before=before, residual_rms_after=after,
                     correction_rms=size, accepted=self.accepted, refused=self.refused,
                     path_length=self.path_length)
@@ -408,53 +512,75 @@ def make_learner(params, sample_period, lookahead):
     return ResidualLearner(learning, sample_period, lookahead)
 
 
-def observe_controller(controller, path, s_q, d, eta2, speed, lift, curvature,
-                       accel_bias=None):
+class LearningFeed:
     """
-    Feed ``controller``'s learner one tick (before its step); return its verdict or None.
+    Feeds a :class:`ResidualLearner` each new state with the known terms of its period.
 
-    The known terms of the period just flown: the roll commands acting over it (those
-    sent one dead time earlier: the controller's command history, the input buffer of
-    the dead time), gravity (``mpc.gravity``) and the estimator's bias
-    (``mpc.disturbance``, ``accel_bias`` [m/s^2]) at Q, and the path frame's turning
-    kappa s' (``curvature`` [1/m] at Q).  Never raises on bad input (refused instead).
+    The known terms of the time between the last state and this one: the roll commands
+    that acted over it (those sent one dead time earlier, from the commands as sent:
+    ``history``, a :class:`kite_mpc.estimator.CommandHistory`; through the lag model's
+    first-order lag when it has one), gravity (``mpc.gravity``) and the estimator's bias
+    (``mpc.disturbance``) at Q, and the path frame's turning kappa s' at Q.  The one feed
+    of :class:`kite_mpc.mpc.MpcController` (its step) and of the offline ``learn``.
     """
-    from kite_mpc import local_model as lm
-    learner = getattr(controller, 'learner', None)
-    if learner is None or path is None:
-        return None
-    try:
-        d, eta2, speed, lift, curvature = (float(x) for x in (d, eta2, speed, lift,
-                                                              curvature))
-        s_q = float(s_q)
-        kite, model = controller.kite, controller.model
-        index = controller._step_index + 1           # the step about to run
-        now = index * controller.sample_period
-        dead, delta = model.dead_time, controller.sample_period
-        history = controller._history
-        if model.lagged:        # the actual roll through the lag: trapezoid over the period
-            was = getattr(learner, 'roll_state', None)
-            if was is None or was[1] != index - 1:
-                was = (history.held(now - delta - dead), index - 1)
-            psi = model.actual_roll(was[0], now - delta, now, history)
-            learner.roll_state = (psi, index)
-            accel = 0.5 * sum(float(lm.accel_from_roll(r, lift, kite.mass, kite.psi_max))
-                              for r in (was[0], psi))
-        else:                   # the commands sent one dead time earlier, as they acted
-            accel = sum(float(lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max)) * span
-                        for roll, span in history.segments(now - delta - dead, now - dead)
-                        ) / delta
-        dist = 0.0
-        if model.gravity > 0.0 and math.isfinite(s_q):
-            _, beta = path.point(s_q)
-            chi = float(path.heading(s_q)) - eta2
-            dist += model.gravity * math.cos(float(beta)) * math.sin(chi)
-        if model.disturbance and accel_bias is not None and math.isfinite(accel_bias):
-            dist += float(accel_bias)
-        turn = float(lm.frenet_turn_rate(d, eta2, speed, curvature))
-        abar = lift * math.sin(kite.psi_max) / kite.mass
-        return learner.observe(index, s_q, d, eta2, speed, (accel + dist) / speed, turn,
-                               abar, float(path.length))
-    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
-        learner.restart()
-        return 'non_finite'
+
+    def __init__(self, learner, model, kite):
+        self.learner = learner
+        self.model = model          # kite_mpc.prediction_model.PredictionModel
+        self.kite = kite            # kite_mpc.local_model.KiteParams
+        self.reset()
+
+    def reset(self):
+        """Forget the last state (and the lag model's actual roll)."""
+        self._last = None           # (stamp [s], time on the command clock [s], roll [rad])
+
+    def observe(self, stamp, when, history, path, s_q, d, eta2, speed, lift, curvature,
+                accel_bias=None):
+        """
+        Feed one state; return the learner's verdict (never raises on bad input).
+
+        ``stamp`` [s] the state's stamp (its clock); ``when`` [s] the state's time on the
+        clock of ``history`` (the controller's: the step's time less the state's age and
+        the link delay, as x0 takes it); ``path`` the path (length, point, heading) with
+        Q at ``s_q`` [m]; (d [m], eta2 [rad], speed [m/s], lift [N]); ``curvature``
+        [1/m] at Q; ``accel_bias`` [m/s^2] the estimator's (None: none).
+        """
+        from kite_mpc import local_model as lm
+        learner, model, kite = self.learner, self.model, self.kite
+        try:
+            stamp, when, s_q = float(stamp), float(when), float(s_q)
+            d, eta2, speed, lift, curvature = (float(x) for x in (d, eta2, speed, lift,
+                                                                  curvature))
+            last = self._last
+            if last is not None and stamp == last[0]:
+                return 'repeated'                    # not a period flown: nothing to learn
+            elapsed = stamp - last[0] if last is not None else self.learner.sample_period
+            if not 0.0 < elapsed <= MAX_GAP * self.learner.sample_period:
+                last, elapsed = None, self.learner.sample_period
+            dead = model.dead_time
+            if model.lagged:    # the actual roll through the lag: trapezoid over the period
+                was = last[2] if last is not None else history.held(when - elapsed - dead)
+                psi = model.actual_roll(was, when - elapsed, when, history)
+                accel = 0.5 * sum(float(lm.accel_from_roll(r, lift, kite.mass, kite.psi_max))
+                                  for r in (was, psi))
+            else:               # the commands sent one dead time earlier, as they acted
+                psi = math.nan
+                accel = sum(float(lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max))
+                            * span for roll, span in history.segments(
+                                when - elapsed - dead, when - dead)) / elapsed
+            self._last = (stamp, when, psi)
+            dist = 0.0
+            if model.gravity > 0.0 and math.isfinite(s_q):
+                _, beta = path.point(s_q)
+                chi = float(path.heading(s_q)) - eta2
+                dist += model.gravity * math.cos(float(beta)) * math.sin(chi)
+            if model.disturbance and accel_bias is not None and math.isfinite(accel_bias):
+                dist += float(accel_bias)
+            turn = float(lm.frenet_turn_rate(d, eta2, speed, curvature))
+            abar = float(lm.accel_bound(lift, kite.mass, kite.psi_max))
+            return learner.observe(stamp, s_q, d, eta2, speed, (accel + dist) / speed, turn,
+                                   abar, float(path.length))
+        except (TypeError, ValueError, ZeroDivisionError, OverflowError, AttributeError):
+            learner.restart()
+            self._last = None
+            return 'non_finite'

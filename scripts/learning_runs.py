@@ -52,12 +52,12 @@ def main(argv):
         profile = f'prelearned_{tag}.json'
         sc.simulate(setup, replace(scenario, duration=float(os.environ['PRELEARN'])), c,
                     seed=100)
-        c._mpc.learner.save(profile)
+        c.learner.save(profile)
         reset = c.reset
 
         def learned_reset():
             reset()
-            c._mpc.learner.load(profile)
+            c.learner.load(profile)
         c.reset = learned_reset
     for seed in (int(x) for x in seeds.split(',')):
         tr = sc.simulate(setup, scenario, c, seed=seed)
@@ -71,7 +71,7 @@ def main(argv):
                    laps=[float(x) for x in laps])
         change = np.flatnonzero(tr.law[1:] != tr.law[:-1]) + 1
         row['switches'] = [[round(float(tr.time[i]), 1), str(tr.law[i])] for i in change]
-        learner = getattr(getattr(c, '_mpc', None), 'learner', None)
+        learner = getattr(c, 'learner', None)
         if learner is not None:
             row['learner'] = learner.summary()
         print(json.dumps(row), flush=True)

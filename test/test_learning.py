@@ -34,16 +34,18 @@ def true_residual(s):
     return 8.0 * np.sin(2 * np.pi * sigma) + 4.0 * np.cos(4 * np.pi * sigma + 0.5)
 
 
-def fly_synthetic(learner, seconds, noise=0.0, seed=0, length=LENGTH):
+def fly_synthetic(learner, seconds, noise=0.0, seed=0, length=LENGTH, residual=None,
+                  start=0.0):
     """Feed ``learner`` a kinematic kite turning with the residual; a = K_GL-like feedback."""
     rng = np.random.default_rng(seed)
+    residual = true_residual if residual is None else residual
     s, d, eta2 = 0.0, 0.5, 0.05
     for k in range(int(seconds / DT)):
         a = 0.8 * V * eta2 + 0.3 * V * V / L0 * d / L0      # a stabilising turn command
-        learner.observe(k, s, d, eta2 + noise * rng.standard_normal(), V, a / V, 0.0,
-                        ABAR, length)
+        learner.observe(start + k * DT, s, d, eta2 + noise * rng.standard_normal(), V, a / V,
+                        0.0, ABAR, length)
         for _ in range(5):                                  # the plant (Euler, 10 ms)
-            r = float(true_residual(s))
+            r = float(residual(s))
             d += DT / 5 * V * math.sin(eta2)
             eta2 -= DT / 5 * (a + r * math.cos(eta2)) / V
             s = (s + DT / 5 * V * math.cos(eta2)) % length
@@ -77,14 +79,15 @@ def test_refuses_bad_data_and_bounds_the_correction():
     learner = ResidualLearner(LearningParams(enabled=True, max_fraction=0.1), DT, L0)
     fly_synthetic(learner, 40.0)
     theta = learner.accel.theta.copy()
-    assert learner.observe(10 ** 6, 0.0, 0.0, math.nan, V, 0.0, 0.0, ABAR, LENGTH) == \
+    t = 1000.0
+    assert learner.observe(t - 2 * DT, 0.0, 0.0, math.nan, V, 0.0, 0.0, ABAR, LENGTH) == \
         'non_finite'
-    assert learner.observe(10 ** 6, 0.0, 0.0, 2.0, V, 0.0, 0.0, ABAR, LENGTH) == 'not_tracking'
+    assert learner.observe(t - DT, 0.0, 0.0, 2.0, V, 0.0, 0.0, ABAR, LENGTH) == 'not_tracking'
     # a heading jump the learned model does not explain (a glitch): refused
-    verdicts = [learner.observe(10 ** 6 + k, 1.0 + V * DT * k, 0.0, 0.5 if k > 5 else 0.0,
+    verdicts = [learner.observe(t + k * DT, 1.0 + V * DT * k, 0.0, 0.5 if k > 5 else 0.0,
                                 V, 0.0, 0.0, ABAR, LENGTH) for k in range(12)]
     assert 'outlier' in verdicts
-    assert learner.observe(10 ** 6 + 40, 0.0, 0.0, 0.0, V, 0.0, 0.0, ABAR, LENGTH) == \
+    assert learner.observe(t + 40 * DT, 0.0, 0.0, 0.0, V, 0.0, 0.0, ABAR, LENGTH) == \
         'discontinuity'
     assert learner.refused >= 2
     np.testing.assert_allclose(learner.accel.theta, theta, atol=0.5)   # barely moved
@@ -125,47 +128,191 @@ class _Path:
     length = LENGTH
 
 
-def _closed_loop(learning, seconds=45.0):
-    """
-    Fly the MPC (shipped config, learning on/off) on the local model with the residual.
-
-    The plant: d' = v sin(eta2), eta2' = -(a + r(s) cos(eta2)) / v on a straight closed
-    path, a the roll command acting after the model's dead time; return RMS d of the
-    last 15 s and the learner's summary.
-    """
+def _controller(learning=True, mode='mpc', **changes):
+    """Return an MpcController of the shipped config (learning on/off, ``mode``)."""
     from kite_mpc.mpc import MpcController
     setup = sc.load_setup()
-    kite = setup.kite
-    params = replace(setup.mpc, mode='mpc', learning=replace(setup.mpc.learning,
-                                                             enabled=learning))
+    params = replace(setup.mpc, mode=mode, **changes,
+                     learning=replace(setup.mpc.learning, enabled=learning))
+    return MpcController(params, setup.kite, L0, DT)
+
+
+def fly_controller(mpc, seconds, every=1, age=0, residual=None):
+    """
+    Fly ``mpc`` through its public step on the local model with a residual; return RMS d.
+
+    The plant: d' = v sin(eta2), eta2' = -(a + r(s) cos(eta2)) / v on a straight closed
+    path, a the roll command acting after the model's dead time.  A state is measured
+    every ``every`` ticks (the step ticks on the newest: the same state, the same stamp,
+    until the next) and reaches the step ``age`` ticks after its stamp (a link); the
+    step's ``state_age`` is its age at the tick.  RMS d of the last 15 s.
+    """
+    from kite_mpc.mpc_inputs import OnPath
+    kite = mpc.kite
+    residual = true_residual if residual is None else residual
     lift = kite.lift_force(V)
-    delay = int(round(params.dead_time / DT))
-    with MpcController(params, kite, L0, DT) as mpc:
-        s, d, eta2, queue, ds = 0.0, 3.0, 0.1, [0.0] * delay, []
-        from kite_mpc.prediction_model import gravity_for_controller
-        from kite_mpc.residual import observe_controller
-        for k in range(int(seconds / DT)):
-            observe_controller(mpc, _Path, s, d, eta2, V, lift, 0.0)
-            result = mpc.step(d, eta2, V, lift, None,
-                              gravity=gravity_for_controller(mpc, _Path, s, V))
-            queue.append(result.roll)
-            a = float(lm.accel_from_roll(queue.pop(0), lift, kite.mass, kite.psi_max))
-            for _ in range(5):
-                d += DT / 5 * V * math.sin(eta2)
-                eta2 -= DT / 5 * (a + float(true_residual(s)) * math.cos(eta2)) / V
-                s = (s + DT / 5 * V * math.cos(eta2)) % LENGTH
-            ds.append(d)
-        summary = mpc.learner.summary() if mpc.learner is not None else None
+    delay = int(round(mpc.model.dead_time / DT))
+    s, d, eta2, queue, ds = 0.0, 3.0, 0.1, [0.0] * delay, []
+    measured = []                                   # (stamp, s, d, eta2), oldest first
+    for k in range(int(seconds / DT)):
+        if k % every == 0:
+            measured.append((k * DT, s, d, eta2))
+        ready = [m for m in measured if m[0] <= (k - age) * DT + 1e-9]
+        stamp, s_m, d_m, eta2_m = ready[-1] if ready else measured[0]
+        result = mpc.step(d_m, eta2_m, V, lift, None, state_age=k * DT - stamp,
+                          on_path=OnPath(_Path, s_m, stamp=stamp, curvature=0.0))
+        queue.append(result.roll)
+        a = float(lm.accel_from_roll(queue.pop(0), lift, kite.mass, kite.psi_max))
+        for _ in range(5):
+            d += DT / 5 * V * math.sin(eta2)
+            eta2 -= DT / 5 * (a + float(residual(s)) * math.cos(eta2)) / V
+            s = (s + DT / 5 * V * math.cos(eta2)) % LENGTH
+        ds.append(d)
     tail = np.asarray(ds[-int(15.0 / DT):])
-    return float(np.sqrt(np.mean(tail ** 2))), summary
+    return float(np.sqrt(np.mean(tail ** 2)))
+
+
+def profile_error(learner, residual=None):
+    """Return the RMS error of the learned profile over the path / the truth's RMS."""
+    residual = true_residual if residual is None else residual
+    grid = np.linspace(0.0, LENGTH, 200, endpoint=False)
+    truth = residual(grid)
+    learned = basis(learner.params.basis, learner.params.size, grid / LENGTH) \
+        @ learner.accel.theta
+    return float(np.sqrt(np.mean((learned - truth) ** 2) / np.mean(truth ** 2)))
 
 
 def test_closed_loop_tracks_better_with_the_learned_residual():
     """The same MPC and plant: the learned term must be used, and halve the error."""
-    nominal, none = _closed_loop(False)
-    learned, summary = _closed_loop(True)
-    assert none is None and summary['active'] and summary['correction_rms'] > 3.0
+    with _controller(False) as off:
+        nominal = fly_controller(off, 45.0)
+        assert off.learner is None
+    with _controller(True) as on:
+        learned = fly_controller(on, 45.0)
+        summary = on.learner.summary()
+    assert summary['covered'] and summary['applies'] and summary['correction_rms'] > 3.0
     assert learned < 0.5 * nominal, (learned, nominal)
+
+
+def test_the_nlp_uses_the_learned_residual():
+    """On the path, a learned side force: the solver's first commands take it out."""
+    from kite_mpc.mpc_inputs import OnPath
+    with _controller(True) as mpc:
+        fly_synthetic(mpc.learner, 40.0)                 # a learned profile (public learner)
+        lift = mpc.kite.lift_force(V)
+        abar = lm.accel_bound(lift, mpc.kite.mass, mpc.kite.psi_max)
+        assert mpc.learner.applies(abar)
+        grid = np.linspace(0.0, LENGTH, 200, endpoint=False)
+        s_q = float(grid[np.argmax(true_residual(grid))])   # where r peaks (about 10 m/s^2)
+        r = float(mpc.learner.residual_at(s_q + V * mpc.model.dead_time, abar)[0])
+        assert r > 5.0
+        on = mpc.step(0.0, 0.0, V, lift, None, on_path=OnPath(_Path, s_q, stamp=0.0,
+                                                               curvature=0.0))
+        mpc.learner.reset()
+        mpc.reset()
+        off = mpc.step(0.0, 0.0, V, lift, None, on_path=OnPath(_Path, s_q, stamp=1.0,
+                                                                curvature=0.0))
+    assert on.law == 'mpc' and off.law == 'mpc'
+    # u (on top of K_GL) cancels the side force r cos(eta2) = r over the first intervals
+    shift = float(np.mean(on.controls[:3] - off.controls[:3]))
+    assert shift == pytest.approx(-r, rel=0.35), (shift, r)
+
+
+def test_a_repeated_state_is_learned_once():
+    """States at 10 Hz, ticks at 20 Hz: each state learned once, over the time it spans."""
+    with _controller(True, mode='guidance') as mpc:
+        fly_controller(mpc, 60.0, every=2)
+        learner = mpc.learner
+        states = 60.0 / (2 * DT)
+        assert learner.covered and 0.8 * states < learner.accepted <= states
+        assert profile_error(learner) < 0.15, profile_error(learner)
+
+
+def test_the_command_window_follows_the_state_age():
+    """A state 0.3 s old (a link): the commands regressed are those that acted on it."""
+    with _controller(True, mode='guidance') as mpc:
+        fly_controller(mpc, 60.0, age=6)
+        assert mpc.learner.covered
+        assert profile_error(mpc.learner) < 0.1
+
+
+def test_the_residual_and_gravity_start_where_x0_is():
+    """The NLP's residual and gravity profiles from x0's path position (age + dead time)."""
+    from kite_mpc.mpc_inputs import OnPath
+    from kite_mpc.path import make_path
+    from kite_mpc.nodes import parameters as params
+    from kite_mpc.prediction_model import gravity_profile, positions_ahead
+    values = params.load_layered(params.default_params_file())
+    path = make_path(params.path_params(values), values['kite.tether_length'])
+    with _controller(True, mode='guidance', gravity=9.81) as mpc:
+        mpc.retune(replace(mpc.params, learning=replace(mpc.params.learning, speed=False)))
+        fly_synthetic(mpc.learner, 60.0, length=path.length,
+                      residual=lambda s: 0.6 * true_residual(np.asarray(s) / path.length
+                                                             * LENGTH))
+        seen = {}
+        parameters = mpc.ocp.parameters
+
+        def spy(*args, **kwargs):
+            seen['gravity'], seen['residual'] = args[9], args[10]
+            return parameters(*args, **kwargs)
+        mpc.ocp.parameters = spy
+        lift = mpc.kite.lift_force(V)
+        abar = lm.accel_bound(lift, mpc.kite.mass, mpc.kite.psi_max)
+        s_q, age = 100.0, 0.5
+        for k in range(2):          # the first step has sent nothing yet: x0 is the state
+            mpc.step(0.0, 0.0, V, lift, None, state_age=age,
+                     on_path=OnPath(path, s_q + V * DT * k, stamp=k * DT))
+            mpc.command_sent(0.0)
+        s_q += V * DT
+        lead = age + mpc.model.dead_time
+        assert lead >= 0.5
+        speeds, h = np.full(mpc.intervals, V), mpc.ocp.step
+        expected = mpc.learner.residual_at(positions_ahead(path.length, s_q, speeds, h, lead),
+                                           abar)
+        stale = mpc.learner.residual_at(positions_ahead(path.length, s_q, speeds, h,
+                                                        mpc.model.dead_time), abar)
+        assert np.max(np.abs(expected - stale)) > 0.2
+        np.testing.assert_allclose(seen['residual'], expected, rtol=1e-9, atol=1e-9)
+        g_sin, g_cos = gravity_profile(path, s_q, speeds, h, 9.81, lead)
+        np.testing.assert_allclose(seen['gravity'][0], g_sin, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(seen['gravity'][1], g_cos, rtol=1e-9, atol=1e-9)
+
+
+def test_a_lasting_change_is_relearned():
+    """The residual changes mid-flight (beyond the gate): refused at first, then relearned."""
+    learner = ResidualLearner(LearningParams(enabled=True, memory=20.0), DT, L0)
+    fly_synthetic(learner, 40.0)
+    assert learner.covered and profile_error(learner) < 0.1
+
+    def changed(s):
+        return -true_residual(s)
+    fly_synthetic(learner, 60.0, residual=changed, start=1000.0)
+    assert learner.refused > 0                    # the gate did refuse the change at first
+    assert profile_error(learner, changed) < 0.2, profile_error(learner, changed)
+
+
+def test_what_was_learned_survives_a_rebuild_and_live_settings():
+    """Another L0 keeps the profile, another basis drops it, a reset stays reset."""
+    from kite_mpc.mpc import MpcController
+    with _controller(True, mode='guidance') as old:
+        fly_synthetic(old.learner, 40.0)
+        theta = old.learner.accel.theta.copy()
+        note = old.retune(replace(old.params, learning=replace(old.params.learning, gate=8.0,
+                                                               min_samples=5.0)))
+        assert note is None and old.learner.params.gate == 8.0 and old.learner.covered
+        np.testing.assert_array_equal(old.learner.accel.theta, theta)
+        with MpcController(old.params, old.kite, 2.0 * L0, DT) as new:   # guidance.lookahead
+            assert new.continue_from(old) is None
+            assert new.learner.covered and new.learner.lookahead == 2.0 * L0
+            assert new.learner.params.gate == 8.0
+            np.testing.assert_allclose(new.learner.accel.theta, theta)
+            note = new.retune(replace(new.params, learning=replace(new.params.learning,
+                                                                   size=12)))
+            assert note and 'dropped' in note and not new.learner.covered
+        old.learner.reset()                               # a reset during the rebuild
+        with MpcController(old.params, old.kite, L0, DT) as new:
+            fly_synthetic(new.learner, 40.0)              # (as if loaded from learning.file)
+            assert new.continue_from(old) is None and not new.learner.covered
 
 
 def test_learning_curve_per_lap_and_its_figure(tmp_path):
@@ -216,10 +363,10 @@ def test_confidence_gate_switches_the_correction_off_in_a_gust():
     fly_synthetic(learner, 40.0)
     assert learner.applies(ABAR) and learner.confident
     for k in range(60):       # 3 s of an unexplained 0.2 rad/s turn (a gust), below outliers
-        learner.observe(10 ** 6 + k, V * DT * k, 0.0, 0.01 * k, V, 0.0, 0.0, ABAR, LENGTH)
+        learner.observe(1000.0 + k * DT, V * DT * k, 0.0, 0.01 * k, V, 0.0, 0.0, ABAR, LENGTH)
     assert not learner.confident and not learner.applies(ABAR)
     assert np.all(learner.residual_at([0.0, 50.0], ABAR) == 0.0)
-    fly_synthetic(learner, 20.0)                      # flying as learned again: back on
+    fly_synthetic(learner, 20.0, start=2000.0)        # flying as learned again: back on
     assert learner.confident and learner.applies(ABAR)
 
 

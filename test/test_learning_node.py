@@ -60,13 +60,15 @@ def test_second_flight_starts_learned_and_reset_drops_it(tmp_path):
     first.attach(controller)                     # no file yet: from scratch
     fly_synthetic(controller.learner, 40.0)
     state = first.values(controller)
-    assert state['learning'] == 'active' and state['learning_coverage'] == 1.0
+    assert state['learning'] == 'applies' and state['learning_coverage'] == 1.0
+    assert state['learning_covered'] and state['learning_applies']
+    assert state['learning_confident']
     assert state['learning_correction_rms'] > 1.0
     first.save(controller)                       # (the node's close)
     second = NodeLearning(_Node(), values)
     again = SimpleNamespace(learner=ResidualLearner(LearningParams(enabled=True), DT, L0))
     second.attach(again)
-    assert second.values(again)['learning'] == 'active'
+    assert second.values(again)['learning_covered']   # applies once a sample gives abar
     kind, reset = node.services['~/reset_learning']
     assert kind is Trigger
     first.attach(again)
@@ -77,6 +79,38 @@ def test_second_flight_starts_learned_and_reset_drops_it(tmp_path):
     first.attach(off)
     assert not reset(Trigger.Request(), Trigger.Response()).success
     assert first.values(off) == {'learning': 'off'}
+
+
+def test_diagnostics_tell_covered_applies_and_confident_apart():
+    """A covered profile in a gust: covered, but neither confident nor applied."""
+    from test_learning import LENGTH, V
+    node = NodeLearning(_Node(), {'learning.file': '', 'learning.save_period': 0.0})
+    controller = SimpleNamespace(learner=ResidualLearner(LearningParams(enabled=True), DT, L0))
+    state = node.values(controller)
+    assert state['learning'] == 'learning' and not state['learning_covered']
+    fly_synthetic(controller.learner, 40.0)
+    for k in range(60):       # 3 s of an unexplained 0.2 rad/s turn (a gust)
+        controller.learner.observe(1000.0 + k * DT, V * DT * k, 0.0, 0.01 * k, V, 0.0, 0.0,
+                                   40.0, LENGTH)
+    state = node.values(controller)
+    assert state['learning'] == 'covered' and state['learning_covered']
+    assert not state['learning_applies'] and not state['learning_confident']
+
+
+def test_a_reset_during_a_rebuild_resets_both_learners():
+    """The reset service resets the running controller's learner and the one being built."""
+    running = SimpleNamespace(learner=ResidualLearner(LearningParams(enabled=True), DT, L0))
+    node = _Node()
+    learning = NodeLearning(node, {'learning.file': '', 'learning.save_period': 0.0},
+                            lambda: running)
+    built = SimpleNamespace(learner=ResidualLearner(LearningParams(enabled=True), DT, L0))
+    learning.attach(built)                       # a rebuild's new controller
+    fly_synthetic(running.learner, 40.0)
+    fly_synthetic(built.learner, 40.0)
+    _, reset = node.services['~/reset_learning']
+    assert reset(Trigger.Request(), Trigger.Response()).success
+    assert not running.learner.covered and not built.learner.covered
+    assert built.learner.take_over(running.learner) is None and not built.learner.covered
 
 
 def test_learn_from_a_bag_writes_the_profile_the_node_loads(tmp_path):

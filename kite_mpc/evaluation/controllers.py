@@ -43,8 +43,9 @@ import time as _time
 
 import numpy as np
 
-from kite_mpc import prediction_model, residual, speed_profile
+from kite_mpc import speed_profile
 from kite_mpc.local_model import roll_from_accel, wrap_angle
+from kite_mpc.mpc_inputs import OnPath
 from kite_mpc.path import local_basis, to_cartesian
 
 NAMES = ('guidance', 'mpc', 'mpc_quadratic', 'mpc_strict', 'fixed_l1')
@@ -163,12 +164,20 @@ class MpcAdapter:
         self.budget = None if budget is None else float(budget)
         self.curvature_model = curvature_model
         self._mpc = MpcController(mpc_params, kite, lookahead, sample_period)
+        self._period = float(sample_period)
+        self._ticks = 0          # the state's stamp: one new measurement per tick (k delta)
         n = self._mpc.intervals
         self._ahead = (np.arange(n) + 0.5) * self._mpc.ocp.step   # [s] interval midpoints
+
+    @property
+    def learner(self):
+        """Return the MPC's residual learner (kite_mpc.residual; None: learning off)."""
+        return self._mpc.learner
 
     def reset(self):
         """Drop the warm start, the model monitor's verdict and what was learned (a new run)."""
         self._mpc.reset(monitor=True)
+        self._ticks = 0
         if self._mpc.learner is not None:
             self._mpc.learner.reset()
 
@@ -186,23 +195,22 @@ class MpcAdapter:
             return Decision(roll=float(obs.k_gl), law='guidance',
                             reason=obs.reason or 'guidance_invalid')
         start = _time.perf_counter()
+        stamp = self._ticks * self._period      # the simulation measures every tick
+        self._ticks += 1
         if self.curvature_model == 'straight':
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget)
         else:
             a_s = float(obs.a_s)
             bias = float(obs.accel_bias)
-            residual.observe_controller(self._mpc, obs.path, obs.s_q, obs.d, obs.eta2,
-                                        obs.speed, obs.lift, obs.curvature, bias)
-            ahead = prediction_model.learned_speeds(
-                self._mpc, obs.path, obs.s_q, obs.speed,
-                speed_profile.for_controller(self._mpc, obs.path, obs.s_q, obs.speed))
+            on_path = OnPath(obs.path, obs.s_q, stamp=stamp, curvature=obs.curvature) \
+                if obs.path is not None else None
             r = self._mpc.step(obs.d, obs.eta2, obs.speed, obs.lift, self.budget,
                                curvature=self._curvature(obs),
                                guidance_accel=a_s if math.isfinite(a_s) else None,
-                               speed_ahead=ahead,
+                               speed_ahead=speed_profile.for_controller(
+                                   self._mpc, obs.path, obs.s_q, obs.speed),
                                accel_bias=bias if math.isfinite(bias) else None,
-                               gravity=prediction_model.gravity_for_controller(
-                                   self._mpc, obs.path, obs.s_q, obs.speed, ahead))
+                               on_path=on_path)
         wall = _time.perf_counter() - start
         reason = '' if r.reason is None else getattr(r.reason, 'value', str(r.reason))
         step = getattr(r, 'step_time', math.nan)

@@ -18,12 +18,13 @@
     ros2 run kite_mpc learn FLIGHT.mcap --out LEARNED.json [--params-file X.yaml]
 
 The recorded ``guidance`` messages (d, eta2, speed, lift, s_q, curvature, a_bias), one per
-``mpc.sample_period``, and the recorded ``roll_cmd`` go through the very learner the mpc
-node runs (:func:`kite_mpc.residual.observe_controller` on the model of the settings: the
-shipped YAML, the bag's recorded parameters, then ``--params-file``; ``learning.*`` of
-those, enabled whatever they say). The profile written is what ``learning.file`` loads:
-the next flight starts learned from yesterday's.  Exit code 2 when the log or the
-settings cannot be used.
+state (their stamps: a state recorded twice is learned once, a missed one spans its time),
+and the recorded ``roll_cmd`` go through the very feed and learner the mpc node's step
+runs (:class:`kite_mpc.residual.LearningFeed` on the model of the settings: the shipped
+YAML, the bag's recorded parameters, then ``--params-file``; ``learning.*`` of those,
+enabled whatever they say).  The commands and the states are on the log's clock (as the
+node receives them), each state known by its stamp.  The profile written is what ``learning.file`` loads: the next flight starts
+learned from yesterday's.  Exit code 2 when the log or the settings cannot be used.
 """
 
 import argparse
@@ -37,24 +38,19 @@ from kite_mpc.flightlog.log import FlightLogError, is_bag
 EXIT_BAD_INPUT = 2
 
 
-class _Recorded:
-    """What observe_controller reads of a controller, fed from a log (no solver)."""
-
-    def __init__(self, values):
-        from kite_mpc.estimator import CommandHistory
-        from kite_mpc.nodes import parameters as params
-        from kite_mpc.prediction_model import PredictionModel
-        from kite_mpc.residual import ResidualLearner
-        mpc = params.mpc_params(values)
-        self.kite = params.kite_params(values)
-        self.sample_period = float(values['mpc.sample_period'])
-        learning = replace(mpc.learning, enabled=True)
-        self.model = PredictionModel.from_params(replace(mpc, learning=learning), self.kite,
-                                                 self.sample_period)
-        self.learner = ResidualLearner(learning, self.sample_period,
-                                       values['guidance.lookahead'])
-        self._history = CommandHistory(keep=self.model.dead_time + 1.0)
-        self._step_index = -1
+def make_feed(values):
+    """Return (the feed, the command history) of the settings ``values`` (learning on)."""
+    from kite_mpc.estimator import CommandHistory
+    from kite_mpc.nodes import parameters as params
+    from kite_mpc.prediction_model import PredictionModel
+    from kite_mpc.residual import LearningFeed, ResidualLearner
+    mpc = params.mpc_params(values)
+    kite = params.kite_params(values)
+    sample_period = float(values['mpc.sample_period'])
+    learning = replace(mpc.learning, enabled=True)
+    model = PredictionModel.from_params(replace(mpc, learning=learning), kite, sample_period)
+    learner = ResidualLearner(learning, sample_period, values['guidance.lookahead'])
+    return LearningFeed(learner, model, kite), CommandHistory(keep=model.dead_time + 2.0)
 
 
 def learn(path, values):
@@ -62,11 +58,10 @@ def learn(path, values):
     from kite_mpc.nodes.messages import GUIDANCE_NAMES
     from kite_mpc.path import make_path
     from kite_mpc.nodes import parameters as params
-    from kite_mpc.residual import observe_controller
     if not is_bag(path):
         raise FlightLogError(f'{path}: not an MCAP bag (learn needs guidance and roll_cmd)')
     try:
-        rec = _Recorded(values)
+        feed, history = make_feed(values)
         path_ = make_path(params.path_params(values), values['kite.tether_length'])
     except (ValueError, TypeError, OSError) as exc:
         raise FlightLogError(f'the settings cannot be used: {exc}') from exc
@@ -76,26 +71,37 @@ def learn(path, values):
     if not any(bag.topic_matches(m.topic, 'guidance') for m in events):
         raise FlightLogError(f'{path}: no guidance in the bag (topics: '
                              f"{', '.join(sorted(result.topics)) or 'none'})")
-    delta, t0, counts = rec.sample_period, None, {}
+    t0, counts = None, {}
     for m in events:
         t0 = m.log_time if t0 is None else t0
-        time_s = (m.log_time - t0) * 1e-9
         if bag.topic_matches(m.topic, 'roll_cmd'):
-            rec._history.add(time_s, float(m.message.data))
+            history.add((m.log_time - t0) * 1e-9, float(m.message.data))
             continue
-        index = int(round(time_s / delta))
-        if index <= rec._step_index:
-            continue                       # one sample per period, as the mpc node ticks
         g = dict(zip(m.message.name, m.message.position))
         if not all(k in g for k in GUIDANCE_NAMES):
             counts['malformed'] = counts.get('malformed', 0) + 1
             continue
-        rec._step_index = index - 1
-        verdict = observe_controller(rec, path_, g['s_q'], g['d'], g['eta2'], g['speed'],
-                                     g['lift'], g['curvature'], g.get('a_bias', math.nan))
+        stamp = _stamp_ns(m)
+        # the state's time on the commands' clock: when it was received, as the mpc node
+        # takes it (mpc.compensate_age off: the recorder's and the kite's clocks need not
+        # agree); its own stamp tells a new state from one recorded again
+        when = (m.log_time - t0) * 1e-9
+        stamp = when if stamp is None else stamp * 1e-9
+        verdict = feed.observe(stamp, when, history, path_, g['s_q'], g['d'], g['eta2'],
+                               g['speed'], g['lift'], g['curvature'],
+                               g.get('a_bias', math.nan))
         counts[verdict] = counts.get(verdict, 0) + 1
-        rec._step_index = index
-    return rec.learner, counts
+    return feed.learner, counts
+
+
+def _stamp_ns(message):
+    """Return the header stamp [ns] of a recorded message (None: none or zero)."""
+    try:
+        stamp = message.message.header.stamp
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    except (AttributeError, TypeError, ValueError):
+        return None
+    return ns if ns > 0 else None
 
 
 def main(argv=None):

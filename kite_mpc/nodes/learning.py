@@ -15,13 +15,15 @@
 """
 The mpc node's side of the lap-indexed residual learner (issue 31, docs/learning.md).
 
-:class:`NodeLearning` feeds the controller's learner (:mod:`kite_mpc.residual`) every
-tick (in every mode, K_GL's ticks too), gives the learned speeds to the step, loads the
-profile of ``learning.file`` into each controller built and saves it every
-``learning.save_period`` and at close, offers the service ``~/reset_learning``
-(std_srvs/Trigger: drops what was learned) and the learning state for ``/diagnostics``.
-The learned residual is in the step's prediction model, so ``mpc_prediction`` shows the
-learned prediction.  Bad input never raises out of here (a rate-limited log line).
+The learning itself is the step's (``MpcController.step`` with ``on_path``: the learner
+is fed each new state, in every mode, K_GL's ticks too, and the learned speeds and
+residual are in the step's prediction model, so ``mpc_prediction`` shows the learned
+prediction).  :class:`NodeLearning` gives the step where the state is (:meth:`on_path`),
+logs what the step could not use, loads the profile of ``learning.file`` into each
+controller built and saves it every ``learning.save_period`` and at close, offers the
+service ``~/reset_learning`` (std_srvs/Trigger: drops what was learned, also in a
+controller being built) and the learning state for ``/diagnostics``.  Bad input never
+raises out of here (a rate-limited log line).
 """
 
 import math
@@ -30,18 +32,19 @@ import time
 
 from std_srvs.srv import Trigger
 
-from kite_mpc import prediction_model, residual
+from kite_mpc.mpc_inputs import OnPath
 
 
 class NodeLearning:
     """The learner's parameters, file, reset service and diagnostics in the mpc node."""
 
-    def __init__(self, node, values):
+    def __init__(self, node, values, running=None):
         self._node = node
         self._file = str(values.get('learning.file', '') or '')
         self._period = float(values.get('learning.save_period', 0.0))
         self._saved_at = time.monotonic()
-        self._controller = None
+        self._controller = None          # the last controller built (attach)
+        self._running = running or (lambda: None)   # the controller that flies now
         node.create_service(Trigger, '~/reset_learning', self._on_reset)
 
     def attach(self, controller):
@@ -66,28 +69,32 @@ class NodeLearning:
             f"learned profile loaded from {self._file}: coverage "
             f"{100 * state['coverage']:.0f} %, correction {state['correction_rms']:.2f} m/s^2")
 
-    def observe(self, controller, path, sample):
-        """Feed the learner this tick's guidance sample (before the step)."""
-        try:
-            residual.observe_controller(controller, path, sample.s_q, sample.d, sample.eta2,
-                                        sample.speed, sample.lift, sample.curvature,
-                                        sample.a_bias)
-        except Exception as exc:   # never the tick's end: the learner restarts its window
-            learner = getattr(controller, 'learner', None)
-            if learner is not None:
-                learner.restart()
-            self._node.get_logger().error(f'learning: sample refused ({exc})',
-                                          throttle_duration_sec=5.0)
+    @staticmethod
+    def on_path(path, sample):
+        """Return where the guidance ``sample`` is on ``path`` (the step's ``on_path``)."""
+        if path is None:
+            return None
+        return OnPath(path, sample.s_q, stamp=sample.stamp_ns * 1e-9,
+                      curvature=sample.curvature)
 
-    def speeds(self, controller, path, sample, ahead):
-        """Return the learned speeds of the horizon (or ``ahead``, the speed model's)."""
-        try:
-            return prediction_model.learned_speeds(controller, path, sample.s_q, sample.speed,
-                                                   ahead)
-        except (ArithmeticError, ValueError) as exc:
-            self._node.get_logger().error(f'learning: no learned speeds ({exc})',
-                                          throttle_duration_sec=5.0)
-            return ahead
+    def report(self, result):
+        """Log what the step could not use (a failed profile) and a path change's drop."""
+        log = self._node.get_logger()
+        for note in getattr(result, 'notes', ()):
+            log.error(note, throttle_duration_sec=5.0)
+        if getattr(result, 'learning', None) == 'new_path':
+            log.warning('learning: the path changed (another length): the learned profile '
+                        'is dropped, learning the new one from scratch')
+
+    def retuned(self, note):
+        """Log a live learning.* change that dropped the profile (``note``: why; None: kept)."""
+        if note:
+            self._node.get_logger().warning(f'learning: {note}')
+
+    def handed_over(self, note):
+        """Log a rebuild's hand-over of what was learned (``note``: why dropped; None: kept)."""
+        if note:
+            self._node.get_logger().warning(f'learning, after the rebuild: {note}')
 
     def values(self, controller):
         """Return the learning state as /diagnostics values; saves when the period is due."""
@@ -97,7 +104,16 @@ class NodeLearning:
         state = learner.summary()
         if self._period > 0.0 and time.monotonic() - self._saved_at >= self._period:
             self.save(controller)
-        values = {'learning': 'active' if state['active'] else 'learning',
+        if not state['covered']:
+            status = 'learning'
+        elif state['applies']:
+            status = 'applies'
+        else:
+            status = 'covered'
+        values = {'learning': status,
+                  'learning_covered': state['covered'],
+                  'learning_applies': state['applies'],
+                  'learning_confident': state['confident'],
                   'learning_coverage': state['coverage'],
                   'learning_residual_rms_before': state['residual_rms_before'],
                   'learning_residual_rms_after': state['residual_rms_after'],
@@ -123,11 +139,15 @@ class NodeLearning:
                                           throttle_duration_sec=30.0)
 
     def _on_reset(self, request, response):
-        learner = getattr(self._controller, 'learner', None)
-        if learner is None:
+        # the controller flying and the one being built (a rebuild's continue_from then
+        # hands over the reset learner: the reset is not undone)
+        learners = [getattr(c, 'learner', None) for c in (self._running(), self._controller)]
+        learners = [x for i, x in enumerate(learners) if x is not None and x not in learners[:i]]
+        if not learners:
             response.success, response.message = False, 'learning is off (learning.enabled)'
             return response
-        learner.reset()
+        for learner in learners:
+            learner.reset()
         if self._file and os.path.exists(self._file):
             try:
                 os.remove(self._file)      # a restart must not load what was dropped

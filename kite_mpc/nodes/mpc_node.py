@@ -75,7 +75,9 @@ def _ocp_parameter_names():
 
 def _live_mpc_names():
     from kite_mpc.mpc import LIVE_FIELDS
-    return {'mpc.' + f for f in LIVE_FIELDS}   # MpcController.retune: no rebuild
+    from kite_mpc.residual import LIVE_FIELDS as LEARNING
+    return {'mpc.' + f for f in LIVE_FIELDS} | {'learning.' + f for f in LEARNING}
+    # MpcController.retune: no rebuild
 
 
 class MpcNode(LifecycleNode):
@@ -129,7 +131,8 @@ class MpcNode(LifecycleNode):
         input_group = MutuallyExclusiveCallbackGroup()
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
-        self._learning = NodeLearning(self, self._values)     # the residual learner's side
+        self._learning = NodeLearning(self, self._values,     # the residual learner's side
+                                      lambda: self._controller)
         self._plan = PlanPublisher(self, self._values)        # roll_plan (kite_mpc.nodes.plan)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
@@ -272,7 +275,8 @@ class MpcNode(LifecycleNode):
             # once must not revert before the change it reverts has been applied
             self._pending_rebuild = (dict(values), changed, previous)
         if _live_mpc_names().intersection(changed) and self._controller is not None:
-            self._controller.retune(params.mpc_params(values))   # the next step flies it
+            self._learning.retuned(        # the next step flies it (learning.*: no rebuild)
+                self._controller.retune(params.mpc_params(values)))
         self._settings = settings
         self._input = params.input_settings(values)
         if self._operating.uses(changed):
@@ -303,7 +307,8 @@ class MpcNode(LifecycleNode):
                     self._building = False
             return
         with self._lock:
-            new.continue_from(self._controller)   # live mode, monitor verdict and counts
+            # live mode, monitor verdict and counts, what was learned (kite_mpc.residual)
+            self._learning.handed_over(new.continue_from(self._controller))
             old, self._controller = self._controller, new
             self._building = False
         threading.Thread(target=self._close_when_idle, args=(old,), daemon=True).start()
@@ -439,17 +444,6 @@ class MpcNode(LifecycleNode):
                                     throttle_duration_sec=5.0)
             return None
 
-    def _gravity(self, controller, sample, ahead):
-        """Return gravity's profile along the horizon (mpc.gravity > 0), or None."""
-        from kite_mpc.prediction_model import gravity_for_controller
-        try:
-            return gravity_for_controller(controller, self._outputs.path, sample.s_q,
-                                          sample.speed, ahead)
-        except (ArithmeticError, ValueError) as exc:   # the tick goes on without gravity
-            self.get_logger().error(f'mpc.gravity: no gravity profile ({exc}); this tick '
-                                    'predicts without it', throttle_duration_sec=5.0)
-            return None
-
     def _solve(self, sample, deadline, age=None):
         """Run the core step within the tick's budget; return (roll, law, reason, result)."""
         with self._lock:
@@ -461,9 +455,7 @@ class MpcNode(LifecycleNode):
         # thread and deadline, notes §1.6); the node only publishes what it returns.
         # the path's curvature at Q and the law's a_s (eq. 11 on the sphere): u = 0 at x0
         # is then exactly the K_GL the guidance node published
-        self._learning.observe(controller, self._outputs.path, sample)   # every mode
-        ahead = self._learning.speeds(controller, self._outputs.path, sample,
-                                      self._speed_ahead(controller, sample))
+        ahead = self._speed_ahead(controller, sample)
         v, aged = self._values, self._values['mpc.compensate_age']
         lead = v['mpc.link_delay'] + ((age or 0.0) if aged else 0.0)   # x0's, its path's
         linked = aged or v['mpc.link_delay'] > 0.0
@@ -473,8 +465,9 @@ class MpcNode(LifecycleNode):
                                  max(0.0, deadline - time.monotonic()),
                                  curvature=kappa, guidance_accel=sample.a_s,
                                  speed_ahead=ahead, accel_bias=sample.a_bias,
-                                 gravity=self._gravity(controller, sample, ahead),
-                                 state_age=lead)
+                                 state_age=lead, on_path=self._learning.on_path(
+                                     self._outputs.path, sample))
+        self._learning.report(result)   # the learner's verdict, a failed profile's line
         overrun = time.monotonic() - deadline
         if overrun > OVERRUN_TOLERANCE:
             self._stats.overran(overrun)

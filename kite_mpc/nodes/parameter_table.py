@@ -464,32 +464,35 @@ SPECS: Tuple[Spec, ...] = (
          "MPC's prediction model (docs/learning.md)"),
     Spec('learning.basis', str, '-', 'periodic basis in s / L: hat (piecewise linear on '
          'learning.size nodes) or fourier (learning.size = 2 harmonics + 1)',
-         choices=('hat', 'fourier')),
-    Spec('learning.size', int, '-', 'basis functions M (hat: path segments)', 4, 400),
+         choices=('hat', 'fourier'), change=LIVE),
+    Spec('learning.size', int, '-', 'basis functions M (hat: path segments; another size or '
+         'basis drops the learned profile)', 4, 400, change=LIVE),
     Spec('learning.window', float, 's', 'one least-squares equation per tick over the heading '
-         'change of the last this long', 0.01, 10.0),
+         'change of the last this long', 0.01, 10.0, change=LIVE),
     Spec('learning.memory', float, 's', 'forgetting time constant of the least squares',
-         1.0, 1e6),
+         1.0, 1e6, change=LIVE),
     Spec('learning.ridge', float, '-', 'regularisation eps of (R + eps I): an uncovered '
-         'weight decays to 0', 1e-6, 1e6),
+         'weight decays to 0', 1e-6, 1e6, change=LIVE),
     Spec('learning.min_samples', float, '-', 'coverage: samples (ticks, forgetting) per path '
-         'segment before the correction acts (all segments needed)', 0.0, 1e6),
+         'segment before the correction acts (all segments needed)', 0.0, 1e6, change=LIVE),
     Spec('learning.max_fraction', float, '-', 'the correction is clipped to this x abar (what '
-         'the lift can do)', 0.0, 2.0),
+         'the lift can do)', 0.0, 2.0, change=LIVE),
     Spec('learning.min_correction', float, '-', 'the correction acts only if its RMS over '
-         'the path is at least this x abar (smaller: the model is right enough)', 0.0, 1.0),
+         'the path is at least this x abar (smaller: the model is right enough)', 0.0, 1.0,
+         change=LIVE),
     Spec('learning.gate', float, '-', 'refuse a sample whose innovation exceeds this x its '
-         'RMS (outliers)', 0.1, 100.0),
+         'RMS (outliers)', 0.1, 100.0, change=LIVE),
     Spec('learning.confidence', float, '-', 'the correction is off while the innovations '
          'of the last learning.confidence_time exceed this x their RMS (a gust the profile '
-         'does not describe; 0: never off)', 0.0, 100.0),
+         'does not describe; 0: never off)', 0.0, 100.0, change=LIVE),
     Spec('learning.confidence_time', float, 's', 'time constant of those recent innovations',
-         0.05, 600.0),
+         0.05, 600.0, change=LIVE),
     Spec('learning.eta2_max', float, 'rad', 'learn only while |eta2| is below this (tracking)',
-         0.01, math.pi),
-    Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0),
+         0.01, math.pi, change=LIVE),
+    Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0,
+         change=LIVE),
     Spec('learning.speed', bool, '-', 'the learned speed profile is the speed along the '
-         'horizon (else mpc.speed_model)'),
+         'horizon (else mpc.speed_model)', change=LIVE),
     Spec('learning.file', str, '-', "learned profile (JSON) loaded at start, saved every "
          "learning.save_period and at shutdown, removed by ~/reset_learning ('' = none)",
          change=START),
