@@ -280,12 +280,12 @@ def test_the_residual_and_gravity_start_where_x0_is():
 
 def test_a_lasting_change_is_relearned():
     """The residual changes mid-flight (beyond the gate): refused at first, then relearned."""
-    learner = ResidualLearner(LearningParams(enabled=True, memory=20.0), DT, L0)
+    learner = ResidualLearner(LearningParams(enabled=True, memory=20.0, gate=1.5), DT, L0)
     fly_synthetic(learner, 40.0)
     assert learner.covered and profile_error(learner) < 0.1
 
-    def changed(s):
-        return -true_residual(s)
+    def changed(s):         # half a lap on: the first harmonic flips, beyond the gate
+        return true_residual(np.asarray(s) + 0.5 * LENGTH)
     fly_synthetic(learner, 60.0, residual=changed, start=1000.0)
     assert learner.refused > 0                    # the gate did refuse the change at first
     assert profile_error(learner, changed) < 0.2, profile_error(learner, changed)
