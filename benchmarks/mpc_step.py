@@ -180,6 +180,8 @@ def learn_profile(learner, length, kite, speed=25.0, samples=2000):
         learner.counts += residual.basis('hat', p.size, sigma)[0]
         learner.accepted += 1
     learner.tracking = True
+    # the benchmark's states reach |d| = 3 L0: its tracking window (|d| <= lookahead) too
+    learner.lookahead = 4.0 * learner.lookahead
     if not learner.applies(abar):
         raise SystemExit('mpc_step: the synthetic learned profile does not act')
 
@@ -191,8 +193,8 @@ def learning_params(learning):
     The benchmark's random states are mostly outside the learner's tracking window
     (|eta2| > eta2_max) and its plant lacks the profile (its innovations would turn the
     confidence gate off), where the correction is off by design: these rows time it on
-    (eta2_max pi, no speed floor, confidence gate off); |d| > L0 still turns it off, the
-    ``lrn %`` column says how often it acted.
+    (eta2_max pi, no speed floor, confidence gate off; :func:`learn_profile` widens the
+    window in d); the ``lrn %`` column says how often it acted.
     """
     return replace(learning, enabled=True, eta2_max=math.pi, min_speed=0.0, confidence=0.0)
 
