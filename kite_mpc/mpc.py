@@ -71,8 +71,8 @@ from kite_mpc.mpc_inputs import OnPath, StepInputs  # noqa: F401 (the step's on_
 from kite_mpc.mpc_params import ITERATION_MODES, LIVE_FIELDS, MODES, MpcParams  # noqa: F401
 from kite_mpc.ocp import KiteOcp, OFFSET_INDEX
 from kite_mpc.ocp_types import OcpRequest
-from kite_mpc.prediction_model import (gravity_profile, learned_speeds, PredictionModel,
-                                      residual_profile)
+from kite_mpc.prediction_model import gravity_profile, learned_speeds, PredictionModel
+from kite_mpc.prediction_model import residual_profile
 from kite_mpc.residual import LearningFeed, make_learner, MAX_GAP
 
 
@@ -346,9 +346,10 @@ class MpcController:
         ``accel_bias`` [m/s^2]: the estimator's lateral acceleration bias (> 0 turns right),
         and ``gravity`` = (g_sin, g_cos) [m/s^2] of each interval
         (``prediction_model.gravity_profile``; with ``on_path`` the step makes it): a_dist
-        of the model, when it has it (``mpc.gravity``, ``mpc.disturbance``); None: 0.  ``state_age`` [s]: how old the
-        state is now (tick - its stamp, e.g. a radio link's delay); x0 is propagated over
-        it before the dead time, with the commands sent (at most 1 s); None: 0.
+        of the model, when it has it (``mpc.gravity``, ``mpc.disturbance``); None: 0.
+        ``state_age`` [s]: how old the state is now (tick - its stamp, e.g. a radio link's
+        delay); x0 is propagated over it before the dead time, with the commands sent (at
+        most 1 s); None: 0.
 
         ``on_path`` (:class:`~kite_mpc.mpc_inputs.OnPath`): where the state is on the path
         and its stamp.  With it the step does the path's work itself, from where x0 is

@@ -46,8 +46,10 @@ ENVELOPE = {
 @dataclass(frozen=True)
 class OnPath:
     """
-    Where the measured state is on the path, and when it was measured: for the step's own
-    learning (:mod:`kite_mpc.residual`), learned speeds, gravity and residual profiles.
+    Where the measured state is on the path, and when it was measured.
+
+    For the step's own learning (:mod:`kite_mpc.residual`), learned speeds, gravity and
+    residual profiles (``MpcController.step``'s ``on_path``).
     """
 
     path: object                # [-] the path (kite_mpc.path: length, point, heading, curvature)

@@ -206,12 +206,12 @@ def test_the_nlp_uses_the_learned_residual():
         s_q = float(grid[np.argmax(true_residual(grid))])   # where r peaks (about 10 m/s^2)
         r = float(mpc.learner.residual_at(s_q + V * mpc.model.dead_time, abar)[0])
         assert r > 5.0
-        on = mpc.step(0.0, 0.0, V, lift, None, on_path=OnPath(_Path, s_q, stamp=0.0,
-                                                               curvature=0.0))
+        on = mpc.step(0.0, 0.0, V, lift, None,
+                      on_path=OnPath(_Path, s_q, stamp=0.0, curvature=0.0))
         mpc.learner.reset()
         mpc.reset()
-        off = mpc.step(0.0, 0.0, V, lift, None, on_path=OnPath(_Path, s_q, stamp=1.0,
-                                                                curvature=0.0))
+        off = mpc.step(0.0, 0.0, V, lift, None,
+                       on_path=OnPath(_Path, s_q, stamp=1.0, curvature=0.0))
     assert on.law == 'mpc' and off.law == 'mpc'
     # u (on top of K_GL) cancels the side force r cos(eta2) = r over the first intervals
     shift = float(np.mean(on.controls[:3] - off.controls[:3]))

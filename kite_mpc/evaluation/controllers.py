@@ -171,7 +171,7 @@ class MpcAdapter:
 
     @property
     def learner(self):
-        """Return the MPC's residual learner (kite_mpc.residual; None: learning off)."""
+        """Return the MPC's residual learner of kite_mpc.residual (None: learning off)."""
         return self._mpc.learner
 
     def reset(self):

@@ -23,8 +23,9 @@ and the recorded ``roll_cmd`` go through the very feed and learner the mpc node'
 runs (:class:`kite_mpc.residual.LearningFeed` on the model of the settings: the shipped
 YAML, the bag's recorded parameters, then ``--params-file``; ``learning.*`` of those,
 enabled whatever they say).  The commands and the states are on the log's clock (as the
-node receives them), each state known by its stamp.  The profile written is what ``learning.file`` loads: the next flight starts
-learned from yesterday's.  Exit code 2 when the log or the settings cannot be used.
+node receives them), each state known by its stamp.  The profile written is what
+``learning.file`` loads: the next flight starts learned from yesterday's.  Exit code 2 when
+the log or the settings cannot be used.
 """
 
 import argparse
