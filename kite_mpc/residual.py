@@ -376,11 +376,14 @@ class ResidualLearner:
             innovation = y - float(reg @ self.accel.theta)
             fade = math.exp(-elapsed / p.confidence_time)
             self.recent = fade * self.recent + (1.0 - fade) * innovation * innovation
-            if abs(innovation) > p.gate * max(rms, 0.05 * lift_bound):
-                # refused, but the estimate ages and the innovation enters its RMS: a
-                # lasting change (not a glitch) widens the gate until it is relearned
+            gate = p.gate * max(rms, 0.05 * lift_bound)
+            if abs(innovation) > gate:
+                # refused, but the estimate ages (coverage too) and the innovation enters
+                # its RMS, at the gate's size (a glitch moves it little): a lasting change
+                # widens the gate until it is relearned, a larger one is relearned once
+                # its segments are no longer covered
                 self.refused += 1
-                self.accel.age(forget, innovation)
+                self.accel.age(forget, gate)
                 self.speed.age(forget)
                 self.counts = forget * self.counts
                 return 'outlier'
