@@ -56,7 +56,8 @@ overrides further fields).  The values used are printed.
 
 ``--learning`` adds, after each configuration's rows, the same configuration with
 ``learning.enabled`` and an active learned profile (``+learn``; issue 31): a synthetic
-periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed;
+periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed
+(in the loops the plant has that residual: the learned model is right, as after learning);
 its step time includes the learning work the step does itself (``on_path``: the learner's
 observation, the learned speeds and the horizon's residual profile), the ``lrn %`` column
 the share of its steps the profile acted on, and a closing table the ratios of its median
@@ -108,12 +109,16 @@ def random_states(rng, n, lookahead):
     return d, eta2, v
 
 
-def plant_step(d, eta2, v, accel, dt, substeps=5):
-    """Advance the local model (eq. 10) over dt with the lateral acceleration held."""
+def plant_step(d, eta2, v, accel, dt, substeps=5, side=0.0):
+    """Advance the local model (eq. 10) over dt with the lateral acceleration held.
+
+    ``side`` [m/s^2]: a side force across the path the model lacks (the learned residual's
+    truth in the ``+learn`` rows), acting as ``side cos(eta2)``.
+    """
     h = dt / substeps
 
     def f(x):
-        return np.array([v * math.sin(x[1]), -accel / v])
+        return np.array([v * math.sin(x[1]), -(accel + side * math.cos(x[1])) / v])
 
     x = np.array([d, eta2])
     for _ in range(substeps):
@@ -161,6 +166,13 @@ def timed_step(ctrl, repeats, *args, **kwargs):
     return first, best
 
 
+def synthetic_residual(kite, sigma, speed=25.0):
+    """Return the ``+learn`` rows' residual [m/s^2] at s / L = ``sigma`` (abar at ``speed``)."""
+    abar = lm.accel_bound(kite.lift_force(speed), kite.mass, kite.psi_max)
+    wave = 2.0 * math.pi * sigma
+    return abar * (0.3 * math.sin(wave) + 0.15 * math.cos(2.0 * wave))
+
+
 def learn_profile(learner, length, kite, speed=25.0, samples=2000):
     """
     Give ``learner`` an active profile on a path of ``length`` [m] (``+learn`` rows).
@@ -175,7 +187,7 @@ def learn_profile(learner, length, kite, speed=25.0, samples=2000):
     for sigma in np.linspace(0.0, 1.0, samples, endpoint=False):
         phi = residual.basis(p.basis, p.size, sigma)[0]
         wave = 2.0 * math.pi * sigma
-        learner.accel.add(phi, abar * (0.3 * math.sin(wave) + 0.15 * math.cos(2.0 * wave)), 1.0)
+        learner.accel.add(phi, synthetic_residual(kite, sigma, speed), 1.0)
         learner.speed.add(phi, speed * (1.0 + 0.2 * math.sin(wave)), 1.0)
         learner.counts += residual.basis('hat', p.size, sigma)[0]
         learner.accepted += 1
@@ -220,8 +232,10 @@ def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
     """
     Return (result, best time, step time, profile acts) of every step of closed loops.
 
-    From random states; ``path`` (``+learn`` rows): Q moves along it at the kite's speed
-    and the step gets the learned inputs (:func:`learned_step`).
+    From random states; ``path`` (``+learn`` rows): Q moves along it at the kite's speed,
+    the step learns and predicts with the profile (:func:`learned_step`) and the plant has
+    the residual the profile learned (:func:`synthetic_residual`: the learned model is
+    right, as after a learned flight; without it each plan fights a force that is not there).
     """
     out = []
     kick_every = int(round(KICK_PERIOD / SAMPLE_PERIOD))
@@ -237,7 +251,8 @@ def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
                                stamp=k * SAMPLE_PERIOD)
             out.append(row)
             pace(ctrl, t)
-            d, eta2 = plant_step(d, eta2, v, row[0].accel, SAMPLE_PERIOD)
+            side = synthetic_residual(kite, s_q / path.length) if path is not None else 0.0
+            d, eta2 = plant_step(d, eta2, v, row[0].accel, SAMPLE_PERIOD, side=side)
             if path is not None:
                 s_q = (s_q + v * math.cos(eta2) * SAMPLE_PERIOD) % path.length
     return out
