@@ -223,7 +223,7 @@ def learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget, stamp=math.
         r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
         return r, best, r.step_time, False
     r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget,
-                         on_path=OnPath(path, s_q, stamp=stamp))
+                         on_path=OnPath(path, s_q, stamp=stamp, curvature=0.0))
     acts = ctrl.learner.applies(lm.accel_bound(lift, ctrl.kite.mass, ctrl.kite.psi_max))
     return r, best, r.step_time, bool(acts)
 

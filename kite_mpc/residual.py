@@ -154,16 +154,13 @@ class _Channel:
         self.sq_weight = 0.0
         self.before = 0.0        # ... of the targets themselves (the residual before)
 
-    def age(self, forget, innovation=None):
+    def age(self, forget):
         """Forget as a sample would (a refused one): the estimate ages, R and b alike."""
         self.R *= forget
         self.b *= forget
         self.before *= forget
         self.sq *= forget
         self.sq_weight *= forget
-        if innovation is not None:      # a refused innovation: in the RMS, not in theta
-            self.sq += innovation * innovation
-            self.sq_weight += 1.0
         self._dirty = True
 
     def add(self, phi, y, forget):
@@ -241,6 +238,7 @@ class ResidualLearner:
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
         self.accepted = 0
+        self._gate_sq, self._gate_weight = 0.0, 0.0    # the outlier gate's (_gate_rms)
         self.restart()
 
     def restart(self):
@@ -295,8 +293,21 @@ class ResidualLearner:
             channel._dirty = True
         self.counts = other.counts.copy()
         self.accepted, self.refused = other.accepted, other.refused
+        self._gate_sq, self._gate_weight = other._gate_sq, other._gate_weight
         self.lift_bound = other.lift_bound
         return None
+
+    def _gate_rms(self):
+        """
+        Return the RMS [m/s^2] of the innovations the outlier gate judges by.
+
+        That of the accepted ones (:attr:`accel`'s, which the confidence gate and the
+        diagnostics use) with each refused one in at the gate's size: a lasting change
+        widens the gate until it is relearned, a glitch moves it little.
+        """
+        if not self._gate_weight > 0.0:
+            return self.accel.rms[1]
+        return math.sqrt(self._gate_sq / self._gate_weight)
 
     def _path(self, length):
         """Return None on the learned path, 'new_path' (dropped) or 'no_path'."""
@@ -372,7 +383,7 @@ class ResidualLearner:
         forget = math.exp(-elapsed / p.memory)
         self.lift_bound = float(lift_bound)
         if self.covered:
-            _, rms = self.accel.rms
+            rms = self._gate_rms()
             innovation = y - float(reg @ self.accel.theta)
             fade = math.exp(-elapsed / p.confidence_time)
             self.recent = fade * self.recent + (1.0 - fade) * innovation * innovation
@@ -383,11 +394,15 @@ class ResidualLearner:
                 # widens the gate until it is relearned, a larger one is relearned once
                 # its segments are no longer covered
                 self.refused += 1
-                self.accel.age(forget, gate)
+                self.accel.age(forget)
                 self.speed.age(forget)
                 self.counts = forget * self.counts
+                self._gate_sq = forget * self._gate_sq + gate * gate
+                self._gate_weight = forget * self._gate_weight + 1.0
                 return 'outlier'
-        self.accel.add(reg, y, forget)
+        innovation = self.accel.add(reg, y, forget)
+        self._gate_sq = forget * self._gate_sq + innovation * innovation
+        self._gate_weight = forget * self._gate_weight + 1.0
         self.counts = forget * self.counts + basis('hat', p.size, sigma)[0]
         self.speed.add(self._ticks[-1][4], float(self._ticks[-1][3]), forget)
         self.accepted += 1
@@ -499,6 +514,7 @@ class ResidualLearner:
         self.reset(float(data['path_length']))
         self.accel.load(data['accel'])
         self.speed.load(data['speed'])
+        self._gate_sq, self._gate_weight = self.accel.sq, self.accel.sq_weight
         self.tracking = True         # until a tick says otherwise
         self.accepted = int(data['accepted'])
         counts = np.asarray(data['counts'], dtype=float)
