@@ -276,13 +276,27 @@ def parameter_file(found, values, source):
              '# a partial parameter file: load it over config/kite_mpc.yaml (--params-file)',
              '/**:', '  ros__parameters:']
     for group, items in entries.items():
-        lines.append(f'    {group}:')
-        for name, value, comment in items:
-            text = f'{name}: {value!r}'
-            if value is None:
-                lines.append(f'      # {name}: {comment}')
-            elif f'{group}.{name}' not in params.SPEC_BY_NAME:   # not a parameter here
-                lines.append(f'      # {text:<28} # {comment} (no such parameter here)')
-            else:
-                lines.append(f'      {text:<30} # {comment}')
+        lines.extend(_group_lines(group, items, params.SPEC_BY_NAME))
     return '\n'.join(lines) + '\n'
+
+
+def _group_lines(group, items, known):
+    """
+    Return the lines of one group: ``group:`` with its values, each with its comment.
+
+    A value that is None (kept) or no parameter in ``known`` is a comment. A group with
+    no value written is no key at all (``kite:`` with only comments below would be YAML's
+    null, which no parameter loader takes): its header is a comment too.
+    """
+    body = []
+    for name, value, comment in items:
+        text = f'{name}: {value!r}'
+        if value is None:
+            body.append(f'      # {name}: {comment}')
+        elif f'{group}.{name}' not in known:   # not a parameter here
+            body.append(f'      # {text:<28} # {comment} (no such parameter here)')
+        else:
+            body.append(f'      {text:<30} # {comment}')
+    written = any(not line.lstrip().startswith('#') for line in body)
+    head = f'    {group}:' if written else f'    # {group}: (nothing written)'
+    return [head] + body
