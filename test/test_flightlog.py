@@ -90,8 +90,9 @@ def test_identify_writes_a_partial_parameter_file_with_each_fits_quality(
     assert 'kite.roll_rate_max' not in written and 'mpc.rate_limit' not in written
     assert '# roll_rate_max: not identifiable' in text
     assert '# lookahead: kept 20 m' in text          # no other L0 flown
-    # the law's lift coefficient only where its check found it no worse than the flown
-    assert ('kite.lift_coefficient' in written) != ('# lift_coefficient: kept' in text)
+    # the law's lift coefficient: written or kept, never both (the decision against a
+    # known truth: test_identify_rate.py, test_the_law_check_writes_the_fitted_lift_...)
+    assert ('kite.lift_coefficient' in written) + text.count('# lift_coefficient: kept') == 1
     assert "the OCP's own" in text                  # the MPC's gain on its own line
     for line in text.splitlines():   # every value has its comment
         if ':' in line and not line.strip().startswith(('#', '/**', 'ros__')) \

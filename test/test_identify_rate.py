@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 import pytest
+import yaml
 
 from kite_mpc.evaluation.scenarios import default_config_file
 from kite_mpc.flightlog import identify as idf
@@ -71,29 +72,130 @@ def _found(turn_gain=0.3):
         excitation=0.2)
 
 
-@pytest.mark.parametrize('fitted_better', [False, True])
-def test_the_laws_lift_coefficient_and_l0_are_written_only_where_no_worse(
-        values, monkeypatch, fitted_better):
-    flown_lift = values['kite.lift_coefficient']
+def _timeline(monkeypatch, values, found, perturb=None, duration=3.0):
+    """
+    Fly the law check once (L0 20 m, seed 0); return the roll commands as the plant got them.
 
-    def fly(values_, found, grid, law_lift=None, **_):
-        # a made-up fitted model: the flown lift coefficient is best unless fitted_better;
-        # L0 8 m does not capture, 10 m is best but at that edge (no margin), then 12 m
-        penalty = 0.5 if (law_lift is None) != fitted_better else 0.0
-        d = {8.0: math.inf, 10.0: 0.8, 12.0: 1.0, 15.0: 1.2, 20.0: 1.3}
-        return [(L0, d[L0] + penalty) for L0 in grid]
-    monkeypatch.setattr(profile, 'fly_law', fly)
+    [(start [s], command [rad], duration [s])] of every span the fitted model was advanced
+    by; ``perturb``: the tick whose measurement is moved 0.02 rad in azimuth.
+    """
+    spans, ticks = [], [0]
+    advance, measure = profile.GravityPlant.advance, profile.GravityPlant.measure
+
+    def spy_advance(self, command, duration):
+        if duration > 0.0:
+            spans.append((float(self.time), float(command), float(duration)))
+        return advance(self, command, duration)
+
+    def spy_measure(self):
+        m = measure(self)
+        ticks[0] += 1
+        return replace(m, phi=m.phi + 0.02) if ticks[0] - 1 == perturb else m
+    monkeypatch.setattr(profile.GravityPlant, 'advance', spy_advance)
+    monkeypatch.setattr(profile.GravityPlant, 'measure', spy_measure)
+    profile.fly_law(values, found, [20.0], duration=duration, seeds=(0,))
+    monkeypatch.undo()
+    return spans
+
+
+@pytest.mark.parametrize('periods', [0.0, 1.0, 2.0, 0.3, 1.4])
+def test_the_law_check_flies_the_dead_time_exactly(values, monkeypatch, periods):
+    # a measurement moved at tick m changes what the plant gets first at m delta + D:
+    # never earlier (causal), never later (the dead time, not one period more or less)
+    delta = values['mpc.sample_period']
+    found = replace(_found(), dead_time=periods * delta, position_noise=0.01,
+                    velocity_noise=0.01, rate_limit=math.inf)
+    plain = _timeline(monkeypatch, values, found)
+    m = 30
+    moved = _timeline(monkeypatch, values, found, perturb=m)
+    total = sum(span[2] for span in plain)
+    assert total == pytest.approx(3.0, abs=delta)          # the whole flight was flown
+    # the same spans until the change; the change where the command acts
+    first = next(a[0] for a, b in zip(plain, moved) if a[1] != b[1])
+    assert first == pytest.approx(m * delta + found.dead_time, abs=1e-9)
+    held = [a for a in plain if a[0] < m * delta + found.dead_time - 1e-9]
+    assert held == moved[:len(held)]
+
+
+def test_the_law_check_flies_the_logged_latency_too(values, monkeypatch):
+    delta = values['mpc.sample_period']
+    found = replace(_found(), dead_time=0.6 * delta, latency=0.3 * delta,
+                    position_noise=0.01, velocity_noise=0.01, rate_limit=math.inf)
+    plain = _timeline(monkeypatch, values, found)
+    moved = _timeline(monkeypatch, values, found, perturb=30)
+    first = next(a[0] for a, b in zip(plain, moved) if a[1] != b[1])
+    assert first == pytest.approx(30 * delta + 0.9 * delta, abs=1e-9)
+
+
+def _flight_of_a_misconfigured_law(values, tmp_path, law_lift):
+    """Return (values, Identified): K_GL flown with C_L ``law_lift`` on the shipped kite."""
+    plant = replace(params.plant_params(values), fidelity='realistic', seed=3)
+    law_values = dict(values, **{'kite.lift_coefficient': law_lift})
+    path = tmp_path / f'law_{law_lift:g}.mcap'
+    simulate_flight(path, values, plant, duration=60.0, seed=3, transport_delay=0.05,
+                    law_values=law_values,
+                    excitation=ExcitationParams(start=30.0, duration=30.0, seed=3))
+    flown = dict(values, **{'kite.lift_coefficient': law_lift})
+    found = idf.identify(read_flight(path), flown, sweep=False)
+    return flown, found
+
+
+def test_the_law_check_writes_the_fitted_lift_where_the_flown_one_is_known_wrong(
+        values, tmp_path):
+    # the law flew believing 2.5x the kite's lift: it rolls 2.5x too little and tracks
+    # loosely; the fitted lift coefficient (the truth, within the gain's tolerance) flies
+    # the law better on the fitted model, so the check writes it; at the flown L0 only
+    truth = values['kite.lift_coefficient']
+    flown, found = _flight_of_a_misconfigured_law(values, tmp_path, 2.5 * truth)
+    check = profile.law_check(flown, found, (), speed=None, duration=30.0, seeds=(0,))
+    found.law = check
+    assert check.fitted_lift == pytest.approx(truth, rel=0.15)
+    assert check.lift == pytest.approx(check.fitted_lift)
+    assert check.best < check.flown
+    written = yaml.safe_load(profile.parameter_file(found, flown, 'x.mcap'))
+    kite = written['/**']['ros__parameters']['kite']
+    assert kite['lift_coefficient'] == pytest.approx(round(check.fitted_lift, 4))
+
+
+def test_the_law_check_keeps_a_flown_lift_that_is_the_truth(values, tmp_path):
+    # the law flew with the kite's own lift coefficient: the check never detunes it
+    # (it keeps it, or writes a fitted one within the gain's tolerance of the truth)
+    truth = values['kite.lift_coefficient']
+    flown, found = _flight_of_a_misconfigured_law(values, tmp_path, truth)
+    check = profile.law_check(flown, found, (), speed=None, duration=30.0, seeds=(0,))
+    assert math.isnan(check.lift) or check.lift == pytest.approx(truth, rel=0.15)
+    assert check.best <= check.flown
+
+
+@pytest.mark.parametrize('fitted_better', [False, True])
+def test_the_decision_keeps_a_margin_and_the_flown_pair_on_a_tie(values, fitted_better):
+    # the rule of law_check on given sweeps (what the flights gave): L0 8 m does not
+    # capture, 10 m is best but sits at that edge (no margin), so 12 m wins; the flown
+    # lift coefficient unless the fitted one flies better
+    flown_lift = values['kite.lift_coefficient']
+    d = {8.0: math.inf, 10.0: 0.8, 12.0: 1.0, 15.0: 1.2, 20.0: 1.3}
+    sweep = sorted(d.items())
+    assert profile.with_margin(sweep, 20.0) == sweep[2:]
+    assert profile.with_margin(sweep, 10.0) == sweep[1:]   # the flown L0 always counts
+    worse = [(L0, x + 0.5) for L0, x in sweep]
     found = _found()
-    found.law = profile.law_check(values, found, (8.0, 10.0, 12.0, 15.0))
+    fitted = profile.fitted_kite(params.kite_params(values), found.turn_gain).lift_coefficient
+    sweeps = (worse, sweep) if fitted_better else (sweep, worse)
+    found.law = profile.decide(flown_lift, 20.0, fitted, *sweeps)
     text = profile.parameter_file(found, values, 'x.mcap')
     assert found.law.lookahead == 12.0 and 'lookahead: 12.0' in text
     assert found.law.flown == pytest.approx(1.3 + (0.5 if fitted_better else 0.0))
+    assert found.law.best == pytest.approx(1.0)
     if fitted_better:
-        assert found.law.lift == pytest.approx(found.law.fitted_lift)
-        assert f'lift_coefficient: {round(found.law.fitted_lift, 4)!r}' in text
+        assert found.law.lift == pytest.approx(fitted)
+        assert f'lift_coefficient: {round(fitted, 4)!r}' in text
     else:
         assert math.isnan(found.law.lift)
         assert f'# lift_coefficient: kept {flown_lift:g}' in text
     # the MPC's model takes the fitted gain whatever the law's check says
     mpc_part = text.split('\n    mpc:\n')[1]
-    assert f'lift_coefficient: {round(found.law.fitted_lift, 4)!r}' in mpc_part
+    assert f'lift_coefficient: {round(fitted, 4)!r}' in mpc_part
+    # nothing captures: both kept
+    never = [(L0, math.inf) for L0, _ in sweep]
+    none = profile.decide(flown_lift, 20.0, fitted, never, never)
+    assert math.isnan(none.lift) and math.isnan(none.lookahead)

@@ -292,12 +292,14 @@ def initial_state(path, s0, d0, eta2_0):
                                           - math.pi)
 
 
-def simulate(setup, scenario, controller, seed=0, start=None):
+def simulate(setup, scenario, controller, seed=0, start=None, plant_factory=None):
     """
     Run one closed loop of ``controller`` (an adapter of controllers.py); return a Trajectory.
 
     ``start`` = (s0, d0, eta2_0) overrides the scenario's start (domain-of-attraction
-    grid). The trajectory's meta holds scenario, controller, seed, start, L0,
+    grid). ``plant_factory(PlantParams, kite)`` builds the plant in place of
+    :func:`kite_mpc.plants.make_plant` (a fitted model: identify's law check). The
+    trajectory's meta holds scenario, controller, seed, start, L0,
     ``failure`` (None, or the PlantFailure's 'reason: message' that ended the run early)
     and ``slack`` (the dynamic plant's tether tension went negative at a tick).
     """
@@ -305,7 +307,7 @@ def simulate(setup, scenario, controller, seed=0, start=None):
     path = cached_path(path_params, tether)
     s0, d0, eta2_0 = scenario.start(path, setup.lookahead) if start is None else start
     pp = plant_params(setup, scenario, seed)
-    plant = make_plant(pp, setup.kite)
+    plant = (plant_factory or make_plant)(pp, setup.kite)
     phi0, beta0, chi0 = initial_state(path, s0, d0, eta2_0)
     plant.reset(phi=phi0, beta=beta0, heading=chi0)
     law = GuidanceLaw(path, setup.kite, setup.guidance, tether)

@@ -16,9 +16,11 @@
 """
 The profile ``identify`` writes: the law checked on the fitted model, the parameter file.
 
-**The fitted model** (:func:`fly_law`): the package's kinematic plant (``realistic``) with
-the fitted lag, rate limit, turn-rate gain (as its lift coefficient), gravity's turn rate
-G, noise and dead time, the speed scaled to the log's. **The law's check**
+**The fitted model** (:func:`law_flight`): the package's kinematic plant (``realistic``)
+with the fitted lag, rate limit, turn-rate gain (as its lift coefficient), gravity's turn
+rate G and noise, the speed scaled to the log's, flown in ``evaluate``'s own closed loop
+(:func:`kite_mpc.evaluation.scenarios.simulate`) with the flight's delay (latency + dead
+time) from each sample to its command acting. **The law's check**
 (:func:`law_check`): K_GL flown on it with the parameters the log was flown with (its lift
 coefficient and L0) and with the fitted lift coefficient, for each L0 of the sweep; the
 law's lift coefficient and L0 are written only where that flight shows the law no worse
@@ -45,21 +47,51 @@ def fly_law(values, found, lookaheads, law_lift=None, duration=40.0, seeds=(0, 1
     """
     Return [(L0, steady RMS d)] of K_GL flown on the fitted model for each L0.
 
-    The fitted model: the package's kinematic plant (``realistic``: wind-window speed
-    scaled to the log's median ``speed``, gusts of the file) with the fitted lag and rate
-    limit, the lift coefficient that gives the fitted K, gravity's turn rate G, the fitted
-    noise and the commands delayed by the fitted dead time. The law uses ``law_lift``
-    (None: the fitted lift coefficient).
+    Each flight is the evaluation's own closed loop (:func:`law_flight`); the steady RMS
+    of the true cross-track distance after capture (inf: never captured), the mean over
+    ``seeds``.
     """
     from kite_mpc.evaluation.metrics import capture_time, CaptureParams, rms, steady_state
-    from kite_mpc.evaluation.scenarios import cached_path, initial_state
-    from kite_mpc.guidance import GuidanceLaw
+    out = []
+    for L0 in lookaheads:
+        results = []
+        for seed in seeds:
+            tr = law_flight(values, found, L0, law_lift, seed, duration, speed)
+            t_c = capture_time(tr.time, tr.d_true, tr.eta2_true, CaptureParams())
+            results.append(rms(steady_state(tr.time, tr.d_true, t_c, 5.0))
+                           if math.isfinite(t_c) else math.inf)
+        out.append((float(L0), float(np.mean(results))))
+    return out
+
+
+def loop_delay(found):
+    """Return the state-to-roll delay [s] of the flight: latency (if logged) + dead time."""
+    latency = found.latency if math.isfinite(found.latency) else 0.0
+    return float(found.dead_time + latency)
+
+
+def law_flight(values, found, lookahead, law_lift=None, seed=0, duration=40.0, speed=None):
+    """
+    Return the Trajectory of K_GL with L0 ``lookahead`` flown on the fitted model.
+
+    The fitted model: the package's kinematic plant (``realistic``: wind-window speed
+    scaled to the log's median ``speed``, gusts of the file) with the fitted lag and rate
+    limit, the lift coefficient that gives the fitted K, gravity's turn rate G
+    (:class:`GravityPlant`) and the fitted noise. The loop is ``evaluate``'s own
+    (:func:`kite_mpc.evaluation.scenarios.simulate`: the output stage, the estimator if
+    configured, the command of each tick acting :func:`loop_delay` s after its sample
+    and held until the next). The law uses ``law_lift`` (None: the fitted lift
+    coefficient); it starts 5 m beside the path at its start, parallel to it.
+    """
+    from kite_mpc.evaluation import scenarios as sc
+    from kite_mpc.evaluation.controllers import GuidanceController
     from kite_mpc.nodes import parameters as params
     from kite_mpc.speed_profile import wind_window
     kite = fitted_kite(params.kite_params(values), found.turn_gain)
     law_kite = kite if law_lift is None else replace(kite, lift_coefficient=float(law_lift))
-    radius = values['kite.tether_length']
-    path = cached_path(params.path_params(values), radius)
+    radius = float(values['kite.tether_length'])
+    path_params = params.path_params(values)
+    path = sc.cached_path(path_params, radius)
     base = replace(params.plant_params(values), fidelity='realistic', tether_length=radius,
                    roll_time_constant=found.roll_lag, position_noise=found.position_noise,
                    velocity_noise=found.velocity_noise)
@@ -68,40 +100,21 @@ def fly_law(values, found, lookaheads, law_lift=None, duration=40.0, seeds=(0, 1
                                    else 0.0, values['path.center_elevation'],
                                    base.reel_out_factor))
         base = replace(base, wind_speed=speed / (base.glide_ratio * max(window, 0.05)))
-    delta = values['mpc.sample_period']
-    delay_ticks = found.dead_time / delta
-    out = []
-    for L0 in lookaheads:
-        g = replace(params.guidance_params(values), lookahead=float(L0))
-        results = []
-        for seed in seeds:
-            plant = GravityPlant(replace(base, seed=int(seed)), kite, found.gravity,
-                                 found.rate_limit)
-            law = GuidanceLaw(path, law_kite, g, radius)
-            truth = GuidanceLaw(path, kite, g, radius)
-            phi0, beta0, chi0 = initial_state(path, 0.0, 5.0, 0.0)
-            plant.reset(phi=phi0, beta=beta0, heading=chi0)
-            fifo = [0.0] * (int(math.ceil(delay_ticks)) + 1)
-            frac = math.ceil(delay_ticks) - delay_ticks
-            times, ds, eta2s = [], [], []
-            for k in range(int(duration / delta)):
-                m = plant.measure()
-                out_g = law.compute(m.phi, m.beta, m.phi_dot, m.beta_dot)
-                tr = plant.true_state()
-                gt = truth.compute(tr.phi, tr.beta, tr.phi_dot, tr.beta_dot)
-                times.append(k * delta)
-                ds.append(gt.d if gt.valid else math.nan)
-                eta2s.append(gt.eta2 if gt.valid else math.nan)
-                fifo.append(out_g.roll if out_g.valid else 0.0)
-                fifo.pop(0)
-                # the dead time: the command of ceil(D / delta) ticks ago, then the next
-                plant.advance(fifo[0], frac * delta)
-                plant.advance(fifo[1], (1.0 - frac) * delta)
-            t_c = capture_time(times, ds, eta2s, CaptureParams())
-            results.append(rms(steady_state(times, ds, t_c, 5.0)) if math.isfinite(t_c)
-                           else math.inf)
-        out.append((float(L0), float(np.mean(results))))
-    return out
+    estimator = replace(params.estimator_params(values), roll_time_constant=found.roll_lag,
+                        dead_time=found.dead_time)
+    setup = sc.Setup(
+        kite=law_kite, tether_length=radius, path=path_params,
+        guidance=replace(params.guidance_params(values), lookahead=float(lookahead)),
+        plant=replace(base, fidelity='paper'), realistic=base, mpc=None,
+        sample_period=float(values['mpc.sample_period']), command_delay=loop_delay(found),
+        estimator=estimator, envelope=params.envelope_params(values))
+    scenario = sc.Scenario('law_check', 'K_GL on the fitted model', 'eight', 'realistic',
+                           0.0, 5.0, 0.0, float(duration))
+
+    def fitted_model(plant_params, _law_kite):
+        return GravityPlant(plant_params, kite, found.gravity, found.rate_limit)
+    return sc.simulate(setup, scenario, GuidanceController(), seed=int(seed),
+                       plant_factory=fitted_model)
 
 
 def fitted_kite(kite, turn_gain):
@@ -143,7 +156,7 @@ class LawCheck:
     best: float = math.nan            # [m] K_GL with lift and lookahead
 
 
-def _with_margin(sweep, flown_l0):
+def with_margin(sweep, flown_l0):
     """
     Return the (L0, d) of a sweep that keep a stability margin on the fitted model.
 
@@ -166,7 +179,7 @@ def law_check(values, found, lookaheads, speed=None, **flight):
 
     K_GL on the fitted model for each L0 of ``lookaheads`` and the flown L0, with the
     flown and with the fitted lift coefficient; the best pair with a stability margin
-    (:func:`_with_margin`) wins, the flown pair on a tie. ``lift``/``lookahead`` stay nan
+    (:func:`with_margin`) wins, the flown pair on a tie. ``lift``/``lookahead`` stay nan
     where the flown value wins.
     """
     from kite_mpc.nodes import parameters as params
@@ -176,12 +189,24 @@ def law_check(values, found, lookaheads, speed=None, **flight):
     grid = sorted(set(float(x) for x in lookaheads) | {flown_l0})
     by_flown = fly_law(values, found, grid, flown_lift, speed=speed, **flight)
     by_fitted = fly_law(values, found, grid, None, speed=speed, **flight)
+    return decide(flown_lift, flown_l0, float(fitted), by_flown, by_fitted)
+
+
+def decide(flown_lift, flown_l0, fitted_lift, by_flown, by_fitted):
+    """
+    Return the LawCheck of two sweeps [(L0, steady RMS d)] (flown and fitted C_L).
+
+    The best (L0, C_L) with a stability margin (:func:`with_margin`) wins where it flies
+    better than the flown pair; on a tie the flown lift coefficient, then the shorter L0.
+    """
     flown = dict(by_flown)[flown_l0]
     check = LawCheck(flown_lift=flown_lift, flown_lookahead=flown_l0, flown=flown,
-                     fitted_lift=float(fitted), sweep_flown_lift=by_flown,
+                     fitted_lift=fitted_lift, sweep_flown_lift=by_flown,
                      sweep_fitted_lift=by_fitted, best=flown)
-    candidates = [(d, 1, L0, flown_lift) for L0, d in _with_margin(by_flown, flown_l0)] + \
-        [(d, 2, L0, fitted) for L0, d in _with_margin(by_fitted, flown_l0)]
+    candidates = [(d, 1, L0, flown_lift) for L0, d in with_margin(by_flown, flown_l0)] + \
+        [(d, 2, L0, fitted_lift) for L0, d in with_margin(by_fitted, flown_l0)]
+    if not candidates:                 # nothing captures on the fitted model: keep both
+        return check
     d, _, L0, lift = min(candidates)   # on a tie the flown lift coefficient
     if d < flown:
         check.best = d
