@@ -135,9 +135,10 @@ def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitati
         known['dead_time'] = transport_delay
     path = os.path.join(folder, f"{name.replace(' ', '_').replace('/', '_')}_{seed}.mcap")
     start = time.perf_counter()
+    manoeuvre = ExcitationParams(start=flight, duration=excitation, seed=seed, kind=kind,
+                                 amplitude=math.radians(amplitude)) if excitation > 0 else None
     simulate_flight(path, values, plant, duration=flight + excitation, seed=seed,
-                    excitation=ExcitationParams(start=flight, duration=excitation, seed=seed,
-                                                kind=kind, amplitude=math.radians(amplitude)),
+                    excitation=manoeuvre,
                     transport_delay=0.0 if fidelity == 'dynamic' else transport_delay,
                     actuator=actuator)
     found = idf.identify(read_flight(path), values, sweep=False, strict=strict)
@@ -151,7 +152,8 @@ def main(argv=None):
     p.add_argument('--fidelity', default='dynamic', choices=('dynamic', 'realistic'))
     p.add_argument('--seeds', type=int, default=2)
     p.add_argument('--flight', type=float, default=60.0, help='[s] normal flight')
-    p.add_argument('--excitation', type=float, default=20.0, help='[s] excitation')
+    p.add_argument('--excitation', type=float, default=20.0,
+                   help='[s] excitation (0: a K_GL-only flight)')
     p.add_argument('--transport-delay', type=float, default=0.05,
                    help='[s] simulated command delay on the realistic plant')
     p.add_argument('--quick', action='store_true', help='first case, one seed')
@@ -171,7 +173,7 @@ def main(argv=None):
     folder = tempfile.mkdtemp(prefix='kite_mpc_identification_')
     print(f'{args.fidelity} plant, {args.flight:g} s flight + {args.excitation:g} s '
           'excitation; value identified (truth)')
-    passed = 0
+    passed, coverage, declared = 0, {}, {}
     for name, kite_changes, plant_changes, actuator in cases:
         for seed in seeds:
             try:
@@ -199,8 +201,18 @@ def main(argv=None):
             if not math.isfinite(found.rate_limit):   # "not identifiable": said, not judged
                 del limits['rate_limit_%']
                 errors['rate_limit_%'] = math.nan
+            if not found.separable:   # dead time and lag "not identifiable alone": said
+                del limits['dead_time_ms'], limits['roll_lag_%']
+                declared['dead time + lag'] = declared.get('dead time + lag', 0) + 1
             ok = all(abs(errors[k]) <= v for k, v in limits.items())
             passed += ok
+            # the 95 % intervals the file writes: do they hold the truth?
+            held = {'dead time': _holds(found.dead_time_interval, known['dead_time']),
+                    'lag': _holds(found.roll_lag_interval, known['roll_lag'])}
+            if math.isfinite(found.rate_limit):
+                held['rate limit'] = _holds(found.rate_limit_interval, known['rate_limit'])
+            for k, v in held.items():
+                coverage.setdefault(k, []).append(v)
             for k, v in errors.items():
                 if math.isfinite(v):
                     worst[k] = max(worst.get(k, 0.0), abs(v))
@@ -217,14 +229,30 @@ def main(argv=None):
                   f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; dead time interval "
                   f"{found.dead_time_interval[0] * 1e3:.0f}-"
                   f"{found.dead_time_interval[1] * 1e3:.0f} ms, lag interval "
-                  f"{found.roll_lag_interval[0]:.3f}-{found.roll_lag_interval[1]:.3f} s; "
+                  f"{found.roll_lag_interval[0]:.3f}-{found.roll_lag_interval[1]:.3f} s"
+                  f"{' (truth outside: ' + ', '.join(k for k, v in held.items() if not v) + ')' if not all(held.values()) else ''}; "  # noqa: E501
+                  f"{'' if found.separable else 'NOT SEPARABLE (corr %+.2f); ' % found.correlation}"
                   f"{'all targets' if ok else 'MISSED'}"
                   f"{'' if math.isfinite(found.rate_limit) else ' (rate limit not identifiable)'}"
                   f"; {wall:.1f} s",
                   flush=True)
     print('worst |error|: ' + ', '.join(f'{k} {v:.1f}' for k, v in worst.items()))
     print('targets: dead_time_ms 20, roll_lag_% 25, turn_gain_% 15, noise_% 30, '
-          f'rate_limit_% 30; all met in {passed} of {len(cases) * len(seeds)}')
+          f'rate_limit_% 30; all met (or declared not identifiable) in {passed} of '
+          f'{len(cases) * len(seeds)}')
+    every = [v for vs in coverage.values() for v in vs]
+    if every:
+        print(f'95 % intervals holding the truth: {sum(every)} of {len(every)} '
+              f'({100 * sum(every) / len(every):.0f} %; '
+              + ', '.join(f'{k} {sum(v)}/{len(v)}' for k, v in coverage.items()) + ')')
+    print('declared not identifiable alone: dead time and lag in '
+          f"{declared.get('dead time + lag', 0)} of {len(cases) * len(seeds)}")
+
+
+def _holds(interval, truth):
+    """Return True if the 95 % interval (low, high) holds the truth."""
+    lo, hi = interval
+    return bool(lo <= truth <= hi)
 
 
 if __name__ == '__main__':

@@ -152,7 +152,7 @@ def test_identify_refuses_a_dead_time_the_flight_cannot_pin_down(values, tmp_pat
     simulate_flight(path, values, plant, duration=35.0, excitation=ExcitationParams(
         amplitude=math.radians(1.5), dwell=4.0, duration=35.0))
     monkeypatch.setattr(ft, "MIN_EXCITATION", math.radians(0.5))
-    with pytest.raises(idf.FlightLogError, match='cannot identify the (dead time|roll lag)'):
+    with pytest.raises(idf.FlightLogError, match='cannot identify the roll response'):
         idf.identify(read_flight(path), values, sweep=False)
 
 

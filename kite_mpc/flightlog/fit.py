@@ -68,6 +68,17 @@ RATE_GRID = np.geomspace(0.2, 4.0, 14)
 MIN_SPEED = 3.0
 #: [-] chi-square quantile (1 degree of freedom, 95 %) of the profile intervals
 CHI2_95 = 3.84
+#: [s] dead times of the joint (dead time, lag) grid of the profile intervals
+PROFILE_DEAD_TIMES = np.arange(0.0, 0.3001, 0.005)
+#: [s] lags of that grid
+PROFILE_LAGS = np.geomspace(0.03, 1.5, 41)
+#: [s] widest 95 % interval of the dead time, [-] of the lag (relative to it), of a log
+#: that pins them down each (twice the tolerance of benchmarks/identification.py); wider:
+#: not identifiable alone (only the pair is), and they "trade off" where their
+#: correlation over the 95 % region is below TRADE_OFF_CORRELATION
+SEPARABLE_DEAD_TIME = 0.040
+SEPARABLE_LAG = 0.5
+TRADE_OFF_CORRELATION = -0.5
 
 
 # --------------------------------------------------------------------------- data
@@ -226,6 +237,42 @@ class TurnRateFit:
         coef = np.linalg.solve(gram + 1e-12 * np.eye(3), rhs[..., None])[..., 0]
         return float(y @ y) - np.einsum('ij,ij->i', coef, rhs)
 
+    def highpass_residuals(self, psi_at_states):
+        """Return the residuals of the high-passed fit (those :meth:`highpass_rss` sums)."""
+        coef, _, _ = self.solve(psi_at_states, highpass=True)
+        d = self.data
+        lateral = d.v * np.sin(psi_at_states)
+        c = _cumulative(d.t, lateral)
+        c_slope = _cumulative(d.t, lateral * (d.v - self.speed))
+        X = np.column_stack([self._highpass(c[self.j] - c[self.i]), self._grav_hp,
+                             self._highpass(c_slope[self.j] - c_slope[self.i])])
+        return self._y_hp - X @ coef
+
+    def effective_samples(self, residuals):
+        """
+        Return the number of independent residuals: N over their correlation time.
+
+        The integrated autocorrelation time (samples) of ``residuals``, summed over the
+        initial positive lags, never below the window's own overlap ``m`` (white noise
+        through the window: exactly m). The closed loop's model mismatch leaves slow
+        residuals: counting them as N / m independent ones made the 95 % intervals
+        exclude the truth.
+        """
+        r = np.asarray(residuals, dtype=float) - float(np.mean(residuals))
+        n = r.size
+        var = float(r @ r) / max(n, 1)
+        if n < 4 or var <= 0.0:
+            return float(max(1, n // self.m))
+        size = 1 << int(math.ceil(math.log2(2 * n)))
+        spectrum = np.fft.rfft(r, size)
+        acf = np.fft.irfft(spectrum * np.conj(spectrum), size)[:n] / (var * n)
+        tau = 1.0
+        for k in range(1, min(n // 4, 20 * self.m)):
+            if acf[k] <= 0.0:
+                break
+            tau += 2.0 * acf[k]
+        return float(max(1.0, n / max(tau, float(self.m))))
+
     def solve(self, psi_at_states, highpass=False):
         """
         Return (coefficients (K, G, b, K'), residual sum of squares, covariance).
@@ -270,6 +317,11 @@ class ActuatorFit:
     coef: np.ndarray                     # (K, G, b, K') of the full band
     se: np.ndarray                       # their standard errors
     r2: float                            # [-] of the full-band fit
+    correlation: float = math.nan        # [-] of dead time and lag over the 95 % region
+    widening: float = math.nan           # [-] profile over conditional interval (the larger)
+    separable: bool = True               # [-] the log pins dead time and lag down each
+    delay_interval: tuple = (math.nan, math.nan)   # [s] of dead time + lag (95 %)
+    effective_samples: float = math.nan  # [-] independent residuals behind the bound
 
     @property
     def rate_identifiable(self):
@@ -359,6 +411,44 @@ def _saturation(data, lag, rate, on_command):
     return bound / len(u)
 
 
+def _roll_at_states(data, td, lag, rate, on_command):
+    """Return the simulated actual roll at the state stamps for (T_d, T_r, R)."""
+    grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate],
+                                  on_command=on_command)
+    return np.interp(data.t - td, grid, psi[0])
+
+
+def _width(values):
+    return float(values.max() - values.min()) if values.size else 0.0
+
+
+def _separable(grid_rows, allrows, inside_all, cond_td, cond_lag, bound, best_rss, lag):
+    """
+    Return (correlation, widening, separable): how far dead time and lag trade off.
+
+    ``correlation``: of T_d and T_r over the points of the joint grid inside the 95 %
+    bound (a long ridge T_d + T_r = const: near -1); ``widening``: the profile interval
+    (the other refit) over the conditional one (the other held at the best), the larger
+    of the two; ``separable`` where the profile intervals are no wider than twice the
+    tolerance the benchmark holds (dead time 20 ms, lag 25 %): each value then means
+    what it says; otherwise only their pair does (the one that predicts the flight best).
+    """
+    inside = grid_rows[:, 3] <= best_rss * bound
+    corr = math.nan
+    if inside.sum() >= 3:
+        a, b = grid_rows[inside, 0], grid_rows[inside, 1]
+        if a.std() > 0.0 and b.std() > 0.0:
+            corr = float(np.corrcoef(a, b)[0, 1])
+    td_step = float(PROFILE_DEAD_TIMES[1] - PROFILE_DEAD_TIMES[0])
+    lag_step = lag * (float(PROFILE_LAGS[1] / PROFILE_LAGS[0]) - 1.0)
+    prof_td, prof_lag = _width(allrows[inside_all, 0]), _width(allrows[inside_all, 1])
+    c_td = _width(cond_td[cond_td[:, 3] <= best_rss * bound, 0])
+    c_lag = _width(cond_lag[cond_lag[:, 3] <= best_rss * bound, 1])
+    widening = max(prof_td / max(c_td, td_step), prof_lag / max(c_lag, lag_step))
+    separable = not (prof_td > SEPARABLE_DEAD_TIME or prof_lag > SEPARABLE_LAG * lag)
+    return corr, float(widening), bool(separable)
+
+
 def fit_actuator_and_turn_rate(data, rate_limit=None):
     """
     Return the ActuatorFit of a flight: T_d, T_r, R jointly, then K, G, b, K'.
@@ -366,9 +456,13 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     ``rate_limit`` [rad/s]: None fits it, a value (inf: none) holds it. A coarse (T_d, T_r)
     grid without a limit sets the high-pass; then three joint stages, each around the best
     of the one before, for the limit on the roll and on the command (the command's where
-    it fits better beyond the 95 % bound); the intervals from every point evaluated
-    (profile likelihood). A limit the bound cannot tell from none is not identifiable:
-    then T_d and T_r are those of the model without a limit.
+    it fits better beyond the 95 % bound); then the joint (T_d, T_r) grid at the limit
+    found, so that the intervals are profile-likelihood ones (each value with the other
+    refit): every point evaluated inside the bound, projected. The bound counts the
+    independent residuals (:meth:`TurnRateFit.effective_samples`), not the windows. A
+    limit the bound cannot tell from none is not identifiable: then T_d and T_r are those
+    of the model without a limit. Where the region is wide (:func:`_separable`) the log
+    cannot tell dead time from lag: not ``separable``; the best pair stays.
     """
     first = TurnRateFit(data)
     coarse = _evaluate(first, data, DEAD_TIMES, LAGS, np.full(len(LAGS), math.inf))
@@ -376,8 +470,11 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     # the high-pass scaled to the response found: slow actuators keep their slow part
     fit = TurnRateFit(data, highpass=float(np.clip(4.0 * (td0 + lag0), HIGHPASS,
                                                    3.0 * HIGHPASS)))
-    bound = 1.0 + CHI2_95 / max(fit.independent, 1)
     roll, command = (_joint(fit, data, (td0, lag0), rate_limit, on) for on in (False, True))
+    # the bound from the residuals' own correlation time at the best fit
+    n_eff = fit.effective_samples(fit.highpass_residuals(
+        _roll_at_states(data, *roll[1], False)))
+    bound = 1.0 + CHI2_95 / n_eff
     # the limit on the command only where it fits clearly better (beyond the 95 % bound)
     on_command = command[0][:, 3].min() * bound < roll[0][:, 3].min() and \
         math.isfinite(command[1][2])
@@ -389,11 +486,27 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
         # not identifiable: T_d and T_r of the model without a limit, as the file has it
         allrows, (td, lag, rate) = _joint(fit, data, (td0, lag0), math.inf, False)
         on_command = False
-        inside = allrows[:, 3] <= float(allrows[:, 3].min()) * bound
-    grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag], [rate],
-                                  on_command=on_command)
-    coef, rss, cov = fit.solve(np.interp(data.t - td, grid, psi[0]))
+    # the joint grid (profile intervals) and the scans of one with the other held
+    grid_rows = _evaluate(fit, data, PROFILE_DEAD_TIMES, PROFILE_LAGS,
+                          np.full(len(PROFILE_LAGS), rate), on_command)
+    if grid_rows[:, 3].min() < allrows[:, 3].min():
+        # the zoom found a local minimum on a ridge: refine around the grid's best
+        gtd, glag = grid_rows[int(np.argmin(grid_rows[:, 3])), :2]
+        fine = _evaluate(fit, data, gtd + np.arange(-0.005, 0.00501, 0.001),
+                         glag * np.geomspace(0.94, 1.06, 7), np.full(7, rate), on_command)
+        allrows = np.concatenate((allrows, fine))
+        td, lag = allrows[int(np.argmin(allrows[:, 3])), :2]
+    cond_td = _evaluate(fit, data, PROFILE_DEAD_TIMES, [lag], [rate], on_command)
+    cond_lag = _evaluate(fit, data, [td], PROFILE_LAGS, np.full(len(PROFILE_LAGS), rate),
+                         on_command)
+    allrows = np.concatenate((allrows, grid_rows, cond_td, cond_lag))
+    best_rss = float(allrows[:, 3].min())
+    inside = allrows[:, 3] <= best_rss * bound
+    corr, widening, separable = _separable(grid_rows, allrows, inside, cond_td, cond_lag, bound,
+                                best_rss, lag)
+    coef, rss, cov = fit.solve(_roll_at_states(data, td, lag, rate, on_command))
     total = float(np.sum((fit.y - fit.y.mean()) ** 2))
+    delay = allrows[inside, 0] + allrows[inside, 1]
     return ActuatorFit(
         dead_time=float(td), dead_time_interval=_interval(allrows[:, 0], inside),
         roll_lag=float(lag), roll_lag_interval=_interval(allrows[:, 1], inside),
@@ -401,7 +514,10 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
         rate_limit_interval=rate_int, rate_on_command=bool(on_command),
         saturation=_saturation(data, lag, rate, on_command), coef=coef,
         se=np.sqrt(np.maximum(np.diag(cov), 0.0)),
-        r2=1.0 - rss / total if total > 0 else math.nan)
+        r2=1.0 - rss / total if total > 0 else math.nan, correlation=corr,
+        widening=widening,
+        separable=separable, delay_interval=(float(delay.min()), float(delay.max())),
+        effective_samples=float(n_eff))
 
 
 # --------------------------------------------------------------------------- noise

@@ -27,9 +27,13 @@ file written: :mod:`kite_mpc.flightlog.profile`.
 
 Refused (exit code 2, naming what is missing): no kite_state or no velocities in it, no
 roll_cmd, less than ``MIN_DURATION`` s of both, a command that does not excite the roll
-(range below ``MIN_EXCITATION``), or a dead time or lag the fit cannot pin down (its
-interval wider than ``MAX_DEAD_TIME_INTERVAL`` / ``MAX_LAG_INTERVAL``). A rate limit the
-log cannot pin down is no refusal: the file says so.
+(range below ``MIN_EXCITATION``), or a roll response the fit cannot pin down (the 95 %
+interval of dead time + lag wider than ``MAX_DELAY_INTERVAL`` of it). A rate limit the
+log cannot pin down is no refusal: the file says so. Nor are a dead time and a lag that
+the log cannot tell apart (a K_GL flight: each interval wide, typically a ridge where one
+longer and the other shorter predict it as well): the file keeps the pair that predicts
+the flight best, with their profile intervals, says that they are not identifiable alone
+and which flight separates them (:func:`~kite_mpc.flightlog.profile.separation_note`).
 """
 
 import argparse
@@ -43,13 +47,12 @@ import numpy as np
 from kite_mpc.flightlog import fit as ft
 from kite_mpc.flightlog.fit import FlightLogError
 from kite_mpc.flightlog.log import read_flight
-from kite_mpc.flightlog.profile import law_check, LawCheck, LOOKAHEADS, parameter_file
+from kite_mpc.flightlog.profile import (law_check, LawCheck, LOOKAHEADS, parameter_file,
+                                        separation_note)
 
 EXIT_BAD_INPUT = 2
-#: [s] widest 95 % interval of the dead time that is accepted
-MAX_DEAD_TIME_INTERVAL = 0.12
-#: [-] widest 95 % interval of the lag, relative to the lag, that is accepted
-MAX_LAG_INTERVAL = 1.0
+#: [-] widest 95 % interval of dead time + lag, relative to their sum, that is accepted
+MAX_DELAY_INTERVAL = 1.0
 
 
 @dataclass
@@ -78,6 +81,9 @@ class Identified:
     excitation: float                 # [rad] 5-95 % range of the roll command
     latency: float = math.nan         # [s] median state-to-command latency (ticks), if any
     law: Optional[LawCheck] = None    # K_GL on the fitted model: flown against fitted
+    separable: bool = True            # [-] the log pins the dead time and the lag down each
+    correlation: float = math.nan     # [-] of dead time and lag over the 95 % region
+    delay_interval: Tuple[float, float] = (math.nan, math.nan)   # [s] dead time + lag
 
     @property
     def lookahead(self):
@@ -96,33 +102,31 @@ def identify(flight, values, rate_limit=None, lookaheads=LOOKAHEADS, sweep=True,
     data = ft.flight_data(flight, values['kite.tether_length'])
     excitation = ft.check_excitation(data, flight.source)
     a = ft.fit_actuator_and_turn_rate(data, rate_limit)
-    td_int, lag_int = a.dead_time_interval, a.roll_lag_interval
-    if strict and not (td_int[1] - td_int[0] <= MAX_DEAD_TIME_INTERVAL):
+    total = a.dead_time + a.roll_lag
+    lo, hi = a.delay_interval
+    if strict and not (hi - lo <= MAX_DELAY_INTERVAL * total):
         raise FlightLogError(
-            f'{flight.source}: cannot identify the dead time: its 95 % interval '
-            f'{td_int[0] * 1e3:.0f}-{td_int[1] * 1e3:.0f} ms is wider than '
-            f'{MAX_DEAD_TIME_INTERVAL * 1e3:.0f} ms (not enough excitation in roll_cmd: fly '
-            'the excitation manoeuvre, ros2 run kite_mpc excite)')
-    if strict and not (lag_int[1] - lag_int[0] <= MAX_LAG_INTERVAL * a.roll_lag):
-        raise FlightLogError(
-            f'{flight.source}: cannot identify the roll lag: its 95 % interval '
-            f'{lag_int[0]:.3f}-{lag_int[1]:.3f} s is wider than {MAX_LAG_INTERVAL:.0%} of '
-            f'{a.roll_lag:.3f} s (not enough excitation in roll_cmd: fly the excitation '
-            'manoeuvre)')
+            f'{flight.source}: cannot identify the roll response: dead time + lag has the '
+            f'95 % interval {lo:.3f}-{hi:.3f} s, wider than {MAX_DELAY_INTERVAL:.0%} of '
+            f'{total:.3f} s (dead time {a.dead_time_interval[0] * 1e3:.0f}-'
+            f'{a.dead_time_interval[1] * 1e3:.0f} ms, lag {a.roll_lag_interval[0]:.3f}-'
+            f'{a.roll_lag_interval[1]:.3f} s; not enough excitation in roll_cmd: fly the '
+            'excitation manoeuvre, ros2 run kite_mpc excite)')
     pos, vel, n_noise = ft.white_noise(data)
     latency = math.nan
     if flight.latency is not None and np.any(np.isfinite(flight.latency)):
         latency = float(np.nanmedian(flight.latency))
     found = Identified(
-        dead_time=a.dead_time, dead_time_interval=td_int, roll_lag=a.roll_lag,
-        roll_lag_interval=lag_int, rate_limit=a.rate_limit,
+        dead_time=a.dead_time, dead_time_interval=a.dead_time_interval,
+        roll_lag=a.roll_lag, roll_lag_interval=a.roll_lag_interval, rate_limit=a.rate_limit,
         rate_limit_interval=a.rate_limit_interval, saturation=a.saturation,
         rate_on_command=a.rate_on_command,
         turn_gain=float(a.coef[0]), turn_gain_se=float(a.se[0]), gravity=float(a.coef[1]),
         gravity_se=float(a.se[1]), bias=float(a.coef[2]), r2=float(a.r2),
         position_noise=pos, velocity_noise=vel, noise_samples=n_noise,
         duration=float(data.t[-1]), commands=int(len(data.cmd_t)), excitation=excitation,
-        latency=latency)
+        latency=latency, separable=a.separable, correlation=a.correlation,
+        delay_interval=a.delay_interval)
     if sweep and lookaheads:
         found.law = law_check(values, found, lookaheads, speed=float(np.median(data.v)))
     return found
@@ -169,6 +173,11 @@ def main(argv=None):
         print(f'identify: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
     print(text, end='')
+    if not found.separable:
+        print(f'identify: {separation_note(found)}', file=sys.stderr)
+    if not math.isfinite(found.rate_limit):
+        print('identify: the rate limit is not identifiable from this flight; fly `excite` '
+              'with excitation.kind: rate to find it', file=sys.stderr)
     print(f'identify: wrote {args.out}')
     return 0
 

@@ -40,6 +40,17 @@ from kite_mpc.plant import KitePlant
 
 #: [m] look-ahead distances of the L0 sweep by default
 LOOKAHEADS = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+def separation_note(found):
+    """Return what the file and identify say when the log cannot tell dead time from lag."""
+    from kite_mpc.flightlog.fit import TRADE_OFF_CORRELATION
+    lo, hi = found.delay_interval
+    why = ('dead time and lag trade off on this flight (one longer, the other shorter '
+           f'predicts it as well; correlation {found.correlation:+.2f})'
+           if found.correlation <= TRADE_OFF_CORRELATION else
+           'dead time and lag are not identifiable alone from this flight')
+    return (f'{why}: written, the pair that predicts it best (dead time + lag {lo:.3f}-'
+            f'{hi:.3f} s); fly `excite` with excitation.kind: rate (or steps) to separate '
+            'them')
 
 
 def fly_law(values, found, lookaheads, law_lift=None, duration=40.0, seeds=(0, 1),
@@ -218,10 +229,12 @@ def decide(flown_lift, flown_l0, fitted_lift, by_flown, by_fitted):
 def _actuator_entries(found, lag_name, gravity_note):
     """Return the lag, dead-time and gravity entries of one model (estimator, mpc)."""
     td, lag = found.dead_time_interval, found.roll_lag_interval
+    alone = '' if found.separable else '; not identifiable alone: see the note at the top'
     return [(lag_name, round(found.roll_lag, 4),
-             f'[s] roll lag, 95 % interval {lag[0]:.3f}-{lag[1]:.3f} s'),
+             f'[s] roll lag, 95 % interval {lag[0]:.3f}-{lag[1]:.3f} s' + alone),
             ('dead_time', round(found.dead_time, 4),
-             f'[s] actuator dead time, 95 % interval {td[0] * 1e3:.0f}-{td[1] * 1e3:.0f} ms'),
+             f'[s] actuator dead time, 95 % interval {td[0] * 1e3:.0f}-{td[1] * 1e3:.0f} ms'
+             + alone),
             ('gravity', round(max(found.gravity, 0.0), 3),
              f'[m/s^2] {gravity_note}, +- {found.gravity_se:.2f} (1 sigma)')]
 
@@ -298,8 +311,13 @@ def parameter_file(found, values, source):
              f'# from {found.duration:.1f} s of flight, {found.commands} roll commands, '
              f'excitation {math.degrees(found.excitation):.1f} deg (5-95 %)',
              f'# turn-rate bias b = {found.bias:+.4f} rad/s (not a parameter)',
-             '# a partial parameter file: load it over config/kite_mpc.yaml (--params-file)',
-             '/**:', '  ros__parameters:']
+             '# a partial parameter file: load it over config/kite_mpc.yaml (--params-file)']
+    if not found.separable:
+        lines.append(f'# {separation_note(found)}')
+    if not math.isfinite(found.rate_limit):
+        lines.append('# the rate limit is not identifiable from this flight (see '
+                     'kite.roll_rate_max)')
+    lines += ['/**:', '  ros__parameters:']
     for group, items in entries.items():
         lines.extend(_group_lines(group, items, params.SPEC_BY_NAME))
     return '\n'.join(lines) + '\n'
