@@ -22,6 +22,7 @@ import pytest
 import yaml
 
 from kite_mpc.evaluation.scenarios import default_config_file
+from kite_mpc.flightlog import fit as ft
 from kite_mpc.flightlog import identify as idf
 from kite_mpc.flightlog import profile
 from kite_mpc.flightlog.actuators import ActuatorModel
@@ -199,3 +200,35 @@ def test_the_decision_keeps_a_margin_and_the_flown_pair_on_a_tie(values, fitted_
     never = [(L0, math.inf) for L0, _ in sweep]
     none = profile.decide(flown_lift, 20.0, fitted, never, never)
     assert math.isnan(none.lift) and math.isnan(none.lookahead)
+
+
+def test_a_kgl_only_flight_says_dead_time_and_lag_trade_off_and_keeps_the_best_pair(
+        values, tmp_path, capsys):
+    # 90 s of K_GL alone on the dynamic plant with a slow actuator (100 ms, 0.4 s): the
+    # log holds their sum, not each; before, the dead time's 95 % interval was 0-90 ms
+    plant = replace(params.plant_params(values), fidelity='dynamic', actuator_dead_time=0.1,
+                    roll_time_constant=0.4, actuator_rate_limit=0.4)
+    path = tmp_path / 'kgl.mcap'
+    simulate_flight(path, values, plant, duration=90.0, seed=0)
+    flight = read_flight(path)
+    found = idf.identify(flight, values, sweep=False)
+    lo, hi = found.dead_time_interval
+    assert lo <= 0.1 <= hi and hi - lo > 0.040              # honest: wide, with the truth
+    lo, hi = found.roll_lag_interval
+    assert lo <= 0.4 <= hi
+    assert not found.separable and found.correlation <= -0.5
+    lo, hi = found.delay_interval                           # their sum is pinned
+    assert lo <= 0.5 <= hi and hi - lo < 0.5
+    # the pair written predicts the flight at least as well as the truth's
+    data = ft.flight_data(flight, values['kite.tether_length'])
+    fit = ft.TurnRateFit(data, highpass=float(np.clip(4.0 * 0.5, 1.0, 3.0)))
+
+    def rss(td, lag):
+        grid, psi = ft.actuator_response(data.cmd_t, data.cmd_u, data.t[-1], [lag])
+        return fit.highpass_rss(np.interp(data.t - td, grid, psi[0])[None, :])[0]
+    assert rss(found.dead_time, found.roll_lag) <= rss(0.1, 0.4)
+    text = profile.parameter_file(found, values, str(path))
+    assert 'trade off on this flight' in text and 'excitation.kind: rate' in text
+    written = yaml.safe_load(text)['/**']['ros__parameters']
+    assert written['mpc']['dead_time'] == pytest.approx(round(found.dead_time, 4))
+    assert written['mpc']['roll_lag'] == pytest.approx(round(found.roll_lag, 4))
