@@ -204,6 +204,10 @@ def main(argv=None):
             if not found.separable:   # dead time and lag "not identifiable alone": said
                 del limits['dead_time_ms'], limits['roll_lag_%']
                 declared['dead time + lag'] = declared.get('dead time + lag', 0) + 1
+            k_lo, k_hi = found.turn_gain_interval
+            if not found.separable and not (k_hi - k_lo <= 0.30 * found.turn_gain):
+                del limits[gain]      # its profile interval too: not identifiable alone
+                declared['gain'] = declared.get('gain', 0) + 1
             ok = all(abs(errors[k]) <= v for k, v in limits.items())
             passed += ok
             # the 95 % intervals the file writes: do they hold the truth?
@@ -211,6 +215,8 @@ def main(argv=None):
                     'lag': _holds(found.roll_lag_interval, known['roll_lag'])}
             if math.isfinite(found.rate_limit):
                 held['rate limit'] = _holds(found.rate_limit_interval, known['rate_limit'])
+            if math.isfinite(known['flown_gain']):
+                held['gain'] = _holds(found.turn_gain_interval, known['flown_gain'])
             for k, v in held.items():
                 coverage.setdefault(k, []).append(v)
             for k, v in errors.items():
@@ -229,7 +235,8 @@ def main(argv=None):
                   f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; dead time interval "
                   f"{found.dead_time_interval[0] * 1e3:.0f}-"
                   f"{found.dead_time_interval[1] * 1e3:.0f} ms, lag interval "
-                  f"{found.roll_lag_interval[0]:.3f}-{found.roll_lag_interval[1]:.3f} s"
+                  f"{found.roll_lag_interval[0]:.3f}-{found.roll_lag_interval[1]:.3f} s, "
+                  f"gain interval {k_lo:.4f}-{k_hi:.4f} 1/m"
                   f"{' (truth outside: ' + ', '.join(k for k, v in held.items() if not v) + ')' if not all(held.values()) else ''}; "  # noqa: E501
                   f"{'' if found.separable else 'NOT SEPARABLE (corr %+.2f); ' % found.correlation}"
                   f"{'all targets' if ok else 'MISSED'}"
@@ -246,7 +253,8 @@ def main(argv=None):
               f'({100 * sum(every) / len(every):.0f} %; '
               + ', '.join(f'{k} {sum(v)}/{len(v)}' for k, v in coverage.items()) + ')')
     print('declared not identifiable alone: dead time and lag in '
-          f"{declared.get('dead time + lag', 0)} of {len(cases) * len(seeds)}")
+          f"{declared.get('dead time + lag', 0)}, the gain in {declared.get('gain', 0)} of "
+          f'{len(cases) * len(seeds)}')
 
 
 def _holds(interval, truth):

@@ -210,12 +210,13 @@ class TurnRateFit:
         lo, hi = np.maximum(k - h, 0), np.minimum(k + h + 1, n)
         return x - (c[..., hi] - c[..., lo]) / (hi - lo)
 
-    def highpass_rss(self, psi_rows):
+    def highpass_rss(self, psi_rows, gains=False):
         """
         Return the residual sum of squares of the high-passed fit for each row of rolls.
 
         ``psi_rows`` [n, states]: the actual roll at the states for n candidates; the same
         least squares as ``solve(..., highpass=True)``, by the normal equations at once.
+        ``gains``: return (RSS, the turn-rate gain K of each row's fit).
         """
         d = self.data
         lateral = d.v * np.sin(psi_rows)
@@ -235,7 +236,8 @@ class TurnRateFit:
             for b in range(a, 3):
                 gram[:, a, b] = gram[:, b, a] = np.einsum('ij,ij->i', cols[a], cols[b])
         coef = np.linalg.solve(gram + 1e-12 * np.eye(3), rhs[..., None])[..., 0]
-        return float(y @ y) - np.einsum('ij,ij->i', coef, rhs)
+        rss = float(y @ y) - np.einsum('ij,ij->i', coef, rhs)
+        return (rss, coef[:, 0]) if gains else rss
 
     def highpass_residuals(self, psi_at_states):
         """Return the residuals of the high-passed fit (those :meth:`highpass_rss` sums)."""
@@ -321,6 +323,7 @@ class ActuatorFit:
     widening: float = math.nan           # [-] profile over conditional interval (the larger)
     separable: bool = True               # [-] the log pins dead time and lag down each
     delay_interval: tuple = (math.nan, math.nan)   # [s] of dead time + lag (95 %)
+    gain_interval: tuple = (math.nan, math.nan)    # [1/m] of K over the 95 % region
     effective_samples: float = math.nan  # [-] independent residuals behind the bound
 
     @property
@@ -331,7 +334,9 @@ class ActuatorFit:
 
 def _evaluate(fit, data, dead_times, lags, rates, on_command=False):
     """
-    Return the rows (T_d, T_r, R, RSS) of every dead time with every (lag, rate) pair.
+    Return the rows (T_d, T_r, R, RSS, K) of every dead time with every (lag, rate) pair.
+
+    K: the turn-rate gain of the high-passed fit at that point.
 
     One actuator pass simulates all pairs; each dead time shifts it (shift-invariant).
     """
@@ -346,8 +351,8 @@ def _evaluate(fit, data, dead_times, lags, rates, on_command=False):
         at = np.clip((data.t - td) / step, 0.0, grid.size - 1.000001)
         k = at.astype(int)
         w = at - k
-        rss = fit.highpass_rss(psi[:, k] * (1.0 - w) + psi[:, k + 1] * w)
-        rows.extend(zip(np.full(len(lags), td), lags, rates, rss))
+        rss, gain = fit.highpass_rss(psi[:, k] * (1.0 - w) + psi[:, k + 1] * w, gains=True)
+        rows.extend(zip(np.full(len(lags), td), lags, rates, rss, gain))
     return np.array(rows, dtype=float)
 
 
@@ -502,11 +507,16 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
     allrows = np.concatenate((allrows, grid_rows, cond_td, cond_lag))
     best_rss = float(allrows[:, 3].min())
     inside = allrows[:, 3] <= best_rss * bound
-    corr, widening, separable = _separable(grid_rows, allrows, inside, cond_td, cond_lag, bound,
-                                best_rss, lag)
+    corr, widening, separable = _separable(grid_rows, allrows, inside, cond_td, cond_lag,
+                                           bound, best_rss, lag)
     coef, rss, cov = fit.solve(_roll_at_states(data, td, lag, rate, on_command))
     total = float(np.sum((fit.y - fit.y.mean()) ** 2))
     delay = allrows[inside, 0] + allrows[inside, 1]
+    # the gain's profile interval: K over the 95 % region, relative to K at the best
+    k_best = float(allrows[int(np.argmin(allrows[:, 3])), 4])
+    k_lo, k_hi = (float(coef[0]) * float(x) / k_best
+                  for x in _interval(allrows[:, 4], inside)) if k_best > 0.0 \
+        else (math.nan, math.nan)
     return ActuatorFit(
         dead_time=float(td), dead_time_interval=_interval(allrows[:, 0], inside),
         roll_lag=float(lag), roll_lag_interval=_interval(allrows[:, 1], inside),
@@ -517,6 +527,7 @@ def fit_actuator_and_turn_rate(data, rate_limit=None):
         r2=1.0 - rss / total if total > 0 else math.nan, correlation=corr,
         widening=widening,
         separable=separable, delay_interval=(float(delay.min()), float(delay.max())),
+        gain_interval=(k_lo, k_hi),
         effective_samples=float(n_eff))
 
 

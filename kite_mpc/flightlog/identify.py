@@ -28,7 +28,8 @@ file written: :mod:`kite_mpc.flightlog.profile`.
 Refused (exit code 2, naming what is missing): no kite_state or no velocities in it, no
 roll_cmd, less than ``MIN_DURATION`` s of both, a command that does not excite the roll
 (range below ``MIN_EXCITATION``), or a roll response the fit cannot pin down (the 95 %
-interval of dead time + lag wider than ``MAX_DELAY_INTERVAL`` of it). A rate limit the
+interval of dead time + lag wider than ``MAX_DELAY_INTERVAL`` of it and than
+``MIN_DELAY_INTERVAL``). A rate limit the
 log cannot pin down is no refusal: the file says so. Nor are a dead time and a lag that
 the log cannot tell apart (a K_GL flight: each interval wide, typically a ridge where one
 longer and the other shorter predict it as well): the file keeps the pair that predicts
@@ -51,8 +52,11 @@ from kite_mpc.flightlog.profile import (law_check, LawCheck, LOOKAHEADS, paramet
                                         separation_note)
 
 EXIT_BAD_INPUT = 2
-#: [-] widest 95 % interval of dead time + lag, relative to their sum, that is accepted
+#: [-] widest 95 % interval of dead time + lag, relative to their sum (or at least
+#: MIN_DELAY_INTERVAL [s]), that is accepted: 90 s K_GL-only flights of the benchmark's
+#: kites gave at most 0.37 s, the weak test log (1.5 deg steps, 1.5 m noise) 0.53 s
 MAX_DELAY_INTERVAL = 1.0
+MIN_DELAY_INTERVAL = 0.45
 
 
 @dataclass
@@ -84,6 +88,7 @@ class Identified:
     separable: bool = True            # [-] the log pins the dead time and the lag down each
     correlation: float = math.nan     # [-] of dead time and lag over the 95 % region
     delay_interval: Tuple[float, float] = (math.nan, math.nan)   # [s] dead time + lag
+    turn_gain_interval: Tuple[float, float] = (math.nan, math.nan)   # [1/m] 95 %, profile
 
     @property
     def lookahead(self):
@@ -104,11 +109,12 @@ def identify(flight, values, rate_limit=None, lookaheads=LOOKAHEADS, sweep=True,
     a = ft.fit_actuator_and_turn_rate(data, rate_limit)
     total = a.dead_time + a.roll_lag
     lo, hi = a.delay_interval
-    if strict and not (hi - lo <= MAX_DELAY_INTERVAL * total):
+    widest = max(MAX_DELAY_INTERVAL * total, MIN_DELAY_INTERVAL)
+    if strict and not (hi - lo <= widest):
         raise FlightLogError(
             f'{flight.source}: cannot identify the roll response: dead time + lag has the '
-            f'95 % interval {lo:.3f}-{hi:.3f} s, wider than {MAX_DELAY_INTERVAL:.0%} of '
-            f'{total:.3f} s (dead time {a.dead_time_interval[0] * 1e3:.0f}-'
+            f'95 % interval {lo:.3f}-{hi:.3f} s, wider than {widest:.3f} s (dead time '
+            f'{a.dead_time_interval[0] * 1e3:.0f}-'
             f'{a.dead_time_interval[1] * 1e3:.0f} ms, lag {a.roll_lag_interval[0]:.3f}-'
             f'{a.roll_lag_interval[1]:.3f} s; not enough excitation in roll_cmd: fly the '
             'excitation manoeuvre, ros2 run kite_mpc excite)')
@@ -126,7 +132,7 @@ def identify(flight, values, rate_limit=None, lookaheads=LOOKAHEADS, sweep=True,
         position_noise=pos, velocity_noise=vel, noise_samples=n_noise,
         duration=float(data.t[-1]), commands=int(len(data.cmd_t)), excitation=excitation,
         latency=latency, separable=a.separable, correlation=a.correlation,
-        delay_interval=a.delay_interval)
+        delay_interval=a.delay_interval, turn_gain_interval=a.gain_interval)
     if sweep and lookaheads:
         found.law = law_check(values, found, lookaheads, speed=float(np.median(data.v)))
     return found
