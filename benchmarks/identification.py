@@ -216,7 +216,8 @@ def main(argv=None):
             if math.isfinite(found.rate_limit):
                 held['rate limit'] = _holds(found.rate_limit_interval, known['rate_limit'])
             if math.isfinite(known['flown_gain']):
-                held['gain'] = _holds(found.turn_gain_interval, known['flown_gain'])
+                held['gain K(v_med)'] = _holds(found.turn_gain_interval, known['flown_gain'])
+            held['gain rho A C_L/2m'] = _holds(found.turn_gain_interval, known['turn_gain'])
             for k, v in held.items():
                 coverage.setdefault(k, []).append(v)
             for k, v in errors.items():

@@ -73,11 +73,12 @@ PROFILE_DEAD_TIMES = np.arange(0.0, 0.3001, 0.005)
 #: [s] lags of that grid
 PROFILE_LAGS = np.geomspace(0.03, 1.5, 41)
 #: [s] widest 95 % interval of the dead time, [-] of the lag (relative to it), of a log
-#: that pins them down each (twice the tolerance of benchmarks/identification.py); wider:
-#: not identifiable alone (only the pair is), and they "trade off" where their
-#: correlation over the 95 % region is below TRADE_OFF_CORRELATION
-SEPARABLE_DEAD_TIME = 0.040
-SEPARABLE_LAG = 0.5
+#: that pins them down each (three times the tolerance of benchmarks/identification.py:
+#: its `excite` rate flights gave at most 35 ms and 55 %, its 90 s K_GL-only flights at
+#: least 70 ms); wider: not identifiable alone (only the pair is), and they "trade off"
+#: where their correlation over the 95 % region is below TRADE_OFF_CORRELATION
+SEPARABLE_DEAD_TIME = 0.060
+SEPARABLE_LAG = 0.75
 TRADE_OFF_CORRELATION = -0.5
 
 
@@ -434,8 +435,8 @@ def _separable(grid_rows, allrows, inside_all, cond_td, cond_lag, bound, best_rs
     ``correlation``: of T_d and T_r over the points of the joint grid inside the 95 %
     bound (a long ridge T_d + T_r = const: near -1); ``widening``: the profile interval
     (the other refit) over the conditional one (the other held at the best), the larger
-    of the two; ``separable`` where the profile intervals are no wider than twice the
-    tolerance the benchmark holds (dead time 20 ms, lag 25 %): each value then means
+    of the two; ``separable`` where the profile intervals are no wider than
+    SEPARABLE_DEAD_TIME and SEPARABLE_LAG x the lag: each value then means
     what it says; otherwise only their pair does (the one that predicts the flight best).
     """
     inside = grid_rows[:, 3] <= best_rss * bound
