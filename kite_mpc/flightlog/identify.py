@@ -54,7 +54,7 @@ from kite_mpc.flightlog.profile import (law_check, LawCheck, LOOKAHEADS, paramet
 EXIT_BAD_INPUT = 2
 #: [-] widest 95 % interval of dead time + lag, relative to their sum (or at least
 #: MIN_DELAY_INTERVAL [s]), that is accepted: 90 s K_GL-only flights of the benchmark's
-#: kites gave at most 0.37 s, the weak test log (1.5 deg steps, 1.5 m noise) 0.53 s
+#: kites gave up to 0.37 s, the weak test log (1.5 deg steps, 1.5 m noise) 0.53 s
 MAX_DELAY_INTERVAL = 1.0
 MIN_DELAY_INTERVAL = 0.45
 

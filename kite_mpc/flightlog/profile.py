@@ -282,12 +282,12 @@ def parameter_file(found, values, source):
     rel = found.turn_gain_se / abs(found.turn_gain) if found.turn_gain else math.inf
     delay = found.dead_time + (found.latency if math.isfinite(found.latency) else 0.0)
     noise_rel = 1.0 / math.sqrt(max(found.noise_samples / 2, 1))
-    k_lo, k_hi = found.turn_gain_interval
-    profile_k = (f'; 95 % interval {k_lo:.4f}-{k_hi:.4f} 1/m with dead time and lag refit'
-                 if math.isfinite(k_lo) and math.isfinite(k_hi) else '')
+    # no 95 % interval of K here: over the (dead time, lag) region it is a few % wide and
+    # held neither reference of the benchmark (K(v_med), 1/2 rho A C_L / m, 20-25 % apart
+    # on the dynamic plant) in 23 of 24 flights: the model's bias dominates
     gain = (f'[-] from the turn-rate gain K = F_lift / (m v^2) = {found.turn_gain:.4f} '
-            f'1/m +- {100 * rel:.1f} % (1 sigma at the dead time and lag{profile_k}; R^2 '
-            f'{found.r2:.3f}) with mass '
+            f'1/m +- {100 * rel:.1f} % (1 sigma at the dead time and lag; model bias up to '
+            f'20 %, docs/flight-logs.md; R^2 {found.r2:.3f}) with mass '
             f'{kite.mass:g} kg, area {kite.wing_area:g} m^2, rho {kite.air_density:g}')
     law_guidance, law_kite = _law_entries(found, kite)
     if found.law is None:   # no check flown: the fitted value, as before
