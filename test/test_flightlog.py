@@ -90,8 +90,9 @@ def test_identify_writes_a_partial_parameter_file_with_each_fits_quality(
     assert 'kite.roll_rate_max' not in written and 'mpc.rate_limit' not in written
     assert '# roll_rate_max: not identifiable' in text
     assert '# lookahead: kept 20 m' in text          # no other L0 flown
-    # the law's lift coefficient only where its check found it no worse than the flown
-    assert ('kite.lift_coefficient' in written) != ('# lift_coefficient: kept' in text)
+    # the law's lift coefficient: written or kept, never both (the decision against a
+    # known truth: test_identify_rate.py, test_the_law_check_writes_the_fitted_lift_...)
+    assert ('kite.lift_coefficient' in written) + text.count('# lift_coefficient: kept') == 1
     assert "the OCP's own" in text                  # the MPC's gain on its own line
     for line in text.splitlines():   # every value has its comment
         if ':' in line and not line.strip().startswith(('#', '/**', 'ros__')) \
@@ -151,7 +152,7 @@ def test_identify_refuses_a_dead_time_the_flight_cannot_pin_down(values, tmp_pat
     simulate_flight(path, values, plant, duration=35.0, excitation=ExcitationParams(
         amplitude=math.radians(1.5), dwell=4.0, duration=35.0))
     monkeypatch.setattr(ft, "MIN_EXCITATION", math.radians(0.5))
-    with pytest.raises(idf.FlightLogError, match='cannot identify the (dead time|roll lag)'):
+    with pytest.raises(idf.FlightLogError, match='cannot identify the roll response'):
         idf.identify(read_flight(path), values, sweep=False)
 
 
