@@ -318,7 +318,8 @@ def test_live_parameters_need_no_rebuild_in_the_mpc_node():
     from kite_mpc.nodes import diagnostics as diag
     from kite_mpc.nodes import mpc_node
     from kite_mpc.nodes.parameter_table import LIVE, SPEC_BY_NAME
-    live = {'mpc.' + f for f in LIVE_FIELDS}
+    from kite_mpc.residual import LIVE_FIELDS as LEARNING
+    live = {'mpc.' + f for f in LIVE_FIELDS} | {'learning.' + f for f in LEARNING}
     assert live == mpc_node._live_mpc_names()
     assert not live & mpc_node._ocp_parameter_names()       # never a solver rebuild
     assert all(SPEC_BY_NAME[n].change == LIVE for n in live)

@@ -85,7 +85,10 @@ def test_identifys_profile_loads_in_the_nodes_and_in_evaluate(values, tmp_path, 
     for name, value in written.items():
         assert merged[name] == pytest.approx(value), name
         assert everyone[name] == pytest.approx(value), name
-    assert merged['mpc.dead_time'] == pytest.approx(found.dead_time)
+    latency = found.latency if math.isfinite(found.latency) else 0.0
+    # the MPC predicts x0 over the loop's whole delay (docs/design.md, "Who predicts")
+    assert merged['mpc.dead_time'] == pytest.approx(found.dead_time + latency, abs=1e-4)
+    assert merged['estimator.dead_time'] == pytest.approx(found.dead_time, abs=1e-4)
     assert merged['mpc.roll_lag'] == pytest.approx(found.roll_lag)
     kept = CASES[case]
     assert ('kite.lift_coefficient' in written) == (not kept['lift_kept'])
@@ -122,7 +125,12 @@ def test_learns_json_loads_into_the_learner_learning_file_builds(values, tmp_pat
     node_side.load(str(out))
     grid = np.linspace(0.0, learner.path_length, 50, endpoint=False)
     assert np.allclose(node_side.residual_at(grid, 40.0), learner.residual_at(grid, 40.0))
-    assert node_side.summary() == pytest.approx(learner.summary(), nan_ok=True)
+    # 'applies' of the summary is judged by the last sample's abar, which a file does not
+    # carry: the loaded profile applies at the same abar as the learner that wrote it
+    loaded, written = node_side.summary(), learner.summary()
+    assert loaded.pop('applies') is False and written.pop('applies') is True
+    assert loaded == pytest.approx(written, nan_ok=True)
+    assert node_side.applies(learner.lift_bound) and learner.applies(learner.lift_bound)
 
 
 def test_the_campaigns_files_load_in_their_readers(tmp_path):

@@ -47,13 +47,13 @@ from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
 from kite_mpc.nodes.plan import parse_plan, splice_plan, SPLICE_RATE_SHARE
+from kite_mpc.steering import SteeringBuffer, SteeringParams
 
 #: the buffer's modes after which a new plan is spliced: it flew its own roll (hold, safe),
 #: which no plan foresaw. A plan replacing a plan (or the ground's command) is not: spliced
 #: every 50 ms, the splice is a rate limiter inside the loop (2026-12-25, benchmarks/link.py,
 #: paper plant, lossy link, auto: 0.69 -> 5.49 m; docs/link.md)
 SPLICED_MODES = ('hold', 'safe')
-from kite_mpc.steering import SteeringBuffer, SteeringParams
 
 
 def steering_params(values):
