@@ -61,3 +61,11 @@ def test_readme_commands_exist():
         assert command in README
         assert (ROOT / command).is_file()
     assert './scripts/test.sh' in (ROOT / '.ci' / 'run').read_text()
+
+
+def test_readme_is_the_users_document_not_a_record():
+    # at most 350 lines (issue 37): measurement detail goes to docs/, history to CHANGELOG.md;
+    # the new-kite workflow has its section and page
+    assert len(README.splitlines()) <= 350
+    assert '## A new kite' in README and '(docs/new-kite.md)' in README
+    assert (ROOT / 'docs' / 'new-kite.md').is_file()
