@@ -34,15 +34,18 @@ def _value(value):
 def table() -> str:
     """Return the Markdown table of every ROS parameter."""
     sys.path.insert(0, str(ROOT))
+    from kite_mpc.evaluation.headless import FLOWN, headless
     from kite_mpc.nodes.parameter_table import SPECS
     from kite_mpc.nodes.parameters import load_yaml_values
     values = load_yaml_values(str(ROOT / 'config' / 'kite_mpc.yaml'))
-    lines = ['| parameter | default | unit | range | run-time change | meaning |',
-             '|---|---|---|---|---|---|']
+    lines = ['| parameter | default | unit | range | run-time change | headless | meaning |',
+             '|---|---|---|---|---|---|---|']
     for spec in SPECS:
         meaning = spec.description.replace('|', '\\|')
+        kind, how = headless(spec.name)
+        flown = 'yes' if kind == FLOWN else f'{kind}: {how}'
         lines.append(f'| `{spec.name}` | {_value(values[spec.name])} | {spec.unit} | '
-                     f'{_range(spec)} | {spec.change} | {meaning} |')
+                     f'{_range(spec)} | {spec.change} | {flown} | {meaning} |')
     return '\n'.join(lines) + '\n'
 
 

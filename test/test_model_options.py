@@ -236,8 +236,9 @@ def test_each_option_flies_the_dynamic_eight(option):
     setup = sc.load_setup()
     setup = replace(setup, mpc=replace(setup.mpc, **option))
     scenario = replace(sc.scenarios_by_name(['eight_dynamic'])[0], duration=16.0)
+    # the deterministic budget (None): the MPC's share is the software's, not the machine's load
     ctrl = make_controller('mpc_strict', setup.kite, setup.lookahead, setup.sample_period,
-                           setup.budget, setup.mpc)
+                           None, setup.mpc)
     try:
         tr = sc.simulate(setup, scenario, ctrl, seed=1)
     finally:

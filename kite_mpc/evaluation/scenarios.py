@@ -42,6 +42,7 @@ import numpy as np
 from kite_mpc.command_output import CommandOutput, EnvelopeParams, OutputParams, Pose
 from kite_mpc.delay import DelayedGuidance
 from kite_mpc.estimator import EstimatorParams, KiteEstimator
+from kite_mpc.evaluation import headless
 from kite_mpc.evaluation.controllers import Observation, PathGeometry
 from kite_mpc.evaluation.metrics import CaptureParams, Trajectory
 from kite_mpc.guidance import GuidanceLaw, GuidanceParams
@@ -111,6 +112,13 @@ def default_config_file():
     return str(candidate) if candidate.is_file() else ''
 
 
+@functools.lru_cache(maxsize=4)
+def _shipped_values(path):
+    """Return the values of the shipped YAML ``path`` (read once; not to be changed)."""
+    from kite_mpc.nodes import parameters as params
+    return params.load_yaml_values(path)
+
+
 def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
                command_delay=0.0, compensate_delay=False, namespace='', driver_tick=0.0):
     """
@@ -120,9 +128,10 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     guidance and mpc nodes in ``namespace`` read them with ``--params-file`` after the
     shipped YAML (``kite_mpc.nodes.parameters.read_parameter_files``: ``/**`` and node
     sections, wildcards; a name no kite_mpc node declares, a wrong type or two nodes
-    given different values raise ParameterError, a ValueError naming it).
-    The groups kite, path, guidance, plant, mpc and estimator fill the
-    core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
+    given different values raise ParameterError, a ValueError naming it; so does one the
+    headless loop does not fly set to another than its shipped value:
+    :mod:`kite_mpc.evaluation.headless`). The groups kite, path, guidance, plant, mpc and
+    estimator fill the core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
@@ -135,10 +144,16 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     sets it to ``command_delay`` (the command line's delay compensation).
     """
     from kite_mpc.nodes import parameters as params   # the one loader (ROS-free)
+    from kite_mpc.nodes.parameter_checks import ParameterError
     # a partial config changes only what it names: the rest is the shipped YAML
     overlays = [config_file] if isinstance(config_file, (str, os.PathLike)) else config_file
     values = params.load_layered(default_config_file(), *map(str, overlays or ()),
                                  namespace=namespace)
+    shipped = _shipped_values(default_config_file())
+    for name, value, what in headless.refused(values, shipped):
+        raise ParameterError(name, f'{value!r} is not flown headless ({what}); evaluate would '
+                             'fly another loop than the nodes: leave it at its shipped value '
+                             'or fly it through the nodes (docs/parameters.md, "headless")')
     kite = params.kite_params(values)
     path = params.path_params(values)
     guidance = params.guidance_params(values)
