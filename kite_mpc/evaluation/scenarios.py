@@ -131,7 +131,8 @@ def load_setup(config_file=None, budget=None, fixed_l1=None, capture=None,
     given different values raise ParameterError, a ValueError naming it; so does one the
     headless loop does not fly set to another than its shipped value:
     :mod:`kite_mpc.evaluation.headless`). The groups kite, path, guidance, plant, mpc and
-    estimator fill the core dataclasses with the nodes' own builders (PlantParams with fidelity 'paper');
+    estimator fill the core dataclasses with the nodes' own builders (PlantParams with
+    fidelity 'paper');
     ``mpc.sample_period`` and ``mpc.solve_budget`` give delta and the budget unless
     ``budget`` [s] is given. The realistic plant is the same PlantParams with fidelity
     'realistic' (its wind, lag, gust and noise fields apply only then), the dynamic
