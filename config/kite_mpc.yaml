@@ -138,7 +138,9 @@
       monitor_ratio: 1.5            # [-] model monitor: trip above this x its error for K_GL
       monitor_hold: 20.0            # [s] model monitor: handed over at least this long
       monitor_tracking: 1.05        # [-] model monitor: trip when the MPC tracks worse than this x K_GL
-      monitor_tracking_window: 20.0  # [s] model monitor: tracking RMS of each law over this long
+      monitor_tracking_window: 20.0  # [s] model monitor: tracking RMS of each law over this long (no path position)
+      monitor_stretches: 20         # [-] model monitor: bins of the path position the laws' tracking is compared on
+      monitor_burst: 0.2            # [-] model monitor: share of those bins a burst may cover (not a loss)
     # the lap-indexed residual learner (docs/learning.md)
     learning:
       enabled: false                # [-] learn r(s / L) and v(s / L), compose them into the MPC

@@ -73,6 +73,8 @@ import math
 
 import numpy as np
 
+from kite_mpc.lap_tracking import LapTracking
+
 #: [-] a trip within this many holds after the last return is a relapse
 RESTREAK_HOLDS = 4.0
 #: [-] each relapse multiplies the hold by this
@@ -88,6 +90,12 @@ RATIO_MIN_SHARE = 0.25
 #: [-] with learning, before the MPC's tracking is known, the ratio test trips only above
 #: this x monitor_ratio (a gross error)
 GROSS = 2.0
+#: [-] evidence for a return after the MPC lost on the same stretches: the model's error
+#: for K_GL below this x its error when the MPC was handed back (it has learned, or the
+#: kite changed)
+EVIDENCE = 0.8
+#: [-] laps of path position the MPC flies after a return without a loss to forget losses
+FORGIVE_LAPS = 2.0
 
 
 def _wrap(a):
@@ -166,6 +174,11 @@ class ModelMonitor:
         self._k = 0                 # [-] steps observed
         self._since = 0             # [-] step of the last trip or return
         self._window = None
+        self._lap = None            # the lap-indexed comparison (kite_mpc.lap_tracking)
+        self._losses = 0            # [-] losses on the same stretches since the MPC kept
+        self._lost_ref = None       # [-] the model's error for K_GL at the last loss (None:
+        #                             the last trip was no loss)
+        self._return_progress = 0.0  # [m] path position of the last return
         self.configure(params)
         self.tripped = self._first_return = self.start_handed_over
 
@@ -181,6 +194,12 @@ class ModelMonitor:
         self.start_handed_over = self.tracking > 0.0 and bool(
             getattr(getattr(params, 'learning', None), 'enabled', False))
         tracking = max(1, int(round(getattr(params, 'monitor_tracking_window', 20.0) / delta)))
+        stretches = int(getattr(params, 'monitor_stretches', 20))
+        burst = self.burst = float(getattr(params, 'monitor_burst', 0.2))
+        if self._lap is None:
+            self._lap = LapTracking(stretches, burst, self.lookahead)
+        else:
+            self._lap.configure(stretches, burst)
         if getattr(self, '_track_size', None) != tracking:
             self._track_size = tracking
             self._track_mpc = _Window(tracking)   # (d / L0)^2 while the MPC's commands fly
@@ -198,6 +217,8 @@ class ModelMonitor:
     def forget(self):
         """Drop the predictions waiting for their time (a discontinuity); the rest stays."""
         self._pending = deque()     # (due step, made at step, law, d_pred, eta2_pred)
+        if self._lap is not None:
+            self._lap.break_off()
         self._last = None           # (d, eta2, speed) of the last observation
         self._last_mpc = -1         # step of the last MPC command
 
@@ -218,6 +239,8 @@ class ModelMonitor:
         self._track_mpc.clear()
         self._track_kgl.clear()
         self._kgl_record = math.nan
+        self._lap.reset()
+        self._losses, self._lost_ref, self._return_progress = 0, None, 0.0
         self.forget()
 
     def take_over(self, other):
@@ -230,6 +253,11 @@ class ModelMonitor:
         if other._track_size == self._track_size:
             self._track_mpc, self._track_kgl = other._track_mpc, other._track_kgl
             self._kgl_record = other._kgl_record
+        if other._lap.stretches == self._lap.stretches:
+            self._lap = other._lap
+            self._lap.configure(self._lap.stretches, self.burst)
+        self._losses, self._lost_ref = other._losses, other._lost_ref
+        self._return_progress = other._return_progress
 
     # -- the statistic ---------------------------------------------------------------------
     @property
@@ -254,7 +282,38 @@ class ModelMonitor:
 
     def _tracks_better(self):
         """Return True if the MPC tracks better than K_GL did (both known; test on)."""
-        return self.tracking > 0.0 and self.tracking_mpc < self._kgl_record
+        if self.tracking <= 0.0:
+            return False
+        if self._lap.in_use:            # on the same stretches
+            return self._lap.trimmed < 1.0      # (a burst left out, as in the trip test)
+        return self.tracking_mpc < self._kgl_record
+
+    def _mpc_known(self):
+        """Return True once the MPC's own tracking is known (with s: on K_GL's stretches)."""
+        if self._lap.in_use:
+            return math.isfinite(self._lap.ratio)
+        return math.isfinite(self.tracking_mpc)
+
+    def _kgl_known(self):
+        """Return True once K_GL's tracking is known (with s: on most of the lap)."""
+        if self._lap.in_use:
+            return self._lap.known
+        return math.isfinite(self._kgl_record)
+
+    def _evidence(self, held):
+        """
+        Return True if a return is justified beyond the hold and K_GL's prediction.
+
+        After the MPC lost on the same stretches (the lap-indexed test) the model that lost
+        must have changed: its error for K_GL below EVIDENCE x its error when the MPC was
+        handed back (it has learned, or the kite changed), or, without that evidence, a
+        retry after ``monitor_hold`` x BACKOFF per loss in a row (at most MAX_BACKOFF).
+        """
+        if self._lost_ref is None:
+            return True
+        if self.reference < EVIDENCE * self._lost_ref:
+            return True
+        return held >= self.hold * BACKOFF ** min(self._losses, MAX_BACKOFF)
 
     def _waits_for_tracking(self, early, ref):
         """
@@ -265,7 +324,7 @@ class ModelMonitor:
         tracking is known (``RATIO_MIN_SHARE`` of a tracking window) only a gross error,
         above ``GROSS`` x the ratio test, trips; then the tracking decides (above).
         """
-        return (self.start_handed_over and not math.isfinite(self.tracking_mpc)
+        return (self.start_handed_over and not self._mpc_known()
                 and early <= GROSS * self.ratio * ref)
 
     @property
@@ -280,15 +339,18 @@ class ModelMonitor:
                 'monitor_bound': self.bound, 'monitor_trips': self.trips,
                 'monitor_returns': self.returns, 'monitor_hold': self.current_hold,
                 'monitor_tracking_mpc': self.tracking_mpc,
-                'monitor_tracking_kgl': self.tracking_kgl}
+                'monitor_tracking_kgl': self.tracking_kgl, 'monitor_losses': self._losses,
+                **self._lap.values()}
 
-    def observe(self, d, eta2, speed, predicted, law):
+    def observe(self, d, eta2, speed, predicted, law, s=None, length=None):
         """
         Take the state measured at this step and the prediction made for what went out.
 
         ``d`` [m], ``eta2`` [rad], ``speed`` [m/s] as given to the step; ``predicted``
         (N+1, >=2) the step's predicted (d, eta2) (NaN: none); ``law`` 'mpc' or
-        'guidance': whose command went out. Updates the verdict for the next step and
+        'guidance': whose command went out; ``s`` [m] the path position of the state's Q
+        on a closed path of ``length`` [m] (the step's ``on_path``; None: the tracking
+        is compared over time windows). Updates the verdict for the next step and
         returns it (True: tripped).
         """
         self._k += 1
@@ -302,6 +364,10 @@ class ModelMonitor:
             self._last = x if all(map(math.isfinite, x)) else None
             return self.tripped
         self._last = x
+        if s is not None and length is not None:
+            # whose flight: the MPC's, its single fallbacks included, until K_GL flew a lead
+            flight = 'mpc' if law == 'mpc' or k - self._last_mpc <= self._lead else 'kgl'
+            self._lap.add(s, length, x[0], flight)
         track = self._track_mpc if law == 'mpc' else self._track_kgl
         track.add((x[0] / self.lookahead) ** 2)
         if law != 'mpc' and len(self._track_kgl) >= self._track_size:
@@ -332,14 +398,22 @@ class ModelMonitor:
             m, ref = self.mismatch, self.reference
             early = self._mpc.rms(RATIO_MIN_SHARE * self._window)
             worse = self._track_mpc.rms()
-            if self.tracking > 0.0 and worse > self.tracking * self._kgl_record:
+            lap, lost = self._lap, None
+            if lap.in_use and self.tracking > 0.0:
+                lost = lap.verdict(self.tracking)
+                if self._losses and (lap.progress - self._return_progress
+                                     > FORGIVE_LAPS * lap.length):
+                    self._losses = 0        # the MPC kept: its losses are forgiven
+            if lost is not None:
+                why = lost
+            elif (not lap.in_use and self.tracking > 0.0
+                  and worse > self.tracking * self._kgl_record):
                 why = (f'tracking RMS d / L0 {worse:.3f} > mpc.monitor_tracking '
                        f'{self.tracking:g} x K_GL\'s {self._kgl_record:.3f}')
             elif self._tracks_better():
                 return          # a model that is off, but the MPC flies better: keep it
-            elif m > self.bound and not (self.tracking > 0.0
-                                         and math.isfinite(self._kgl_record)
-                                         and not math.isfinite(self.tracking_mpc)):
+            elif m > self.bound and not (self.tracking > 0.0 and self._kgl_known()
+                                         and not self._mpc_known()):
                 # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
             elif early > self.ratio * ref and not self._waits_for_tracking(early, ref):
@@ -356,6 +430,9 @@ class ModelMonitor:
                 self._streak = 0
             self.tripped, self._since = True, k
             self.trips += 1
+            # a loss on the same stretches: the return needs evidence (_evidence)
+            self._lost_ref = self._kgl.rms(1) if lost is not None else None
+            self._losses += lost is not None
             self._first_return = False
             action = ('handing over to K_GL' if self.mode == 'auto' else
                       f'mode {self.mode}: reported only')
@@ -367,13 +444,16 @@ class ModelMonitor:
             self._kgl.clear()       # the return is judged on K_GL's flight from now on
             self._track_mpc.clear()
             self._track_kgl.clear()
+            lap.clear_mpc()
             self._pending.clear()   # (the MPC's predictions still waiting included)
         elif (held >= self.current_hold and self.reference < self.clear * self.bound
-              and (self.tracking <= 0.0 or math.isfinite(self._kgl_record))):
+              and (self.tracking <= 0.0 or self._kgl_known()) and self._evidence(held)):
             self.tripped, self._since = False, k
             self.returns += 1
             self._mpc.clear()       # the MPC is judged on its flight from now on only
             self._track_mpc.clear()
+            self._lap.clear_mpc()
+            self._return_progress = self._lap.progress
             self.logger.info(
                 f'model mismatch cleared (RMS error {self.reference:.3f} of the model\'s '
                 f'prediction of K_GL < {self.clear:g} x mpc.monitor_bound {self.bound:g}) '

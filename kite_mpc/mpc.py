@@ -121,6 +121,17 @@ def _await(job, spin):
         pass
 
 
+def _where(on_path):
+    """Return (s_q [m], the path's length [m]) of ``on_path``, (None, None) if unknown."""
+    path = getattr(on_path, 'path', None)
+    if path is None:
+        return None, None
+    s_q, length = float(on_path.s_q), float(getattr(path, 'length', math.nan))
+    if not (math.isfinite(s_q) and length > 0.0):
+        return None, None
+    return s_q, length
+
+
 def _interval_speeds(par, intervals):
     """Return the (N,) speeds [m/s] of the shooting intervals in the NLP parameters ``par``."""
     start = OFFSET_INDEX + 1 + intervals
@@ -375,9 +386,11 @@ class MpcController:
         self._sent = result.roll
         self._history.add(self._step_index * self.sample_period, result.roll)
         try:                # what went out, predicted: judged when its time has come
+            # (and the tracking of each law on the stretch of the path it was flown on)
+            s_q, length = _where(on_path)
             with np.errstate(all='ignore'):
                 self.monitor.observe(float(d), float(eta2), float(speed), result.predicted,
-                                     result.law)
+                                     result.law, s_q, length)
         except Exception:   # an input the step refused: no verdict, the window restarts
             self.monitor.forget()
         return result

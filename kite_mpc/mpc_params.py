@@ -33,7 +33,8 @@ ITERATION_MODES = ('converged', 'rti')
 MODES = ('guidance', 'mpc', 'auto')
 #: MpcParams fields a running controller takes without a rebuild (MpcController.retune)
 LIVE_FIELDS = ('mode', 'monitor_lead', 'monitor_window', 'monitor_bound', 'monitor_clear',
-               'monitor_ratio', 'monitor_hold', 'monitor_tracking', 'monitor_tracking_window')
+               'monitor_ratio', 'monitor_hold', 'monitor_tracking', 'monitor_tracking_window',
+               'monitor_stretches', 'monitor_burst')
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,10 @@ class MpcParams:
     monitor_tracking: float = 1.05     # [-] trip when the MPC tracks worse than this x K_GL
     #                                    did (RMS d over the tracking window; 0: off)
     monitor_tracking_window: float = 20.0  # [s] the tracking RMS of each law is over this long
+    #                                    (without a path position; with one: a lap)
+    monitor_stretches: int = 20        # [-] bins of the path position the tracking of the
+    #                                    MPC and K_GL is compared on (kite_mpc.lap_tracking)
+    monitor_burst: float = 0.2         # [-] share of those bins a burst may cover (left out)
     learning: object = None            # [-] residual.LearningParams (learning.*; None: off)
 
     def __post_init__(self):
@@ -152,6 +157,9 @@ class MpcParams:
             (self.monitor_hold >= 0.0, 'monitor_hold must be >= 0'),
             (self.monitor_tracking >= 0.0 and self.monitor_tracking_window > 0.0,
              'monitor_tracking must be >= 0 and monitor_tracking_window > 0'),
+            (int(self.monitor_stretches) == self.monitor_stretches
+             and 2 <= self.monitor_stretches <= 1000 and 0.0 <= self.monitor_burst < 0.5,
+             'monitor_stretches must be an integer in 2-1000, monitor_burst in [0, 0.5)'),
         ]
         for ok, message in checks:
             if not ok:

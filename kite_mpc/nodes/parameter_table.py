@@ -368,11 +368,21 @@ SPECS: Tuple[Spec, ...] = (
          'model-mismatch monitor: handed over at least this long after a trip; x4 (up to '
          '64x) for a relapse, a trip within 4 holds after a return', 0.0, 3600.0, change=LIVE),
     Spec('mpc.monitor_tracking', float, '-', 'model monitor, like with like: trip when the '
-         "MPC's RMS d over mpc.monitor_tracking_window exceeds this x K_GL's (its last full "
-         "window); while the MPC tracks better than K_GL, a prediction error does not trip "
+         "MPC's RMS d exceeds this x K_GL's on the same stretches of the path (its last lap "
+         "against K_GL's last laps there, mpc.monitor_stretches; without a path position: "
+         "over mpc.monitor_tracking_window against K_GL's last full window); the return "
+         'after such a loss needs evidence (the model predicts K_GL better) or a retry hold '
+         'x4 per loss; while the MPC tracks better, a prediction error does not trip '
          '(0: off, the prediction error alone)', 0.0, 100.0, change=LIVE),
     Spec('mpc.monitor_tracking_window', float, 's', "model monitor: each law's tracking RMS "
-         'is over this long (about a lap)', 0.1, 3600.0, change=LIVE),
+         'is over this long (about a lap) when the step has no path position', 0.1, 3600.0,
+         change=LIVE),
+    Spec('mpc.monitor_stretches', int, '-', 'model monitor: bins of the path position s '
+         "the MPC's and K_GL's tracking are compared on (kite_mpc.lap_tracking)", 2, 1000,
+         change=LIVE),
+    Spec('mpc.monitor_burst', float, '-', "model monitor: share of the bins compared with "
+         'the largest excess left out of the broad test (a burst, a gust: no trip); a loss '
+         'there lasting more than a lap still trips', 0.0, 0.49, change=LIVE),
     Spec('record_file', str, '-',
          "CSV with one row per MPC tick ('' = no recording)", change=START),
     Spec('autostart', bool, '-',
