@@ -75,7 +75,9 @@ class LapTracking:
     def reset(self):
         """Forget both laws' tracking (a new run, another path)."""
         n = self.stretches
-        self._kgl = [deque(maxlen=KGL_PASSES) for _ in range(n)]   # [sum, count] per pass
+        self._kgl = [deque() for _ in range(n)]     # [sum, count] per pass, the last few
+        self._kgl_sum = np.zeros(n)                 # over those passes, per bin
+        self._kgl_n = np.zeros(n)
         self._kgl_bin = -1              # the bin K_GL's present pass is in
         self._s = None                  # [m] the last path position
         self.progress = 0.0             # [m] unwrapped path position
@@ -126,25 +128,27 @@ class LapTracking:
         else:
             passes = self._kgl[b]
             if b != self._kgl_bin or not passes:
+                if len(passes) >= KGL_PASSES:
+                    old, count = passes.popleft()
+                    self._kgl_sum[b] -= old
+                    self._kgl_n[b] -= count
                 passes.append([0.0, 0])
                 self._kgl_bin = b
             passes[-1][0] += e2
             passes[-1][1] += 1
+            self._kgl_sum[b] += e2
+            self._kgl_n[b] += 1
 
     # -- the comparison --------------------------------------------------------------------
     def reference(self):
         """Return K_GL's mean (d / L0)^2 per bin [-] (nan: not flown)."""
-        out = np.full(self.stretches, math.nan)
-        for b, passes in enumerate(self._kgl):
-            n = sum(p[1] for p in passes)
-            if n > 0:
-                out[b] = sum(p[0] for p in passes) / n
-        return out
+        n = self._kgl_n
+        return np.divide(self._kgl_sum, n, out=np.full(n.size, math.nan), where=n > 0)
 
     @property
     def known(self):
         """Return True once K_GL's reference covers KGL_COVER of the bins."""
-        return bool(np.mean([bool(p) for p in self._kgl]) >= KGL_COVER)
+        return bool(np.count_nonzero(self._kgl_n) >= KGL_COVER * self.stretches)
 
     @property
     def in_use(self):
@@ -171,14 +175,15 @@ class LapTracking:
             return math.nan, math.nan, compared, 0
         ratio = math.sqrt(max(np.sum(mine), 0.0) / np.sum(theirs))
         excess = mine - tracking ** 2 * theirs
-        drop = int(math.floor(self.burst * compared + 1e-9))
-        order = np.argsort(excess)[::-1]                  # the largest excess first
-        dropped = [i for i in order[:drop] if excess[i] > 0.0]
+        drop = min(int(math.floor(self.burst * compared + 1e-9)),
+                   int(np.count_nonzero(excess > 0.0)))
         keep = np.ones(compared, dtype=bool)
-        keep[dropped] = False
-        trimmed = math.sqrt(max(np.sum(mine[keep]), 0.0) / np.sum(theirs[keep])) \
-            if np.sum(theirs[keep]) > 0.0 else math.nan
-        return ratio, trimmed, compared, len(dropped)
+        if drop > 0:
+            keep[np.argpartition(excess, compared - drop)[compared - drop:]] = False
+        rest = float(np.sum(theirs[keep]))
+        trimmed = math.sqrt(max(float(np.sum(mine[keep])), 0.0) / rest) \
+            if rest > 0.0 else math.nan
+        return ratio, trimmed, compared, drop
 
     def verdict(self, tracking):
         """

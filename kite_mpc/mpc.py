@@ -30,7 +30,9 @@ Modes (``MpcParams.mode``, settable at run time: :attr:`MpcController.mode`): 'm
 the MPC's answer whenever it passes (a)-(d); 'auto' (shipped) does so only while the
 model-mismatch monitor (:mod:`kite_mpc.monitor`) finds the kite doing what the model
 predicts, and sends K_GL with ``MODEL_MISMATCH`` while it does not (no solve then: the
-monitor judges the model on its exact rollout of K_GL's own commands); 'guidance' sends
+monitor judges the model on its exact rollout of K_GL's own commands), or while the
+learned correction the model leans on is switched off by its confidence gate (a gust:
+``_unsure``); 'guidance' sends
 K_GL every step with ``MODE`` and never solves (the A/B comparison flies the guidance law
 alone, with no solver load; back in 'mpc' the first solve starts from the u = 0 guess, the
 paper's own first guess). The monitor observes every step in every mode.
@@ -400,7 +402,9 @@ class MpcController:
         mode = self._mode        # read once: a change takes effect at the next step
         self._baseline_states = None
         self._verdict = None
-        solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped)
+        # auto: K_GL while the monitor is tripped, or the model's learned part is unsure
+        solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped
+                                    and not self._unsure(measured[3]))
         if solving:
             self._worker.arm()   # the native worker wakes while the request is prepared
         with self._lock:
@@ -431,6 +435,23 @@ class MpcController:
             return self._fallback(t0, inputs, reason, baseline)
         # 3. accept the answer if its exact rollout passes (b)-(d); 4. else fall back
         return self._accept(job, inputs, baseline, t0)
+
+    def _unsure(self, lift):
+        """
+        Return True while the MPC's model leans on a learned correction it is not sure of.
+
+        The learned profile covers the path and is big enough to act (as
+        ``ResidualLearner.applies`` but for the confidence), and the confidence gate has
+        turned it off: the kite does what the profile does not describe (a gust), and the
+        MPC would fly the nominal model the correction was learned for.  Mode 'auto' then
+        sends K_GL (``MODEL_MISMATCH``) until the kite flies as learned again.
+        """
+        learner = self.learner
+        if learner is None or not self.model.learned or learner.confident:
+            return False
+        abar = float(lm.accel_bound(float(lift), self.kite.mass, self.kite.psi_max))
+        return bool(learner.covered and learner.tracking and math.isfinite(abar)
+                    and learner.correction_rms() >= learner.params.min_correction * abar)
 
     def _on_path(self, k, on_path, measured, notes):
         """

@@ -165,3 +165,37 @@ def test_the_step_feeds_the_path_position_to_the_monitor():
         reference = lap.reference()
         assert np.count_nonzero(np.isfinite(reference)) == 10
         assert np.nanmax(np.abs(reference - (1.0 / L0) ** 2)) < 1e-12
+
+
+def test_auto_flies_k_gl_while_the_learned_correction_is_unsure():
+    """A gust the learned profile does not describe: K_GL, until the kite flies as learned."""
+    from kite_mpc.mpc import FallbackReason
+    from kite_mpc.mpc_inputs import OnPath
+    from test_learning import _controller, _Path, ABAR, DT as DT_L, fly_synthetic
+    from test_learning import LENGTH as LENGTH_L, V as V_L
+
+    def gust(learner, start):           # 3 s of an unexplained turn (as the gate's test)
+        for k in range(60):
+            learner.observe(start + k * DT_L, V_L * DT_L * k, 0.0, 0.01 * k, V_L, 0.0, 0.0,
+                            ABAR, LENGTH_L)
+
+    for mode in ('auto', 'mpc'):
+        with _controller(True, mode=mode) as mpc:
+            mpc.monitor.tripped = False     # (with learning a run starts handed over)
+            lift = mpc.kite.lift_force(V_L)
+
+            def step(stamp):
+                return mpc.step(0.0, 0.0, V_L, lift, None,
+                                on_path=OnPath(_Path, 10.0, stamp=stamp, curvature=0.0))
+            fly_synthetic(mpc.learner, 40.0)
+            assert mpc.learner.confident and step(100.0).law == 'mpc'
+            gust(mpc.learner, 1000.0)
+            assert not mpc.learner.confident and mpc.learner.covered
+            unsure = step(1000.0 + 60 * DT_L)
+            if mode == 'auto':
+                assert unsure.law == 'guidance'
+                assert unsure.reason is FallbackReason.MODEL_MISMATCH
+            else:                            # mode mpc: the MPC whenever it passes
+                assert unsure.law == 'mpc'
+            fly_synthetic(mpc.learner, 20.0, start=2000.0)
+            assert mpc.learner.confident and step(3000.0).law == 'mpc'
