@@ -371,7 +371,9 @@ class MpcController:
         (``learning.enabled``) it feeds the learner the state (once per stamp: a state
         seen again is not learned twice), takes the learned speeds (unless
         ``speed_ahead`` is given) and the learned residual, a parameter of its own.  A
-        profile that fails is dropped alone, its text in ``MpcResult.notes``.
+        profile that fails is dropped alone, its text in ``MpcResult.notes``.  The model
+        monitor compares the laws' tracking on the same stretches of the path by it
+        (:mod:`kite_mpc.lap_tracking`).
         """
         t0 = time.perf_counter()
         self.inputs.age(state_age)
