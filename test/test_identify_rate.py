@@ -37,28 +37,42 @@ def values():
     return params.load_layered(default_config_file())
 
 
+#: seeds of the servo kite's flights: one realization of the gusts and the noise moves the
+#: fitted lag by about +-20 % (seeds 0-4 at 40 s: 0.126, 0.101, 0.155, 0.124, 0.146 s
+#: against the equivalent 0.116 s), so the tolerances judge the median of three flights
+SERVO_SEEDS = (0, 1, 2)
+
+
 def test_rate_manoeuvre_alternates_and_a_servo_kite_gives_its_rate_limit(values, tmp_path):
     e = Excitation(ExcitationParams(kind='rate', amplitude=math.radians(10.0), seed=2))
     levels = [e.offset(t) for t in np.arange(0.0, 20.0, 0.05)]
     steps = np.diff(levels)
     assert np.all(np.isclose(np.abs(steps[steps != 0.0]), math.radians(20.0)))
     # a second-order servo with a rate limit, sampled by a 40 Hz driver (not the plant's
-    # first-order lag): 30 s of K_GL, then 30 s of the rate manoeuvre
+    # first-order lag): 20 s of K_GL, then 20 s of the rate manoeuvre, on three seeds
     servo = ActuatorModel('servo', dead_time=0.03, lag=0.1, damping=0.8, rate_limit=0.8,
                           tick=0.025)
-    path = tmp_path / 'servo.mcap'
     plant = replace(params.plant_params(values), fidelity='dynamic')
-    simulate_flight(path, values, plant, duration=60.0, seed=0, actuator=servo,
-                    excitation=ExcitationParams(start=30.0, duration=30.0, seed=0,
-                                                kind='rate', amplitude=math.radians(10.0)))
-    found = idf.identify(read_flight(path), values, sweep=False)
+    flights = []
+    for seed in SERVO_SEEDS:
+        path = tmp_path / f'servo{seed}.mcap'
+        simulate_flight(path, values, plant, duration=40.0, seed=seed, actuator=servo,
+                        excitation=ExcitationParams(start=20.0, duration=20.0, seed=seed,
+                                                    kind='rate',
+                                                    amplitude=math.radians(10.0)))
+        found = idf.identify(read_flight(path), values, sweep=False)
+        lo, hi = found.rate_limit_interval      # every flight finds a finite rate limit
+        assert lo <= found.rate_limit <= hi < math.inf and found.saturation > 0.005
+        flights.append(found)
+
+    def median(name):
+        return float(np.median([getattr(f, name) for f in flights]))
     dead_time, lag = servo.equivalent()       # its first-order-plus-dead-time equivalent
-    assert abs(found.dead_time - dead_time) <= 0.020
-    assert found.roll_lag == pytest.approx(lag, rel=0.25)
-    assert found.rate_limit == pytest.approx(servo.rate_limit, rel=0.30)
-    lo, hi = found.rate_limit_interval
-    assert lo <= found.rate_limit <= hi < math.inf and found.saturation > 0.005
-    text = profile.parameter_file(found, values, str(path))
+    assert abs(median('dead_time') - dead_time) <= 0.020
+    assert median('roll_lag') == pytest.approx(lag, rel=0.25)
+    assert median('rate_limit') == pytest.approx(servo.rate_limit, rel=0.30)
+    found = flights[0]
+    text = profile.parameter_file(found, values, str(tmp_path / 'servo0.mcap'))
     assert 'roll_rate_max: ' + repr(round(found.rate_limit, 3)) in text
     assert 'rate_limit: True' in text and 'not identifiable' not in text
 

@@ -202,3 +202,33 @@ def _check_headless(setup):
         ahead += abs(obs.k_gl - at_state) > 1e-4
     n = len(spy.seen)
     assert n >= 50 and state == n and ahead >= 0.9 * n, (n, state, ahead)
+
+
+def test_replay_flies_the_guidance_node_law_k_gl_alone_predicted(tmp_path):
+    # replay on a recorded flight with guidance.command_delay: the replayed guidance is the
+    # state's own (d as with no delay), only K_GL differs (the law at the predicted state)
+    from kite_mpc import bag
+    from kite_mpc.flightlog import replay as rp
+    from kite_mpc.flightlog.simflight import simulate_flight
+    values = _values()
+    plant = replace(params.plant_params(values), fidelity='realistic')
+    flight = tmp_path / 'flight.mcap'
+    simulate_flight(flight, values, plant, duration=2.0)
+    states = []
+    for m in bag.read_messages(flight, ('kite_state',)):
+        at = dict(zip(m.message.name, m.message.position))
+        rate = dict(zip(m.message.name, m.message.velocity))
+        states.append((rp._stamp_ns(m.message), at['azimuth'], at['elevation'],
+                       rate['azimuth'], rate['elevation']))
+    outs = {}
+    for delay in (0.0, 0.1):
+        replayer = rp.Replayer(dict(values, **{'guidance.command_delay': delay}))
+        try:
+            replayer.command(0.0, COMMAND)
+            outs[delay] = [replayer.on_state(*s) for s in states]
+        finally:
+            replayer.close()
+    pairs = [(a, b) for a, b in zip(outs[0.0], outs[0.1]) if a is not None and b is not None]
+    assert len(pairs) > 30
+    assert max(abs(a.d - b.d) + abs(a.eta2 - b.eta2) for a, b in pairs) < 1e-12
+    assert max(abs(a.roll - b.roll) for a, b in pairs) > 1e-3

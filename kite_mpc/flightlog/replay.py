@@ -20,7 +20,8 @@
 The recorded ``kite_state`` messages go, in the order they were received and with the
 recorded ``roll_cmd`` values in between (the estimator's prediction), through what the
 guidance node does (stamp gap reset, the EKF if ``estimator.enabled``, the delay
-compensation, the guidance law on the sphere: :class:`kite_mpc.guidance.GuidanceLaw`), and at
+compensation of K_GL and the guidance law on the sphere:
+:class:`kite_mpc.delay.DelayedGuidance`), and at
 every recorded MPC tick (``mpc_decision``; without them every ``mpc.sample_period`` on the
 newest state) through what the mpc node does (:class:`kite_mpc.mpc.MpcController` with the
 tick's budget, the path's curvature and the law's a_s; K_GL on a fallback). Settings: the
@@ -54,8 +55,8 @@ class Replayer:
 
     def __init__(self, values, budget=None):
         """Build the path, the law, the estimator and the MPC of ``values``."""
+        from kite_mpc.delay import DelayedGuidance
         from kite_mpc.estimator import EstimatorStream
-        from kite_mpc.guidance import GuidanceLaw
         from kite_mpc.mpc import MpcController
         from kite_mpc.nodes import parameters as params
         from kite_mpc.path import check_flyable, make_path
@@ -65,8 +66,9 @@ class Replayer:
         try:
             self.path = make_path(params.path_params(values), self.radius)
             check_flyable(self.path, self.kite)
-            self.law = GuidanceLaw(self.path, self.kite, params.guidance_params(values),
-                                   self.radius)
+            # the guidance node's law: K_GL alone predicted over guidance.command_delay
+            self.law = DelayedGuidance(self.path, self.kite, params.guidance_params(values),
+                                       self.radius)
             self.mpc = MpcController(params.mpc_params(values), self.kite,
                                      values['guidance.lookahead'], values['mpc.sample_period'])
         except (ValueError, TypeError, OSError) as exc:
@@ -77,7 +79,6 @@ class Replayer:
                                              self.radius, values['guidance.reset_gap'])
         self.budget = values['mpc.solve_budget'] if budget is None else float(budget)
         self.stage = _output_stage(values)
-        self.delay = values['guidance.command_delay']
         self.reset_gap = values['guidance.reset_gap']
         self.last_command = 0.0
         self._last_stamp = None
@@ -90,7 +91,6 @@ class Replayer:
 
     def on_state(self, stamp_ns, phi, beta, phi_dot, beta_dot):
         """Return the guidance law's output on one recorded kite state (None: rejected)."""
-        from kite_mpc.delay import predict_measurement
         from kite_mpc.plant import KiteMeasurement
         if self._last_stamp is not None and stamp_ns <= self._last_stamp:
             return None                      # out of order or repeated: the stamp gate
@@ -114,10 +114,7 @@ class Replayer:
                 meas = replace_measurement(meas, e)
                 roll = float(self.estimator.filter.estimate().roll)
                 tau = self.estimator.filter.params.roll_time_constant
-        if self.delay > 0.0:
-            meas = predict_measurement(meas, self.last_command, self.delay, self.kite,
-                                       self.radius, roll=roll, roll_time_constant=tau)
-        out = self.law.compute(meas.phi, meas.beta, meas.phi_dot, meas.beta_dot)
+        out = self.law.compute(meas, self.last_command, roll=roll, roll_time_constant=tau)
         return out if out.valid else None
 
     def tick(self, g, now=None):
