@@ -16,7 +16,9 @@
 ``plant``: the simulated kite (core KitePlant or DynamicPlant, by plant.fidelity) in real time.
 
 Every 1/``plant.publish_rate`` s it advances the plant by the wall time elapsed since
-the last tick with the newest roll command held (zero-order hold, like the actuator),
+the last tick, each roll command acting from the moment it arrived and held until the
+next (zero-order hold, like the actuator; the dynamic plant's dead time runs from the
+arrival),
 then publishes the measurement on ``kite_state`` stamped with the time it was taken
 (with the seeded position and velocity noise of plant.position_noise / velocity_noise
 when plant.fidelity is realistic; exact on the paper plant), and the true state
@@ -76,7 +78,9 @@ class PlantNode(Node):
         self._values = params.declare(self, params.PLANT_NODE)
         self._lock = threading.Lock()
         self._plant = self._make_plant(self._values)
-        self._roll_cmd = 0.0                   # [rad] held command
+        self._roll_cmd = 0.0                   # [rad] newest command received
+        self._held = 0.0                       # [rad] the command in effect at _last_ns
+        self._pending = []                     # [(arrival [ns], roll [rad])] since then
         self._commands = diag.InputHealth(self.get_logger(), 'roll_cmd')
         self._ticks = 0
         self._late = diag.Window()             # [s] timer lateness in the diagnostics window
@@ -141,6 +145,8 @@ class PlantNode(Node):
             return
         self._commands.accepted += 1
         self._roll_cmd = roll
+        # it acts from its arrival (the same callback group as the ticks: no lock needed)
+        self._pending.append((self.get_clock().now().nanoseconds, roll))
 
     def _on_clock(self):
         """Advance the simulated time one clock step, publish /clock and the state when due."""
@@ -159,15 +165,28 @@ class PlantNode(Node):
         dt = min(MAX_STEP, max(0.0, (now_ns - self._last_ns) * 1e-9))
         self._late.add(max(0.0, dt - self._period))
         self._last_ns = now_ns
+        pending, self._pending = self._pending, []
         if self._values['plant.wait_for_command'] and self._commands.accepted == 0:
             dt = 0.0   # frozen at the initial state until the controller is up
         if self._failure is not None:
             return   # the kite crashed: nothing new to publish
         from kite_mpc.plant import PlantFailure
+        # each command acts from the moment it arrived, the one before it until then
+        # (zero-order hold at the kite; the dead time's clock starts at the arrival)
+        pieces, t, held = [], now_ns - int(round(dt * 1e9)), self._held
+        for arrival, roll in pending:
+            at = min(max(arrival, t), now_ns)
+            if at > t:
+                pieces.append((held, (at - t) * 1e-9))
+                t = at
+            held = roll
+        if now_ns > t and dt > 0.0:
+            pieces.append((held, (now_ns - t) * 1e-9))
+        self._held = held
         with self._lock:
             try:
-                if dt > 0.0:
-                    self._plant.advance(self._roll_cmd, dt)
+                for roll, span in pieces:
+                    self._plant.advance(roll, span)
             except PlantFailure as exc:
                 self._failure = str(exc)
                 self.get_logger().error(f'the simulated kite failed, no longer advanced nor '
