@@ -41,7 +41,9 @@ and ``mpc.mode`` (``controllers.make_controller``), the budget ``mpc.solve_budge
 seeds 1..N headless: the seed-to-seed spread (what one realization of gusts and noise
 moves the figures). ``--loop-timing`` flies it once more with the timing of the first
 node flight's bag (``run_bag.bag_timing``: its median state-to-command latency as the
-command delay, its kite_state period as the driver's tick), as ``evaluate --loop-timing``.
+command delay; the driver's tick 0, since the plant node acts on a command from its
+arrival, or with ``--driver-tick bag`` its kite_state period, as ``evaluate
+--loop-timing`` for an external driver).
 
 Prints per case: steady RMS d (true) [m], steady roll-command rate [deg/s], MPC share [%]
 of each flight and the ratio nodes / headless; the spreads; for MPC cases also the
@@ -167,6 +169,8 @@ def judged(bag_path, duration):
     keep = np.asarray(ticks.time, dtype=float) <= float(duration) + 1e-6
     latency = None if flight.latency is None else np.asarray(flight.latency)[keep]
     summary = run_report.summarize(_cut(ticks, keep), latency=latency)
+    times = np.asarray(ticks.time, dtype=float)[keep]
+    period = float(load_values(None, flight)['mpc.sample_period'])
     return {'steady_rms_d': summary['steady_rms_d_m'],
             'steady_roll_rate': math.degrees(summary['steady_roll_rate_rms_rad_s']),
             'mpc_share': 100.0 * summary['mpc_share'],
@@ -174,7 +178,9 @@ def judged(bag_path, duration):
             'judged_d': summary['judged_d'], 'ticks': summary['ticks'],
             'duration': summary['duration_s'],
             'latency_median': summary['latency_median_s'],
-            'latency_p99': summary['latency_p99_s']}
+            'latency_p99': summary['latency_p99_s'],
+            # the host's starvation: tick intervals longer than 1.2 periods
+            'gaps': int(np.sum(np.diff(times) > 1.2 * period))}
 
 
 def headless_setup(plant, command_delay=0.0, driver_tick=0.0, budget_mode='wall_clock'):
@@ -260,6 +266,7 @@ def run_case(plant, mode, args, folder):
     if args.loop_timing and record['nodes']:
         from kite_mpc.evaluation import run_bag
         delay, tick = run_bag.bag_timing(str(first_bag))
+        tick = tick if args.driver_tick == 'bag' else 0.0
         timed = headless_setup(plant, delay, tick, args.budget_mode)
         fig = headless_flight(timed, plant, mode, args.seed, args.duration)
         fig.update(command_delay=delay, driver_tick=tick)
@@ -270,12 +277,16 @@ def run_case(plant, mode, args, folder):
 
 
 def _line(fig):
-    return (f"d {fig['steady_rms_d']:.3f} m, rate {fig['steady_roll_rate']:.1f} deg/s, "
+    text = (f"d {fig['steady_rms_d']:.3f} m, rate {fig['steady_roll_rate']:.1f} deg/s, "
             f"MPC {fig['mpc_share']:.0f} %, captured {fig['capture_time']:.2f} s")
+    if 'gaps' in fig:
+        text += (f", latency median {1e3 * fig['latency_median']:.1f} ms, "
+                 f"{fig['gaps']} tick gaps > 1.2 periods")
+    return text
 
 
 def table(records):
-    """Return the side-by-side table (text) of the records."""
+    """Return the records side by side as markdown text."""
     rows = ['| case | figure | nodes (mean +- sd of runs) | headless seed | nodes / headless '
             '| headless seeds mean +- sd | headless, loop timing |',
             '|---|---|---|---|---|---|---|']
@@ -311,6 +322,10 @@ def main(argv=None):
                    help='also fly seeds 1..N headless (the seed-to-seed spread)')
     p.add_argument('--loop-timing', action='store_true',
                    help='also fly headless with the first node flight\'s bag timing')
+    p.add_argument('--driver-tick', choices=('0', 'bag'), default='0',
+                   help="--loop-timing's driver tick: 0 (the plant node acts on a command "
+                        'at its arrival) or bag (its kite_state period, an external 40 Hz '
+                        "driver's, as evaluate --loop-timing)")
     p.add_argument('--budget-mode', default='wall_clock',
                    choices=('wall_clock', 'deterministic'))
     p.add_argument('--out', default=None, help='folder for bags and logs (default: temporary)')
