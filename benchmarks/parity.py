@@ -41,9 +41,8 @@ and ``mpc.mode`` (``controllers.make_controller``), the budget ``mpc.solve_budge
 seeds 1..N headless: the seed-to-seed spread (what one realization of gusts and noise
 moves the figures). ``--loop-timing`` flies it once more with the timing of the first
 node flight's bag (``run_bag.bag_timing``: its median state-to-command latency as the
-command delay; the driver's tick 0, since the plant node acts on a command from its
-arrival, or with ``--driver-tick bag`` its kite_state period, as ``evaluate
---loop-timing`` for an external driver).
+command delay; the driver's tick 0: the plant node acts on a command from its arrival),
+as ``evaluate --loop-timing`` of that bag.
 
 Prints per case: steady RMS d (true) [m], steady roll-command rate [deg/s], MPC share [%]
 of each flight and the ratio nodes / headless; the spreads; for MPC cases also the
@@ -266,7 +265,6 @@ def run_case(plant, mode, args, folder):
     if args.loop_timing and record['nodes']:
         from kite_mpc.evaluation import run_bag
         delay, tick = run_bag.bag_timing(str(first_bag))
-        tick = tick if args.driver_tick == 'bag' else 0.0
         timed = headless_setup(plant, delay, tick, args.budget_mode)
         fig = headless_flight(timed, plant, mode, args.seed, args.duration)
         fig.update(command_delay=delay, driver_tick=tick)
@@ -322,10 +320,6 @@ def main(argv=None):
                    help='also fly seeds 1..N headless (the seed-to-seed spread)')
     p.add_argument('--loop-timing', action='store_true',
                    help='also fly headless with the first node flight\'s bag timing')
-    p.add_argument('--driver-tick', choices=('0', 'bag'), default='0',
-                   help="--loop-timing's driver tick: 0 (the plant node acts on a command "
-                        'at its arrival) or bag (its kite_state period, an external 40 Hz '
-                        "driver's, as evaluate --loop-timing)")
     p.add_argument('--budget-mode', default='wall_clock',
                    choices=('wall_clock', 'deterministic'))
     p.add_argument('--out', default=None, help='folder for bags and logs (default: temporary)')

@@ -51,8 +51,8 @@ def test_kgl_through_the_nodes_flies_as_headless_within_the_spread_of_seeds(tmp_
     assert nodes['duration'] >= DURATION - 1.0, nodes      # the whole window was flown
     # the same timing: the flight's median state-to-command latency as the command
     # delay; the plant node acts on a command at its arrival (no driver tick)
-    delay, _ = run_bag.bag_timing(str(bag_path))
-    assert 0.0 < delay < 0.2
+    delay, tick = run_bag.bag_timing(str(bag_path))
+    assert 0.0 < delay < 0.2 and tick == 0.0
     setup = pa.headless_setup(plant, command_delay=delay)
     headless = {s: pa.headless_flight(setup, plant, mode, s, DURATION) for s in SEEDS}
     for key in ('steady_rms_d', 'steady_roll_rate'):

@@ -116,10 +116,13 @@ def bag_timing(path):
 
     The delay: the median state-to-command latency of its ticks (``mpc_decision``'s
     stamp to the ``roll_cmd``'s receive time), else 0; the kite side's tick: the median
-    period of its ``kite_state`` stamps (the driver samples commands at its state rate).
+    period of its ``kite_state`` stamps (the driver samples commands at its state rate),
+    0 for a ``controller`` flight of the simulated plant (recorded ``external_kite``
+    false: the plant node acts on a command from its arrival).
     """
     states, commands, decisions = [], [], []
-    for m in bag.read_messages(path, ('kite_state', 'roll_cmd', 'mpc_decision')):
+    result = bag.ReadResult()
+    for m in bag.read_messages(path, ('kite_state', 'roll_cmd', 'mpc_decision'), result):
         if bag.topic_matches(m.topic, 'roll_cmd'):
             commands.append((m.log_time * 1e-9, float(m.message.data)))
         elif bag.topic_matches(m.topic, 'mpc_decision'):
@@ -139,4 +142,7 @@ def bag_timing(path):
         if np.any(np.isfinite(latency)):
             delay = float(np.nanmedian(latency))
     tick = float(np.median(np.diff(np.sort(states)))) if len(states) > 2 else 0.0
+    recorded = (result.metadata or {}).get('kite_mpc_parameters') or {}
+    if recorded.get('external_kite') in ('False', 'false', False):
+        tick = 0.0    # the package's plant node: a command acts from its arrival
     return max(delay, 0.0), max(tick, 0.0)
