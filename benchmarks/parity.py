@@ -18,12 +18,13 @@ Parity: each case flown through the nodes and headless, with the same files and 
     . scripts/env.sh
     nice python benchmarks/parity.py [--cases realistic:guidance paper:mpc dynamic:auto]
         [--duration 60] [--seed 1] [--repeats 1] [--seeds 3] [--loop-timing]
-        [--budget-mode wall_clock] [--json results/parity.json]
+        [--budget-mode wall_clock] [--files PROFILE.yaml] [--json results/parity.json]
 
 A case is PLANT:MODE. PLANT: ``paper`` (the shipped YAML alone), ``realistic``
 (config/realistic_kite.yaml) or ``dynamic`` (config/dynamic_kite.yaml), each the
 ``eight_PLANT`` scenario of ``evaluate`` (15 m left at the crossing, eta2 = -20 deg);
-MODE: ``mpc.mode`` (``guidance``: K_GL alone, ``mpc``, ``auto``).
+MODE: ``mpc.mode`` (``guidance``: K_GL alone, ``mpc``, ``auto``). ``--files``: more
+parameter files after the case's, both ways (a profile ``identify`` wrote).
 
 **Through the nodes**: the installed ``controller`` (plant, guidance and mpc nodes in one
 process, the simulated plant, real DDS in a ROS domain of its own) with ``--params-file``
@@ -84,10 +85,14 @@ def parse_case(text):
     return plant, mode
 
 
+#: --files: parameter files read after every case's own, both ways (e.g. an identify profile)
+EXTRA_FILES = []
+
+
 def case_files(plant):
-    """Return the parameter files of a plant's case (over the shipped YAML)."""
+    """Return the parameter files of a plant's case (over the shipped YAML), then --files."""
     config, _ = PLANTS[plant]
-    return [str(config)] if config is not None else []
+    return ([str(config)] if config is not None else []) + list(EXTRA_FILES)
 
 
 def write_start(plant, seed, folder):
@@ -322,6 +327,9 @@ def main(argv=None):
                    help='also fly headless with the first node flight\'s bag timing')
     p.add_argument('--budget-mode', default='wall_clock',
                    choices=('wall_clock', 'deterministic'))
+    p.add_argument('--files', nargs='+', default=[], metavar='YAML',
+                   help='parameter files read after each case\'s own, by the nodes and '
+                        'headless alike (e.g. the profile identify wrote)')
     p.add_argument('--out', default=None, help='folder for bags and logs (default: temporary)')
     p.add_argument('--json', default=None, help='write the records here')
     args = p.parse_args(argv)
@@ -332,6 +340,7 @@ def main(argv=None):
     if args.repeats < 1 or args.seeds < 1 or not args.duration > 0.0:
         p.error('--repeats and --seeds must be >= 1, --duration > 0')
     sys.path.insert(0, str(Path(__file__).resolve().parent))
+    EXTRA_FILES[:] = [str(Path(f).resolve()) for f in args.files]
     folder = Path(args.out or tempfile.mkdtemp(prefix='kite_mpc_parity_'))
     folder.mkdir(parents=True, exist_ok=True)
     print(f'parity: {len(cases)} case(s), {args.duration:g} s, seed {args.seed}, '
