@@ -126,8 +126,8 @@
       trigger_window: 0.03          # [s] trigger guidance: wait this long for guidance per period
       lock_margin: 0.002            # [s] trigger locked: tick this long after fresh guidance
       state_timeout: 0.25           # [s] guidance older than this is stale
-      compensate_age: false         # [-] x0 through the state's age (tick - stamp; synced clocks)
-      link_delay: 0.0               # [s] expected command delay to the kite (x0 and roll_plan lead)
+      compensate_age: true          # [-] x0 through the state's age when it is a link's (median > 10 ms; synced clocks)
+      link_delay: -1.0              # [s] command delay to the kite (x0 and roll_plan lead); -1: measured (roll_plan_ack)
       curvature_ahead: false        # [-] the path's curvature along the horizon (not held at Q)
       stale_hold: 0.5               # [s] then hold K_GL this long, then loiter
       stale_roll: 0.1308996938995747  # [rad] loiter roll (7.5 deg; 0 = wings level)
@@ -202,7 +202,7 @@
     # the link emulator (link_emulator) between a kite domain and this ground domain
     link:
       kite_domain: 1                # [-] ROS domain id of the kite side (ROS_DOMAIN_ID: ground)
-      uplink_topics: kite_state     # [-] kite -> ground: name[:type[:ground name]], comma separated
+      uplink_topics: kite_state,roll_plan_ack  # [-] kite -> ground: name[:type[:ground name]], comma separated
       downlink_topics: roll_cmd,roll_plan  # [-] ground -> kite: name[:type[:kite name]]
       seed: 0                       # [-] seed of the random numbers of both directions
       outage_duration: 0.0          # [s] each outage (both directions; 0 = none)
@@ -231,3 +231,4 @@
       max_age: 1.0                  # [s] oldest plan (by state stamp) / command (by arrival) played
       hold: 0.5                     # [s] then the last command held this long
       safe_roll: 0.1308996938995747  # [rad] then this roll in the last turn direction (7.5 deg)
+      splice_rate_share: 0.5        # [-] a new plan after hold / safe: the step decays at this x kite.roll_rate_max

@@ -36,13 +36,21 @@ fixed number per packet, lost or not, so the n-th packet's fate depends only on 
 seed and n: a run is repeatable whatever the timing. The queue is bounded
 (``max_queue`` packets in flight; beyond it a packet is dropped and counted as
 ``overflow``), so nothing grows without bound.
+
+:class:`LinkEstimate` is the ground's side: what the link does, measured from the
+stamps (each state's age at the tick, the kite side's report of each plan's arrival),
+which the mpc node compensates without a hand-set ``mpc.link_delay`` (issue 40).
 """
 
+from collections import deque, OrderedDict
 from dataclasses import dataclass, field
 import heapq
 import math
 import random
+import threading
 from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
 
 LOSS_MODELS = ('bernoulli', 'gilbert_elliott')
 
@@ -260,3 +268,119 @@ class LinkDirection:
                   f'{prefix}jitter': p.jitter,
                   f'{prefix}loss_measured': (c.lost_random + c.lost_outage) / max(1, c.offered)})
         return v
+
+
+#: [s] a link's delay at or below this is the ground's own pipeline (a loopback's few ms,
+#: which mpc.dead_time already holds as latency): nothing is compensated, the shipped loop
+LINK_FLOOR = 0.01
+#: [s] a measured delay above this (or below -CLOCK_SLACK) is no link's: the kite's and
+#: the ground's clocks are not synchronised, and the stamps say nothing
+LINK_MAX = 1.0
+#: [s] a one-way delay this far below 0 is still a synchronised clock's rounding
+CLOCK_SLACK = 0.005
+
+
+class LinkEstimate:
+    """
+    What the link does, measured on the ground from the stamps it already has (no ROS).
+
+    **Uplink**: each new state's age at the tick (tick time - its stamp; :meth:`state`).
+    Its median over the last ``window`` states says whether there is a link at all
+    (above LINK_FLOOR: a radio; at or below it: the ground's own pipeline, nothing
+    compensated); with a link, :meth:`age` gives back this tick's own age, which is
+    exact (synchronised clocks: the state's stamp is the kite's).
+    **Downlink**: each plan sent (:meth:`sent`, the ground's clock) is reported back by
+    the kite side with its own clock at arrival (:meth:`ack`, steering_buffer's
+    ``roll_plan_ack``): the one-way delay is arrival - sent; with clocks that disagree
+    (a one-way delay outside [-CLOCK_SLACK, LINK_MAX]) half the round trip (ground
+    time of the ack - sent). :meth:`downlink` is the median of the last ``window``.
+    Nothing heard: 0 (another steering unit, or no link). A median outside
+    [0, LINK_MAX] counts as unsynchronised clocks (:attr:`clock_fault`): no age is used.
+    """
+
+    def __init__(self, window=40, keep=200):
+        self._ages = deque(maxlen=int(window))
+        self._downs = deque(maxlen=int(window))
+        self._sent = OrderedDict()          # plan key -> ground time [s] it went out
+        self._keep = int(keep)
+        self._last_stamp = None
+        self._lock = threading.Lock()       # sent: the tick's thread; ack: the input's
+        self.acks = 0                       # [-] acks matched to a plan sent
+        self.round_trips = 0                # [-] of them, measured by half the round trip
+
+    @staticmethod
+    def _median(values):
+        return float(np.median(values)) if values else math.nan
+
+    def state(self, stamp, age):
+        """Take a tick's state: its ``stamp`` (equal for a state seen again), age [s]."""
+        if stamp == self._last_stamp or not math.isfinite(age):
+            return                           # a state seen again: no new measurement
+        self._last_stamp = stamp
+        self._ages.append(float(age))
+
+    @property
+    def uplink(self):
+        """Return the median state age [s] at the tick (NaN: none yet)."""
+        return self._median(self._ages)
+
+    @property
+    def clock_fault(self):
+        """Return True if the median age cannot be a link's (unsynchronised clocks)."""
+        up = self.uplink
+        return math.isfinite(up) and not -CLOCK_SLACK <= up <= LINK_MAX
+
+    @property
+    def linked(self):
+        """Return True if the states come over a link (median age above LINK_FLOOR)."""
+        return LINK_FLOOR < self.uplink <= LINK_MAX
+
+    def age(self, age):
+        """Return the age [s] to compensate this tick: its own over a link, else 0."""
+        return min(LINK_MAX, max(0.0, float(age))) if self.linked and math.isfinite(age) \
+            else 0.0
+
+    def sent(self, key, t):
+        """Take plan ``key`` (its ack's key) sent at ground time ``t`` [s]."""
+        with self._lock:
+            self._sent[key] = float(t)
+            while len(self._sent) > self._keep:
+                self._sent.popitem(last=False)
+
+    def ack(self, key, arrival, now):
+        """
+        Take the kite's ack of plan ``key``: its clock at the plan's ``arrival`` [s].
+
+        ``now`` [s]: the ground's clock as the ack arrives. Returns the delay sample [s]
+        taken, or None (no such plan sent, or an ack seen again).
+        """
+        with self._lock:
+            t = self._sent.pop(key, None)
+        if t is None:
+            return None
+        one_way = float(arrival) - t
+        if -CLOCK_SLACK <= one_way <= LINK_MAX:
+            sample = max(0.0, one_way)
+        else:                                # clocks apart: half the round trip
+            sample = max(0.0, (float(now) - t) / 2.0)
+            self.round_trips += 1
+        self.acks += 1
+        self._downs.append(min(LINK_MAX, sample))
+        return sample
+
+    @property
+    def downlink_measured(self):
+        """Return the median measured downlink delay [s] (NaN: no ack yet)."""
+        return self._median(self._downs)
+
+    def downlink(self):
+        """Return the downlink delay [s] to plan for: the median, 0 below LINK_FLOOR or none."""
+        down = self.downlink_measured
+        return down if down > LINK_FLOOR else 0.0
+
+    def values(self):
+        """Return the estimate for /diagnostics."""
+        return {'link_uplink_age': self.uplink, 'link_linked': self.linked,
+                'link_clock_fault': self.clock_fault,
+                'link_downlink': self.downlink_measured, 'link_acks': self.acks,
+                'link_round_trips': self.round_trips}

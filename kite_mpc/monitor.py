@@ -197,8 +197,10 @@ class ModelMonitor:
 
     def forget(self):
         """Drop the predictions waiting for their time (a discontinuity); the rest stays."""
-        self._pending = deque()     # (due step, made at step, law, d_pred, eta2_pred)
+        self._pending = deque()     # (due step, made at step, law, d_pred, eta2_pred); by
+        #                             stamp: (due time, made at step, law, origin, predicted)
         self._last = None           # (d, eta2, speed) of the last observation
+        self._last_stamp = None     # [s] its stamp (by stamp)
         self._last_mpc = -1         # step of the last MPC command
 
     def reset(self):
@@ -282,15 +284,26 @@ class ModelMonitor:
                 'monitor_tracking_mpc': self.tracking_mpc,
                 'monitor_tracking_kgl': self.tracking_kgl}
 
-    def observe(self, d, eta2, speed, predicted, law):
+    def observe(self, d, eta2, speed, predicted, law, stamp=None, origin=None):
         """
         Take the state measured at this step and the prediction made for what went out.
 
         ``d`` [m], ``eta2`` [rad], ``speed`` [m/s] as given to the step; ``predicted``
         (N+1, >=2) the step's predicted (d, eta2) (NaN: none); ``law`` 'mpc' or
         'guidance': whose command went out. Updates the verdict for the next step and
-        returns it (True: tripped).
+        returns it (True: tripped). ``stamp`` [s]: the state's own time (issue 40, a
+        link): the prediction is judged by it (:meth:`_observe_at`); ``origin`` [s]: the
+        time of ``predicted``'s first point on the stamps' clock (the stamp + the age the
+        step compensated). None: by steps, the state taken as measured at the step.
         """
+        by_stamp = stamp is not None and math.isfinite(stamp) and origin is not None \
+            and math.isfinite(origin)
+        if by_stamp != getattr(self, '_by_stamp', False):
+            self._by_stamp = by_stamp
+            self.forget()               # the waiting predictions are of the other kind
+        if by_stamp:
+            return self._observe_at(d, eta2, speed, predicted, law, float(stamp),
+                                    float(origin))
         self._k += 1
         k = self._k
         x = (float(d), float(eta2), float(speed))
@@ -322,6 +335,65 @@ class ModelMonitor:
             at = prediction_at(predicted, self.step, self._lead * self.sample_period)
             if at is not None:
                 pending.append((k + self._lead, k, law, *at))
+        self._judge(k)
+        return self.tripped
+
+    def _observe_at(self, d, eta2, speed, predicted, law, stamp, origin):
+        """
+        :meth:`observe` by the state's stamp: what the link did to it is not the model's.
+
+        Each prediction waits for the first new state stamped at or after its due time
+        (``origin`` + the lead) and is compared at that stamp, read on its grid (at most
+        one sampling period late: else the state was lost, and so is the comparison). A
+        state seen again (its stamp not newer: nothing came over the link) is neither
+        judged nor tracked again; the prediction of its step waits like any other. The
+        jump test allows the time between the stamps.
+        """
+        self._k += 1
+        k, delta = self._k, self.sample_period
+        x = (float(d), float(eta2), float(speed))
+        last, last_stamp = self._last, getattr(self, '_last_stamp', None)
+        new = last_stamp is None or stamp > last_stamp
+        if new:
+            periods = 1.0 if last_stamp is None else max(1.0, (stamp - last_stamp) / delta)
+            if not all(map(math.isfinite, x)) or (
+                    last is not None and abs(x[0] - last[0]) >
+                    JUMP_SPEEDS * max(x[2], last[2]) * delta * periods + JUMP_NOISE):
+                self.forget()
+                self._last = x if all(map(math.isfinite, x)) else None
+                self._last_stamp = stamp
+                return self.tripped
+            self._last, self._last_stamp = x, stamp
+            track = self._track_mpc if law == 'mpc' else self._track_kgl
+            track.add((x[0] / self.lookahead) ** 2)
+            if law != 'mpc' and len(self._track_kgl) >= self._track_size:
+                self._kgl_record = self._track_kgl.rms()
+            pending = self._pending
+            while pending and pending[0][0] <= stamp + 1e-9:
+                due, made, by, start, p = pending.popleft()
+                if stamp - due > delta:
+                    continue                 # no state near its time came
+                at = prediction_at(p, self.step, stamp - start)
+                if at is None:
+                    continue
+                e2 = ((x[0] - at[0]) / self.lookahead) ** 2 + _wrap(x[1] - at[1]) ** 2
+                if by == 'mpc':
+                    self._mpc.add(e2)
+                elif self._last_mpc < made:     # K_GL flew the whole lead: the model of K_GL
+                    self._kgl.add(e2)
+        if law == 'mpc':
+            self._last_mpc = k
+        if predicted is not None:
+            p = np.asarray(predicted, dtype=float)
+            if p.ndim == 2 and p.shape[1] >= 2:
+                due = origin + self._lead * delta
+                queue = self._pending
+                if queue and queue[-1][0] > due:     # keep them by due time
+                    queue = deque(sorted(list(queue) + [(due, k, law, origin, p[:, :2])],
+                                         key=lambda e: e[0]))
+                    self._pending = queue
+                else:
+                    queue.append((due, k, law, origin, p[:, :2].copy()))
         self._judge(k)
         return self.tripped
 

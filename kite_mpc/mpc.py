@@ -376,8 +376,11 @@ class MpcController:
         self._history.add(self._step_index * self.sample_period, result.roll)
         try:                # what went out, predicted: judged when its time has come
             with np.errstate(all='ignore'):
+                # over a link (an age compensated) by the state's stamp, else by steps
+                age = self.inputs.state_age
+                stamp = float(getattr(on_path, 'stamp', math.nan)) if age > 0.0 else None
                 self.monitor.observe(float(d), float(eta2), float(speed), result.predicted,
-                                     result.law)
+                                     result.law, stamp, None if stamp is None else stamp + age)
         except Exception:   # an input the step refused: no verdict, the window restarts
             self.monitor.forget()
         return result

@@ -16,7 +16,7 @@
 The loop over link_emulator on real DDS: a kite domain and a ground domain, one flight.
 
 Kite domain: plant and steering_buffer; ground domain (the session's): controller with
-external_kite (armed; mpc.compensate_age, link_delay 50 ms, curvature_ahead);
+external_kite (armed) on the shipped defaults: no link option set, the link measured;
 link_emulator with 20 % Gilbert-Elliott loss in bursts of 4 both ways, 20-80 ms delay,
 2 % duplicates and 2 s outages every 5 s from 4 s, the only path.
 """
@@ -72,9 +72,7 @@ def flight(ros, tmp_path_factory):
         procs.append(RosProcess('plant', env=kite_env, log_dir=log))
         procs.append(RosProcess('steering_buffer', env=kite_env, log_dir=log,
                                 params={'diagnostics.period': 0.5}))
-        procs.append(RosProcess('controller', log_dir=log, params={
-            'external_kite': True, 'mpc.compensate_age': True, 'mpc.link_delay': 0.05,
-            'mpc.curvature_ahead': True}))
+        procs.append(RosProcess('controller', log_dir=log, params={'external_kite': True}))
         probe.arm('mpc')
         procs.append(RosProcess('link_emulator', params=link, log_dir=log))
         t_start = time.time()
@@ -159,3 +157,19 @@ def test_the_link_counts_what_it_did_and_the_ground_went_stale_and_resumed(fligh
     published = int(m['published'])
     share = float(m['mpc_share'])
     assert 0.3 < share <= 1.0 - (math.floor(blind / delta) - 2) / published, (share, published)
+
+
+def test_the_ground_measures_the_links_delays_on_its_shipped_defaults(flight):
+    # issue 40: no link parameter set; the mpc node finds the link from the states' ages
+    # and the kite side's acks of the plans, within what the test's link does each way
+    m = flight['mpc']
+    assert VALUES['mpc.link_delay'] < 0.0 and VALUES['mpc.compensate_age']   # shipped
+    assert m['link_linked'] == 'True' and m['link_clock_fault'] == 'False', m
+    delta = VALUES['mpc.sample_period']
+    up, down = float(m['link_uplink_age']), float(m['link_downlink'])
+    # the state's age: the uplink's delay, plus the guidance node and at most one tick
+    assert LOSS.delay <= up <= LOSS.delay + LOSS.jitter + delta, up
+    # the plan's: the downlink's delay, plus the relay's and the buffer's few ms
+    assert LOSS.delay <= down <= LOSS.delay + LOSS.jitter + 0.01, down
+    assert float(m['link_downlink_planned']) == pytest.approx(down, abs=LOSS.jitter)
+    assert int(m['link_acks']) > 20 and int(m['link_round_trips']) == 0

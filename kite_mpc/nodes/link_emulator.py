@@ -55,7 +55,8 @@ TYPES = {'kite_state': 'sensor_msgs/msg/JointState',
          'kite_state_estimate': 'sensor_msgs/msg/JointState',
          'guidance': 'sensor_msgs/msg/JointState',
          'roll_cmd': 'std_msgs/msg/Float64', 'roll_cmd_manual': 'std_msgs/msg/Float64',
-         'roll_plan': 'trajectory_msgs/msg/JointTrajectory'}
+         'roll_plan': 'trajectory_msgs/msg/JointTrajectory',
+         'roll_plan_ack': 'sensor_msgs/msg/TimeReference'}
 SIDES = ('uplink', 'downlink')
 
 

@@ -135,7 +135,10 @@ class MpcNode(LifecycleNode):
         self._outputs = DecisionOutputs(self, self._values)   # mpc_prediction, mpc_decision
         self._learning = NodeLearning(self, self._values,     # the residual learner's side
                                       lambda: self._controller)
-        self._plan = PlanPublisher(self, self._values)        # roll_plan (kite_mpc.nodes.plan)
+        # roll_plan (kite_mpc.nodes.plan) and what the link does (its acks, the states' ages)
+        self._plan = PlanPublisher(self, self._values, input_group)
+        self._down = 0.0                      # [s] the downlink delay the last tick planned for
+        self._clock_warned = False
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self._record = None                   # TickRecorder of record_file
@@ -466,9 +469,16 @@ class MpcNode(LifecycleNode):
         # the path's curvature at Q and the law's a_s (eq. 11 on the sphere): u = 0 at x0
         # is then exactly the K_GL the guidance node published
         ahead = self._speed_ahead(controller, sample)
-        v, aged = self._values, self._values['mpc.compensate_age']
-        lead = v['mpc.link_delay'] + ((age or 0.0) if aged else 0.0)   # x0's, its path's
-        linked = aged or v['mpc.link_delay'] > 0.0
+        v, link = self._values, self._plan.link
+        # what the link does, measured (kite_mpc.link.LinkEstimate): this state's age if
+        # the states come over a link, the plans' downlink delay from the kite's acks
+        # (mpc.link_delay >= 0 overrides it); a loopback's few ms are neither: lead 0
+        link.state(sample.stamp_ns, age if age is not None else math.nan)
+        self._warn_clock(link)
+        up = link.age(age if age is not None else math.nan) if v['mpc.compensate_age'] else 0.0
+        self._down = self._plan.downlink()
+        lead = up + self._down           # x0's, its path's: where the kite is when u_0 acts
+        linked = lead > 0.0
         kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead,
                                      lead if linked else None)
         result = controller.step(sample.d, sample.eta2, sample.speed, sample.lift,
@@ -491,11 +501,19 @@ class MpcNode(LifecycleNode):
         return (guidance_at_x0(result, v['kite.psi_max'], sample.K_GL) if linked
                 else sample.K_GL), 'guidance', reason, result
 
+    def _warn_clock(self, link):
+        if link.clock_fault and not self._clock_warned:
+            self._clock_warned = True
+            self.get_logger().warning(
+                f'the states are {link.uplink:.3f} s old at the tick (median): the kite\'s '
+                'and the ground\'s clocks are not synchronised, the link\'s delay is not '
+                'compensated (synchronise them: GPS, PTP)')
+
     def _account(self, tick: Tick):
         self._stats.account(tick)
         self._last_tick = tick
         self._outputs.publish(tick, self._controller.ocp.step)
-        self._plan.publish(tick, self._controller.ocp.step)
+        self._plan.publish(tick, self._controller.ocp.step, self._down)
         if self._record is not None:
             self._record.add_tick(tick)
         for listener in self._listeners:
@@ -532,6 +550,8 @@ class MpcNode(LifecycleNode):
         values.update(self._health.values())
         values.update(diag.monitor_values(controller))
         values.update(self._learning.values(controller))
+        values.update(self._plan.link.values())          # the link, measured
+        values['link_downlink_planned'] = self._down
         values.update(self._operating.values(now_ns))   # mode, manual, envelope, rate limit
         values['fault_injection'] = self._fault_mode or 'off'
         values['tick_fault'] = self._tick_fault.label if self._tick_fault else 'off'

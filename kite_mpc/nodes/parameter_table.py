@@ -326,14 +326,18 @@ SPECS: Tuple[Spec, ...] = (
          'newest guidance older than this (by its state stamp) is stale', 0.001, 60.0,
          change=LIVE),
     Spec('mpc.compensate_age', bool, '-',
-         'predict from the state\'s measured age: x0 is propagated over tick time - its '
-         'stamp (a radio link\'s delay) with the commands sent, then over mpc.dead_time, '
-         'and the path\'s curvature is taken there; needs the kite\'s and the ground\'s '
-         'clocks synchronised', change=LIVE),
+         'predict from the state\'s measured age when the states come over a link (the '
+         'median age at the tick above 10 ms; below, the ground\'s own pipeline, in '
+         'mpc.dead_time): x0 is propagated over tick time - its stamp with the commands '
+         'sent, then over mpc.dead_time, and the path\'s curvature is taken there; needs '
+         'the kite\'s and the ground\'s clocks synchronised (a median age outside [0, 1] s '
+         'is not used); false: never', change=LIVE),
     Spec('mpc.link_delay', float, 's',
-         'expected delay of roll_cmd / roll_plan to the kite (a radio link): x0 is '
-         'propagated over it too (as a longer dead time), the path\'s curvature taken '
-         'there, and roll_plan starts this much after the tick', 0.0, 1.0, change=LIVE),
+         'delay of roll_cmd / roll_plan to the kite (a radio link): x0 is propagated over '
+         'it too (as a longer dead time), the path\'s curvature taken there, and roll_plan '
+         'starts this much after the tick; -1: measured, the median of the kite side\'s '
+         'roll_plan_ack (steering_buffer), 0 when none is heard or below 10 ms; >= 0: this '
+         'value (an override)', -1.0, 1.0, change=LIVE),
     Spec('mpc.curvature_ahead', bool, '-',
          'predict with the path\'s curvature where the kite will be at each shooting '
          'interval (from Q at the predicted speed) instead of the curvature at Q held: the '
@@ -553,6 +557,10 @@ SPECS: Tuple[Spec, ...] = (
     Spec('steering.safe_roll', float, 'rad', 'steering_buffer: the safe command, this '
          'roll in the last turn direction (a loiter circle; 0 = wings level); at most '
          'kite.psi_max', 0.0, 80.0 * _DEG, change=LIVE),
+    Spec('steering.splice_rate_share', float, '-', 'steering_buffer: the first plan after '
+         'hold or the safe roll is spliced onto the command flying, the step decaying at '
+         'this share of kite.roll_rate_max (the roll rate the splice adds)', 0.01, 1.0,
+         change=LIVE),
 )
 
 SPEC_BY_NAME: Dict[str, Spec] = {s.name: s for s in SPECS}

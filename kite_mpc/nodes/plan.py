@@ -34,9 +34,11 @@ import math
 
 from builtin_interfaces.msg import Duration
 import numpy as np
+from sensor_msgs.msg import TimeReference
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from kite_mpc.command_output import SOURCE_MODE
+from kite_mpc.link import LinkEstimate
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.steering import check_plan, Plan
 
@@ -44,6 +46,8 @@ from kite_mpc.steering import check_plan, Plan
 REASON_STALE = 'stale'
 
 JOINT = 'roll'
+#: the kite side's report of each plan's arrival (steering_buffer -> the mpc node)
+ACK_TOPIC = 'roll_plan_ack'
 
 
 def plan_rolls(tick, psi_max, step, lead=0.0):
@@ -128,8 +132,24 @@ def parse_plan(msg, psi_max) -> Plan:
         raise msgs.Rejected(str(exc), f'roll plan of {len(offsets)} points refused') from exc
 
 
-#: the roll rate [rad/s] a splice may add, as a share of kite.roll_rate_max (steering_buffer)
-SPLICE_RATE_SHARE = 0.5
+def plan_key(msg):
+    """Return a roll_plan's key [ns]: its stamp + its first point's time (its tick's)."""
+    d = msg.points[0].time_from_start if msg.points else Duration()
+    return msgs.stamp_to_ns(msg.header.stamp) + d.sec * 10 ** 9 + d.nanosec
+
+
+def ack_message(msg, arrival_ns):
+    """
+    Return the roll_plan_ack of plan ``msg`` that arrived at ``arrival_ns`` (the kite's clock).
+
+    sensor_msgs/TimeReference: ``header.stamp`` = the arrival, ``time_ref`` = the plan's
+    key (:func:`plan_key`), ``source`` = 'roll_plan'.
+    """
+    ack = TimeReference()
+    ack.header.stamp = msgs.ns_to_stamp(arrival_ns)
+    ack.time_ref = msgs.ns_to_stamp(plan_key(msg))
+    ack.source = 'roll_plan'
+    return ack
 
 
 def splice_plan(new: Plan, now: float, current: float, rate: float, step: float,
@@ -178,11 +198,31 @@ def splice_plan(new: Plan, now: float, current: float, rate: float, step: float,
 
 
 class PlanPublisher:
-    """The mpc node's roll_plan publisher."""
+    """
+    The mpc node's roll_plan publisher, and what the link does to it (:attr:`link`).
 
-    def __init__(self, node, values):
+    Each plan sent is remembered by its key; the kite side's ``roll_plan_ack`` of it
+    gives the downlink's delay (kite_mpc.link.LinkEstimate, which the node also feeds
+    the states' ages).
+    """
+
+    def __init__(self, node, values, callback_group=None):
         self._values = values
+        self._clock = node.get_clock()
+        self.link = LinkEstimate()
         self._pub = node.create_publisher(JointTrajectory, 'roll_plan', msgs.CONTROL_QOS)
+        node.create_subscription(TimeReference, ACK_TOPIC, self._on_ack,
+                                 msgs.EXTERNAL_HISTORY_QOS, callback_group=callback_group)
+
+    def _on_ack(self, msg):
+        now = self._clock.now().nanoseconds * 1e-9
+        self.link.ack(msgs.stamp_to_ns(msg.time_ref), msgs.stamp_to_ns(msg.header.stamp) * 1e-9,
+                      now)
+
+    def downlink(self):
+        """Return the downlink delay [s] to plan for: mpc.link_delay (>= 0), else measured."""
+        fixed = self._values['mpc.link_delay']
+        return float(fixed) if fixed >= 0.0 else self.link.downlink()
 
     def curvature(self, controller, path, sample, speed_ahead=None, state_age=None):
         """
@@ -207,11 +247,17 @@ class PlanPublisher:
             kappa = float(kappa[0])
         return kappa if np.all(np.isfinite(kappa)) else sample.curvature
 
-    def publish(self, tick, step):
-        """Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h), if heard."""
+    def publish(self, tick, step, lead=None):
+        """
+        Publish the plan of ``tick`` (``step`` [s]: the OCP's interval h), if heard.
+
+        ``lead`` [s]: the downlink delay the tick planned for (None: :meth:`downlink`).
+        """
         if self._pub.get_subscription_count() == 0:
             return        # nobody plays it (0.4 ms a tick saved on the timer's thread)
         plan = plan_rolls(tick, self._values['kite.psi_max'], step,
-                          self._values['mpc.link_delay'])
+                          self.downlink() if lead is None else lead)
         if plan is not None:
-            self._pub.publish(plan_message(tick.sample.stamp_ns, *plan))
+            msg = plan_message(tick.sample.stamp_ns, *plan)
+            self._pub.publish(msg)
+            self.link.sent(plan_key(msg), self._clock.now().nanoseconds * 1e-9)

@@ -32,13 +32,17 @@ late or repeated plan is refused (counted, not logged: reordering is what links 
 The first plan after a hold or the safe roll (the link back after an outage; the ground's
 plain command may have flown in between) is spliced
 onto the command that went out last (kite_mpc.nodes.plan.splice_plan): the step between
-the two decays at SPLICE_RATE_SHARE kite.roll_rate_max, so the return adds at most that
-to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest step taken out,
-rad) go to ``/diagnostics``.
+the two decays at ``steering.splice_rate_share`` x kite.roll_rate_max, so the return
+adds at most that to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest
+step taken out, rad) go to ``/diagnostics``. Each plan that arrives is acknowledged on
+``roll_plan_ack`` (sensor_msgs/TimeReference: this clock at its arrival and the plan's
+key, kite_mpc.nodes.plan.ack_message), which the ground measures the downlink's delay by
+(kite_mpc.link.LinkEstimate; the link relays it up with kite_state).
 """
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
+from sensor_msgs.msg import TimeReference
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
@@ -46,7 +50,7 @@ from kite_mpc.nodes import diagnostics as diag
 from kite_mpc.nodes import messages as msgs
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes import runtime
-from kite_mpc.nodes.plan import parse_plan, splice_plan, SPLICE_RATE_SHARE
+from kite_mpc.nodes.plan import ACK_TOPIC, ack_message, parse_plan, splice_plan
 from kite_mpc.steering import SteeringBuffer, SteeringParams
 
 #: the buffer's modes after which a new plan is spliced: it flew its own roll (hold, safe),
@@ -78,6 +82,7 @@ class SteeringBufferNode(Node):
         self._own_roll = False          # [-] hold or safe flew since the last plan taken
         self.splices, self.splice_max = 0, 0.0
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
+        self._ack_pub = self.create_publisher(TimeReference, ACK_TOPIC, msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                msgs.DIAGNOSTICS_QOS)
         self.create_subscription(JointTrajectory, 'roll_plan', self._on_plan,
@@ -102,17 +107,20 @@ class SteeringBufferNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_plan(self, msg):
+        arrival_ns = self.get_clock().now().nanoseconds
         try:
             plan = parse_plan(msg, self.buffer.params.psi_max)
         except msgs.Rejected as exc:
             self.buffer.reject(exc.code)
             self._plans.reject(exc.code, exc.detail)
             return
+        self._ack_pub.publish(ack_message(msg, arrival_ns))   # the downlink's delay, measured
         if self._last_roll is not None and self._own_roll and plan.issued > self._issued():
             now = self._now()
             step = abs(self._last_roll - plan.at(now))
             plan = splice_plan(plan, now, self._last_roll,
-                               SPLICE_RATE_SHARE * self.buffer.params.rate_max,
+                               self._values['steering.splice_rate_share']
+                               * self.buffer.params.rate_max,
                                1.0 / self._values['steering.rate'], self.buffer.params.psi_max)
             if step > 1e-9:
                 self.splices += 1
