@@ -31,7 +31,9 @@ measurement only); the ground domain holds ``controller`` with ``external_kite:=
 default; mpc.link_delay = the link's mean delay, 50 ms, on an impaired link, by
 --link-delay; mpc.curvature_ahead by --curvature-ahead, on; on the paper plant, which has
 no actuator dead time, mpc.dead_time 0 by --match-dead-time, on; --shipped: none of
-the three link options is given, the shipped defaults fly; mpc.mode by --ground-modes,
+the three link options is given, the shipped defaults fly (since issue 40 the ground
+measures the link itself; each flight records its ``link_uplink_age``,
+``link_downlink``, ``link_downlink_planned``); mpc.mode by --ground-modes,
 ``auto`` (shipped), ``mpc`` or ``guidance``); ``link_emulator`` is the only path between
 them.
 Mode ``plan``: roll_cmd and roll_plan go down, the buffer drives the actuator; mode
@@ -287,7 +289,10 @@ def fly(h, args, plant, seed, loss, outage, mode, domains, folder, ground='auto'
             'exceptions': logs.count('Traceback'),
             'warnings_per_s_max': max(map(_warning_bursts, outputs)),
             'exit_codes': codes, 'resume_s': _resumes(kite, states, outage),
-            'mpc_share': float(h.diag_values(mpc).get('mpc_share', 'nan')) if mpc else math.nan}
+            'mpc_share': float(h.diag_values(mpc).get('mpc_share', 'nan')) if mpc else math.nan,
+            # what the ground measured of the link (issue 40; NaN: not reported)
+            **{k: float(h.diag_values(mpc).get(k, 'nan')) if mpc else math.nan
+               for k in ('link_uplink_age', 'link_downlink', 'link_downlink_planned')}}
         if kite.steering is not None:
             s = kite.steering
             result.update(safe_entered=int(s['safe_entered']),
