@@ -13,8 +13,10 @@
 # limitations under the License.
 
 """
-The ground measures the link (issue 40): kite_mpc.link.LinkEstimate, the plan's ack, and
-the model monitor judging the kite by the state's stamp (ROS-free, < 1 s).
+The ground measures the link (issue 40).
+
+kite_mpc.link.LinkEstimate, the plan's ack, and the model monitor judging the kite by the
+state's stamp (ROS-free, < 1 s).
 """
 
 import math

@@ -152,7 +152,7 @@ def test_the_link_counts_what_it_did_and_the_ground_went_stale_and_resumed(fligh
     delta = VALUES['mpc.sample_period']             # [s] one tick
     blind = sum(max(0.0, (min(b, elapsed) - a) - VALUES['mpc.state_timeout']
                     - LOSS.delay - LOSS.jitter) for a, b in windows)
-    stale = int(m['hold_commands']) + int(m['loiter_commands'])
+    stale = int(m.get('fallback_stale', 0))          # the ticks the ground was stale
     assert stale >= math.floor(blind / delta) - 2, (stale, blind / delta)
     published = int(m['published'])
     share = float(m['mpc_share'])
