@@ -378,6 +378,20 @@ class LinkEstimate:
         down = self.downlink_measured
         return down if down > LINK_FLOOR else 0.0
 
+    def lead(self, stamp, age, compensate=True, link_delay=-1.0):
+        """
+        Take a tick's state and return (uplink age, downlink delay) [s] it plans with.
+
+        ``stamp`` and ``age`` [s] as :meth:`state`; ``compensate`` (mpc.compensate_age):
+        the age is used at all; ``link_delay`` [s] (mpc.link_delay): >= 0 overrides the
+        measured downlink. A loopback gives (0, 0): the step of before, bit for bit.
+        """
+        age = float(age) if age is not None else math.nan
+        self.state(stamp, age)
+        up = self.age(age) if compensate else 0.0
+        down = float(link_delay) if link_delay >= 0.0 else self.downlink()
+        return up, down
+
     def values(self):
         """Return the estimate for /diagnostics."""
         return {'link_uplink_age': self.uplink, 'link_linked': self.linked,

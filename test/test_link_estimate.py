@@ -66,6 +66,23 @@ def test_a_radio_links_age_is_compensated_as_measured_and_a_state_seen_again_is_
     assert len(link._ages) == min(n + 1, link._ages.maxlen)
 
 
+def test_the_lead_a_tick_plans_with_is_zero_on_a_loopback_and_the_links_over_a_radio():
+    rng = random.Random(5)
+    loop, radio = LinkEstimate(), LinkEstimate()
+    for k in range(60):
+        loop_age, radio_age = rng.uniform(0.001, 0.006), rng.uniform(0.02, 0.08)
+        assert loop.lead(k, loop_age) == (0.0, 0.0)     # the step of before: state_age 0
+        up, down = radio.lead(k, radio_age)
+        assert up == radio_age                          # this tick's own age, exact
+        assert down == (0.0 if k == 0 else pytest.approx(0.05))   # no ack yet, then 50 ms
+        radio.sent(k, k * DELTA)
+        radio.ack(k, k * DELTA + 0.05, k * DELTA + 0.1)
+    assert radio.lead(100, 0.05) == (0.05, pytest.approx(0.05))
+    assert radio.lead(101, 0.05, compensate=False) == (0.0, pytest.approx(0.05))
+    assert radio.lead(102, 0.05, link_delay=0.0) == (0.05, 0.0)     # the override
+    assert loop.lead(103, 0.004, link_delay=0.03) == (0.0, 0.03)
+
+
 def test_unsynchronised_clocks_are_not_compensated():
     link = LinkEstimate()
     _ages(link, [3600.02 + 0.001 * k for k in range(40)])      # the kite an hour behind

@@ -473,10 +473,9 @@ class MpcNode(LifecycleNode):
         # what the link does, measured (kite_mpc.link.LinkEstimate): this state's age if
         # the states come over a link, the plans' downlink delay from the kite's acks
         # (mpc.link_delay >= 0 overrides it); a loopback's few ms are neither: lead 0
-        link.state(sample.stamp_ns, age if age is not None else math.nan)
+        up, self._down = link.lead(sample.stamp_ns, age, v['mpc.compensate_age'],
+                                   v['mpc.link_delay'])
         self._warn_clock(link)
-        up = link.age(age if age is not None else math.nan) if v['mpc.compensate_age'] else 0.0
-        self._down = self._plan.downlink()
         lead = up + self._down           # x0's, its path's: where the kite is when u_0 acts
         linked = lead > 0.0
         kappa = self._plan.curvature(controller, self._outputs.path, sample, ahead,
