@@ -393,8 +393,12 @@ class MpcController:
             # (and the tracking of each law on the stretch of the path it was flown on)
             s_q, length = _where(on_path)
             with np.errstate(all='ignore'):
+                # over a link (an age compensated) by the state's stamp, else by steps
+                age = self.inputs.state_age
+                stamp = float(getattr(on_path, 'stamp', math.nan)) if age > 0.0 else None
                 self.monitor.observe(float(d), float(eta2), float(speed), result.predicted,
-                                     result.law, s_q, length)
+                                     result.law, s_q, length, stamp,
+                                     None if stamp is None else stamp + age)
         except Exception:   # an input the step refused: no verdict, the window restarts
             self.monitor.forget()
         return result
