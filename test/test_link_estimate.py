@@ -153,7 +153,7 @@ def _fly(by_stamp, seed=4):
         d, eta2 = _truth(stamp)
         predicted = np.array([_truth(t + j * step) for j in range(params.intervals + 1)])
         if by_stamp:
-            monitor.observe(d, eta2, 25.0, predicted, 'mpc', stamp, t)
+            monitor.observe(d, eta2, 25.0, predicted, 'mpc', stamp=stamp, origin=t)
         else:
             monitor.observe(d, eta2, 25.0, predicted, 'mpc')
     return monitor.mismatch
