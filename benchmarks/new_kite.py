@@ -272,8 +272,12 @@ def main(argv=None):
         rp.kill_leftovers()
         lock.close()
     d, rate = np.array(ratios).T
-    print(f'final / shipped: steady RMS d {d.mean():.2f} (max {d.max():.2f}), roll-command '
-          f'rate {rate.mean():.2f}; files in {folder}')
+    flown = np.isfinite(rate)      # the shipped flight captured (a ratio to compare)
+    worst = np.max(d[flown]) if np.any(flown) else math.nan
+    print(f'final / shipped: steady RMS d {np.mean(d[flown]):.2f} (max {worst:.2f}) over the '
+          f'{np.count_nonzero(flown)} seeds the shipped YAML captured on '
+          f'({np.count_nonzero(~flown)} never captured), roll-command rate '
+          f'{np.mean(rate[flown]):.2f}; files in {folder}')
 
 
 if __name__ == '__main__':
