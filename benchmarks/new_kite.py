@@ -22,8 +22,9 @@ truth, the ground its data sheet), every flight as installed processes on real D
 claimed domain, per seed (``plant.seed``):
 
 1. the ``excite`` flight: ``plant`` + ``guidance`` + ``recorder`` + ``excite``
-   (``excitation.kind: rate``, 10 deg), and beside it, in its own namespace, the shipped
-   YAML's flight (``controller``, ``mpc.mode: auto``, the data sheet only);
+   (``excitation.kind: rate``, 10 deg), and beside it, each in its own namespace, the
+   shipped YAML's flight (``controller``, ``mpc.mode: auto``, the data sheet only) and
+   K_GL alone at the stranger's best L0 (``mpc.mode: guidance``: issue 37's reference);
 2. ``identify`` on the excite bag (``--params-file`` the data sheet): the profile;
 3. the learning flight: ``controller`` with the data sheet and the profile,
    ``learning.enabled``, ``learning.file``;
@@ -31,7 +32,8 @@ claimed domain, per seed (``plant.seed``):
 
 Each flight's steady RMS d is computed from its bag's true states (``kite_state_true``,
 capture + 5 s, as ``benchmarks/profile_check.py``), the roll-command rate from its
-``roll_cmd``. Prints one line per seed and the ratios final / shipped.
+``mpc_decision``. Prints one line per seed and the ratios final / shipped and final /
+K_GL alone.
 ``test/test_new_kite.py`` flies a short version of it.
 """
 
@@ -159,7 +161,7 @@ def _fail(message, processes):
 
 
 def workflow(folder, seed=7, excite=40.0, flight=30.0, namespace='/new_kite',
-             l0_sweep=(12.0, 16.0, 20.0), shipped=True, jit=True):
+             l0_sweep=(12.0, 16.0, 20.0), shipped=True, jit=True, kgl=False):
     """
     Fly docs/new-kite.md's path on the stranger kite; return a dict of the results.
 
@@ -168,7 +170,9 @@ def workflow(folder, seed=7, excite=40.0, flight=30.0, namespace='/new_kite',
     'profile' (the identified file's text), 'learned' (the learn line of the mpc node),
     'files'. ``shipped`` False: no shipped YAML flight ('shipped' None); ``jit`` False:
     the controller flights with ``mpc.jit`` off (no compile: a check of the path, not of
-    the tracking). Raises RuntimeError with the processes' output when a step fails.
+    the tracking). ``kgl``: K_GL alone (``mpc.mode: guidance``, the data sheet's L0, the
+    stranger's best) flown beside them too ('kgl'). Raises RuntimeError with the
+    processes' output when a step fails.
     """
     from kite_mpc.flightlog import identify
     rp = load_helpers()
@@ -181,6 +185,7 @@ def workflow(folder, seed=7, excite=40.0, flight=30.0, namespace='/new_kite',
         warm(STRANGER)
     # 1. the excite flight, the shipped YAML's flight beside it
     excite_bag, shipped_bag = folder / 'excite.mcap', folder / 'shipped.mcap'
+    kgl_bag = folder / 'kgl.mcap'
     ns_e, ns_s = namespace + '_excite', namespace + '_shipped'
     manoeuvre = dict(EXCITE, **{'excitation.start': 5.0,
                                 'excitation.duration': max(1.0, excite - 7.0)})
@@ -194,12 +199,17 @@ def workflow(folder, seed=7, excite=40.0, flight=30.0, namespace='/new_kite',
         processes.append(rp.RosProcess('controller', ns_s, dict(
             seeded, bag_file=str(shipped_bag), run_duration=float(excite), **compiled),
             sheet, folder))
+    if shipped and kgl:
+        processes.append(rp.RosProcess('controller', namespace + '_kgl', dict(
+            seeded, bag_file=str(kgl_bag), run_duration=float(excite),
+            **{'mpc.mode': 'guidance'}, **compiled), sheet, folder))
     try:
         deadline = time.monotonic() + 60.0
         while 'excitation:' not in processes[3].output() and time.monotonic() < deadline:
             time.sleep(0.2)
         time.sleep(excite)
-        shipped_code = _wait_all(processes[4:], 30.0)[0] if shipped else 0
+        shipped_code = max(_wait_all(processes[4:], 30.0), key=lambda c: c != 0) \
+            if shipped else 0
     finally:
         codes = [p.stop(signal.SIGINT, timeout=15.0) for p in reversed(processes[:4])]
         for p in processes[4:]:
@@ -219,6 +229,7 @@ def workflow(folder, seed=7, excite=40.0, flight=30.0, namespace='/new_kite',
         warm(STRANGER, profile, learning=True)
     both = sheet + ['--params-file', str(profile)]
     results = {'shipped': flight_result(shipped_bag, values) if shipped else None,
+               'kgl': flight_result(kgl_bag, values) if shipped and kgl else None,
                'profile': profile.read_text(),
                'files': {'excite': excite_bag, 'profile': profile, 'learned': learned}}
     for label in ('learning', 'final'):
@@ -256,13 +267,16 @@ def main(argv=None):
     domain, lock = rp.claim_domain_id()
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     folder = Path(tempfile.mkdtemp(prefix='kite_mpc_new_kite_'))
-    ratios = []
+    ratios, best = [], []
     try:
         for seed in range(1, args.seeds + 1):
-            r = workflow(folder / f'seed{seed}', seed, args.excite, args.flight)
-            s, f, learning = r['shipped'], r['final'], r['learning']
+            r = workflow(folder / f'seed{seed}', seed, args.excite, args.flight, kgl=True)
+            s, f, learning, k = r['shipped'], r['final'], r['learning'], r['kgl']
+            best.append((f.steady_d / k.steady_d, f.roll_rate / k.roll_rate))
             ratios.append((f.steady_d / s.steady_d, f.roll_rate / s.roll_rate))
-            print(f'seed {seed}: steady RMS d shipped {s.steady_d:.2f} m, learning flight '
+            print(f'seed {seed}: steady RMS d K_GL alone {k.steady_d:.2f} m '
+                  f'({math.degrees(k.roll_rate):.1f} deg/s; final / K_GL {best[-1][0]:.2f}, '
+                  f'roll rate {best[-1][1]:.2f}), shipped {s.steady_d:.2f} m, learning flight '
                   f'{learning.steady_d:.2f} m, final {f.steady_d:.2f} m (x{ratios[-1][0]:.2f}); '
                   f'roll-command rate {math.degrees(s.roll_rate):.1f} / '
                   f'{math.degrees(learning.roll_rate):.1f} / {math.degrees(f.roll_rate):.1f} '
@@ -278,6 +292,9 @@ def main(argv=None):
           f'{np.count_nonzero(flown)} seeds the shipped YAML captured on '
           f'({np.count_nonzero(~flown)} never captured), roll-command rate '
           f'{np.mean(rate[flown]):.2f}; files in {folder}')
+    d, rate = np.array(best).T
+    print(f'final / K_GL alone: steady RMS d {np.mean(d):.2f} (max {np.max(d):.2f}), '
+          f'roll-command rate {np.mean(rate):.2f} (max {np.max(rate):.2f})')
 
 
 if __name__ == '__main__':
