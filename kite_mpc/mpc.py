@@ -182,6 +182,8 @@ class MpcController:
         #: the lap-indexed residual learner (kite_mpc.residual; None: learning off), fed
         #: by the step itself (its ``on_path``)
         self.learner = make_learner(params, self.sample_period, self.lookahead)
+        if self.learner is not None:     # the speed check's leads span this horizon
+            self.learner.horizon = self.intervals * self.ocp.step
         self._feed = LearningFeed(self.learner, self.model, kite) \
             if self.learner is not None else None
         self.reset()

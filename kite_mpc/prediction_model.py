@@ -243,7 +243,8 @@ def learned_speeds(learner, path, s_q, speed, intervals, step, start=0.0):
     Return the speeds [m/s] of the horizon's intervals from the learned speed profile.
 
     The measured ``speed`` [m/s] times the learned v(s_k) / v(s_Q) (clipped to [0.5, 2]),
-    two passes (the positions depend on the speeds), from where x0 is (``start`` [s]
+    blended with the held speed by the learner's ``speed_weight(s_k)`` (the learned speed
+    only where it predicted the measured speed better than the held one did), two passes (the positions depend on the speeds), from where x0 is (``start`` [s]
     after Q); None while the learner has no covered profile (the speed held, or the
     speed model's: the caller's choice).
     """
@@ -254,5 +255,7 @@ def learned_speeds(learner, path, s_q, speed, intervals, step, start=0.0):
     speeds = np.full(intervals, float(speed))
     for _ in range(2):
         s = positions_ahead(path.length, s_q, speeds, step, start)
-        speeds = float(speed) * np.clip(learner.speed_at(s) / here, 0.5, 2.0)
+        ratio = np.clip(learner.speed_at(s) / here, 0.5, 2.0)
+        # only where it predicted better than the held speed (ResidualLearner.speed_weight)
+        speeds = float(speed) * (1.0 + learner.speed_weight(s) * (ratio - 1.0))
     return speeds

@@ -73,6 +73,13 @@ LIVE_FIELDS = ('basis', 'size', 'window', 'memory', 'ridge', 'min_samples', 'max
                'min_speed', 'speed')
 #: [-] a gap between two states longer than this many sample periods restarts the window
 MAX_GAP = 4.0
+#: [-] the leads (fractions of the horizon) at which the speed's predictions are checked
+SPEED_LEADS = (0.25, 0.5, 0.75, 1.0)
+#: [-] the learned speed acts where its mean square error is below (1 - margin) x the held
+#: speed's, fully below (1 - 2 margin) x (linear in between)
+SPEED_MARGIN = 0.1
+#: [s] forgetting time constant of the speed check (at most ``learning.memory``)
+SPEED_CHECK_MEMORY = 30.0
 
 
 @dataclass(frozen=True)
@@ -221,6 +228,8 @@ class ResidualLearner:
         self.lookahead = float(lookahead)
         #: [m/s^2] abar of the last sample (what :meth:`summary` judges ``applies`` by)
         self.lift_bound = math.nan
+        #: [s] the horizon the speed is predicted over (the controller sets its own)
+        self.horizon = 2.0
         self._grid = None
         self.reset()
 
@@ -239,6 +248,10 @@ class ResidualLearner:
         self.refused = 0           # samples refused (bad data, outliers)
         self.accepted = 0
         self._gate_sq, self._gate_weight = 0.0, 0.0    # the outlier gate's (_gate_rms)
+        #: per segment (hat weights of M): forgetting sums of the squared errors of the
+        #: learned speed's and the held speed's predictions against the speed then measured,
+        #: and their weight (:meth:`speed_weight`)
+        self.speed_check = np.zeros((3, p.size))
         self.restart()
 
     def restart(self):
@@ -250,6 +263,7 @@ class ResidualLearner:
         #: kite far from the path (a gust, a re-capture) flies the nominal model
         self.tracking = False
         self.recent = 0.0           # short mean square of the innovations (confidence)
+        self._past = deque()        # (stamp, s, speed) of the states of the last horizon
 
     def configure(self, params: LearningParams):
         """
@@ -292,6 +306,7 @@ class ResidualLearner:
             channel.ridge = mine.ridge
             channel._dirty = True
         self.counts = other.counts.copy()
+        self.speed_check = other.speed_check.copy()
         self.accepted, self.refused = other.accepted, other.refused
         self._gate_sq, self._gate_weight = other._gate_sq, other._gate_weight
         self.lift_bound = other.lift_bound
@@ -362,6 +377,7 @@ class ResidualLearner:
             self._last, self._stamp = (stamp, s, eta2, turn, speed), stamp
             self.tracking = True
             return 'discontinuity'
+        self._check_speed(stamp, s, speed, elapsed)
         d_eta2 = math.remainder(eta2 - last[2], 2.0 * math.pi)
         sigma = ((s - 0.5 * flown) % length) / length
         phi = basis(p.basis, p.size, sigma)[0]
@@ -407,6 +423,66 @@ class ResidualLearner:
         self.speed.add(self._ticks[-1][4], float(self._ticks[-1][3]), forget)
         self.accepted += 1
         return 'ok'
+
+    def _check_speed(self, stamp, s, speed, elapsed):
+        """
+        Score the learned speed's predictions of this state's ``speed`` against the held one.
+
+        From the states SPEED_LEADS x :attr:`horizon` ago (v_j at s_j), the learned speed
+        predicted v_j v(s) / v(s_j) (clipped as :func:`prediction_model.learned_speeds`),
+        the held one v_j: their squared errors enter the segments of ``s`` (the place
+        predicted) with the profile as it is now.
+        """
+        past, horizon = self._past, self.horizon
+        past.append((stamp, s, speed))
+        while len(past) > 2 and stamp - past[1][0] >= horizon:
+            past.popleft()
+        if not self.accepted or len(past) < 2:
+            return
+        stamps = np.fromiter((x[0] for x in past), float, len(past))
+        ages = stamp - stamps
+        picks = sorted({int(np.argmin(np.abs(ages - f * horizon))) for f in SPEED_LEADS})
+        picks = [i for i in picks if ages[i] > 0.5 * self.sample_period]
+        if not picks:
+            return
+        p = self.params
+        places = np.array([s] + [past[i][1] for i in picks]) / self.path_length
+        v = basis(p.basis, p.size, places) @ self.speed.theta
+        if not np.all(v > 0.0):
+            return
+        held = np.array([past[i][2] for i in picks])
+        learned = held * np.clip(v[0] / v[1:], 0.5, 2.0)
+        forget = math.exp(-elapsed / min(SPEED_CHECK_MEMORY, p.memory))
+        hat = basis('hat', p.size, s / self.path_length)[0]
+        check = self.speed_check
+        check *= forget
+        check[0] += hat * float(np.mean((learned - speed) ** 2))
+        check[1] += hat * float(np.mean((held - speed) ** 2))
+        check[2] += hat
+
+    def speed_weights(self):
+        """
+        Return (M,) per segment the weight [0, 1] of the learned speed against the held one.
+
+        1 where the learned speed's mean square error is below (1 - 2 SPEED_MARGIN) x the
+        held speed's, 0 above (1 - SPEED_MARGIN) x it (linear in between), in the segment
+        and over the whole path (the product of both); 0 where fewer than ``min_samples``
+        checks were made (no evidence: the held speed).
+        """
+        learned, held, weight = self.speed_check
+
+        def better(err, ref):
+            gain = 1.0 - err / np.maximum(ref, 1e-12)
+            return np.clip((gain - SPEED_MARGIN) / SPEED_MARGIN, 0.0, 1.0)
+        # per segment, and over the whole path (a place-wise win by chance on a kite
+        # whose speed does not follow the place is not one)
+        w = better(learned, held) * better(learned.sum(), held.sum())
+        return np.where(weight >= self.params.min_samples, w, 0.0)
+
+    def speed_weight(self, s):
+        """Return the learned speed's weight [0, 1] at arc lengths ``s`` [m] (0: held)."""
+        sigma = np.asarray(s, dtype=float) / self.path_length
+        return basis('hat', self.params.size, sigma) @ self.speed_weights()
 
     # -- what the model uses -----------------------------------------------------------
 
@@ -483,13 +559,18 @@ class ResidualLearner:
         before, after = self.accel.rms
         size = self.correction_rms()
         bound = self.lift_bound
+        learned, held, _ = self.speed_check
+        speed_ratio = math.sqrt(learned.sum() / held.sum()) if held.sum() > 0.0 else math.nan
         return dict(active=self.covered, covered=self.covered, confident=self.confident,
                     tracking=self.tracking,
                     applies=bool(math.isfinite(bound) and self.applies(bound)),
                     coverage=self.coverage_fraction,
                     residual_rms_before=before, residual_rms_after=after,
                     correction_rms=size, accepted=self.accepted, refused=self.refused,
-                    path_length=self.path_length)
+                    path_length=self.path_length,
+                    speed_acts=float(np.mean(self.speed_weights() > 0.0)),
+                    speed_weight=float(np.mean(self.speed_weights())),
+                    speed_error_ratio=speed_ratio)
 
     # -- files -------------------------------------------------------------------------
 
@@ -499,7 +580,7 @@ class ResidualLearner:
         data = dict(format=FORMAT, basis=p.basis, size=p.size, ridge=p.ridge,
                     path_length=self.path_length, accepted=self.accepted,
                     counts=self.counts.tolist(), accel=self.accel.state(),
-                    speed=self.speed.state())
+                    speed=self.speed.state(), speed_check=self.speed_check.tolist())
         with open(filename, 'w', encoding='utf-8') as f:
             json.dump(data, f)
 
@@ -521,6 +602,10 @@ class ResidualLearner:
         if counts.shape != (p.size,) or not np.all(np.isfinite(counts)):
             raise ValueError(f'{filename}: its coverage does not match the basis')
         self.counts = counts
+        check = np.asarray(data.get('speed_check', np.zeros((3, p.size))), dtype=float)
+        if check.shape != (3, p.size) or not np.all(np.isfinite(check)):
+            raise ValueError(f'{filename}: its speed check does not match the basis')
+        self.speed_check = check     # (a profile of round 4: none, the held speed first)
 
 
 def make_learner(params, sample_period, lookahead):

@@ -118,6 +118,8 @@ class NodeLearning:
                   'learning_residual_rms_before': state['residual_rms_before'],
                   'learning_residual_rms_after': state['residual_rms_after'],
                   'learning_correction_rms': state['correction_rms'],
+                  'learning_speed_weight': state['speed_weight'],
+                  'learning_speed_error_ratio': state['speed_error_ratio'],
                   'learning_samples': state['accepted'],
                   'learning_refused': state['refused'],
                   'learning_file': self._file or 'none'}
