@@ -244,8 +244,13 @@ def test_csv_round_trip_keeps_every_column(tmp_path):
 
 @pytest.fixture(scope='module')
 def setup():
+    # learning off: the MPC from the first tick (the paper's claims); with learning on
+    # (shipped) a run starts handed over, K_GL flying while it learns (test_learning.py)
+    from dataclasses import replace
     from kite_mpc.evaluation import scenarios as sc
-    return sc.load_setup()
+    shipped = sc.load_setup()
+    learning = replace(shipped.mpc.learning, enabled=False)
+    return replace(shipped, mpc=replace(shipped.mpc, learning=learning))
 
 
 def _scenario(name, duration):

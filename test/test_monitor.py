@@ -186,9 +186,11 @@ def test_monitor_never_trips_on_the_paper_plant_over_a_whole_run():
     from kite_mpc.evaluation import scenarios as sc
     setup = sc.load_setup()
     assert setup.mpc.mode == 'auto'                  # the shipped configuration
+    # learning off: with it a run starts handed over (test_learning.py's monitor tests)
+    mpc = replace(setup.mpc, learning=replace(setup.mpc.learning, enabled=False))
     scenario = sc.scenarios_by_name(['eight_paper'], duration=30.0)[0]
     adapter = ctl.make_controller('mpc_strict', setup.kite, setup.lookahead,
-                                  setup.sample_period, setup.budget, mpc_params=setup.mpc)
+                                  setup.sample_period, setup.budget, mpc_params=mpc)
     mismatch = []
     command = adapter.command
 
@@ -361,7 +363,10 @@ ctrl.monitor.trips, ctrl.monitor.returns = 3, 2
 node._on_diagnostics()
 values = {kv.key: kv.value for kv in published[-1].status[0].values}
 assert (values['monitor_trips'], values['monitor_returns']) == ('3', '2'), values
-assert values['monitor_state'] == 'ok' and 'monitor_mismatch' in values
+# with learning on (shipped) a run starts handed over: K_GL flies while it learns
+assert ctrl.monitor.start_handed_over == ctrl.params.learning.enabled
+assert values['monitor_state'] == ('tripped' if ctrl.monitor.start_handed_over else 'ok')
+assert 'monitor_mismatch' in values
 node.close()
 node.destroy_node()
 rclpy.shutdown(context=context)

@@ -506,7 +506,8 @@ SPECS: Tuple[Spec, ...] = (
     Spec('learning.min_speed', float, 'm/s', 'learn only above this speed', 0.0, 100.0,
          change=LIVE),
     Spec('learning.speed', bool, '-', 'the learned speed profile is the speed along the '
-         'horizon (else mpc.speed_model)', change=LIVE),
+         'horizon (else mpc.speed_model), where it predicted the measured speed better than '
+         'the held speed (per segment and over the path, by 10 %)', change=LIVE),
     Spec('learning.file', str, '-', "learned profile (JSON) loaded at start, saved every "
          "learning.save_period and at shutdown, removed by ~/reset_learning ('' = none)",
          change=START),
