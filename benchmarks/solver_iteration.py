@@ -81,7 +81,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     values = load_yaml_values(mpc_step.PARAMS_FILE)
     kite = kite_params(values)
-    prm = mpc_step.override(mpc_params(values), args.set)
+    # learning off: these time the solve (with learning a run starts handed over to K_GL;
+    # mpc_step.py --learning times the learning work)
+    shipped = mpc_params(values)
+    prm = mpc_step.override(replace(shipped, learning=replace(shipped.learning,
+                                                              enabled=False)), args.set)
     if prm.solver != 'fatrop':
         raise SystemExit('solver_iteration.py reads Fatrop\'s timers: use mpc.solver fatrop')
     ctrl = MpcController(prm, kite, values['guidance.lookahead'], values['mpc.sample_period'])

@@ -125,7 +125,11 @@ def main(argv=None):
     mpc_step.PACED = args.paced
     values = load_yaml_values(mpc_step.PARAMS_FILE)
     kite = kite_params(values)
-    prm = mpc_step.override(mpc_params(values), args.set)
+    # learning off: these time the solve (with learning a run starts handed over to K_GL;
+    # mpc_step.py --learning times the learning work)
+    shipped = mpc_params(values)
+    prm = mpc_step.override(replace(shipped, learning=replace(shipped.learning,
+                                                              enabled=False)), args.set)
     lookahead, delta = values['guidance.lookahead'], values['mpc.sample_period']
     budget = values['mpc.solve_budget']
     if not isinstance(getattr(prm, args.compare, None), bool):

@@ -37,8 +37,11 @@ CONFIG = Path(get_package_share_directory('kite_mpc')) / 'config'
 
 
 def _rows(setup, scenario, sweep, seeds):
-    # the deterministic budget mode: the software's tracking, whatever the machine's load
-    setup = replace(setup, budget_mode='deterministic')
+    # the deterministic budget mode: the software's tracking, whatever the machine's load;
+    # learning off: the MPC from the first tick (with learning, shipped, a run starts
+    # handed over to K_GL while it learns: docs/learning.md, round 5)
+    setup = replace(setup, budget_mode='deterministic',
+                    mpc=replace(setup.mpc, learning=replace(setup.mpc.learning, enabled=False)))
     tuned = tu.tuned_comparison(setup, [scenario], ['guidance', 'mpc_strict'], sweep,
                                 seeds=seeds, jobs=2)
     best = tuned['best'][scenario]
