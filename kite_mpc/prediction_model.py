@@ -244,9 +244,10 @@ def learned_speeds(learner, path, s_q, speed, intervals, step, start=0.0):
 
     The measured ``speed`` [m/s] times the learned v(s_k) / v(s_Q) (clipped to [0.5, 2]),
     blended with the held speed by the learner's ``speed_weight(s_k)`` (the learned speed
-    only where it predicted the measured speed better than the held one did), two passes (the positions depend on the speeds), from where x0 is (``start`` [s]
-    after Q); None while the learner has no covered profile (the speed held, or the
-    speed model's: the caller's choice).
+    only where it predicted the measured speed better than the held one did), two passes
+    (the positions depend on the speeds), from where x0 is (``start`` [s] after Q); None
+    while the learner has no covered profile (the speed held, or the speed model's: the
+    caller's choice).
     """
     here = learner.speed_at(s_q)
     here = float(here[0]) if here is not None else math.nan
