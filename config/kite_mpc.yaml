@@ -143,7 +143,7 @@
       monitor_burst: 0.2            # [-] model monitor: share of those bins a burst may cover (not a loss)
     # the lap-indexed residual learner (docs/learning.md)
     learning:
-      enabled: true                 # [-] learn r(s / L) and v(s / L), compose them into the MPC
+      enabled: false                # [-] learn r(s / L) and v(s / L), compose them into the MPC
       basis: hat                    # [-] hat | fourier (periodic in s / L)
       size: 20                      # [-] basis functions (hat: path segments)
       window: 0.5                   # [s] one equation per tick over this long

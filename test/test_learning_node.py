@@ -45,10 +45,10 @@ class _Node:
         return self.logger
 
 
-def test_the_shipped_learning_parameters_build_and_are_on():
+def test_the_shipped_learning_parameters_build_and_are_off():
     values = params.load_layered(params.default_params_file())
     mpc = params.mpc_params(values)
-    assert isinstance(mpc.learning, LearningParams) and mpc.learning.enabled
+    assert isinstance(mpc.learning, LearningParams) and not mpc.learning.enabled
     assert mpc.learning.speed and mpc.learning.file == ''    # from scratch (docs/learning.md)
 
 
