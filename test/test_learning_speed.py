@@ -38,7 +38,7 @@ def fly(learner, seconds, speed_of, t0=0.0, s=0.0):
 
 
 def on_place(s):
-    """A speed that follows the place (what the profile can predict)."""
+    """Return a speed [m/s] that follows the place (what the profile can predict)."""
     return V * (1.0 + 0.25 * np.sin(2.0 * np.pi * s / LENGTH))
 
 
