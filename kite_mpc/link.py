@@ -273,6 +273,11 @@ class LinkDirection:
 #: [s] a link's delay at or below this is the ground's own pipeline (a loopback's few ms,
 #: which mpc.dead_time already holds as latency): nothing is compensated, the shipped loop
 LINK_FLOOR = 0.01
+#: [s] without a kite side that acks the plans, a median age up to this is still read as
+#: the ground's own pipeline: a loaded loopback's states reach 10-30 ms of age (the
+#: suite beside busy processes: its commands then were K_GL at a predicted x0, not the
+#: guidance node's)
+LOOPBACK_MAX = 0.05
 #: [s] a measured delay above this (or below -CLOCK_SLACK) is no link's: the kite's and
 #: the ground's clocks are not synchronised, and the stamps say nothing
 LINK_MAX = 1.0
@@ -286,8 +291,8 @@ class LinkEstimate:
 
     **Uplink**: each new state's age at the tick (tick time - its stamp; :meth:`state`).
     Its median over the last ``window`` states says whether there is a link at all
-    (above LINK_FLOOR: a radio; at or below it: the ground's own pipeline, nothing
-    compensated); with a link, :meth:`age` gives back this tick's own age, which is
+    (above LINK_FLOOR with a kite side that acks the plans, above LOOPBACK_MAX without:
+    a radio; below: the ground's own pipeline, nothing compensated); with a link, :meth:`age` gives back this tick's own age, which is
     exact (synchronised clocks: the state's stamp is the kite's).
     **Downlink**: each plan sent (:meth:`sent`, the ground's clock) is reported back by
     the kite side with its own clock at arrival (:meth:`ack`, steering_buffer's
@@ -332,8 +337,15 @@ class LinkEstimate:
 
     @property
     def linked(self):
-        """Return True if the states come over a link (median age above LINK_FLOOR)."""
-        return LINK_FLOOR < self.uplink <= LINK_MAX
+        """
+        Return True if the states come over a link.
+
+        The median age above LINK_FLOOR with a kite side that acks the plans (a
+        steering_buffer across the link), or above LOOPBACK_MAX without one; at most
+        LINK_MAX (else the clocks are not synchronised).
+        """
+        up = self.uplink
+        return (LINK_FLOOR if self.acks > 0 else LOOPBACK_MAX) < up <= LINK_MAX
 
     def age(self, age):
         """Return the age [s] to compensate this tick: its own over a link, else 0."""

@@ -50,6 +50,11 @@ def test_a_loopback_is_no_link_and_nothing_is_compensated():
     _ages(link, [rng.uniform(0.001, 0.006) for _ in range(100)])   # the ground's own ms
     assert not link.linked and not link.clock_fault
     assert link.age(0.004) == 0.0 and link.downlink() == 0.0       # no ack heard: 0
+    # a loaded loopback (the suite beside busy processes): 10-40 ms old, no kite side
+    # acking plans: still the ground's own pipeline, the guidance node's K_GL on a fallback
+    loaded = LinkEstimate()
+    _ages(loaded, [rng.uniform(0.01, 0.04) for _ in range(100)])
+    assert loaded.uplink > 0.02 and not loaded.linked and loaded.age(0.03) == 0.0
 
 
 def test_a_radio_links_age_is_compensated_as_measured_and_a_state_seen_again_is_not_counted():
@@ -57,6 +62,9 @@ def test_a_radio_links_age_is_compensated_as_measured_and_a_state_seen_again_is_
     rng = random.Random(2)
     ages = [rng.uniform(0.02, 0.08) for _ in range(200)]        # 20 ms + U(0, 60 ms)
     _ages(link, ages, repeat_every=5)
+    assert not link.linked          # no kite side acks the plans: maybe a loaded loopback
+    link.sent(1, 10.0)
+    assert link.ack(1, 10.04, 10.08) == pytest.approx(0.04)     # a steering_buffer across
     assert link.linked and 0.02 < link.uplink < 0.08
     assert link.age(0.0613) == 0.0613                            # this tick's own, exact
     # a state seen again is one measurement, not two: the same stamp twice adds nothing
@@ -69,12 +77,14 @@ def test_a_radio_links_age_is_compensated_as_measured_and_a_state_seen_again_is_
 def test_the_lead_a_tick_plans_with_is_zero_on_a_loopback_and_the_links_over_a_radio():
     rng = random.Random(5)
     loop, radio = LinkEstimate(), LinkEstimate()
+    radio.sent(-1, -DELTA)
+    radio.ack(-1, -DELTA + 0.05, 0.0)                   # the kite side acks the plans
     for k in range(60):
         loop_age, radio_age = rng.uniform(0.001, 0.006), rng.uniform(0.02, 0.08)
         assert loop.lead(k, loop_age) == (0.0, 0.0)     # the step of before: state_age 0
         up, down = radio.lead(k, radio_age)
         assert up == radio_age                          # this tick's own age, exact
-        assert down == (0.0 if k == 0 else pytest.approx(0.05))   # no ack yet, then 50 ms
+        assert down == pytest.approx(0.05)              # 50 ms, from the acks
         radio.sent(k, k * DELTA)
         radio.ack(k, k * DELTA + 0.05, k * DELTA + 0.1)
     assert radio.lead(100, 0.05) == (0.05, pytest.approx(0.05))
