@@ -292,8 +292,9 @@ class LinkEstimate:
     **Uplink**: each new state's age at the tick (tick time - its stamp; :meth:`state`).
     Its median over the last ``window`` states says whether there is a link at all
     (above LINK_FLOOR with a kite side that acks the plans, above LOOPBACK_MAX without:
-    a radio; below: the ground's own pipeline, nothing compensated); with a link, :meth:`age` gives back this tick's own age, which is
-    exact (synchronised clocks: the state's stamp is the kite's).
+    a radio; below: the ground's own pipeline, nothing compensated); with a link,
+    :meth:`age` gives back this tick's own age, which is exact (synchronised clocks: the
+    state's stamp is the kite's).
     **Downlink**: each plan sent (:meth:`sent`, the ground's clock) is reported back by
     the kite side with its own clock at arrival (:meth:`ack`, steering_buffer's
     ``roll_plan_ack``): the one-way delay is arrival - sent; with clocks that disagree
