@@ -130,8 +130,13 @@ def _tick_and_work(gate, ticks=12, work_calls=200_000, busy=0.01, period=0.05):
 @pytest.mark.wallclock
 def test_a_paced_thread_runs_no_python_while_a_tick_is_under_way():
     gate = workers.OffTickGate(0.05, lead=0.01)
-    counts, _ = _tick_and_work(gate)
-    assert counts[1] == 0 and counts[0] == 200_000, counts
+    ticks = 12
+    counts, _ = _tick_and_work(gate, ticks=ticks)
+    # the gate pauses a paced thread at its next Python call: a call already under way
+    # when a tick starts (the thread preempted between the gate's check and the call's
+    # body, as beside busy processes) ends inside it: at most one per tick. Ungated, the
+    # thread runs thousands of calls inside the ticks' 10 ms each.
+    assert counts[1] <= ticks and sum(counts) == 200_000, counts
     assert gate.pauses >= 2
 
 
