@@ -378,24 +378,12 @@ class ModelMonitor:
             self._last = x if all(map(math.isfinite, x)) else None
             return self.tripped
         self._last = x
-        if s is not None and length is not None:
-            # whose flight: the MPC's, its single fallbacks included, until K_GL flew a lead
-            flight = 'mpc' if law == 'mpc' or k - self._last_mpc <= self._lead else 'kgl'
-            self._lap.add(s, length, x[0], flight)
-        track = self._track_mpc if law == 'mpc' else self._track_kgl
-        track.add((x[0] / self.lookahead) ** 2)
-        if law != 'mpc' and len(self._track_kgl) >= self._track_size:
-            self._kgl_record = self._track_kgl.rms()
+        self._track(x, law, k, s, length)
         pending = self._pending
         while pending and pending[0][0] <= k:
             due, made, by, dp, ep = pending.popleft()
-            if due != k:
-                continue
-            e2 = ((x[0] - dp) / self.lookahead) ** 2 + _wrap(x[1] - ep) ** 2
-            if by == 'mpc':
-                self._mpc.add(e2)
-            elif self._last_mpc < made:     # K_GL flew the whole lead: the model of K_GL
-                self._kgl.add(e2)
+            if due == k:
+                self._error(x, dp, ep, by, made)
         if law == 'mpc':
             self._last_mpc = k
         if predicted is not None:
@@ -404,6 +392,25 @@ class ModelMonitor:
                 pending.append((k + self._lead, k, law, *at))
         self._judge(k)
         return self.tripped
+
+    def _track(self, x, law, k, s, length):
+        """Take the new state ``x`` of step ``k`` into each law's tracking (and its stretch)."""
+        if s is not None and length is not None:
+            # whose flight: the MPC's, its single fallbacks included, until K_GL flew a lead
+            flight = 'mpc' if law == 'mpc' or k - self._last_mpc <= self._lead else 'kgl'
+            self._lap.add(s, length, x[0], flight)
+        track = self._track_mpc if law == 'mpc' else self._track_kgl
+        track.add((x[0] / self.lookahead) ** 2)
+        if law != 'mpc' and len(self._track_kgl) >= self._track_size:
+            self._kgl_record = self._track_kgl.rms()
+
+    def _error(self, x, d_pred, eta2_pred, by, made):
+        """Take the error of the prediction made at step ``made`` by law ``by`` against ``x``."""
+        e2 = ((x[0] - d_pred) / self.lookahead) ** 2 + _wrap(x[1] - eta2_pred) ** 2
+        if by == 'mpc':
+            self._mpc.add(e2)
+        elif self._last_mpc < made:     # K_GL flew the whole lead: the model of K_GL
+            self._kgl.add(e2)
 
     def _observe_at(self, d, eta2, speed, predicted, law, stamp, origin, s=None, length=None):
         """
@@ -431,26 +438,15 @@ class ModelMonitor:
                 self._last_stamp = stamp
                 return self.tripped
             self._last, self._last_stamp = x, stamp
-            if s is not None and length is not None:    # as observe: the same stretches
-                flight = 'mpc' if law == 'mpc' or k - self._last_mpc <= self._lead else 'kgl'
-                self._lap.add(s, length, x[0], flight)
-            track = self._track_mpc if law == 'mpc' else self._track_kgl
-            track.add((x[0] / self.lookahead) ** 2)
-            if law != 'mpc' and len(self._track_kgl) >= self._track_size:
-                self._kgl_record = self._track_kgl.rms()
+            self._track(x, law, k, s, length)
             pending = self._pending
             while pending and pending[0][0] <= stamp + 1e-9:
                 due, made, by, start, p = pending.popleft()
                 if stamp - due > delta:
                     continue                 # no state near its time came
                 at = prediction_at(p, self.step, stamp - start)
-                if at is None:
-                    continue
-                e2 = ((x[0] - at[0]) / self.lookahead) ** 2 + _wrap(x[1] - at[1]) ** 2
-                if by == 'mpc':
-                    self._mpc.add(e2)
-                elif self._last_mpc < made:     # K_GL flew the whole lead: the model of K_GL
-                    self._kgl.add(e2)
+                if at is not None:
+                    self._error(x, at[0], at[1], by, made)
         if law == 'mpc':
             self._last_mpc = k
         if predicted is not None:
