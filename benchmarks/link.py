@@ -86,6 +86,7 @@ class KiteSide:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
         from trajectory_msgs.msg import JointTrajectory
@@ -99,7 +100,11 @@ class KiteSide:
         self.d, self.roll, self.plans, self.beta, self.steering = [], [], [], [], None
         q = msgs.EXTERNAL_HISTORY_QOS
         self.node.create_subscription(JointState, 'guidance_true', self._on_guidance, q)
-        self.node.create_subscription(Float64, 'roll_cmd', self._on_roll, q)
+        # the actuator's commands: a deep queue and the publisher's own stamp, so a stall of
+        # this process is not read as a gap of the buffer's 40 Hz
+        self.node.create_subscription(Float64, 'roll_cmd', self._on_roll,
+                                      QoSProfile(depth=200, reliability=q.reliability,
+                                                 durability=q.durability, history=q.history))
         self.node.create_subscription(JointTrajectory, 'roll_plan', self._on_plan, q)
         self.node.create_subscription(JointState, 'kite_state_true', self._on_true, q)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
@@ -117,9 +122,10 @@ class KiteSide:
         with self.lock:
             self.d.append((g.stamp_ns * 1e-9, g.d))
 
-    def _on_roll(self, msg):
+    def _on_roll(self, msg, info):
+        sent = info.get('source_timestamp') or 0       # [ns, system clock] of the publisher
         with self.lock:
-            self.roll.append((time.time(), msg.data))
+            self.roll.append((sent * 1e-9 if sent > 0 else time.time(), msg.data))
 
     def _on_plan(self, msg):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9

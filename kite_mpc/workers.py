@@ -208,6 +208,12 @@ class PythonWorker(threading.Thread):
             job.finish()
 
 
+def _c_key(function):
+    """Return what identifies a C function across calls (a bound method is new each time)."""
+    return (getattr(function, '__module__', None),
+            getattr(function, '__qualname__', None) or type(function).__name__)
+
+
 def start_worker(ocp, params, native=True):
     """
     Return (worker, degraded): the native hand-off if asked for and ready, else a Python thread.
@@ -235,15 +241,23 @@ class OffTickGate:
     call while a tick is under way, or from ``lead`` [s] before the next tick is due
     (the last start + ``period``) until it starts (at most ``lead`` / 2 past its due
     time: a tick that does not come, an inactive node, never stops the work), and goes
-    on once the tick is done. What pauses is the thread's Python, through a trace
-    function of that thread only (``sys.settrace``); a C call under way (CasADi releases
-    the GIL in it) runs to its end.
+    on once the tick is done. A C function call (building or serializing a CasADi
+    Function holds the interpreter for its whole length) cannot be paused once under
+    way: the gate times every one the paced thread makes, and one that has held it
+    longer than ``C_CALL_MIN`` before starts only where twice that time (at most
+    ``C_CALL_ROOM`` of the period) is left before the next tick, else right after it.
+    What pauses is the thread's own Python, through a profile function of that thread
+    only (``sys.setprofile``).
 
     Why: on a loaded machine a thread that holds the GIL can be preempted by another
     process, and the tick that wakes then waits for the GIL until that thread runs
     again (measured beside two busy processes: a run-time rebuild made 7-10 % of the
-    ticks' intervals irregular while a bare timer stayed regular).
+    ticks' intervals irregular while a bare timer stayed regular); a 10-20 ms
+    serialization begun just before a tick delayed it by as much.
     """
+
+    C_CALL_MIN = 0.001     # [s] C calls that took longer than this are placed between ticks
+    C_CALL_ROOM = 0.6      # [-] of the period: the most room a C call waits for
 
     def __init__(self, period, lead=0.01):
         if not period > 0.0 or not 0.0 <= lead < period:
@@ -253,6 +267,8 @@ class OffTickGate:
         self._busy_since = None     # [s, monotonic] start of the tick under way
         self._due = None            # [s, monotonic] when the next tick is due
         self.pauses = 0             # times a paced thread waited for a tick
+        self.c_calls = {}           # (module, name) -> longest time [s] a C call took
+        self._local = threading.local()
 
     def tick_started(self):
         """Call at the start of every tick (from the tick's thread)."""
@@ -267,41 +283,63 @@ class OffTickGate:
             self._busy_since = None
             self._cond.notify_all()
 
-    def _blocked_until(self, now):
-        """Return until when [s, monotonic] a paced thread must wait at ``now``, or None."""
+    def _blocked_until(self, now, room=0.0):
+        """
+        Return until when [s, monotonic] a paced thread must wait at ``now``, or None.
+
+        ``room`` [s]: the time the thread needs before the next tick is due (a C call).
+        """
         if self._busy_since is not None:     # a tick under way (not longer than a period)
             end = self._busy_since + self.period
             return end if now < end else None
         due = self._due
-        if due is not None and due - self.lead <= now < due + 0.5 * self.lead:
+        if due is not None and due - max(self.lead, room) <= now < due + 0.5 * self.lead:
             return due + 0.5 * self.lead
         return None
 
-    def wait(self):
-        """Return once the tick does not need the interpreter (from a paced thread)."""
+    def wait(self, room=0.0):
+        """Return once the tick does not need the interpreter for ``room`` [s]."""
         with self._cond:
             paused = False
             while True:
-                until = self._blocked_until(time.monotonic())
+                until = self._blocked_until(time.monotonic(), room)
                 if until is None:
                     break
                 paused = True
                 self._cond.wait(max(0.0, until - time.monotonic()))
             self.pauses += paused
 
-    def _trace(self, frame, event, arg):
-        due = self._due
-        if self._busy_since is not None or due is not None and \
-                due - self.lead <= time.monotonic() < due + 0.5 * self.lead:
-            self.wait()
-        return None            # no line events: only calls are checked
+    def room(self, function):
+        """Return the room [s] a C call of ``function`` needs before a tick (0: none)."""
+        longest = self.c_calls.get(_c_key(function), 0.0)
+        if longest <= self.C_CALL_MIN:
+            return 0.0
+        return min(2.0 * longest, self.C_CALL_ROOM * self.period)
+
+    def _profile(self, frame, event, arg):
+        if event == 'call':
+            due = self._due
+            if self._busy_since is not None or due is not None and \
+                    due - self.lead <= time.monotonic() < due + 0.5 * self.lead:
+                self.wait()
+        elif event == 'c_call':
+            room = self.room(arg)
+            if room > 0.0:
+                self.wait(room)
+            self._local.calls.append((arg, time.perf_counter()))
+        elif event in ('c_return', 'c_exception') and self._local.calls:
+            function, start = self._local.calls.pop()
+            took, key = time.perf_counter() - start, _c_key(function)
+            if took > self.c_calls.get(key, 0.0):
+                self.c_calls[key] = took
 
     @contextlib.contextmanager
     def paced(self):
         """Run the block of the calling thread paced by the ticks (see the class)."""
-        previous = sys.gettrace()
-        sys.settrace(self._trace)
+        previous = sys.getprofile()
+        self._local.calls = []
+        sys.setprofile(self._profile)
         try:
             yield self
         finally:
-            sys.settrace(previous)
+            sys.setprofile(previous)

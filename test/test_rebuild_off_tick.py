@@ -162,3 +162,43 @@ def test_the_gate_refuses_a_lead_that_leaves_no_time():
         workers.OffTickGate(0.05, lead=0.05)
     with pytest.raises(ValueError):
         workers.OffTickGate(0.0)
+
+
+def _c_call_of(seconds):
+    """Return a C call that holds the interpreter for about ``seconds`` (sum over a range)."""
+    n = 200_000
+    t = time.perf_counter()
+    sum(range(n))
+    n = max(1000, int(n * seconds / max(1e-6, time.perf_counter() - t)))
+    return lambda: sum(range(n))
+
+
+@pytest.mark.wallclock
+def test_a_c_call_that_held_the_interpreter_before_starts_only_where_it_fits():
+    period, ticks, hold = 0.05, 20, 0.012
+    gate = workers.OffTickGate(period, lead=0.005)
+    work = _c_call_of(hold)
+    late = []
+    stop = threading.Event()
+
+    def ticker():        # on a schedule: how late each tick got the interpreter
+        due = time.monotonic() + period
+        for _ in range(ticks):
+            time.sleep(max(0.0, due - time.monotonic()))
+            late.append(time.monotonic() - due)
+            gate.tick_started()
+            time.sleep(0.005)
+            gate.tick_done()
+            due += period
+        stop.set()
+
+    thread = threading.Thread(target=ticker)
+    with gate.paced():
+        work()                     # timed once: from now on it waits for its room
+        thread.start()
+        while not stop.is_set():
+            work()
+    thread.join()
+    assert gate.room(sum) >= hold
+    # ungated (or the C call not placed) about a quarter of the ticks wait 6-12 ms for it
+    assert sum(x > 0.5 * hold for x in late) <= 1, [round(x * 1e3, 1) for x in late]

@@ -243,10 +243,13 @@ class MpcNode(LifecycleNode):
         mode = self._fault_mode if self._fault_mode in faults.SOLVER_FAULTS else ''
         injector = faults.FaultySolver(mode) if mode else None
         try:
-            controller = MpcController(params.mpc_params(values), params.kite_params(values),
-                                       lookahead=values['guidance.lookahead'],
-                                       sample_period=values['mpc.sample_period'],
-                                       solve_fn=injector)
+            # off the ticks' way (GIL and CPU) on a run-time rebuild; the first build (no
+            # ticks yet, nothing waits) times its C calls for the later ones
+            with self._rebuild_gate.paced():
+                controller = MpcController(
+                    params.mpc_params(values), params.kite_params(values),
+                    lookahead=values['guidance.lookahead'],
+                    sample_period=values['mpc.sample_period'], solve_fn=injector)
         except params.ParameterError:
             raise
         except (ValueError, TypeError, RuntimeError) as exc:
@@ -298,8 +301,7 @@ class MpcNode(LifecycleNode):
         """Build a new MpcController on this thread and swap it in, or revert the change."""
         t0 = time.perf_counter()
         try:
-            with self._rebuild_gate.paced():      # off the ticks' way (GIL and CPU)
-                new = self._make_controller(values, rebuild=True)
+            new = self._make_controller(values, rebuild=True)
         except Exception as exc:
             self._rebuild_failures += 1
             self.get_logger().error(f"cannot rebuild the MPC for {', '.join(changed)}: {exc}; "
