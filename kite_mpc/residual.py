@@ -125,6 +125,13 @@ class LearningParams:
 
 def basis(kind, size, sigma):
     """Return phi(sigma), shape (len(sigma), size): the periodic basis at s / L = sigma."""
+    if kind == 'hat' and isinstance(sigma, (float, int)):     # one place (each sample)
+        x = (float(sigma) % 1.0) * size
+        below = math.floor(x)
+        out = np.zeros((1, size))
+        out[0, int(below) % size] = 1.0 - (x - below)
+        out[0, (int(below) + 1) % size] += x - below
+        return out
     sigma = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0)
     if kind == 'hat':    # periodic piecewise-linear interpolation on `size` nodes
         x = sigma * size
@@ -143,6 +150,18 @@ def basis(kind, size, sigma):
     out[:, 1:1 + harmonics] = np.cos(arg)
     out[:, 1 + harmonics:1 + 2 * harmonics] = np.sin(arg)
     return out
+
+
+def profile(kind, size, sigma, weights):
+    """Return basis(kind, size, sigma) @ ``weights``, shape (len(sigma),), without the matrix."""
+    if kind != 'hat':
+        return basis(kind, size, sigma) @ weights
+    x = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0) * size
+    below = np.floor(x)
+    i = below.astype(int) % size
+    w = x - below
+    weights = np.asarray(weights, dtype=float)
+    return (1.0 - w) * weights[i] + w * weights[(i + 1) % size]
 
 
 class _Channel:
@@ -252,6 +271,7 @@ class ResidualLearner:
         #: learned speed's and the held speed's predictions against the speed then measured,
         #: and their weight (:meth:`speed_weight`)
         self.speed_check = np.zeros((3, p.size))
+        self._checks, self._weights = 0, None    # speed checks made, the weights of them
         self.restart()
 
     def restart(self):
@@ -307,6 +327,7 @@ class ResidualLearner:
             channel._dirty = True
         self.counts = other.counts.copy()
         self.speed_check = other.speed_check.copy()
+        self._checks, self._weights = other._checks, None
         self.accepted, self.refused = other.accepted, other.refused
         self._gate_sq, self._gate_weight = other._gate_sq, other._gate_weight
         self.lift_bound = other.lift_bound
@@ -447,7 +468,7 @@ class ResidualLearner:
             return
         p = self.params
         places = np.array([s] + [past[i][1] for i in picks]) / self.path_length
-        v = basis(p.basis, p.size, places) @ self.speed.theta
+        v = profile(p.basis, p.size, places, self.speed.theta)
         if not np.all(v > 0.0):
             return
         held = np.array([past[i][2] for i in picks])
@@ -459,6 +480,7 @@ class ResidualLearner:
         check[0] += hat * float(np.mean((learned - speed) ** 2))
         check[1] += hat * float(np.mean((held - speed) ** 2))
         check[2] += hat
+        self._checks += 1                # the speed weights change (speed_weights)
 
     def speed_weights(self):
         """
@@ -469,6 +491,9 @@ class ResidualLearner:
         and over the whole path (the product of both); 0 where fewer than ``min_samples``
         checks were made (no evidence: the held speed).
         """
+        key = (self._checks, self.params.min_samples)
+        if self._weights is not None and self._weights[0] == key:
+            return self._weights[1]
         learned, held, weight = self.speed_check
 
         def better(err, ref):
@@ -477,12 +502,14 @@ class ResidualLearner:
         # per segment, and over the whole path (a place-wise win by chance on a kite
         # whose speed does not follow the place is not one)
         w = better(learned, held) * better(learned.sum(), held.sum())
-        return np.where(weight >= self.params.min_samples, w, 0.0)
+        w = np.where(weight >= self.params.min_samples, w, 0.0)
+        self._weights = (key, w)         # until the next check (or another min_samples)
+        return w
 
     def speed_weight(self, s):
         """Return the learned speed's weight [0, 1] at arc lengths ``s`` [m] (0: held)."""
         sigma = np.asarray(s, dtype=float) / self.path_length
-        return basis('hat', self.params.size, sigma) @ self.speed_weights()
+        return profile('hat', self.params.size, sigma, self.speed_weights())
 
     # -- what the model uses -----------------------------------------------------------
 
@@ -542,7 +569,7 @@ class ResidualLearner:
         if not self.applies(lift_bound):
             return np.zeros(s.size)
         p = self.params
-        r = basis(p.basis, p.size, s / self.path_length) @ self.accel.theta
+        r = profile(p.basis, p.size, s / self.path_length, self.accel.theta)
         bound = p.max_fraction * float(lift_bound)
         return np.clip(r, -bound, bound)
 
@@ -551,8 +578,8 @@ class ResidualLearner:
         if not (self.covered and self.tracking):
             return None
         p = self.params
-        return basis(p.basis, p.size, np.asarray(s, dtype=float) / self.path_length) \
-            @ self.speed.theta
+        return profile(p.basis, p.size, np.asarray(s, dtype=float) / self.path_length,
+                       self.speed.theta)
 
     def summary(self):
         """Return the learning state: coverage, RMS before/after, correction size [m/s^2]."""
@@ -606,6 +633,7 @@ class ResidualLearner:
         if check.shape != (3, p.size) or not np.all(np.isfinite(check)):
             raise ValueError(f'{filename}: its speed check does not match the basis')
         self.speed_check = check     # (a profile of round 4: none, the held speed first)
+        self._checks, self._weights = self._checks + 1, None
 
 
 def make_learner(params, sample_period, lookahead):

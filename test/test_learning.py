@@ -20,7 +20,7 @@ import math
 import numpy as np
 import pytest
 
-from kite_mpc import local_model as lm
+from kite_mpc import local_model as lm, residual
 from kite_mpc.evaluation import scenarios as sc
 from kite_mpc.residual import basis, LearningParams, ResidualLearner
 
@@ -395,3 +395,16 @@ def test_monitor_with_learning_waits_for_the_mpc_tracking_unless_gross():
     # learning: waits for the tracking (then it decides: no better than K_GL's here, trips)
     assert flown(True, 0.05 * 1.3 * p.monitor_ratio) >= known - DT
     assert flown(True, 0.05 * 1.3 * GROSS * p.monitor_ratio) < 0.6 * known   # gross: at once
+
+
+@pytest.mark.parametrize('kind,size', [('hat', 5), ('hat', 20), ('fourier', 21)])
+def test_the_profile_at_many_places_and_the_basis_at_one_are_the_basis_matrix(kind, size):
+    # the step's fast paths (no basis matrix; one place without arrays) give the same numbers
+    rng = np.random.default_rng(size)
+    sigma = np.concatenate([rng.uniform(-2.0, 3.0, 400), [0.0, 1.0, 1.0 - 1e-12, 3.0 / size]])
+    weights = rng.normal(size=size)
+    matrix = residual.basis(kind, size, sigma)
+    assert np.allclose(residual.profile(kind, size, sigma, weights), matrix @ weights,
+                       rtol=0.0, atol=1e-12)
+    for x in sigma[:40].tolist() + [0.0, 1.0, 3.0 / size]:
+        assert np.array_equal(residual.basis(kind, size, x), residual.basis(kind, size, [x]))
