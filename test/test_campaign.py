@@ -381,3 +381,27 @@ def test_a_torn_last_line_is_dropped_and_the_store_goes_on(tmp_path):
     again.append({'key': 'c'})
     again.close()
     assert list(Store(tmp_path).load()) == ['a', 'c']
+
+
+def test_a_local_workers_heartbeat_failure_at_shutdown_is_not_logged_and_nothing_else_is(
+        caplog):
+    # Ctrl-C of a campaign closed the scheduler while a busy worker sent its heartbeat:
+    # distributed's ERROR with a traceback reached the terminal (a CI run of the test above)
+    import logging
+    from kite_mpc.evaluation.campaign import task
+    logger = logging.getLogger('distributed.worker')
+    before = list(logger.filters)
+    try:
+        task.quiet_heartbeat()
+        with caplog.at_level(logging.INFO, logger='distributed.worker'):
+            try:
+                raise OSError('Stream is closed')
+            except OSError:
+                logger.exception('Failed to communicate with scheduler during heartbeat.')
+                logger.exception('Unexpected exception during heartbeat. Closing worker.')
+            logger.error('some other error')
+    finally:
+        logger.filters[:] = before
+    messages = [r.getMessage() for r in caplog.records if r.name == 'distributed.worker']
+    assert messages == ['Unexpected exception during heartbeat. Closing worker.',
+                        'some other error']

@@ -31,7 +31,7 @@ import time
 from kite_mpc.evaluation import metrics as mt
 from kite_mpc.evaluation.campaign.cluster import connect, CONNECT_TIMEOUT, shutdown
 from kite_mpc.evaluation.campaign.plan import check_plan_file, write_plan_file
-from kite_mpc.evaluation.campaign.task import error_row, run_task, warm_up
+from kite_mpc.evaluation.campaign.task import error_row, quiet_heartbeat, run_task, warm_up
 from kite_mpc.evaluation.store import dumps, Store
 
 
@@ -58,6 +58,8 @@ def run_campaign(plan, out, scheduler=None, workers=None, save_runs=False, retry
     client, cluster = connect(scheduler, workers, connect_timeout)   # nothing written yet
     try:     # every worker imports the package now, not in its first run
         client.run(warm_up)
+        if cluster is not None:
+            client.run(quiet_heartbeat)
     except KeyboardInterrupt:
         shutdown(client, cluster, {})
         raise

@@ -15,6 +15,7 @@
 """One run of a campaign, as a Dask worker flies it: a task dict in, a store row out."""
 
 from dataclasses import asdict
+import logging
 import os
 import socket
 import time
@@ -82,6 +83,28 @@ def error_row(task, exc):
     if task.get('cell') is not None:
         row['cell'] = task['cell']
     return row
+
+
+class _NoHeartbeatAfterTheScheduler(logging.Filter):
+    """Drop a worker's 'failed to communicate with scheduler during heartbeat' record."""
+
+    def filter(self, record):
+        return not record.getMessage().startswith(
+            'Failed to communicate with scheduler during heartbeat')
+
+
+def quiet_heartbeat():
+    """
+    Worker of a LocalCluster: no heartbeat failure (with its traceback) on the terminal.
+
+    When the campaign stops (its end, Ctrl-C), the cluster closes the scheduler while a
+    worker busy with a run may still send its heartbeat: distributed logs that as an ERROR
+    with a traceback, on the terminal the workers share with the client. The client sees
+    a worker that really lost its scheduler by itself (its runs fail or the scheduler drops
+    it); the record says nothing more. Only for the campaign's own LocalCluster.
+    """
+    logging.getLogger('distributed.worker').addFilter(_NoHeartbeatAfterTheScheduler())
+    return os.getpid()
 
 
 def warm_up():
