@@ -29,7 +29,11 @@ plant's mass of kite + half tether), the gravity term and the white noise.
 (:mod:`kite_mpc.flightlog.actuators`: a second-order servo, a slew-limited command, a
 smooth rate-limited integrator, each sampled by a 40 Hz driver) beside the dynamic plant's
 own with other dead times, lags and rate limits; the rate limit against its truth too
-(or "not identifiable").
+(or "not identifiable"). The truth of the servo and the integrator (not in identify's
+model class) is their flight equivalent (``flight_equivalent``: the dead time, lag and
+hard limit whose roll is closest to the actuator's true roll on the flight's own
+commands); their small-signal step-response equivalent (``ActuatorModel.equivalent``)
+is printed beside it.
 """
 import math
 
@@ -41,7 +45,8 @@ import time
 
 from kite_mpc.evaluation.scenarios import default_config_file
 from kite_mpc.flightlog import identify as idf
-from kite_mpc.flightlog.actuators import ActuatorModel
+from kite_mpc.flightlog.actuators import ActuatorModel, flight_equivalent
+from kite_mpc.flightlog.fit import flight_data
 from kite_mpc.flightlog.excitation import ExcitationParams
 from kite_mpc.flightlog.log import FlightLogError, read_flight
 from kite_mpc.flightlog.simflight import simulate_flight
@@ -141,8 +146,18 @@ def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitati
                     excitation=manoeuvre,
                     transport_delay=0.0 if fidelity == 'dynamic' else transport_delay,
                     actuator=actuator)
-    found = idf.identify(read_flight(path), values, sweep=False, strict=strict)
+    flight = read_flight(path)
+    found = idf.identify(flight, values, sweep=False, strict=strict)
     known['flown_gain'] = flown_gain(path, values, plant)
+    if actuator is not None and actuator.kind in ('servo', 'integrator'):
+        known['step_equivalent'] = (known['dead_time'], known['roll_lag'])
+        data = flight_data(flight, values['kite.tether_length'])
+        tr = flight.true_states
+        t = tr.time - float(flight.commands.time[0])    # the clock of data.cmd_t
+        keep = t >= 0.0
+        td, lag, rate, _ = flight_equivalent(data.cmd_t, data.cmd_u, t[keep],
+                                             tr['roll'][keep])
+        known.update(dead_time=td, roll_lag=lag, rate_limit=rate)
     return known, found, time.perf_counter() - start
 
 
@@ -225,7 +240,11 @@ def main(argv=None):
                     worst[k] = max(worst.get(k, 0.0), abs(v))
             print(f"{name:14s} seed {seed}: dead time {found.dead_time * 1e3:5.1f} ms "
                   f"({known['dead_time'] * 1e3:.0f}), lag {found.roll_lag:.3f} s "
-                  f"({known['roll_lag']:.3f}), rate limit {found.rate_limit:.3f} "
+                  f"({known['roll_lag']:.3f}"
+                  + (' on the flight, step response %.0f ms, %.3f s'
+                     % (known['step_equivalent'][0] * 1e3, known['step_equivalent'][1])
+                     if 'step_equivalent' in known else '')
+                  + f"), rate limit {found.rate_limit:.3f} "
                   f"[{found.rate_limit_interval[0]:.2f}-{found.rate_limit_interval[1]:.2f}] "
                   f"({known['rate_limit']:g}) rad/s"
                   f"{' on the command' if found.rate_on_command else ''}, gain "

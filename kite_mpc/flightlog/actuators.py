@@ -27,11 +27,20 @@ moves the roll by one of
 * ``integrator``: a rate-limited integrator with a smooth limit,
   ``psi_dot = rate_limit tanh((u - psi) / (rate_limit lag))``.
 
-What ``identify`` should find on such a kite (:meth:`ActuatorModel.equivalent`): the dead
-time and lag of the first-order-plus-dead-time response closest to its small-signal step
-response (least squares; ``lag`` and ``slew``: their own), the dead time with the mean
-sample-and-hold delay ``tick / 2``, and the rate limit (of the actual roll; ``slew``: of
-the command).
+What ``identify`` should find on such a kite: ``lag`` and ``slew`` are inside identify's
+model class (a dead time, a first-order lag, a hard rate limit on the roll or on the
+command): their own values, the dead time with the mean sample-and-hold delay ``tick /
+2``. ``servo`` and ``integrator`` are not: for them two equivalents, neither of them the
+one truth --
+
+* :meth:`ActuatorModel.equivalent`: the first-order-plus-dead-time response closest to
+  the small-signal step response (least squares, no rate limit), and the model's rate
+  limit;
+* :func:`flight_equivalent`: the model of identify's class (dead time, lag, hard limit on
+  the roll) whose roll is closest (least squares) to the actuator's true roll on the
+  flight's own commands: the best that class can do on that flight, what a fit of a
+  noiseless log would find. A rate-limited servo in a large manoeuvre reads some of its
+  second-order delay as dead time, a smooth limit a slightly longer lag.
 """
 
 from bisect import bisect_right
@@ -41,6 +50,7 @@ import math
 import numpy as np
 
 from kite_mpc.dynamic_plant import DynamicPlant
+from kite_mpc.flightlog.fit import actuator_response
 
 KINDS = ('lag', 'servo', 'slew', 'integrator')
 #: [s] integration step of the actuator
@@ -162,3 +172,40 @@ class ActuatedPlant(DynamicPlant):
             self._roll.advance(self._command_at_kite(self.time), h)
             self._x = self._x[:4] + (self._roll.psi,)
             super().advance(self._roll.psi, h)
+
+
+def flight_equivalent(cmd_t, cmd_u, t, roll, on_command=False):
+    """
+    Return (dead time [s], lag [s], rate limit [rad/s], RMS error [rad]) closest to ``roll``.
+
+    ``cmd_t``, ``cmd_u``: the commands (receive times [s], roll [rad]) as identify reads
+    them; ``t``, ``roll``: the actuator's true roll at those times (same clock). A grid
+    over dead time (0-200 ms), lag (0.05-0.8 s) and rate limit (0.2-3 rad/s or none),
+    then two zoom stages around the best, each model simulated by identify's own
+    :func:`kite_mpc.flightlog.fit.actuator_response` (``on_command``: the limit on the
+    command). ``inf``: no limit fits better.
+    """
+    t, roll = np.asarray(t, dtype=float), np.asarray(roll, dtype=float)
+    coarse = (np.arange(0.0, 0.2001, 0.005), np.geomspace(0.05, 0.8, 25),
+              np.concatenate((np.geomspace(0.2, 3.0, 15), [math.inf])))
+    best, error = (0.0, 0.25, math.inf), math.inf
+    for stage, (shift, factor) in enumerate(((None, None), (0.002, 1.11), (0.001, 1.03))):
+        if stage == 0:
+            dead_times, lags, rates = coarse
+        else:
+            dead_times = best[0] + np.arange(-6, 7) * shift
+            zoom = np.geomspace(1.0 / factor, factor, 9)
+            lags = best[1] * zoom
+            rates = best[2] * zoom if math.isfinite(best[2]) else np.array([math.inf])
+        lag, rate = (a.ravel() for a in np.meshgrid(lags, rates, indexing='ij'))
+        grid, psi = actuator_response(cmd_t, cmd_u, t[-1], lag, rate, on_command=on_command)
+        step = grid[1] - grid[0]
+        for td in np.unique(np.clip(dead_times, 0.0, None)):
+            at = np.clip((t - td) / step, 0.0, grid.size - 1.000001)
+            k = at.astype(int)
+            w = at - k
+            err = np.mean((psi[:, k] * (1.0 - w) + psi[:, k + 1] * w - roll) ** 2, axis=1)
+            i = int(np.argmin(err))
+            if err[i] < error:
+                error, best = float(err[i]), (float(td), float(lag[i]), float(rate[i]))
+    return best + (math.sqrt(error),)
