@@ -50,7 +50,7 @@ import math
 import numpy as np
 
 from kite_mpc.dynamic_plant import DynamicPlant
-from kite_mpc.flightlog.fit import actuator_response
+from kite_mpc.flightlog.fit import actuator_response, delayed
 
 KINDS = ('lag', 'servo', 'slew', 'integrator')
 #: [s] integration step of the actuator
@@ -174,16 +174,15 @@ class ActuatedPlant(DynamicPlant):
             super().advance(self._roll.psi, h)
 
 
-def flight_equivalent(cmd_t, cmd_u, t, roll, on_command=False):
+def flight_equivalent(cmd_t, cmd_u, t, roll):
     """
     Return (dead time [s], lag [s], rate limit [rad/s], RMS error [rad]) closest to ``roll``.
 
     ``cmd_t``, ``cmd_u``: the commands (receive times [s], roll [rad]) as identify reads
     them; ``t``, ``roll``: the actuator's true roll at those times (same clock). A grid
-    over dead time (0-200 ms), lag (0.05-0.8 s) and rate limit (0.2-3 rad/s or none),
-    then two zoom stages around the best, each model simulated by identify's own
-    :func:`kite_mpc.flightlog.fit.actuator_response` (``on_command``: the limit on the
-    command). ``inf``: no limit fits better.
+    over dead time (0-200 ms), lag (0.05-0.8 s) and rate limit on the roll (0.2-3 rad/s
+    or none), then two zoom stages around the best, each model simulated by identify's
+    own :func:`kite_mpc.flightlog.fit.actuator_response`. ``inf``: no limit fits better.
     """
     t, roll = np.asarray(t, dtype=float), np.asarray(roll, dtype=float)
     coarse = (np.arange(0.0, 0.2001, 0.005), np.geomspace(0.05, 0.8, 25),
@@ -198,13 +197,9 @@ def flight_equivalent(cmd_t, cmd_u, t, roll, on_command=False):
             lags = best[1] * zoom
             rates = best[2] * zoom if math.isfinite(best[2]) else np.array([math.inf])
         lag, rate = (a.ravel() for a in np.meshgrid(lags, rates, indexing='ij'))
-        grid, psi = actuator_response(cmd_t, cmd_u, t[-1], lag, rate, on_command=on_command)
-        step = grid[1] - grid[0]
+        grid, psi = actuator_response(cmd_t, cmd_u, t[-1], lag, rate)
         for td in np.unique(np.clip(dead_times, 0.0, None)):
-            at = np.clip((t - td) / step, 0.0, grid.size - 1.000001)
-            k = at.astype(int)
-            w = at - k
-            err = np.mean((psi[:, k] * (1.0 - w) + psi[:, k + 1] * w - roll) ** 2, axis=1)
+            err = np.mean((delayed(grid, psi, t, td) - roll) ** 2, axis=1)
             i = int(np.argmin(err))
             if err[i] < error:
                 error, best = float(err[i]), (float(td), float(lag[i]), float(rate[i]))

@@ -346,15 +346,23 @@ def _evaluate(fit, data, dead_times, lags, rates, on_command=False):
     grid, psi = actuator_response(data.cmd_t, data.cmd_u, data.t[-1], lags, rates,
                                   on_command=on_command)
     rows = []
-    step = grid[1] - grid[0]
     for td in dead_times:
-        # linear interpolation on the uniform grid: one index and weight for all pairs
-        at = np.clip((data.t - td) / step, 0.0, grid.size - 1.000001)
-        k = at.astype(int)
-        w = at - k
-        rss, gain = fit.highpass_rss(psi[:, k] * (1.0 - w) + psi[:, k + 1] * w, gains=True)
+        rss, gain = fit.highpass_rss(delayed(grid, psi, data.t, td), gains=True)
         rows.extend(zip(np.full(len(lags), td), lags, rates, rss, gain))
     return np.array(rows, dtype=float)
+
+
+def delayed(grid, psi, t, dead_time):
+    """
+    Return the rolls ``psi`` [pairs, len(grid)] at the times ``t`` - ``dead_time`` [s].
+
+    Linear interpolation on the uniform ``grid`` of :func:`actuator_response`: one index
+    and weight for all pairs (clamped to the grid's ends).
+    """
+    at = np.clip((t - dead_time) / (grid[1] - grid[0]), 0.0, grid.size - 1.000001)
+    k = at.astype(int)
+    w = at - k
+    return psi[:, k] * (1.0 - w) + psi[:, k + 1] * w
 
 
 def _pairs(lags, rates):
