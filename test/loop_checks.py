@@ -17,7 +17,12 @@ Checks of the running closed loop, shared by the one- and three-process test mod
 
 So ``controller`` and plant + guidance + mpc are held to the very same behaviour.
 Tolerances are stated here once. roll_cmd times are the writer's publication stamps
-(ros_processes.Probe.sent_since; a stall of the test process does not bunch them). The
+(ros_processes.Probe.sent_since; a stall of the test process does not bunch them); the
+mpc node's tick times are its own account of each tick (mpc_decision, Probe.ticks_since).
+By design (``mpc.publish_at_deadline: false``) a command goes out as soon as its step
+returns, so the intervals between commands vary by as much as the step time does (up to
+the budget): the regularity of the period is judged on the ticks, and each command's
+publication against its tick's budget. The
 timing checks judge the node, not the machine: every window is set against the
 bare-timer floor (test/floor_timer.py, a sibling process started by the probe, its
 publication stamps received over the same DDS) in the same window, so
@@ -47,6 +52,10 @@ COUNT_TOLERANCE = 0.10       # [-] share of ticks the diagnostics' counters may 
 FLOOR_COUNT_MARGIN = 0.03    # [-] of window / delta: commands fewer than the floor's ticks
 IRREGULAR = 0.010            # [s] an interval further than this from delta is irregular
 IRREGULAR_MARGIN = 0.05      # [-] share of irregular intervals allowed beyond the floor's
+#: [s] a command may go out this long after its tick's budget (the decision, the output
+#: stage and the publish call after a step that used the whole budget; the irregularity
+#: tolerance of the ticks: the publish call alone has been seen to take 5 ms under load)
+LATE_MARGIN = IRREGULAR
 GAP = 1.5 * DELTA            # [s] an interval longer than this skipped a period
 GAP_MARGIN = 0.01            # [-] of window / delta: gaps allowed beyond the floor's (>= 1)
 INTERVAL_MAX = 8.0 * DELTA   # [s] no interval longer than this (nor than the floor's longest
@@ -98,7 +107,7 @@ def gaps(times):
     return int(np.sum(np.diff(np.sort(np.asarray(times, dtype=float))) > GAP))
 
 
-def check_regular(times, window, floor, tolerance=IRREGULAR):
+def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None, budget=SHIPPED_BUDGET):
     """
     Check that publications at ``times`` [s] over ``window`` [s] come once per delta.
 
@@ -108,6 +117,10 @@ def check_regular(times, window, floor, tolerance=IRREGULAR):
     intervals than the floor's plus a margin, and no interval longer than INTERVAL_MAX
     or the floor's longest + delta. ``tolerance`` [s]: how far from delta an interval of
     the node may be by design (mpc.trigger guidance: the guidance period more).
+    ``ticks``: [(tick, publication)] [s] of the node's own account (Probe.ticks_since);
+    given, the period's regularity is judged on the tick times, and no larger share of
+    the commands than the floor's irregular share plus the margin may go out later than
+    ``budget`` + LATE_MARGIN after their tick. Without, on the publication times.
     """
     times = np.sort(np.asarray(times, dtype=float))
     floor = np.sort(np.asarray(floor, dtype=float))
@@ -116,23 +129,37 @@ def check_regular(times, window, floor, tolerance=IRREGULAR):
         f'the floor timer sent {floor.size} ticks in {window:.1f} s: the test harness is broken'
     margin = max(2.0, FLOOR_COUNT_MARGIN * expected)
     floor_intervals = np.diff(floor)
-    summary = (f'node: {times.size} commands, {gaps(times)} gaps, '
-               f'{irregular_share(times, tolerance):.0%} irregular; floor: {floor.size} ticks, '
-               f'{gaps(floor)} gaps, {irregular_share(floor):.0%} irregular '
-               f'(window {window:.2f} s, delta {DELTA} s)')
+    beats, late, what = times, 0.0, 'commands'
+    if ticks is not None:
+        ticks = np.asarray(ticks, dtype=float).reshape(-1, 2)
+        beats, what = np.sort(ticks[:, 0]), 'ticks'
+        delays = ticks[:, 1] - ticks[:, 0]
+        late = float(np.mean(delays > budget + LATE_MARGIN)) if delays.size else 0.0
+    summary = (f'node: {times.size} commands, {beats.size} {what}, {gaps(beats)} gaps, '
+               f'{irregular_share(beats, tolerance):.0%} irregular'
+               + (f', {late:.0%} out later than {budget * 1e3:.0f} + {LATE_MARGIN * 1e3:.0f} ms '
+                  f'after their tick (longest {delays.max() * 1e3:.1f} ms)'
+                  if ticks is not None and delays.size else '')
+               + f'; floor: {floor.size} ticks, {gaps(floor)} gaps, '
+               f'{irregular_share(floor):.0%} irregular (window {window:.2f} s, delta {DELTA} s)')
     assert times.size >= floor.size - margin, f'missed ticks: {summary}'
     assert times.size <= expected + margin, f'more than one command per period: {summary}'
-    assert gaps(times) <= gaps(floor) + max(1.0, GAP_MARGIN * expected), \
+    if ticks is not None:
+        assert abs(beats.size - times.size) <= margin, \
+            f'the node\'s account (mpc_decision) does not match its commands: {summary}'
+    assert gaps(beats) <= gaps(floor) + max(1.0, GAP_MARGIN * expected), \
         f'skipped periods: {summary}'
-    assert irregular_share(times, tolerance) <= irregular_share(floor) + IRREGULAR_MARGIN, \
-        f'late or early commands: {summary}'
-    intervals = np.diff(times)
+    assert irregular_share(beats, tolerance) <= irregular_share(floor) + IRREGULAR_MARGIN, \
+        f'late or early {what}: {summary}'
+    assert late <= irregular_share(floor) + IRREGULAR_MARGIN, \
+        f'late commands after their tick: {summary}'
+    intervals = np.diff(beats)
     longest = max(INTERVAL_MAX, (floor_intervals.max() if floor_intervals.size else 0) + DELTA)
     assert intervals.max() < longest, f'an interval of {intervals.max():.3f} s: {summary}'
     return intervals
 
 
-def check_window(probe, t0, t1, tolerance=IRREGULAR):
+def check_window(probe, t0, t1, tolerance=IRREGULAR, budget=SHIPPED_BUDGET):
     """
     check_regular of the roll_cmd published in [t0, t1) against the probe's floor.
 
@@ -141,7 +168,8 @@ def check_window(probe, t0, t1, tolerance=IRREGULAR):
     starting there would count the burst as the node's), and the floor may not have been
     flowing yet to share it. Where the floor started (or stopped) ticking inside the
     window, only the part it covers is judged: what the machine did before it ran is not
-    known.
+    known. Where the probe has the node's account of its ticks (``ticks_since``), the
+    ticks in the window are judged with it (check_regular's ``ticks``).
     """
     times = probe.sent_since(t0, t1)
     floor, window = probe.floor_since(t0, t1), t1 - t0
@@ -151,7 +179,8 @@ def check_window(probe, t0, t1, tolerance=IRREGULAR):
         assert t1 - t0 >= 0.5 * window, \
             f'the floor timer ticked over {t1 - t0:.2f} s of {window:.2f} s: the harness is broken'
     times = [t for t in times if t0 <= t < t1]
-    return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance)
+    ticks = probe.ticks_since(t0, t1) if hasattr(probe, 'ticks_since') else None
+    return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance, ticks, budget)
 
 
 def check_roll_cmd_rate(probe):

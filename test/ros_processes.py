@@ -186,6 +186,10 @@ class Probe:
         self.guidance = deque(maxlen=20000)  # (receive time, GuidanceSample)
         self.states = deque(maxlen=20000)    # (receive time, KiteStateSample)
         self.floor = deque(maxlen=20000)     # publication time of floor_tick (bare timer)
+        #: the mpc node's own account of each tick that published (mpc_decision):
+        #: (tick time, publication time) [s, monotonic] from its tick_time and publish_time
+        #: (ROS time, the system clock here: no test that judges timing uses sim time)
+        self.decisions = deque(maxlen=20000)
         self.diagnostics = defaultdict(lambda: deque(maxlen=200))  # name -> (t, status)
         qos = msgs.CONTROL_QOS
         self.node.create_subscription(Float64, 'roll_cmd', self._on_roll, qos)
@@ -194,6 +198,7 @@ class Probe:
         self.node.create_subscription(JointState, 'kite_state', self._on_state, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
                                       msgs.DIAGNOSTICS_QOS)
+        self.node.create_subscription(DiagnosticArray, 'mpc_decision', self._on_decision, qos)
         self.guidance_pub = self.node.create_publisher(JointState, 'guidance', qos)
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)
@@ -260,6 +265,22 @@ class Probe:
         with self.lock:
             for status in msg.status:
                 self.diagnostics[status.name].append((now, status))
+
+    def _on_decision(self, msg):
+        for status in msg.status:
+            values = diag_values(status)
+            try:
+                tick = float(values['tick_time']) + self._wall_to_monotonic
+                sent = float(values['publish_time']) + self._wall_to_monotonic
+            except (KeyError, ValueError):
+                continue
+            with self.lock:
+                self.decisions.append((tick, sent))
+
+    def ticks_since(self, t0, t1=math.inf):
+        """Return [(tick, publication)] [s, monotonic] of the mpc node's ticks in [t0, t1)."""
+        with self.lock:
+            return sorted((t, p) for t, p in self.decisions if t0 <= t < t1)
 
     def rolls_since(self, t0):
         """Return [(t, roll)] received after monotonic time ``t0``."""

@@ -118,9 +118,9 @@ def test_broken_solver_still_gives_a_bounded_command_every_tick(loops, mode):
     rolls = [(t, v) for t, v in loop.probe.rolls_since(loop.t0) if t < loop.t1]
     try:
         # a command as soon as the step returns: a solve that runs into the budget (hang)
-        # sends its tick's command up to the budget later, by design
-        checks.check_window(loop.probe, loop.t0, loop.t1,
-                            tolerance=checks.IRREGULAR + checks.SHIPPED_BUDGET)
+        # sends its tick's command up to the budget later, by design; the ticks stay on
+        # the period and no command goes out later than its budget (check_window)
+        checks.check_window(loop.probe, loop.t0, loop.t1)
     except AssertionError:
         fly(loops, mode)   # a rerun (conftest) judges a fresh window, not the same data again
         raise

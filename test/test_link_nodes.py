@@ -115,8 +115,14 @@ def test_the_buffer_goes_safe_within_its_bound_in_each_outage_and_plays_plans_ag
     assert int(s['safe_entered']) == 2                         # both 2 s outages
     assert float(s['safe_delay_max']) <= float(s['safe_after']) + 2.0 / RATE
     assert s['mode'] == 'plan'                                 # the link is back
-    # the first plan after each safe phase is spliced onto the safe roll (issue 40)
-    assert int(s['splices']) >= 2 and 0.0 < float(s['splice_max']) <= 2 * VALUES['kite.psi_max']
+    # every return from hold / safe is counted by what took over first; each one a plan led
+    # is spliced onto the roll that flew (issue 40). Where the ground's plain command came
+    # back first (the link loses either), the buffer slews to it and the first plan after
+    # it is spliced onto that: splices may then exceed the plan-led returns
+    plan_led, command_led = int(s['returns_plan']), int(s['returns_command'])
+    assert plan_led + command_led >= 2, s                      # both outages at least
+    assert int(s['splices']) >= plan_led, s
+    assert int(s['splices']) == 0 or 0.0 < float(s['splice_max']) <= 2 * VALUES['kite.psi_max']
     resumes = flight['bench']._resumes(flight['kite'], flight['states'], OUTAGE)
     assert len(resumes) == 2 and max(resumes) < 1.0, resumes   # fresh plans within 1 s
 

@@ -83,6 +83,39 @@ def test_a_floor_that_did_not_run_fails_as_a_broken_harness():
         checks.check_regular(_grid(), WINDOW, _grid()[:10])
 
 
+def _account(ticks, steps):
+    """Return the node's account of its ticks: (tick, publication), each step's time after."""
+    return np.column_stack([ticks, ticks + steps])
+
+
+def test_commands_as_their_steps_return_are_judged_by_the_ticks_and_the_budget():
+    # published as soon as the step returns (the default): the intervals between commands
+    # vary by the step times (here 1-19 ms: a fifth of the intervals off by more than the
+    # irregularity tolerance), the ticks do not
+    rng = np.random.default_rng(4)
+    ticks = _grid(seed=1)
+    steps = rng.uniform(0.001, checks.SHIPPED_BUDGET - 0.001, ticks.size)
+    sent = ticks + steps
+    assert checks.irregular_share(sent) > 0.15
+    with pytest.raises(AssertionError, match='late or early commands'):
+        checks.check_regular(sent, WINDOW, _grid(seed=2))
+    checks.check_regular(sent, WINDOW, _grid(seed=2), ticks=_account(ticks, steps))
+    late = steps.copy()
+    late[::4] += checks.SHIPPED_BUDGET + checks.LATE_MARGIN   # every fourth after its budget
+    with pytest.raises(AssertionError, match='late commands after their tick'):
+        checks.check_regular(ticks + late, WINDOW, _grid(seed=2), ticks=_account(ticks, late))
+    shifted = ticks.copy()
+    shifted[2::3] += 0.015                         # every third tick itself late
+    with pytest.raises(AssertionError, match='late or early ticks'):
+        checks.check_regular(shifted + steps, WINDOW, _grid(seed=2),
+                             ticks=_account(shifted, steps))
+    with pytest.raises(AssertionError, match='missed|skipped'):
+        keep = np.ones(ticks.size, bool)
+        keep[9::10] = False                        # every tenth tick sends nothing
+        checks.check_regular(sent[keep], WINDOW, _grid(seed=2),
+                             ticks=_account(ticks[keep], steps[keep]))
+
+
 class _Probe:
     """The two things check_window asks a Probe: roll_cmd and floor publication times."""
 
@@ -118,7 +151,7 @@ def test_tick_fault_is_parsed_from_the_environment_only():
     env = faults.TICK_FAULT_ENV
     assert faults.tick_fault({}) is None and faults.tick_fault({env: ''}) is None
     assert faults.tick_fault({env: 'skip:10'}).label == 'skip:10'
-    assert faults.tick_fault({env: 'delay:3:0.02'}).label == 'delay:3:0.02'
+    assert faults.tick_fault({env: 'delay:3:0.035'}).label == 'delay:3:0.035'
     for bad in ('skip', 'skip:0', 'delay:3', 'delay:3:-1', 'slow:1'):
         with pytest.raises(ParameterError, match=env):
             faults.tick_fault({env: bad})
@@ -128,7 +161,7 @@ def test_tick_fault_is_parsed_from_the_environment_only():
 
 @pytest.mark.integration
 @pytest.mark.parametrize('fault, match', [('skip:10', 'missed|skipped'),
-                                          ('delay:3:0.02', 'late|skipped')])
+                                          ('delay:3:0.035', 'late|skipped')])
 def test_the_rate_check_fails_on_a_controller_that_misses_ticks(ros, tmp_path, fault, match):
     namespace = f"/it_tick_fault_{fault.split(':')[0]}"
     probe = Probe(namespace, floor_period=DELTA)

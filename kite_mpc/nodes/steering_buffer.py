@@ -34,7 +34,9 @@ plain command may have flown in between) is spliced
 onto the command that went out last (kite_mpc.nodes.plan.splice_plan): the step between
 the two decays at ``steering.splice_rate_share`` x kite.roll_rate_max, so the return
 adds at most that to the plan's own roll rate; ``splices`` and ``splice_max`` (the largest
-step taken out, rad) go to ``/diagnostics``. Each plan that arrives is acknowledged on
+step taken out, rad) go to ``/diagnostics``, with ``returns_plan`` and
+``returns_command``: how often a plan or the ground's plain command took over first after
+a hold or the safe roll. Each plan that arrives is acknowledged on
 ``roll_plan_ack`` (sensor_msgs/TimeReference: this clock at its arrival and the plan's
 key, kite_mpc.nodes.plan.ack_message), which the ground measures the downlink's delay by
 (kite_mpc.link.LinkEstimate; the link relays it up with kite_state).
@@ -81,6 +83,10 @@ class SteeringBufferNode(Node):
         self._last_roll = None          # [rad] the command that went out last
         self._own_roll = False          # [-] hold or safe flew since the last plan taken
         self.splices, self.splice_max = 0, 0.0
+        #: the returns from hold / safe, by what took over first: a plan (spliced), or the
+        #: ground's plain command (over a lossy link either may come back first; the buffer's
+        #: rate limit slews to it, and the first plan after it is spliced onto that)
+        self.returns = {'plan': 0, 'command': 0}
         self._pub = self.create_publisher(Float64, 'roll_cmd', msgs.CONTROL_QOS)
         self._ack_pub = self.create_publisher(TimeReference, ACK_TOPIC, msgs.CONTROL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -153,6 +159,8 @@ class SteeringBufferNode(Node):
             self._pub.publish(msgs.roll_message(roll))
             self._last_roll = roll
         self._own_roll = self._own_roll or mode in SPLICED_MODES
+        if before in SPLICED_MODES and mode in self.returns:
+            self.returns[mode] += 1
         if mode != before and mode in ('hold', 'safe'):
             p = self.buffer.params
             text = (f'no plan or command younger than {p.max_age:g} s: holding the last '
@@ -168,7 +176,8 @@ class SteeringBufferNode(Node):
         values.update(mode=b.mode, plans=b.plans, commands=b.commands,
                       safe_entered=b.safe_entered, safe_after=b.params.safe_after,
                       safe_delay_max=b.safe_delay_max, splices=self.splices,
-                      splice_max=self.splice_max)
+                      splice_max=self.splice_max, returns_plan=self.returns['plan'],
+                      returns_command=self.returns['command'])
         values.update({f'rejected_{k}': v for k, v in b.rejected.items()})
         if b.plan is not None:
             values['plan_age'] = self._now() - b.plan.stamp
