@@ -24,6 +24,9 @@ busy processes) is test_nodes_controller.py's rebuild test and benchmarks/rebuil
 """
 
 from dataclasses import replace
+import json
+import subprocess
+import sys
 import threading
 import time
 
@@ -173,6 +176,20 @@ def _c_call_of(seconds):
     return lambda: sum(range(n))
 
 
+#: a process of its own that sleeps to the same schedule: how late the machine wakes a
+#: sleeper in the same window (no interpreter shared with the gate's work)
+_FLOOR = '''
+import json, sys, time
+period, ticks = float(sys.argv[1]), int(sys.argv[2])
+due, late = time.monotonic() + period, []
+for _ in range(ticks):
+    time.sleep(max(0.0, due - time.monotonic()))
+    late.append(time.monotonic() - due)
+    due += period
+print(json.dumps(late))
+'''
+
+
 @pytest.mark.wallclock
 def test_a_c_call_that_held_the_interpreter_before_starts_only_where_it_fits():
     period, ticks, hold = 0.05, 20, 0.012
@@ -195,10 +212,17 @@ def test_a_c_call_that_held_the_interpreter_before_starts_only_where_it_fits():
     thread = threading.Thread(target=ticker)
     with gate.paced():
         work()                     # timed once: from now on it waits for its room
+        floor = subprocess.Popen([sys.executable, '-c', _FLOOR, str(period), str(ticks)],
+                                 stdout=subprocess.PIPE, text=True)
         thread.start()
         while not stop.is_set():
             work()
     thread.join()
+    floor_late = json.loads(floor.communicate(timeout=30)[0])
     assert gate.room(sum) >= hold
-    # ungated (or the C call not placed) about a quarter of the ticks wait 6-12 ms for it
-    assert sum(x > 0.5 * hold for x in late) <= 1, [round(x * 1e3, 1) for x in late]
+    # ungated (or the C call not placed) about a quarter of the ticks wait 6-12 ms for it;
+    # a busy machine wakes the floor's sleeper late too: those are not the gate's
+    count = sum(x > 0.5 * hold for x in late)
+    floor_count = sum(x > 0.5 * hold for x in floor_late)
+    assert count <= floor_count + 1, ([round(x * 1e3, 1) for x in late],
+                                      [round(x * 1e3, 1) for x in floor_late])
