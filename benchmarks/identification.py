@@ -23,8 +23,11 @@ Each case flies K_GL for ``--flight`` s, then ``--excitation`` s of roll steps
 (kite_mpc.flightlog.simflight), writes the bag, runs the identification without the
 sweep and prints each value against the truth: the dead time (plant.actuator_dead_time;
 on the realistic plant the simulated command delay), the roll lag
-(plant.roll_time_constant), the turn-rate gain (1/2 rho A C_L / m with the dynamic
-plant's mass of kite + half tether), the gravity term and the white noise.
+(plant.roll_time_constant), the turn-rate gain, the gravity term and the white noise.
+The gain is judged against its flight equivalent (``turn_gain_equivalent``: identify's
+turn-rate model fitted to the true heading on the true roll); on the dynamic plant the lift
+goes with the apparent wind, and 1/2 rho A C_L / m (mass of kite + a third of the tether)
+and the plant's own gain at the median speed K(v_med) (``flown_gain``) are printed beside it.
 ``--kites actuators``: kites whose actuator is not the package plant's
 (:mod:`kite_mpc.flightlog.actuators`: a second-order servo, a slew-limited command, a
 smooth rate-limited integrator, each sampled by a 40 Hz driver) beside the dynamic plant's
@@ -46,6 +49,7 @@ import time
 from kite_mpc.evaluation.scenarios import default_config_file
 from kite_mpc.flightlog import identify as idf
 from kite_mpc.flightlog.actuators import ActuatorModel, flight_equivalent
+from kite_mpc.flightlog.actuators import turn_gain_equivalent
 from kite_mpc.flightlog.fit import flight_data
 from kite_mpc.flightlog.excitation import ExcitationParams
 from kite_mpc.flightlog.log import FlightLogError, read_flight
@@ -129,6 +133,16 @@ def flown_gain(path, values, plant_params):
     return float(np.linalg.lstsq(x, k, rcond=None)[0][0])
 
 
+def equivalent_gain(flight, radius):
+    """Return the flight equivalent of the turn-rate gain [1/m] (the bag's true states)."""
+    import numpy as np
+    tr = flight.true_states
+    t = tr.time - float(flight.commands.time[0])     # identify's clock
+    keep = (t >= 0.0) & (np.asarray(tr['speed']) > 3.0)
+    return turn_gain_equivalent(t[keep], tr['elevation'][keep], np.unwrap(tr['heading'][keep]),
+                                tr['speed'][keep], tr['roll'][keep], radius)
+
+
 def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitation, folder,
              transport_delay, strict=True, actuator=None, kind='steps', amplitude=5.0):
     """Fly, identify and return (truth, Identified, seconds)."""
@@ -149,6 +163,7 @@ def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitati
     flight = read_flight(path)
     found = idf.identify(flight, values, sweep=False, strict=strict)
     known['flown_gain'] = flown_gain(path, values, plant)
+    known['equivalent_gain'] = equivalent_gain(flight, values['kite.tether_length'])
     if actuator is not None and actuator.kind in ('servo', 'integrator'):
         known['step_equivalent'] = (known['dead_time'], known['roll_lag'])
         data = flight_data(flight, values['kite.tether_length'])
@@ -188,7 +203,7 @@ def main(argv=None):
     folder = tempfile.mkdtemp(prefix='kite_mpc_identification_')
     print(f'{args.fidelity} plant, {args.flight:g} s flight + {args.excitation:g} s '
           'excitation; value identified (truth)')
-    passed, coverage, declared = 0, {}, {}
+    passed, coverage, declared, other = 0, {}, {}, {}
     for name, kite_changes, plant_changes, actuator in cases:
         for seed in seeds:
             try:
@@ -206,11 +221,12 @@ def main(argv=None):
                 'roll_lag_%': 100 * (found.roll_lag / known['roll_lag'] - 1),
                 'turn_gain_%': 100 * (found.turn_gain / known['turn_gain'] - 1),
                 'flown_gain_%': 100 * (found.turn_gain / known['flown_gain'] - 1),
+                'equivalent_gain_%': 100 * (found.turn_gain / known['equivalent_gain'] - 1),
                 'position_noise_%': 100 * (found.position_noise / known['position_noise'] - 1),
                 'velocity_noise_%': 100 * (found.velocity_noise / known['velocity_noise'] - 1),
                 'rate_limit_%': 100 * (found.rate_limit / known['rate_limit'] - 1),
             }
-            gain = 'flown_gain_%' if math.isfinite(known['flown_gain']) else 'turn_gain_%'
+            gain = 'equivalent_gain_%'
             limits = {'dead_time_ms': 20, 'roll_lag_%': 25, gain: 15,
                       'position_noise_%': 30, 'velocity_noise_%': 30, 'rate_limit_%': 30}
             if not math.isfinite(found.rate_limit):   # "not identifiable": said, not judged
@@ -219,10 +235,7 @@ def main(argv=None):
             if not found.separable:   # dead time and lag "not identifiable alone": said
                 del limits['dead_time_ms'], limits['roll_lag_%']
                 declared['dead time + lag'] = declared.get('dead time + lag', 0) + 1
-            k_lo, k_hi = found.turn_gain_interval
-            if not found.separable and not (k_hi - k_lo <= 0.30 * found.turn_gain):
-                del limits[gain]      # its profile interval too: not identifiable alone
-                declared['gain'] = declared.get('gain', 0) + 1
+            k_lo, k_hi = found.turn_gain_interval    # identify declares no gain: judged
             ok = all(abs(errors[k]) <= v for k, v in limits.items())
             passed += ok
             # the 95 % intervals the file writes: do they hold the truth?
@@ -230,9 +243,13 @@ def main(argv=None):
                     'lag': _holds(found.roll_lag_interval, known['roll_lag'])}
             if math.isfinite(found.rate_limit):
                 held['rate limit'] = _holds(found.rate_limit_interval, known['rate_limit'])
+            held['gain'] = _holds(found.turn_gain_interval, known['equivalent_gain'])
+            # beside it, not counted: the two other references of the gain
+            beside = {'gain rho A C_L/2m': _holds(found.turn_gain_interval, known['turn_gain'])}
             if math.isfinite(known['flown_gain']):
-                held['gain K(v_med)'] = _holds(found.turn_gain_interval, known['flown_gain'])
-            held['gain rho A C_L/2m'] = _holds(found.turn_gain_interval, known['turn_gain'])
+                beside['gain K(v_med)'] = _holds(found.turn_gain_interval, known['flown_gain'])
+            for k, v in beside.items():
+                other.setdefault(k, []).append(v)
             for k, v in held.items():
                 coverage.setdefault(k, []).append(v)
             for k, v in errors.items():
@@ -248,8 +265,9 @@ def main(argv=None):
                   f"[{found.rate_limit_interval[0]:.2f}-{found.rate_limit_interval[1]:.2f}] "
                   f"({known['rate_limit']:g}) rad/s"
                   f"{' on the command' if found.rate_on_command else ''}, gain "
-                  f"{found.turn_gain:.4f} 1/m ({known['turn_gain']:.4f}; flown at the "
-                  f"median speed {known['flown_gain']:.4f}), G "
+                  f"{found.turn_gain:.4f} 1/m (flight equivalent "
+                  f"{known['equivalent_gain']:.4f}; 1/2 rho A C_L/m {known['turn_gain']:.4f}; "
+                  f"K(v_med) {known['flown_gain']:.4f}), G "
                   f"{found.gravity:.2f} m/s^2, noise {found.position_noise:.3f} m "
                   f"({known['position_noise']:g}), {found.velocity_noise:.3f} m/s "
                   f"({known['velocity_noise']:g}); R^2 {found.r2:.3f}; dead time interval "
@@ -264,7 +282,7 @@ def main(argv=None):
                   f"; {wall:.1f} s",
                   flush=True)
     print('worst |error|: ' + ', '.join(f'{k} {v:.1f}' for k, v in worst.items()))
-    print('targets: dead_time_ms 20, roll_lag_% 25, turn_gain_% 15, noise_% 30, '
+    print('targets: dead_time_ms 20, roll_lag_% 25, gain 15 % of its flight equivalent, noise_% 30, '
           f'rate_limit_% 30; all met (or declared not identifiable) in {passed} of '
           f'{len(cases) * len(seeds)}')
     every = [v for vs in coverage.values() for v in vs]
@@ -272,9 +290,11 @@ def main(argv=None):
         print(f'95 % intervals holding the truth: {sum(every)} of {len(every)} '
               f'({100 * sum(every) / len(every):.0f} %; '
               + ', '.join(f'{k} {sum(v)}/{len(v)}' for k, v in coverage.items()) + ')')
+    if other:
+        print('beside (not counted), the gain\'s interval holding '
+              + ', '.join(f'{k} {sum(v)}/{len(v)}' for k, v in other.items()))
     print('declared not identifiable alone: dead time and lag in '
-          f"{declared.get('dead time + lag', 0)}, the gain in {declared.get('gain', 0)} of "
-          f'{len(cases) * len(seeds)}')
+          f"{declared.get('dead time + lag', 0)} of {len(cases) * len(seeds)}")
 
 
 def _holds(interval, truth):

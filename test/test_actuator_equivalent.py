@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from kite_mpc.flightlog.actuators import ActuatorModel, flight_equivalent, STEP
+from kite_mpc.flightlog.actuators import turn_gain_equivalent
 from kite_mpc.flightlog.fit import actuator_response
 
 DEAD_TIME = 0.06     # [s]
@@ -58,3 +59,27 @@ def test_a_servo_flight_equivalent_predicts_its_roll_better_than_its_step_equiva
     assert error < 0.8 * step_error
     assert error == _error(*flight, td, lag, rate) or \
         abs(error - _error(*flight, td, lag, rate)) < 0.05 * error
+
+
+def test_the_turn_gain_equivalent_is_the_gain_of_a_kite_that_turns_by_eq_1():
+    # a kite whose heading follows eq. (1) with the sphere's and gravity's terms exactly,
+    # its gain falling with speed: the equivalent is K at the median speed
+    radius, k, k_slope, g, bias = 200.0, 0.3, -0.004, 6.0, 0.01
+    t = np.arange(0.0, 60.0, 0.025)
+    rng = np.random.default_rng(5)
+    roll = np.interp(t, np.arange(0.0, 61.0, 0.5), rng.uniform(-0.3, 0.3, 122))
+    v = 25.0 + 6.0 * np.sin(2 * np.pi * t / 13.0)
+    beta = 0.5 + 0.2 * np.sin(2 * np.pi * t / 17.0)
+    chi = np.empty_like(t)
+    chi[0] = 0.3
+    for i in range(t.size - 1):      # explicit Euler on the 40 Hz grid, 10 sub-steps
+        x, h = chi[i], (t[i + 1] - t[i]) / 10.0
+        for _ in range(10):
+            gain = k + k_slope * (v[i] - np.median(v))
+            x += h * (gain * v[i] * np.sin(roll[i]) + v[i] / radius * np.tan(beta[i])
+                      * np.sin(x) + g * np.cos(beta[i]) * np.sin(x) / v[i] + bias)
+        chi[i + 1] = x
+    found = turn_gain_equivalent(t, beta, chi, v, roll, radius)
+    assert abs(found / k - 1.0) < 0.02, found
+    # another gain gives another value: the fit reads the roll's term, not a constant
+    assert abs(turn_gain_equivalent(t, beta, chi, v, 0.5 * roll, radius) / (2 * k) - 1) < 0.05

@@ -41,6 +41,11 @@ one truth --
   flight's own commands: the best that class can do on that flight, what a fit of a
   noiseless log would find. A rate-limited servo in a large manoeuvre reads some of its
   second-order delay as dead time, a smooth limit a slightly longer lag.
+
+The turn-rate gain has the same question on the dynamic plant, whose lift goes with the
+apparent wind, not with the kite's speed: :func:`turn_gain_equivalent` is identify's turn-rate
+model fitted to the true heading on the true roll (the actuator known, no noise), the gain
+that model class has on that flight.
 """
 
 from bisect import bisect_right
@@ -50,7 +55,7 @@ import math
 import numpy as np
 
 from kite_mpc.dynamic_plant import DynamicPlant
-from kite_mpc.flightlog.fit import actuator_response, delayed
+from kite_mpc.flightlog.fit import actuator_response, delayed, FlightData, TurnRateFit
 
 KINDS = ('lag', 'servo', 'slew', 'integrator')
 #: [s] integration step of the actuator
@@ -204,3 +209,22 @@ def flight_equivalent(cmd_t, cmd_u, t, roll):
             if err[i] < error:
                 error, best = float(err[i]), (float(td), float(lag[i]), float(rate[i]))
     return best + (math.sqrt(error),)
+
+
+def turn_gain_equivalent(t, beta, chi, v, roll, radius):
+    """
+    Return the turn-rate gain K [1/m] of identify's model fitted to a flight's true motion.
+
+    ``t`` [s], ``beta`` [rad], ``chi`` [rad, unwrapped], ``v`` [m/s]: the true states;
+    ``roll`` [rad]: the true roll at them; ``radius`` [m]: the tether. The least squares
+    of :class:`kite_mpc.flightlog.fit.TurnRateFit` (eq. (1) with the sphere's and gravity's
+    terms, K(v) = K + K' (v - v_median), full band as identify writes K) on the true roll
+    instead of a fitted actuator's: what identify would find on a noiseless log with its
+    actuator known.
+    """
+    t, beta, chi, v, roll = (np.asarray(a, dtype=float) for a in (t, beta, chi, v, roll))
+    data = FlightData(t=t, phi=np.zeros_like(t), beta=beta, chi=chi, v=v,
+                      v_east=v * np.sin(chi), v_north=v * np.cos(chi), cmd_t=t, cmd_u=roll,
+                      radius=float(radius))
+    coef, _, _ = TurnRateFit(data).solve(roll)
+    return float(coef[0])
