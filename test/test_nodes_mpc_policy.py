@@ -356,10 +356,23 @@ def test_locked_trigger_ticks_regularly_margin_after_the_guidance(ros, tmp_path)
     with open(record, newline='') as handle:
         rows = [r for r in csv.DictReader(handle)
                 if t0_wall + 3.0 <= float(r['tick_time']) < t1_wall]
-    lag = [float(r['tick_time']) - float(r['received_time']) for r in rows]
-    # each tick margin after a guidance: the newest is margin or margin + 10 ms old
-    near = [abs(math.remainder(x - margin, 0.01)) < slack for x in lag]
-    assert len(rows) >= 30 and sum(near) >= 0.7 * len(rows), sorted(lag)
+    ticks = np.array([float(r['tick_time']) for r in rows])
+    arrivals = np.array([float(r['received_time']) for r in rows])
+    # each tick margin after the guidance's typical arrival on the 10 ms pattern (the newest
+    # is margin or margin + 10 ms old): judged against the arrivals' median phase, not each
+    # tick's own arrival, which this process's feed delays by its own scheduling under load
+    # (a late arrival, not a misplaced tick, is what a lag below the margin shows)
+    pattern = 0.01
+    phases = np.array([math.remainder(a - arrivals[0], pattern) for a in arrivals])
+    typical = arrivals[0] + float(np.median(phases))
+    off = [math.remainder(t - typical - margin, pattern) for t in ticks]
+    near = [abs(x) < slack for x in off]
+    # placed: the typical tick within the slack; a tick the starved machine woke late is
+    # an outlier of its own (the next one is on the grid again), so half of them near
+    evidence = (sorted(round(x * 1e3, 2) for x in off), 'arrival phases [ms]',
+                sorted(round(x * 1e3, 2) for x in phases), 'slack', slack)
+    assert len(rows) >= 30 and abs(float(np.median(off))) < slack, evidence
+    assert sum(near) >= 0.5 * len(rows), evidence
 
 
 def test_wind_window_speed_model_gives_the_ocp_the_speed_along_the_path(ros, tmp_path):

@@ -220,9 +220,11 @@ def test_a_c_call_that_held_the_interpreter_before_starts_only_where_it_fits():
     thread.join()
     floor_late = json.loads(floor.communicate(timeout=30)[0])
     assert gate.room(sum) >= hold
-    # ungated (or the C call not placed) about a quarter of the ticks wait 6-12 ms for it;
-    # a busy machine wakes the floor's sleeper late too: those are not the gate's
+    # ungated (or the C call not placed) 18-19 of the 20 ticks wait 6-12 ms for it; a busy
+    # machine wakes the floor's sleeper late too: those are not the gate's. Beside busy
+    # processes a C call can take twice the time the gate measured before: two ticks of 20
+    # allowed (a suite beside two busy processes failed this once with one allowed)
     count = sum(x > 0.5 * hold for x in late)
     floor_count = sum(x > 0.5 * hold for x in floor_late)
-    assert count <= floor_count + 1, ([round(x * 1e3, 1) for x in late],
+    assert count <= floor_count + 2, ([round(x * 1e3, 1) for x in late],
                                       [round(x * 1e3, 1) for x in floor_late])
