@@ -101,7 +101,7 @@ def truth(values, plant_params, actuator=None):
                 velocity_noise=plant_params.velocity_noise)
 
 
-def flown_gain(path, values, plant_params):
+def flown_gain(flight, values, plant_params):
     """
     Return the dynamic plant's own turn-rate gain at the flight's median speed [1/m].
 
@@ -114,7 +114,7 @@ def flown_gain(path, values, plant_params):
     from kite_mpc.dynamic_plant import DynamicPlant
     if plant_params.fidelity != 'dynamic':
         return math.nan
-    tr = read_flight(path).true_states
+    tr = flight.true_states
     p = DynamicPlant(replace(plant_params, tether_length=values['kite.tether_length']),
                      params.kite_params(values))
     names = ('azimuth', 'elevation', 'heading', 'speed')
@@ -133,12 +133,18 @@ def flown_gain(path, values, plant_params):
     return float(np.linalg.lstsq(x, k, rcond=None)[0][0])
 
 
+def _on_identify_clock(flight):
+    """Return (true states, their times from the first command, the samples from then on)."""
+    tr = flight.true_states
+    t = tr.time - float(flight.commands.time[0])     # the clock of identify's FlightData
+    return tr, t, t >= 0.0
+
+
 def equivalent_gain(flight, radius):
     """Return the flight equivalent of the turn-rate gain [1/m] (the bag's true states)."""
     import numpy as np
-    tr = flight.true_states
-    t = tr.time - float(flight.commands.time[0])     # identify's clock
-    keep = (t >= 0.0) & (np.asarray(tr['speed']) > 3.0)
+    tr, t, keep = _on_identify_clock(flight)
+    keep &= np.asarray(tr['speed']) > 3.0
     return turn_gain_equivalent(t[keep], tr['elevation'][keep], np.unwrap(tr['heading'][keep]),
                                 tr['speed'][keep], tr['roll'][keep], radius)
 
@@ -162,14 +168,12 @@ def run_case(name, kite_changes, plant_changes, fidelity, seed, flight, excitati
                     actuator=actuator)
     flight = read_flight(path)
     found = idf.identify(flight, values, sweep=False, strict=strict)
-    known['flown_gain'] = flown_gain(path, values, plant)
+    known['flown_gain'] = flown_gain(flight, values, plant)
     known['equivalent_gain'] = equivalent_gain(flight, values['kite.tether_length'])
     if actuator is not None and actuator.kind in ('servo', 'integrator'):
         known['step_equivalent'] = (known['dead_time'], known['roll_lag'])
         data = flight_data(flight, values['kite.tether_length'])
-        tr = flight.true_states
-        t = tr.time - float(flight.commands.time[0])    # the clock of data.cmd_t
-        keep = t >= 0.0
+        tr, t, keep = _on_identify_clock(flight)
         td, lag, rate, _ = flight_equivalent(data.cmd_t, data.cmd_u, t[keep],
                                              tr['roll'][keep])
         known.update(dead_time=td, roll_lag=lag, rate_limit=rate)

@@ -107,7 +107,7 @@ def gaps(times):
     return int(np.sum(np.diff(np.sort(np.asarray(times, dtype=float))) > GAP))
 
 
-def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None, budget=SHIPPED_BUDGET):
+def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None):
     """
     Check that publications at ``times`` [s] over ``window`` [s] come once per delta.
 
@@ -120,7 +120,8 @@ def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None, budget=
     ``ticks``: [(tick, publication)] [s] of the node's own account (Probe.ticks_since);
     given, the period's regularity is judged on the tick times, and no larger share of
     the commands than the floor's irregular share plus the margin may go out later than
-    ``budget`` + LATE_MARGIN after their tick. Without, on the publication times.
+    the shipped mpc.solve_budget + LATE_MARGIN after their tick (a smaller budget set by
+    a test only makes them earlier). Without, on the publication times.
     """
     times = np.sort(np.asarray(times, dtype=float))
     floor = np.sort(np.asarray(floor, dtype=float))
@@ -134,10 +135,11 @@ def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None, budget=
         ticks = np.asarray(ticks, dtype=float).reshape(-1, 2)
         beats, what = np.sort(ticks[:, 0]), 'ticks'
         delays = ticks[:, 1] - ticks[:, 0]
-        late = float(np.mean(delays > budget + LATE_MARGIN)) if delays.size else 0.0
+        late = float(np.mean(delays > SHIPPED_BUDGET + LATE_MARGIN)) if delays.size else 0.0
     summary = (f'node: {times.size} commands, {beats.size} {what}, {gaps(beats)} gaps, '
                f'{irregular_share(beats, tolerance):.0%} irregular'
-               + (f', {late:.0%} out later than {budget * 1e3:.0f} + {LATE_MARGIN * 1e3:.0f} ms '
+               + (f', {late:.0%} out later than {SHIPPED_BUDGET * 1e3:.0f} + '
+                  f'{LATE_MARGIN * 1e3:.0f} ms '
                   f'after their tick (longest {delays.max() * 1e3:.1f} ms)'
                   if ticks is not None and delays.size else '')
                + f'; floor: {floor.size} ticks, {gaps(floor)} gaps, '
@@ -159,7 +161,7 @@ def check_regular(times, window, floor, tolerance=IRREGULAR, ticks=None, budget=
     return intervals
 
 
-def check_window(probe, t0, t1, tolerance=IRREGULAR, budget=SHIPPED_BUDGET):
+def check_window(probe, t0, t1, tolerance=IRREGULAR):
     """
     check_regular of the roll_cmd published in [t0, t1) against the probe's floor.
 
@@ -180,7 +182,7 @@ def check_window(probe, t0, t1, tolerance=IRREGULAR, budget=SHIPPED_BUDGET):
             f'the floor timer ticked over {t1 - t0:.2f} s of {window:.2f} s: the harness is broken'
     times = [t for t in times if t0 <= t < t1]
     ticks = probe.ticks_since(t0, t1) if hasattr(probe, 'ticks_since') else None
-    return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance, ticks, budget)
+    return check_regular(times, t1 - t0, probe.floor_since(t0, t1), tolerance, ticks)
 
 
 def check_roll_cmd_rate(probe):
