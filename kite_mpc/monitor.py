@@ -224,7 +224,7 @@ class ModelMonitor:
         self._last_stamp = None     # [s] its stamp (by stamp)
         self._last_mpc = -1         # step of the last MPC command
 
-    def reset(self):
+    def reset(self, learned=False):
         """
         Forget everything, the verdict, the windows and the counters too (a new run).
 
@@ -232,9 +232,11 @@ class ModelMonitor:
         > 0) a run starts handed over: K_GL (its proven domain of attraction) flies while
         the residual is learned, until its tracking is known (one tracking window) and the
         model predicts it well (the return); then the MPC is judged against it.
+        ``learned``: the run starts with a covered profile (a saved ``learning.file``): the
+        MPC flies from the start, under the monitor's tests as with learning off.
         """
         self.trips = self.returns = 0
-        self.tripped = self._first_return = self.start_handed_over
+        self.tripped = self._first_return = self.start_handed_over and not learned
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()

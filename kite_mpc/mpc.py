@@ -266,6 +266,23 @@ class MpcController:
             return None
         return self.learner.take_over(other.learner)
 
+    def load_learned(self, filename):
+        """
+        Load a learned profile saved by the learner (``learning.file``) for a new run.
+
+        ValueError, OSError, KeyError or TypeError if it is not one of this learner's (the
+        learner is then reset). A covered profile starts the run with the MPC: the monitor
+        does not hand over to K_GL for learning (``ModelMonitor.reset(learned=True)``).
+        """
+        if self.learner is None:
+            raise ValueError('learning is off: no learner to load a profile into')
+        try:
+            self.learner.load(filename)
+        except Exception:
+            self.learner.reset()
+            raise
+        self.monitor.reset(learned=self.learner.covered)
+
     def checkpoint(self):
         """Return the warm start and step counter (for :meth:`restore`: a replayed step)."""
         with self._lock:

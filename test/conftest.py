@@ -74,12 +74,16 @@ def pytest_collection_modifyitems(config, items):
 
     On pytest-xdist's workers (``--dist loadgroup``, scripts/test.sh) they are one group:
     real-time tests never run beside each other, only beside the core tests of the other
-    worker (one busy process to them, as on a shared machine); the rest go by file.
+    worker (one busy process to them, as on a shared machine); the rest go by file, and so
+    do the integration tests marked ``untimed`` (files, parameters, a deterministic
+    budget: their verdict does not depend on the machine's timing).
     """
     for item in items:
-        timed = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')
-        if timed and not item.get_closest_marker('flaky'):
+        retried = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')
+        if retried and not item.get_closest_marker('flaky'):
             item.add_marker(pytest.mark.flaky(reruns=INTEGRATION_RERUNS, reruns_delay=1))
+        # ('untimed': processes whose verdict holds under any load, beside the group)
+        timed = retried and not item.get_closest_marker('untimed')
         # the rest by file: a file's module fixtures are set up on one worker, once
         item.add_marker(pytest.mark.xdist_group(REAL_TIME_GROUP if timed
                                                 else item.nodeid.split('::')[0]))

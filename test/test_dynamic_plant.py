@@ -34,6 +34,10 @@ from kite_mpc.sphere import local_basis
 import numpy as np
 import pytest
 
+#: the plant node stops on a crash or a bad parameter: no timing
+#: (untimed: by file, beside the real-time group: conftest.py)
+pytestmark = pytest.mark.untimed
+
 KITE = KiteParams()
 R = 200.0
 #: the dynamic plant with nothing random and nothing the closed forms leave out

@@ -315,6 +315,28 @@ def test_what_was_learned_survives_a_rebuild_and_live_settings():
             assert new.continue_from(old) is None and not new.learner.covered
 
 
+def test_a_run_with_a_covered_saved_profile_starts_with_the_mpc(tmp_path):
+    """learning.file covered: the MPC flies from the start; uncovered: K_GL while learning."""
+    with _controller(True, mode='auto') as first:
+        assert first.monitor.tripped                     # from scratch: handed over
+        fly_synthetic(first.learner, 40.0)
+        assert first.learner.covered
+        first.learner.save(tmp_path / 'covered.json')
+        first.learner.reset()
+        first.learner.save(tmp_path / 'empty.json')
+    with _controller(True, mode='auto') as again:
+        again.load_learned(tmp_path / 'covered.json')
+        assert again.learner.covered and not again.monitor.tripped
+        result = again.step(1.0, 0.05, V, again.kite.lift_force(V), None)
+        assert result.reason != 'model_mismatch', result.reason
+        again.load_learned(tmp_path / 'empty.json')      # nothing learned yet
+        assert not again.learner.covered and again.monitor.tripped
+        (tmp_path / 'other.json').write_text('{"format": 0}')
+        with pytest.raises(ValueError):
+            again.load_learned(tmp_path / 'other.json')
+        assert not again.learner.covered and again.monitor.tripped
+
+
 def test_learning_curve_per_lap_and_its_figure(tmp_path):
     from kite_mpc.evaluation.figures import learning_curve_figure
     from kite_mpc.evaluation.metrics import lap_rms

@@ -32,7 +32,8 @@ import pytest
 from kite_mpc.evaluation import scenarios as sc
 from kite_mpc.evaluation import tuned as tu
 
-pytestmark = pytest.mark.integration
+#: the deterministic budget (one process: beside the real-time group, conftest.py)
+pytestmark = [pytest.mark.integration, pytest.mark.untimed]
 CONFIG = Path(get_package_share_directory('kite_mpc')) / 'config'
 
 
@@ -43,7 +44,7 @@ def _rows(setup, scenario, sweep, seeds):
     setup = replace(setup, budget_mode='deterministic',
                     mpc=replace(setup.mpc, learning=replace(setup.mpc.learning, enabled=False)))
     tuned = tu.tuned_comparison(setup, [scenario], ['guidance', 'mpc_strict'], sweep,
-                                seeds=seeds, jobs=2)
+                                seeds=seeds, jobs=1)
     best = tuned['best'][scenario]
     rows = {(r['controller'], r['lookahead']): r for r in tuned['rows']}
     return best, rows[('guidance', best)], rows[('mpc_strict', best)]

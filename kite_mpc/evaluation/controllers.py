@@ -38,6 +38,7 @@ computed from the measurement, plus the measurement itself) and returns a
 """
 
 from dataclasses import dataclass, replace
+import logging
 import math
 import time as _time
 
@@ -174,12 +175,32 @@ class MpcAdapter:
         """Return the MPC's residual learner of kite_mpc.residual (None: learning off)."""
         return self._mpc.learner
 
+    @property
+    def monitor(self):
+        """Return the model monitor of the MPC (kite_mpc.monitor; its verdict: ``tripped``)."""
+        return self._mpc.monitor
+
     def reset(self):
-        """Drop the warm start, the model monitor's verdict and what was learned (a new run)."""
+        """
+        Drop the warm start, the model monitor's verdict and what was learned (a new run).
+
+        With ``learning.file`` set the run starts from that saved profile, as the mpc node's
+        does (``MpcController.load_learned``); none there yet, or not one of this learner's:
+        from scratch, with a WARN.
+        """
         self._mpc.reset(monitor=True)
         self._ticks = 0
-        if self._mpc.learner is not None:
-            self._mpc.learner.reset()
+        learner = self._mpc.learner
+        if learner is None:
+            return
+        learner.reset()
+        path = learner.params.file
+        if path:
+            try:
+                self._mpc.load_learned(path)
+            except (OSError, ValueError, KeyError, TypeError) as exc:
+                logging.getLogger(__name__).warning(
+                    f'learning.file {path} not loaded ({exc}): learning from scratch')
 
     def close(self):
         """Release the solver."""

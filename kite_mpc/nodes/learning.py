@@ -58,16 +58,17 @@ class NodeLearning:
                                          'from scratch (saved there)')
             return
         try:
-            learner.load(self._file)
+            controller.load_learned(self._file)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             self._node.get_logger().warning(f'learning.file {self._file} not loaded ({exc}): '
                                             'learning from scratch')
-            learner.reset()
             return
         state = learner.summary()
         self._node.get_logger().info(
             f"learned profile loaded from {self._file}: coverage "
-            f"{100 * state['coverage']:.0f} %, correction {state['correction_rms']:.2f} m/s^2")
+            f"{100 * state['coverage']:.0f} %, correction {state['correction_rms']:.2f} m/s^2"
+            + ('; covered: the MPC flies from the start' if state['covered'] else
+               '; not covered: K_GL flies while the rest is learned'))
 
     @staticmethod
     def on_path(path, sample):
