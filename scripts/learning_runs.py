@@ -48,17 +48,15 @@ def main(argv):
     name = 'guidance' if mode == 'guidance' else 'mpc_strict'
     c = ctl.make_controller(name, setup.kite, setup.lookahead, setup.sample_period, None, mpc)
     path = sc.cached_path(*sc.scenario_path_params(setup, scenario))
-    if os.environ.get('PRELEARN'):
-        profile = f'prelearned_{tag}.json'
+    if os.environ.get('PRELEARN'):     # a first flight; each run then loads its profile
+        profile = os.path.abspath(f'prelearned_{tag}.json')
         sc.simulate(setup, replace(scenario, duration=float(os.environ['PRELEARN'])), c,
                     seed=100)
         c.learner.save(profile)
-        reset = c.reset
-
-        def learned_reset():
-            reset()
-            c.learner.load(profile)
-        c.reset = learned_reset
+        c.close()
+        mpc = replace(mpc, learning=replace(lp, file=profile))     # as learning.file
+        c = ctl.make_controller(name, setup.kite, setup.lookahead, setup.sample_period,
+                                None, mpc)
     for seed in (int(x) for x in seeds.split(',')):
         tr = sc.simulate(setup, scenario, c, seed=seed)
         lap, laps = lap_rms(tr.time, tr.d_true, tr.speed, path.length)

@@ -75,8 +75,10 @@ def pytest_collection_modifyitems(config, items):
     On pytest-xdist's workers (``--dist loadgroup``, scripts/test.sh) they are one group:
     real-time tests never run beside each other, only beside the core tests of the other
     worker (one busy process to them, as on a shared machine); the rest go by file, and so
-    do the integration tests marked ``untimed`` (files, parameters, a deterministic
-    budget: their verdict does not depend on the machine's timing).
+    do the integration tests marked ``untimed`` (a deterministic budget in one process, a
+    lone node's exit: their verdict does not depend on the machine's timing, and they load
+    the other worker no more than a core test; a flight of the nodes beside a real-time
+    test does: one made a tick test rerun, so flights stay in the group).
     """
     for item in items:
         retried = item.get_closest_marker('integration') or item.get_closest_marker('wallclock')

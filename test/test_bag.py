@@ -37,10 +37,6 @@ from kite_mpc.flightlog import report as flight_report
 from kite_mpc.flightlog.log import read_flight
 from kite_mpc.nodes import parameters as node_params
 
-#: bags and replays of recorded flights: files, not timing
-#: (untimed: by file, beside the real-time group: conftest.py)
-pytestmark = pytest.mark.untimed
-
 SEPARATOR = '=' * 80
 
 

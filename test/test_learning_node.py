@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 from kite_mpc.nodes import parameters as params
 from kite_mpc.nodes.learning import NodeLearning
 from kite_mpc.residual import LearningParams, ResidualLearner
-from test_learning import DT, fly_synthetic, L0
+from test_learning import _controller, DT, fly_synthetic, L0
 
 
 class _Logger:
@@ -66,16 +66,19 @@ def test_second_flight_starts_learned_and_reset_drops_it(tmp_path):
     assert state['learning_confident']
     assert state['learning_correction_rms'] > 1.0
     first.save(controller)                       # (the node's close)
-    second = NodeLearning(_Node(), values)
-    again = SimpleNamespace(learner=ResidualLearner(LearningParams(enabled=True), DT, L0))
-    second.attach(again)
-    assert second.values(again)['learning_covered']   # applies once a sample gives abar
-    kind, reset = node.services['~/reset_learning']
-    assert kind is Trigger
-    first.attach(again)
-    response = reset(Trigger.Request(), Trigger.Response())
-    assert response.success and not again.learner.active
-    assert not (tmp_path / 'learned.json').exists()
+    node2 = _Node()
+    second = NodeLearning(node2, values)
+    with _controller(True, mode='auto') as again:    # the MPC the node builds
+        second.attach(again)
+        assert second.values(again)['learning_covered']   # applies once a sample gives abar
+        assert not again.monitor.tripped             # covered: the MPC flies from the start
+        assert 'covered: the MPC flies from the start' in node2.logger.lines[-1][1]
+        kind, reset = node.services['~/reset_learning']
+        assert kind is Trigger
+        first.attach(again)
+        response = reset(Trigger.Request(), Trigger.Response())
+        assert response.success and not again.learner.active
+        assert not (tmp_path / 'learned.json').exists()
     off = SimpleNamespace(learner=None)
     first.attach(off)
     assert not reset(Trigger.Request(), Trigger.Response()).success

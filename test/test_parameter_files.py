@@ -34,10 +34,6 @@ from kite_mpc.evaluation import cli
 from kite_mpc.evaluation import scenarios as sc
 from kite_mpc.nodes import parameters as params
 
-#: parameter files and dumps of running nodes: no timing
-#: (untimed: by file, beside the real-time group: conftest.py)
-pytestmark = pytest.mark.untimed
-
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_FILE = params.default_params_file()
 SHIPPED = params.load_yaml_values(SHIPPED_FILE)

@@ -39,10 +39,6 @@ from kite_mpc.evaluation.run_bag import trajectory_bag
 from kite_mpc.flightlog.simflight import simulate_flight
 from kite_mpc.nodes import parameters as params
 
-#: a recording read by another library: a file, not timing
-#: (untimed: by file, beside the real-time group: conftest.py)
-pytestmark = pytest.mark.untimed
-
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 
 
