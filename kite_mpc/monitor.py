@@ -224,19 +224,19 @@ class ModelMonitor:
         self._last_stamp = None     # [s] its stamp (by stamp)
         self._last_mpc = -1         # step of the last MPC command
 
-    def reset(self, learned=False):
+    def reset(self):
         """
         Forget everything, the verdict, the windows and the counters too (a new run).
 
         With learning on (``learning.enabled``) and the tracking test (``monitor_tracking``
         > 0) a run starts handed over: K_GL (its proven domain of attraction) flies while
         the residual is learned, until its tracking is known (one tracking window) and the
-        model predicts it well (the return); then the MPC is judged against it.
-        ``learned``: the run starts with a covered profile (a saved ``learning.file``): the
-        MPC flies from the start, under the monitor's tests as with learning off.
+        model predicts it well (the return); then the MPC is judged against it. Also with
+        a covered profile loaded (``learning.file``): K_GL captures, the monitor hands back
+        (docs/learning.md, "A covered profile from the start: tried, not kept").
         """
         self.trips = self.returns = 0
-        self.tripped = self._first_return = self.start_handed_over and not learned
+        self.tripped = self._first_return = self.start_handed_over
         self._streak = self._k = self._since = 0
         self._mpc.clear()
         self._kgl.clear()

@@ -271,8 +271,8 @@ class MpcController:
         Load a learned profile saved by the learner (``learning.file``) for a new run.
 
         ValueError, OSError, KeyError or TypeError if it is not one of this learner's (the
-        learner is then reset). A covered profile starts the run with the MPC: the monitor
-        does not hand over to K_GL for learning (``ModelMonitor.reset(learned=True)``).
+        learner is then reset: learning from scratch). The node and ``evaluate`` load
+        ``learning.file`` through this; the monitor's start is learning's (handed over).
         """
         if self.learner is None:
             raise ValueError('learning is off: no learner to load a profile into')
@@ -281,7 +281,6 @@ class MpcController:
         except Exception:
             self.learner.reset()
             raise
-        self.monitor.reset(learned=self.learner.covered)
 
     def checkpoint(self):
         """Return the warm start and step counter (for :meth:`restore`: a replayed step)."""

@@ -315,26 +315,24 @@ def test_what_was_learned_survives_a_rebuild_and_live_settings():
             assert new.continue_from(old) is None and not new.learner.covered
 
 
-def test_a_run_with_a_covered_saved_profile_starts_with_the_mpc(tmp_path):
-    """learning.file covered: the MPC flies from the start; uncovered: K_GL while learning."""
+def test_a_saved_profile_loads_for_a_new_run_and_a_foreign_one_is_refused(tmp_path):
+    """learning.file through the public load: the profile, or from scratch with an error."""
     with _controller(True, mode='auto') as first:
-        assert first.monitor.tripped                     # from scratch: handed over
         fly_synthetic(first.learner, 40.0)
         assert first.learner.covered
         first.learner.save(tmp_path / 'covered.json')
-        first.learner.reset()
-        first.learner.save(tmp_path / 'empty.json')
+        theta = first.learner.accel.theta.copy()
     with _controller(True, mode='auto') as again:
         again.load_learned(tmp_path / 'covered.json')
-        assert again.learner.covered and not again.monitor.tripped
-        result = again.step(1.0, 0.05, V, again.kite.lift_force(V), None)
-        assert result.reason != 'model_mismatch', result.reason
-        again.load_learned(tmp_path / 'empty.json')      # nothing learned yet
-        assert not again.learner.covered and again.monitor.tripped
+        assert again.learner.covered
+        np.testing.assert_allclose(again.learner.accel.theta, theta)
+        assert again.monitor.tripped     # K_GL captures with learning on (docs/learning.md)
         (tmp_path / 'other.json').write_text('{"format": 0}')
         with pytest.raises(ValueError):
             again.load_learned(tmp_path / 'other.json')
-        assert not again.learner.covered and again.monitor.tripped
+        assert not again.learner.covered                   # from scratch
+    with _controller(False) as off, pytest.raises(ValueError):
+        off.load_learned(tmp_path / 'covered.json')
 
 
 def test_learning_curve_per_lap_and_its_figure(tmp_path):

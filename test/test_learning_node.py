@@ -71,8 +71,7 @@ def test_second_flight_starts_learned_and_reset_drops_it(tmp_path):
     with _controller(True, mode='auto') as again:    # the MPC the node builds
         second.attach(again)
         assert second.values(again)['learning_covered']   # applies once a sample gives abar
-        assert not again.monitor.tripped             # covered: the MPC flies from the start
-        assert 'covered: the MPC flies from the start' in node2.logger.lines[-1][1]
+        assert 'learned profile loaded' in node2.logger.lines[-1][1]
         kind, reset = node.services['~/reset_learning']
         assert kind is Trigger
         first.attach(again)

@@ -131,7 +131,7 @@ def test_learns_json_loads_into_the_learner_learning_file_builds(values, tmp_pat
     assert loaded.pop('applies') is False and written.pop('applies') is True
     assert loaded == pytest.approx(written, nan_ok=True)
     assert node_side.applies(learner.lift_bound) and learner.applies(learner.lift_bound)
-    # evaluate: a run with learning.file starts from it, as the node's (the MPC flying)
+    # evaluate: a run with learning.file starts from it, as the node's
     from kite_mpc.evaluation.controllers import MpcAdapter
     with_file = replace(on, learning=replace(on.learning, file=str(out)))
     adapter = MpcAdapter('auto', with_file, params.kite_params(values), l0, delta, None)
@@ -139,7 +139,7 @@ def test_learns_json_loads_into_the_learner_learning_file_builds(values, tmp_pat
         adapter.reset()
         assert np.allclose(adapter.learner.residual_at(grid, 40.0),
                            learner.residual_at(grid, 40.0))
-        assert adapter.learner.covered and not adapter.monitor.tripped
+        assert adapter.learner.covered
     finally:
         adapter.close()
 

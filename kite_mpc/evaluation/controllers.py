@@ -175,11 +175,6 @@ class MpcAdapter:
         """Return the MPC's residual learner of kite_mpc.residual (None: learning off)."""
         return self._mpc.learner
 
-    @property
-    def monitor(self):
-        """Return the model monitor of the MPC (kite_mpc.monitor; its verdict: ``tripped``)."""
-        return self._mpc.monitor
-
     def reset(self):
         """
         Drop the warm start, the model monitor's verdict and what was learned (a new run).

@@ -66,9 +66,7 @@ class NodeLearning:
         state = learner.summary()
         self._node.get_logger().info(
             f"learned profile loaded from {self._file}: coverage "
-            f"{100 * state['coverage']:.0f} %, correction {state['correction_rms']:.2f} m/s^2"
-            + ('; covered: the MPC flies from the start' if state['covered'] else
-               '; not covered: K_GL flies while the rest is learned'))
+            f"{100 * state['coverage']:.0f} %, correction {state['correction_rms']:.2f} m/s^2")
 
     @staticmethod
     def on_path(path, sample):
