@@ -270,8 +270,8 @@ class MpcController:
         """
         Load a learned profile saved by the learner (``learning.file``) for a new run.
 
-        ValueError, OSError, KeyError or TypeError if it is not one of this learner's (the
-        learner is then reset: learning from scratch). The node and ``evaluate`` load
+        One of ``residual.PROFILE_ERRORS`` if it is not one of this learner's (the learner
+        is then reset: learning from scratch). The node and ``evaluate`` load
         ``learning.file`` through this; the monitor's start is learning's (handed over).
         """
         if self.learner is None:

@@ -230,6 +230,12 @@ class _Channel:
         self._dirty = True
 
 
+#: what :meth:`ResidualLearner.load` raises for a file that is not a saved profile of
+#: its basis (missing, unreadable, another format, a field missing or mistyped): the one
+#: list the node and ``evaluate`` catch to learn from scratch instead
+PROFILE_ERRORS = (OSError, ValueError, KeyError, TypeError)
+
+
 class ResidualLearner:
     """
     The learned residual r(s / L) [m/s^2] and speed v(s / L) [m/s] of one path.

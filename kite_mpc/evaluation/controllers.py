@@ -48,6 +48,7 @@ from kite_mpc import speed_profile
 from kite_mpc.local_model import roll_from_accel, wrap_angle
 from kite_mpc.mpc_inputs import OnPath
 from kite_mpc.path import local_basis, to_cartesian
+from kite_mpc.residual import PROFILE_ERRORS
 
 NAMES = ('guidance', 'mpc', 'mpc_quadratic', 'mpc_strict', 'fixed_l1')
 #: the MPC adapters and the cost each uses
@@ -193,7 +194,7 @@ class MpcAdapter:
         if path:
             try:
                 self._mpc.load_learned(path)
-            except (OSError, ValueError, KeyError, TypeError) as exc:
+            except PROFILE_ERRORS as exc:
                 logging.getLogger(__name__).warning(
                     f'learning.file {path} not loaded ({exc}): learning from scratch')
 

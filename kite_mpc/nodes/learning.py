@@ -33,6 +33,7 @@ import time
 from std_srvs.srv import Trigger
 
 from kite_mpc.mpc_inputs import OnPath
+from kite_mpc.residual import PROFILE_ERRORS
 
 
 class NodeLearning:
@@ -59,7 +60,7 @@ class NodeLearning:
             return
         try:
             controller.load_learned(self._file)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except PROFILE_ERRORS as exc:
             self._node.get_logger().warning(f'learning.file {self._file} not loaded ({exc}): '
                                             'learning from scratch')
             return
