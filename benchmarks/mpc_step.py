@@ -55,13 +55,16 @@ hand-off and ``+rti`` (``iteration_mode`` rti: real-time iteration) vary per row
 overrides further fields).  The values used are printed.
 
 ``--learning`` adds, after each configuration's rows, the same configuration with
-``learning.enabled`` and an active learned profile (``+learn``; issue 31): a synthetic
-periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed
-(in the loops the plant has that residual: the learned model is right, as after learning);
-its step time includes the learning work the step does itself (``on_path``: the learner's
-observation, the learned speeds and the horizon's residual profile), the ``lrn %`` column
+``learning.enabled`` and an active learned profile (``+learn``; issues 31, 38): a synthetic
+periodic residual and speed on the shipped eight, the kite's Q moving along it at its speed.
+In the loops the plant has that residual for both rows (the same kite; with learning the
+MPC's model knows it, as after learning, without it does not); its step time includes the
+learning work the step does itself (``on_path``: the learner's sample, taken while the
+worker solves, the learned speeds and the horizon's residual profile), the ``lrn %`` column
 the share of its steps the profile acted on, and a closing table the ratios of its median
-and p99 to the row without learning, in the same run.
+and p99 to the row without learning.  The two rows are measured side by side: their loops
+(and chunks of 10 random states) take turns, the same draws for both, so a drift of the
+machine's speed over the run falls on both alike.
 
 Run: ``. scripts/env.sh && python benchmarks/mpc_step.py`` (``--quick`` for a short run).
 Numbers measured while other processes share the cores are noisy.  By default the steps
@@ -213,13 +216,14 @@ def learning_params(learning):
 
 def learned_step(ctrl, repeats, path, s_q, d, eta2, v, lift, budget, stamp=math.nan):
     """
-    Return (result, best time, step time, profile acts) of one step (path None: no learning).
+    Return (result, best time, step time, profile acts) of one step.
 
-    With a path the step gets where the state is (``on_path``, the state's ``stamp``)
-    and does the learning itself (observe, learned speeds, residual profile), as in the
-    node; the profile acts when the learner says so (its verdict and ``applies``).
+    With a path and learning on (``ctrl.learner``) the step gets where the state is
+    (``on_path``, the state's ``stamp``) and does the learning itself (its sample, the
+    learned speeds, the residual profile), as in the node; the profile acts when the
+    learner says so (its verdict and ``applies``).  Without either: a plain step.
     """
-    if path is None:
+    if path is None or ctrl.learner is None:
         r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget)
         return r, best, r.step_time, False
     r, best = timed_step(ctrl, repeats, d, eta2, v, lift, budget,
@@ -232,10 +236,11 @@ def run_loops(ctrl, kite, rng, loops, steps, budget, repeats=1, path=None):
     """
     Return (result, best time, step time, profile acts) of every step of closed loops.
 
-    From random states; ``path`` (``+learn`` rows): Q moves along it at the kite's speed,
-    the step learns and predicts with the profile (:func:`learned_step`) and the plant has
-    the residual the profile learned (:func:`synthetic_residual`: the learned model is
-    right, as after a learned flight; without it each plan fights a force that is not there).
+    From random states; ``path`` (``--learning``): Q moves along it at the kite's speed and
+    the plant has the residual the ``+learn`` rows' profile learned
+    (:func:`synthetic_residual`), for the rows with learning and without alike (the same
+    kite, the MPC knowing its residual or not); with learning on the step learns and
+    predicts with the profile (:func:`learned_step`).
     """
     out = []
     kick_every = int(round(KICK_PERIOD / SAMPLE_PERIOD))
@@ -280,6 +285,7 @@ def summarize(timed):
     impr = np.array([(1.0 - r.objective / r.baseline_objective)
                      if r.law == 'mpc' and r.baseline_objective > 0 else 0.0 for r in results])
     its = [r.iterations for r in results if r.iterations >= 0]
+    solves = [r.solve_time * 1e3 for r in results if math.isfinite(r.solve_time)]
     reasons = Counter(r.reason.value for r in results if r.reason is not None)
     return {'n': len(results), 'median': float(np.median(t)),
             'p90': float(np.percentile(t, 90)), 'p99': float(np.percentile(t, 99)),
@@ -287,6 +293,7 @@ def summarize(timed):
             'max': float(t.max()), 'within': float(np.mean(t <= 1.0)),
             'accept': float(sent.mean()), 'impr': float(impr.mean()),
             'iters': float(np.median(its)) if its else math.nan, 'reasons': reasons,
+            'solve': float(np.median(solves)) if solves else math.nan,
             'learned': float(np.mean([row[3] for row in timed]))}
 
 
@@ -324,25 +331,44 @@ def override(prm, items):
     return prm
 
 
-def with_learning(configs, path):
-    """Yield (label, MpcParams, path or None): each configuration, then with ``+learn`` if path."""
+def with_learning(configs, learning):
+    """Yield [(label, MpcParams)] per configuration: learning off, and on (``+learn``) if asked."""
     for label, prm in configs:
-        yield label, replace(prm, learning=replace(prm.learning, enabled=False)), None
-        if path is not None:
-            yield label + '+learn', replace(prm, learning=learning_params(prm.learning)), path
+        pair = [(label, replace(prm, learning=replace(prm.learning, enabled=False)))]
+        if learning:
+            pair.append((label + '+learn', replace(prm, learning=learning_params(prm.learning))))
+        yield pair
+
+
+def interleaved(ctrls, chunks, run):
+    """
+    Return each controller's rows of ``run(ctrl, rng)``, the controllers taking turns.
+
+    ``chunks`` rngs' seeds: chunk i of every controller flies the same draws
+    (``numpy.random.default_rng(seed_i)``), one controller after the other, so that a
+    drift of the machine's speed over the run (host stalls, a neighbour's load) falls on
+    the rows with learning and without alike: their ratio is measured side by side.
+    """
+    out = [[] for _ in ctrls]
+    for seed in chunks:
+        for rows, ctrl in zip(out, ctrls):
+            rows.extend(run(ctrl, np.random.default_rng(seed)))
+    return out
 
 
 def print_learning_ratios(rows):
     """Print the median and p99 of each +learn row over its row without learning."""
     stats = {(n, lab, sc): s for n, lab, sc, s, _, _ in rows}
     print('# learning on (active profile) / off, same run: '
-          'median ratio, p99 ratio (best-of-repeats median, p99 ratio)')
+          'median ratio, p99 ratio (best-of-repeats median, p99 ratio); the solver call '
+          'alone: median off -> on [ms]')
     for (n, lab, sc), s in stats.items():
         off = stats.get((n, lab[:-len('+learn')], sc)) if lab.endswith('+learn') else None
         if off is not None:
             print(f'#   {lab:<28}N={n:<3}{sc:<7} {s["median"] / off["median"]:.2f} '
                   f'{s["p99"] / off["p99"]:.2f}  ({s["med_best"] / off["med_best"]:.2f} '
-                  f'{s["p99_best"] / off["p99_best"]:.2f})')
+                  f'{s["p99_best"] / off["p99_best"]:.2f}); solver {off["solve"]:.3f} -> '
+                  f'{s["solve"]:.3f} ms')
 
 
 def main(argv=None):
@@ -426,32 +452,40 @@ def main(argv=None):
                                       for f in fields(defaults)))
     print(f'# {host_stalls.describe(host_stalls.probe())}')
     rows = []
-    eight = make_path(path_params(values), plant_params(values).tether_length) \
+    path = make_path(path_params(values), plant_params(values).tether_length) \
         if args.learning else None
+    chunk = 10                   # random states a turn (--learning: the rows alternate)
     for n_int in [int(s) for s in args.intervals.split(',')]:
         configs = configurations(names, replace(defaults, intervals=n_int))
-        for label, prm, path in with_learning(configs, eight):
-            t = time.perf_counter()
-            ctrl = MpcController(prm, kite, LOOKAHEAD, SAMPLE_PERIOD)
-            build = time.perf_counter() - t
-            compiled = bool(ctrl.ocp.compiled)
-            if path is not None:
-                learn_profile(ctrl.learner, path.length, kite)
+        for pair in with_learning(configs, args.learning):
+            ctrls, builds = [], []
             try:
-                rng = np.random.default_rng(args.seed)
-                run_random(ctrl, kite, rng, 10, args.budget, path=path)       # warm-up
-                rng = np.random.default_rng(args.seed + 1)
-                loop = summarize(run_loops(ctrl, kite, rng, args.loops, args.loop_steps,
-                                           args.budget, args.repeats, path))
-                rng = np.random.default_rng(args.seed + 2)
-                rand = summarize(run_random(ctrl, kite, rng, args.states, args.budget,
-                                            args.repeats, path))
+                for label, prm in pair:
+                    t = time.perf_counter()
+                    ctrls.append(MpcController(prm, kite, LOOKAHEAD, SAMPLE_PERIOD))
+                    builds.append(time.perf_counter() - t)
+                    if ctrls[-1].learner is not None:
+                        learn_profile(ctrls[-1].learner, path.length, kite)
+                for ctrl in ctrls:
+                    rng = np.random.default_rng(args.seed)
+                    run_random(ctrl, kite, rng, 10, args.budget, path=path)       # warm-up
+                loops = interleaved(ctrls, [(args.seed + 1, i) for i in range(args.loops)],
+                                    lambda c, rng: run_loops(c, kite, rng, 1, args.loop_steps,
+                                                             args.budget, args.repeats, path))
+                rands = interleaved(ctrls, [(args.seed + 2, i)
+                                            for i in range(-(-args.states // chunk))],
+                                    lambda c, rng: run_random(c, kite, rng, chunk, args.budget,
+                                                              args.repeats, path))
             finally:
-                ctrl.close()
-            rows.append((n_int, label, 'loop', loop, build, compiled))
-            rows.append((n_int, label, 'random', rand, build, compiled))
-            print(f'# done N={n_int} {label} (build {build:.1f} s'
-                  f'{", compiled" if compiled else ""})', flush=True)
+                for ctrl in ctrls:
+                    ctrl.close()
+            for (label, _), ctrl, build, loop, rand in zip(pair, ctrls, builds, loops, rands):
+                compiled = bool(ctrl.ocp.compiled)
+                rows.append((n_int, label, 'loop', summarize(loop), build, compiled))
+                rows.append((n_int, label, 'random', summarize(rand[:args.states]), build,
+                             compiled))
+                print(f'# done N={n_int} {label} (build {build:.1f} s'
+                      f'{", compiled" if compiled else ""})', flush=True)
     ref = {(n, sc): s['p99'] for n, lab, sc, s, _, _ in rows if lab == default_label}
     head = (f'{"solver":<22}{"N":>4} {"scenario":<8}{"mode":>5}{"steps":>6}{"med ms":>8}'
             f'{"p90 ms":>8}{"p99 ms":>8}{"max ms":>8}{"<=1ms %":>8}{"p99/def":>8}'

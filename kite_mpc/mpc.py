@@ -75,7 +75,8 @@ from kite_mpc.ocp import KiteOcp, OFFSET_INDEX
 from kite_mpc.ocp_types import OcpRequest
 from kite_mpc.prediction_model import gravity_profile, learned_speeds, PredictionModel
 from kite_mpc.prediction_model import residual_profile
-from kite_mpc.residual import LearningFeed, make_learner, MAX_GAP
+from kite_mpc.residual import make_learner, MAX_GAP
+from kite_mpc.step_learning import StepLearning
 
 
 class FallbackReason(str, enum.Enum):
@@ -175,7 +176,6 @@ class MpcController:
         self._job = None                 # the last job handed to the worker, until harvested
         self._closed = False
         self._mode = params.mode
-        self._verdict = None             # the learner's verdict of the last step
         #: the model-mismatch monitor (kite_mpc.monitor): its logger may be replaced
         self.monitor = ModelMonitor(params, self.lookahead, self.sample_period, self.ocp.step)
         self.monitor.mode = params.mode
@@ -184,7 +184,7 @@ class MpcController:
         self.learner = make_learner(params, self.sample_period, self.lookahead)
         if self.learner is not None:     # the speed check's leads span this horizon
             self.learner.horizon = self.intervals * self.ocp.step
-        self._feed = LearningFeed(self.learner, self.model, kite) \
+        self._learning = StepLearning(self.learner, self.model, kite) \
             if self.learner is not None else None
         self.reset()
 
@@ -205,8 +205,8 @@ class MpcController:
             self._step_index = 0
             self._warm = None            # (controls, step_index) of the last good solve
             self.inputs.reset()          # the lag model's actual roll
-            if getattr(self, '_feed', None) is not None:
-                self._feed.reset()       # the learner's last state (its profile stays)
+            if getattr(self, '_learning', None) is not None:
+                self._learning.reset()   # the learner's last state (its profile stays)
             self._sent = None            # roll [rad] of the last command this step returned
             #: the commands returned, at the step's time (k delta): the dead time's buffer,
             #: over the oldest state a step takes (1 s of age) and the learner's period
@@ -403,8 +403,9 @@ class MpcController:
                                     accel_bias, gravity)
         except Exception:   # never raises: the guidance law (or wings level) goes out
             result = self._emergency(t0, d, eta2, speed, lift, guidance_accel)
-        if notes or self._verdict is not None:
-            result = replace(result, learning=self._verdict, notes=tuple(notes))
+        verdict = self._learning.verdict if self._learning is not None else None
+        if notes or verdict is not None:
+            result = replace(result, learning=verdict, notes=tuple(notes))
         self._sent = result.roll
         self._history.add(self._step_index * self.sample_period, result.roll)
         try:                # what went out, predicted: judged when its time has come
@@ -425,7 +426,8 @@ class MpcController:
         """Take the paper's steps: build x0, solve (warm-started), accept, else fall back."""
         mode = self._mode        # read once: a change takes effect at the next step
         self._baseline_states = None
-        self._verdict = None
+        if self._learning is not None:
+            self._learning.verdict = None
         # auto: K_GL while the monitor is tripped, or the model's learned part is unsure
         solving = mode == 'mpc' or (mode == 'auto' and not self.monitor.tripped
                                     and not self._unsure(measured[3]))
@@ -443,22 +445,31 @@ class MpcController:
         residual = None
         if on_path is not None:
             measured, residual = self._on_path(k, on_path, measured, notes)
-        inputs = self.inputs.build(k, *measured, sent=self._sent, history=self._history,
-                                   residual=residual)
-        if inputs is None:
-            return self._unusable(t0)               # no state to compute K_GL from
-        if not inputs.usable:
-            return self._fallback(t0, inputs, FallbackReason.NON_FINITE)  # no solve
-        if not solving:     # K_GL by the mode, or handed over by the monitor: no solve
-            return self._fallback(t0, inputs, FallbackReason.MODE if mode == 'guidance'
-                                  else FallbackReason.MODEL_MISMATCH)
-        # 2. solve within the budget (the u = 0 rollout meanwhile)
-        deadline = t0 + budget - self.params.acceptance_reserve
-        job, baseline, reason = self._solve(inputs, k, epoch, deadline, untimed)
-        if reason is not None:
-            return self._fallback(t0, inputs, reason, baseline)
-        # 3. accept the answer if its exact rollout passes (b)-(d); 4. else fall back
-        return self._accept(job, inputs, baseline, t0)
+        try:
+            inputs = self.inputs.build(k, *measured, sent=self._sent, history=self._history,
+                                       residual=residual)
+            if inputs is None:
+                return self._unusable(t0)               # no state to compute K_GL from
+            if not inputs.usable:
+                return self._fallback(t0, inputs, FallbackReason.NON_FINITE)  # no solve
+            if not solving:     # K_GL by the mode, or handed over by the monitor: no solve
+                self._take_sample()
+                return self._fallback(t0, inputs, FallbackReason.MODE if mode == 'guidance'
+                                      else FallbackReason.MODEL_MISMATCH)
+            # 2. solve within the budget (the u = 0 rollout and the learner's sample meanwhile)
+            deadline = t0 + budget - self.params.acceptance_reserve
+            job, baseline, reason = self._solve(inputs, k, epoch, deadline, untimed)
+            if reason is not None:
+                return self._fallback(t0, inputs, reason, baseline)
+            # 3. accept the answer if its exact rollout passes (b)-(d); 4. else fall back
+            return self._accept(job, inputs, baseline, t0)
+        finally:
+            self._take_sample()     # (a step that did not reach its solve)
+
+    def _take_sample(self):
+        """Take the learner's sample of this step (once; see kite_mpc.step_learning)."""
+        if self._learning is not None:
+            self._learning.take()
 
     def _unsure(self, lift):
         """
@@ -494,17 +505,9 @@ class MpcController:
         age = self.inputs.state_age
         start = age + model.dead_time if self._sent is not None else 0.0   # where x0 is
         speed, lift = float(speed), float(lift)
-        if learner is not None:
-            stamp = float(on_path.stamp)
-            if math.isfinite(stamp):
-                kappa = float(on_path.curvature)
-                if not math.isfinite(kappa):
-                    kappa = float(np.asarray(path.curvature(s_q)).reshape(-1)[0])
-                self._verdict = self._feed.observe(
-                    stamp, k * self.sample_period - age, self._history, path, s_q, d, eta2,
-                    speed, lift, kappa, accel_bias)
-            else:
-                self._verdict = 'no_stamp'
+        if learner is not None:     # the sample is taken while the worker solves
+            self._learning.prepare(on_path, k * self.sample_period - age, self._history,
+                                   d, eta2, speed, lift, accel_bias)
             if learner.params.speed and speed_ahead is None and model.learned:
                 try:
                     speed_ahead = learned_speeds(learner, path, s_q, speed, n, h, start)
@@ -564,6 +567,7 @@ class MpcController:
         job = self._submit(OcpRequest(x0, par, *guess), k, epoch)
         if baseline is None:    # the u = 0 rollout, computed while the worker solves
             baseline = evaluate(x0, self._zeros, par)
+        self._take_sample()     # and the learner's sample
         if untimed:
             _await(job, self.params.spin_wait)
         elif not job.wait(deadline - time.perf_counter(), self.params.spin_wait):

@@ -205,8 +205,11 @@ def positions_ahead(length, s_q, speeds, step, start=0.0):
     (the dead time, at the first interval's speed).
     """
     speeds = np.asarray(speeds, dtype=float)
-    flown = np.cumsum(speeds * step) - 0.5 * speeds * step + speeds[0] * start
-    return np.mod(s_q + flown, length)
+    each = speeds * step
+    flown = np.cumsum(each)
+    flown -= 0.5 * each
+    flown += s_q + speeds[0] * start
+    return np.mod(flown, length)
 
 
 def gravity_profile(path, s_q, speeds, step, gravity, start=0.0):
@@ -255,8 +258,9 @@ def learned_speeds(learner, path, s_q, speed, intervals, step, start=0.0):
         return None
     speeds = np.full(intervals, float(speed))
     for _ in range(2):
-        s = positions_ahead(path.length, s_q, speeds, step, start)
-        ratio = np.clip(learner.speed_at(s) / here, 0.5, 2.0)
+        learned, weight = learner.speed_and_weight(
+            positions_ahead(path.length, s_q, speeds, step, start))
+        ratio = np.clip(learned / here, 0.5, 2.0)
         # only where it predicted better than the held speed (ResidualLearner.speed_weight)
-        speeds = float(speed) * (1.0 + learner.speed_weight(s) * (ratio - 1.0))
+        speeds = float(speed) * (1.0 + weight * (ratio - 1.0))
     return speeds

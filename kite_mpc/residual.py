@@ -42,7 +42,8 @@ learned twice, and each equation spans the time that passed between two states (
 tick is two periods, not one).  The commands of the window are those that acted on the
 kite between the two states: the state is ``state_age`` old when the step runs (its age
 and ``mpc.link_delay``, as x0 takes it), and a command acts ``mpc.dead_time`` after it is
-sent (:class:`LearningFeed`, the one feed of the controller and the offline ``learn``).
+sent (:class:`kite_mpc.step_learning.LearningFeed`, the one feed of the controller and the
+offline ``learn``).
 
 Safety: samples with non-finite inputs, a slow kite, |d| > L0, |eta2| > eta2_max, a jump of
 the arc length or a gap of the stamps (a discontinuity: the window restarts), |y| beyond
@@ -61,6 +62,10 @@ import json
 import math
 
 import numpy as np
+
+# the periodic basis and its least squares (kite_mpc.learning_basis) are this module's names too
+from kite_mpc.learning_basis import basis, hat_places, profile  # noqa: F401
+from kite_mpc.learning_basis import ForgettingLeastSquares
 
 #: the periodic bases of the learner (LearningParams.basis)
 BASES = ('hat', 'fourier')
@@ -123,113 +128,6 @@ class LearningParams:
                 raise ValueError(message)
 
 
-def basis(kind, size, sigma):
-    """Return phi(sigma), shape (len(sigma), size): the periodic basis at s / L = sigma."""
-    if kind == 'hat' and isinstance(sigma, (float, int)):     # one place (each sample)
-        x = (float(sigma) % 1.0) * size
-        below = math.floor(x)
-        out = np.zeros((1, size))
-        out[0, int(below) % size] = 1.0 - (x - below)
-        out[0, (int(below) + 1) % size] += x - below
-        return out
-    sigma = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0)
-    if kind == 'hat':    # periodic piecewise-linear interpolation on `size` nodes
-        x = sigma * size
-        i = np.floor(x).astype(int) % size
-        w = x - np.floor(x)
-        out = np.zeros((sigma.size, size))
-        rows = np.arange(sigma.size)
-        out[rows, i] = 1.0 - w
-        out[rows, (i + 1) % size] += w
-        return out
-    harmonics = (size - 1) // 2
-    k = np.arange(1, harmonics + 1)
-    arg = 2.0 * math.pi * np.outer(sigma, k)
-    out = np.zeros((sigma.size, size))
-    out[:, 0] = 1.0
-    out[:, 1:1 + harmonics] = np.cos(arg)
-    out[:, 1 + harmonics:1 + 2 * harmonics] = np.sin(arg)
-    return out
-
-
-def profile(kind, size, sigma, weights):
-    """Return basis(kind, size, sigma) @ ``weights``, shape (len(sigma),), without the matrix."""
-    if kind != 'hat':
-        return basis(kind, size, sigma) @ weights
-    x = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0) * size
-    below = np.floor(x)
-    i = below.astype(int) % size
-    w = x - below
-    weights = np.asarray(weights, dtype=float)
-    return (1.0 - w) * weights[i] + w * weights[(i + 1) % size]
-
-
-class _Channel:
-    """Forgetting least squares in information form over the basis (one profile)."""
-
-    def __init__(self, size, ridge):
-        self.size, self.ridge = size, ridge
-        self.clear()
-
-    def clear(self):
-        self.R = np.zeros((self.size, self.size))
-        self.b = np.zeros(self.size)
-        self._theta = np.zeros(self.size)
-        self._dirty = False      # theta is solved when asked for, once per update
-        self.sq = 0.0            # forgetting sum of squared innovations (and its weight)
-        self.sq_weight = 0.0
-        self.before = 0.0        # ... of the targets themselves (the residual before)
-
-    def age(self, forget):
-        """Forget as a sample would (a refused one): the estimate ages, R and b alike."""
-        self.R *= forget
-        self.b *= forget
-        self.before *= forget
-        self.sq *= forget
-        self.sq_weight *= forget
-        self._dirty = True
-
-    def add(self, phi, y, forget):
-        innovation = y - float(phi @ self.theta)
-        self.R *= forget
-        self.b *= forget
-        self.R += np.outer(phi, phi)
-        self.b += phi * y
-        self.sq = forget * self.sq + innovation * innovation
-        self.before = forget * self.before + y * y
-        self.sq_weight = forget * self.sq_weight + 1.0
-        self._dirty = True
-        return innovation
-
-    @property
-    def theta(self):
-        """Return the weights (R + eps I)^-1 b (solved once per update)."""
-        if self._dirty:
-            self._theta = np.linalg.solve(self.R + self.ridge * np.eye(self.size), self.b)
-            self._dirty = False
-        return self._theta
-
-    @property
-    def rms(self):
-        """Return (RMS of the targets, RMS of the innovations) [units of y]."""
-        w = max(self.sq_weight, 1e-12)
-        return math.sqrt(self.before / w), math.sqrt(self.sq / w)
-
-    def state(self):
-        return dict(R=self.R.tolist(), b=self.b.tolist(), sq=self.sq, before=self.before,
-                    sq_weight=self.sq_weight)
-
-    def load(self, data):
-        R, b = np.asarray(data['R'], dtype=float), np.asarray(data['b'], dtype=float)
-        if R.shape != (self.size, self.size) or b.shape != (self.size,) \
-                or not (np.all(np.isfinite(R)) and np.all(np.isfinite(b))):
-            raise ValueError('the saved profile does not match the basis')
-        self.R, self.b = R, b
-        self.sq, self.before = float(data['sq']), float(data['before'])
-        self.sq_weight = float(data['sq_weight'])
-        self._dirty = True
-
-
 #: what :meth:`ResidualLearner.load` raises for a file that is not a saved profile of
 #: its basis (missing, unreadable, another format, a field missing or mistyped): the one
 #: list the node and ``evaluate`` catch to learn from scratch instead
@@ -242,9 +140,10 @@ class ResidualLearner:
 
     ``sample_period`` [s] the controller's delta (the gap a window spans at most is
     :data:`MAX_GAP` of it); ``lookahead`` [m] L0.  Feed it each new state
-    (:meth:`observe`, or :class:`LearningFeed` which computes the known terms), read the
-    horizon's profile with :meth:`residual_at` and :meth:`speed_at`: :attr:`covered` says
-    whether every segment has its samples, :meth:`applies` whether the correction acts.
+    (:meth:`observe`, or :class:`~kite_mpc.step_learning.LearningFeed` which computes the
+    known terms), read the horizon's profile with :meth:`residual_at` and :meth:`speed_at`:
+    :attr:`covered` says whether every segment has its samples, :meth:`applies` whether the
+    correction acts.
     """
 
     def __init__(self, params: LearningParams, sample_period, lookahead):
@@ -266,8 +165,8 @@ class ResidualLearner:
         #: the basis on 200 points of the path (the correction's RMS)
         self._grid = basis(p.basis, p.size, np.linspace(0.0, 1.0, 200, endpoint=False))
         self.path_length = float(path_length)
-        self.accel = _Channel(p.size, p.ridge)
-        self.speed = _Channel(p.size, p.ridge)
+        self.accel = ForgettingLeastSquares(p.size, p.ridge)
+        self.speed = ForgettingLeastSquares(p.size, p.ridge)
         self._rms_of, self._rms = None, 0.0
         self.counts = np.zeros(p.size)   # forgetting count of the samples per segment
         self.refused = 0           # samples refused (bad data, outliers)
@@ -371,9 +270,9 @@ class ResidualLearner:
         learned twice; the equation spans the time between two stamps), ``s`` [m] arc
         length of Q on a path of ``length`` [m], (d [m], eta2 [rad], speed [m/s]);
         ``accel_over_v`` [1/s] = (a + a_dist) / v of the commands acting since the last
-        state (known terms; from :class:`LearningFeed`), ``turn`` [rad/s] kappa s' now;
-        ``lift_bound`` [m/s^2] abar now.  'new_path': what was learned on another path
-        was dropped (this state starts the new one).
+        state (known terms; from :class:`~kite_mpc.step_learning.LearningFeed`), ``turn``
+        [rad/s] kappa s' now; ``lift_bound`` [m/s^2] abar now.  'new_path': what was learned
+        on another path was dropped (this state starts the new one).
         """
         p, dt = self.params, self.sample_period
         path = self._path(length)
@@ -517,6 +416,12 @@ class ResidualLearner:
         sigma = np.asarray(s, dtype=float) / self.path_length
         return profile('hat', self.params.size, sigma, self.speed_weights())
 
+    def prime(self):
+        """Solve now what the next step reads (the weights, the speed weights, the RMS)."""
+        _ = (self.accel.theta, self.speed.theta)   # (solved once per update)
+        self.speed_weights()
+        self.correction_rms()
+
     # -- what the model uses -----------------------------------------------------------
 
     def coverage(self):
@@ -579,13 +484,33 @@ class ResidualLearner:
         bound = p.max_fraction * float(lift_bound)
         return np.clip(r, -bound, bound)
 
+    def speed_and_weight(self, s):
+        """
+        Return (learned speed [m/s], its weight [0, 1]) at arc lengths ``s`` [m].
+
+        :meth:`speed_at` and :meth:`speed_weight` in one (the hat's places found once);
+        (None, None) if not covered.
+        """
+        if not (self.covered and self.tracking):
+            return None, None
+        p = self.params
+        sigma = np.asarray(s, dtype=float) / self.path_length
+        weights = self.speed_weights()
+        if p.basis != 'hat':
+            return (profile(p.basis, p.size, sigma, self.speed.theta),
+                    profile('hat', p.size, sigma, weights))
+        i, j, w = hat_places(p.size, sigma)
+        theta = self.speed.theta
+        return (1.0 - w) * theta[i] + w * theta[j], (1.0 - w) * weights[i] + w * weights[j]
+
     def speed_at(self, s):
         """Return the learned speed [m/s] at arc lengths ``s`` [m] (None if not covered)."""
         if not (self.covered and self.tracking):
             return None
         p = self.params
-        return profile(p.basis, p.size, np.asarray(s, dtype=float) / self.path_length,
-                       self.speed.theta)
+        sigma = s / self.path_length if isinstance(s, float) \
+            else np.asarray(s, dtype=float) / self.path_length
+        return profile(p.basis, p.size, sigma, self.speed.theta)
 
     def summary(self):
         """Return the learning state: coverage, RMS before/after, correction size [m/s^2]."""
@@ -648,77 +573,3 @@ def make_learner(params, sample_period, lookahead):
     if learning is None or not learning.enabled:
         return None
     return ResidualLearner(learning, sample_period, lookahead)
-
-
-class LearningFeed:
-    """
-    Feeds a :class:`ResidualLearner` each new state with the known terms of its period.
-
-    The known terms of the time between the last state and this one: the roll commands
-    that acted over it (those sent one dead time earlier, from the commands as sent:
-    ``history``, a :class:`kite_mpc.estimator.CommandHistory`; through the lag model's
-    first-order lag when it has one), gravity (``mpc.gravity``) and the estimator's bias
-    (``mpc.disturbance``) at Q, and the path frame's turning kappa s' at Q.  The one feed
-    of :class:`kite_mpc.mpc.MpcController` (its step) and of the offline ``learn``.
-    """
-
-    def __init__(self, learner, model, kite):
-        self.learner = learner
-        self.model = model          # kite_mpc.prediction_model.PredictionModel
-        self.kite = kite            # kite_mpc.local_model.KiteParams
-        self.reset()
-
-    def reset(self):
-        """Forget the last state (and the lag model's actual roll)."""
-        self._last = None           # (stamp [s], time on the command clock [s], roll [rad])
-
-    def observe(self, stamp, when, history, path, s_q, d, eta2, speed, lift, curvature,
-                accel_bias=None):
-        """
-        Feed one state; return the learner's verdict (never raises on bad input).
-
-        ``stamp`` [s] the state's stamp (its clock); ``when`` [s] the state's time on the
-        clock of ``history`` (the controller's: the step's time less the state's age and
-        the link delay, as x0 takes it); ``path`` the path (length, point, heading) with
-        Q at ``s_q`` [m]; (d [m], eta2 [rad], speed [m/s], lift [N]); ``curvature``
-        [1/m] at Q; ``accel_bias`` [m/s^2] the estimator's (None: none).
-        """
-        from kite_mpc import local_model as lm
-        learner, model, kite = self.learner, self.model, self.kite
-        try:
-            stamp, when, s_q = float(stamp), float(when), float(s_q)
-            d, eta2, speed, lift, curvature = (float(x) for x in (d, eta2, speed, lift,
-                                                                  curvature))
-            last = self._last
-            if last is not None and stamp == last[0]:
-                return 'repeated'                    # not a period flown: nothing to learn
-            elapsed = stamp - last[0] if last is not None else self.learner.sample_period
-            if not 0.0 < elapsed <= MAX_GAP * self.learner.sample_period:
-                last, elapsed = None, self.learner.sample_period
-            dead = model.dead_time
-            if model.lagged:    # the actual roll through the lag: trapezoid over the period
-                was = last[2] if last is not None else history.held(when - elapsed - dead)
-                psi = model.actual_roll(was, when - elapsed, when, history)
-                accel = 0.5 * sum(float(lm.accel_from_roll(r, lift, kite.mass, kite.psi_max))
-                                  for r in (was, psi))
-            else:               # the commands sent one dead time earlier, as they acted
-                psi = math.nan
-                accel = sum(float(lm.accel_from_roll(roll, lift, kite.mass, kite.psi_max))
-                            * span for roll, span in history.segments(
-                                when - elapsed - dead, when - dead)) / elapsed
-            self._last = (stamp, when, psi)
-            dist = 0.0
-            if model.gravity > 0.0 and math.isfinite(s_q):
-                _, beta = path.point(s_q)
-                chi = float(path.heading(s_q)) - eta2
-                dist += model.gravity * math.cos(float(beta)) * math.sin(chi)
-            if model.disturbance and accel_bias is not None and math.isfinite(accel_bias):
-                dist += float(accel_bias)
-            turn = float(lm.frenet_turn_rate(d, eta2, speed, curvature))
-            abar = float(lm.accel_bound(lift, kite.mass, kite.psi_max))
-            return learner.observe(stamp, s_q, d, eta2, speed, (accel + dist) / speed, turn,
-                                   abar, float(path.length))
-        except (TypeError, ValueError, ZeroDivisionError, OverflowError, AttributeError):
-            learner.restart()
-            self._last = None
-            return 'non_finite'

@@ -52,6 +52,20 @@ def test_mpc_step_times_solves_and_fails_loudly_on_a_row_of_fallbacks(capsys):
     assert 'FAILED' in err and 'N=20 loop (0.0 %)' in err and 'N=20 random (0.0 %)' in err
 
 
+def test_mpc_step_rows_with_and_without_learning_take_turns_on_the_same_draws():
+    """The two rows of a ratio are measured side by side: chunk by chunk, the same draws."""
+    calls = []
+
+    def run(ctrl, rng):
+        calls.append((ctrl, float(rng.uniform())))
+        return [ctrl]
+    rows = mpc_step.interleaved(['off', 'on'], [(1, 0), (1, 1), (1, 2)], run)
+    assert rows == [['off'] * 3, ['on'] * 3]
+    assert [c for c, _ in calls] == ['off', 'on'] * 3
+    draws = [x for _, x in calls]
+    assert draws[0::2] == draws[1::2] and len(set(draws[0::2])) == 3
+
+
 def test_mpc_step_learning_rows_time_an_active_profile(capsys):
     """--learning: a +learn row per row, the learned profile acting on every step, ratios."""
     args = ['--solvers', 'fatrop+jit+gen+native', '--intervals', '20', '--loops', '1',

@@ -228,6 +228,30 @@ def test_a_repeated_state_is_learned_once():
         assert profile_error(learner) < 0.15, profile_error(learner)
 
 
+def test_the_sample_is_taken_while_the_worker_solves(monkeypatch):
+    """Each step's sample goes to the learner once, while its solve runs (none: before it ends)."""
+    import time
+    from kite_mpc import step_learning
+    from kite_mpc.mpc_inputs import OnPath
+    taken, real_take = [], step_learning.StepLearning.take
+
+    def spy(self):
+        if self._pending is not None:
+            taken.append(controller.busy)        # the solve still running
+        real_take(self)
+    monkeypatch.setattr(step_learning.StepLearning, 'take', spy)
+    for mode, solving in (('mpc', True), ('guidance', False)):
+        taken.clear()
+        with _controller(True, mode=mode, native_handoff=False) as controller:
+            real_run = controller.ocp.run
+            controller.ocp.run = lambda: (time.sleep(0.01), real_run())[1]
+            lift = controller.kite.lift_force(V)
+            verdicts = [controller.step(1.0, 0.05, V, lift, None, on_path=OnPath(
+                _Path, V * DT * k, stamp=DT * k, curvature=0.0)).learning for k in range(6)]
+        assert taken == [solving] * 6, (mode, taken)
+        assert None not in verdicts and verdicts[0] == 'window', verdicts
+
+
 def test_the_command_window_follows_the_state_age():
     """A state 0.3 s old (a link): the commands regressed are those that acted on it."""
     with _controller(True, mode='guidance') as mpc:

@@ -20,7 +20,7 @@
 The recorded ``guidance`` messages (d, eta2, speed, lift, s_q, curvature, a_bias), one per
 state (their stamps: a state recorded twice is learned once, a missed one spans its time),
 and the recorded ``roll_cmd`` go through the very feed and learner the mpc node's step
-runs (:class:`kite_mpc.residual.LearningFeed` on the model of the settings: the shipped
+runs (:class:`kite_mpc.step_learning.LearningFeed` on the model of the settings: the shipped
 YAML, the bag's recorded parameters, then ``--params-file``; ``learning.*`` of those,
 enabled whatever they say).  The commands and the states are on the log's clock (as the
 node receives them), each state known by its stamp.  The profile written is what
@@ -44,7 +44,8 @@ def make_feed(values):
     from kite_mpc.estimator import CommandHistory
     from kite_mpc.nodes import parameters as params
     from kite_mpc.prediction_model import PredictionModel
-    from kite_mpc.residual import LearningFeed, ResidualLearner
+    from kite_mpc.residual import ResidualLearner
+    from kite_mpc.step_learning import LearningFeed
     mpc = params.mpc_params(values)
     kite = params.kite_params(values)
     sample_period = float(values['mpc.sample_period'])
