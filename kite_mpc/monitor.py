@@ -56,7 +56,9 @@ lap) trips by itself (0: off), the promise that switching is never much worse th
 With learning on (``learning.enabled``, the run started handed over) the ratio test waits
 for the MPC's own tracking too, unless the error is gross (above ``GROSS`` x the ratio
 test): a model that predicts K_GL well predicts the MPC's sharper commands worse at first,
-whatever the MPC's flight; and a trip is never a relapse (the hold stays ``monitor_hold``).
+whatever the MPC's flight; and a trip is a relapse only when its error is gross (the
+absolute bound, or above ``GROSS`` x the ratio test): the model changes as it learns, but a
+model that throws the kite off again right after a return waits ``BACKOFF`` x longer.
 
 What the controller does with a trip is its ``mpc.mode``'s business (:mod:`kite_mpc.mpc`):
 'auto' sends K_GL (reason ``model_mismatch``), 'mpc' only reports it; in 'guidance' the
@@ -478,6 +480,7 @@ class ModelMonitor:
                 if self._losses and (lap.progress - self._return_progress
                                      > FORGIVE_LAPS * lap.length):
                     self._losses = 0        # the MPC kept: its losses are forgiven
+            gross = False
             if lost is not None:
                 why = lost
             elif (not lap.in_use and self.tracking > 0.0
@@ -490,15 +493,17 @@ class ModelMonitor:
                                          and not self._mpc_known()):
                 # (the absolute bound waits for the MPC's own tracking once K_GL's is known)
                 why = f'RMS error {m:.3f} > mpc.monitor_bound {self.bound:g}'
+                gross = True
             elif early > self.ratio * ref and not self._waits_for_tracking(early, ref):
                 why = (f'RMS error {early:.3f} > mpc.monitor_ratio {self.ratio:g} x its '
                        f'error {ref:.3f} for K_GL')
+                gross = early > GROSS * self.ratio * ref
             else:
                 return
             if self.returns and held < RESTREAK_HOLDS * self.current_hold \
-                    and not self._first_return and not self.start_handed_over:
-                # (with learning a trip is no relapse either: the model changes as it
-                # learns, and the tracking test bounds what a return costs)
+                    and not self._first_return and (gross or not self.start_handed_over):
+                # (with learning only a gross one: the model changes as it learns, and
+                # the tracking test bounds what a mild return costs)
                 self._streak = min(self._streak + 1, MAX_BACKOFF)
             elif self.returns:
                 self._streak = 0

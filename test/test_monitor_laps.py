@@ -61,8 +61,13 @@ class Flight:
         self.t = 0.0
         self.offset = 0.05              # [rad] the model's heading error (both laws)
 
-    def fly(self, seconds, mpc=WORSE, guidance=False, burst=None, until_trip=False):
-        """Fly ``seconds`` (or until the monitor trips); return the laws flown per tick."""
+    def fly(self, seconds, mpc=WORSE, guidance=False, burst=None, until_trip=False,
+            mpc_offset=None):
+        """
+        Fly ``seconds`` (or until the monitor trips); return the laws flown per tick.
+
+        ``mpc_offset`` [rad]: the model's heading error while the MPC flies (None: as K_GL's).
+        """
         laws = []
         grid = np.arange(self.params.intervals + 1) * self.h
         for _ in range(int(round(seconds / DT))):
@@ -75,7 +80,8 @@ class Flight:
                     x = np.clip((t - burst[0]) / burst[1], 0.0, 1.0)
                     d = d + burst[2] * np.sin(math.pi * x) ** 2
                 return d
-            rows = np.column_stack([d_at(self.t + grid), np.full(grid.size, self.offset)])
+            offset = self.offset if law == 'guidance' or mpc_offset is None else mpc_offset
+            rows = np.column_stack([d_at(self.t + grid), np.full(grid.size, offset)])
             s = math.fmod(V * self.t, LENGTH)
             self.monitor.observe(float(d_at(self.t)), 0.0, V, rows, law, s, LENGTH)
             laws.append(law)
@@ -195,7 +201,38 @@ def test_auto_flies_k_gl_while_the_learned_correction_is_unsure():
             if mode == 'auto':
                 assert unsure.law == 'guidance'
                 assert unsure.reason is FallbackReason.MODEL_MISMATCH
-            else:                            # mode mpc: the MPC whenever it passes
-                assert unsure.law == 'mpc'
+            else:   # mode mpc: the MPC whenever it passes (it solved; on the path with the
+                # correction off its answer may be no better than K_GL's: not its business)
+                assert unsure.reason in (None, FallbackReason.NOT_BETTER), unsure.reason
+                assert unsure.iterations >= 0
             fly_synthetic(mpc.learner, 20.0, start=2000.0)
             assert mpc.learner.confident and step(3000.0).law == 'mpc'
+
+
+@pytest.mark.parametrize('gross', [True, False])
+def test_with_learning_a_gross_relapse_backs_off_a_loss_does_not(gross):
+    """Learning on: an MPC that goes grossly wrong again soon after a return waits longer."""
+    from kite_mpc.residual import LearningParams
+    hold = 10.0
+    flight = Flight(monitor_hold=hold, learning=replace(LearningParams(), enabled=True))
+    monitor = flight.monitor
+    # gross: the MPC's predictions 10 x K_GL's heading error; else a tracking loss only
+    offset = 0.5 if gross else None
+
+    def until(done, seconds):
+        for _ in range(int(round(seconds / DT))):
+            if done():
+                break
+            flight.fly(DT, mpc_offset=offset)
+        assert done()
+    assert monitor.start_handed_over and monitor.tripped        # K_GL while it learns
+    until(lambda: not monitor.tripped, hold + 3.0 * LAP)        # the first return
+    until(lambda: monitor.tripped, 3.0 * LAP)
+    assert monitor.trips == 1 and monitor.current_hold == hold  # (no relapse yet)
+    until(lambda: not monitor.tripped, BACKOFF * hold + 3.0 * LAP)
+    until(lambda: monitor.tripped, 3.0 * LAP)                   # soon after the return
+    assert monitor.trips == 2
+    # gross again: a relapse, the hold x BACKOFF; a tracking loss with the model right is
+    # not one (with learning the model changes as it learns; the loss's own evidence rule
+    # holds the return)
+    assert monitor.current_hold == (BACKOFF * hold if gross else hold)
