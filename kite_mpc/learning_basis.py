@@ -28,23 +28,16 @@ import numpy as np
 
 def basis(kind, size, sigma):
     """Return phi(sigma), shape (len(sigma), size): the periodic basis at s / L = sigma."""
-    if kind == 'hat' and isinstance(sigma, (float, int)):     # one place (each sample)
-        x = (float(sigma) % 1.0) * size
-        below = math.floor(x)
-        out = np.zeros((1, size))
-        out[0, int(below) % size] = 1.0 - (x - below)
-        out[0, (int(below) + 1) % size] += x - below
+    if kind == 'hat':    # periodic piecewise-linear interpolation on `size` nodes
+        if isinstance(sigma, int):
+            sigma = float(sigma)
+        i, j, w = hat_places(size, sigma)
+        out = np.zeros((np.size(w), size))
+        rows = np.arange(np.size(w))
+        out[rows, i] = 1.0 - w
+        out[rows, j] += w
         return out
     sigma = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0)
-    if kind == 'hat':    # periodic piecewise-linear interpolation on `size` nodes
-        x = sigma * size
-        i = np.floor(x).astype(int) % size
-        w = x - np.floor(x)
-        out = np.zeros((sigma.size, size))
-        rows = np.arange(sigma.size)
-        out[rows, i] = 1.0 - w
-        out[rows, (i + 1) % size] += w
-        return out
     harmonics = (size - 1) // 2
     k = np.arange(1, harmonics + 1)
     arg = 2.0 * math.pi * np.outer(sigma, k)
@@ -56,26 +49,35 @@ def basis(kind, size, sigma):
 
 
 def hat_places(size, sigma):
-    """Return (i, j, w): the hat basis at ``sigma`` is 1 - w at node i, w at j = i + 1 mod size."""
+    """
+    Return (i, j, w): the hat basis at ``sigma`` is 1 - w at node i, w at j = i + 1 mod size.
+
+    Arrays of the places of ``sigma``; of one place (scalars, no arrays built: each sample,
+    where the kite is) for a float.
+    """
+    if isinstance(sigma, float):
+        x = (sigma % 1.0) * size
+        i = math.floor(x)
+        w = x - i
+        i %= size
+        return i, (i + 1) % size, w
     x = np.mod(np.atleast_1d(np.asarray(sigma, dtype=float)), 1.0) * size
     below = np.floor(x)
     i = below.astype(int) % size
     return i, (i + 1) % size, x - below
 
 
+def at_places(places, weights):
+    """Return the hat profile of node ``weights`` at ``places`` (:func:`hat_places`)."""
+    i, j, w = places
+    return (1.0 - w) * weights[i] + w * weights[j]
+
+
 def profile(kind, size, sigma, weights):
     """Return basis(kind, size, sigma) @ ``weights``, shape (len(sigma),), without the matrix."""
     if kind != 'hat':
         return basis(kind, size, sigma) @ weights
-    if isinstance(sigma, float):     # one place (where the kite is): no arrays to build
-        x = (sigma % 1.0) * size
-        i = math.floor(x)
-        w = x - i
-        i %= size
-        return np.array([(1.0 - w) * float(weights[i]) + w * float(weights[(i + 1) % size])])
-    i, j, w = hat_places(size, sigma)
-    weights = np.asarray(weights, dtype=float)
-    return (1.0 - w) * weights[i] + w * weights[j]
+    return np.atleast_1d(at_places(hat_places(size, sigma), np.asarray(weights, dtype=float)))
 
 
 class ForgettingLeastSquares:

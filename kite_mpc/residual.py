@@ -64,7 +64,7 @@ import math
 import numpy as np
 
 # the periodic basis and its least squares (kite_mpc.learning_basis) are this module's names too
-from kite_mpc.learning_basis import basis, hat_places, profile  # noqa: F401
+from kite_mpc.learning_basis import at_places, basis, hat_places, profile  # noqa: F401
 from kite_mpc.learning_basis import ForgettingLeastSquares
 
 #: the periodic bases of the learner (LearningParams.basis)
@@ -499,9 +499,8 @@ class ResidualLearner:
         if p.basis != 'hat':
             return (profile(p.basis, p.size, sigma, self.speed.theta),
                     profile('hat', p.size, sigma, weights))
-        i, j, w = hat_places(p.size, sigma)
-        theta = self.speed.theta
-        return (1.0 - w) * theta[i] + w * theta[j], (1.0 - w) * weights[i] + w * weights[j]
+        places = hat_places(p.size, sigma)
+        return at_places(places, self.speed.theta), at_places(places, weights)
 
     def speed_at(self, s):
         """Return the learned speed [m/s] at arc lengths ``s`` [m] (None if not covered)."""
